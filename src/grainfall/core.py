@@ -1,0 +1,165 @@
+"""Grid layout, block encoding, the counter-based hash and the partition offsets.
+
+Everything here is shared by every backend and is the data contract of ``DESIGN.md``:
+
+* A grid is a ``numpy.uint8`` array of shape ``(nz, ny, nx)``, C order, ``z = 0`` the floor.
+* A cell's low 3 bits (:data:`MATERIAL_MASK`) hold its material id; the high 5 bits are
+  reserved per-cell data that travels unchanged with the cell.
+* The 8 cells of a 2x2x2 block are numbered ``c = dx + 2*dy + 4*dz``.
+* Step ``t`` cuts the grid into blocks at partition offset :func:`offset` ``(t)``. Along an axis
+  with offset ``o``, block ``j`` covers cells ``2*j - o`` and ``2*j - o + 1``; cells outside the
+  grid act as solid (material 1) and are never written.
+* Each block of each step draws 32 random bits from :func:`block_hash` of its block indices
+  ``(jz, jy, jx)``, the step and the seed. Bits 0-2 choose one of the 8 horizontal symmetries
+  of the square (:data:`SYMMETRIES`), bits 8-15 are the byte compared with a transition's
+  probability threshold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MATERIAL_BITS = 3
+MATERIAL_MASK = 0b111
+MAX_MATERIALS = 1 << MATERIAL_BITS
+TAG_MASK = 0xFF ^ MATERIAL_MASK
+
+VOID_ID = 0
+SOLID_ID = 1  # also what the closed-box boundary looks like to the rules
+
+#: Packed gather permutation that leaves a block unchanged: ``sum(c << 3*c)``.
+IDENTITY = 0o76543210
+PERM_MASK = 0xFFFFFF
+THRESHOLD_SHIFT = 24
+
+#: Partition offsets ``(oz, oy, ox)`` of the fixed 8-cycle. ``oz`` alternates every step, so a
+#: falling cell is in the upper half of a block on every step and falls one cell per step;
+#: ``ox`` and ``oy`` change often so that cells cross block borders sideways quickly.
+OFFSETS = (
+    (0, 0, 0),
+    (1, 1, 1),
+    (0, 0, 1),
+    (1, 1, 0),
+    (0, 1, 1),
+    (1, 0, 0),
+    (0, 1, 0),
+    (1, 0, 1),
+)
+
+_GOLDEN = 0x9E3779B9
+_U32 = 0xFFFFFFFF
+
+
+def offset(t: int) -> tuple[int, int, int]:
+    """Partition offset ``(oz, oy, ox)`` of step ``t``."""
+    return OFFSETS[t % 8]
+
+
+def block_counts(shape: tuple[int, int, int], t: int) -> tuple[int, int, int]:
+    """Number of blocks ``(nbz, nby, nbx)`` that cover a grid of ``shape`` at step ``t``."""
+    return tuple((n + o + 1) // 2 for n, o in zip(shape, offset(t), strict=True))
+
+
+def mix32(x):
+    """The 32-bit integer finaliser behind :func:`block_hash` (works on ints and uint32 arrays).
+
+    ``x ^= x >> 16; x *= 0x7FEB352D; x ^= x >> 15; x *= 0x846CA68B; x ^= x >> 16``, all modulo
+    2**32. Written out here so every backend (numba, WGSL, numpy) reproduces it exactly.
+    """
+    if isinstance(x, np.ndarray):
+        x = x.astype(np.uint32, copy=True)
+        x ^= x >> np.uint32(16)
+        x *= np.uint32(0x7FEB352D)
+        x ^= x >> np.uint32(15)
+        x *= np.uint32(0x846CA68B)
+        x ^= x >> np.uint32(16)
+        return x
+    x &= _U32
+    x ^= x >> 16
+    x = (x * 0x7FEB352D) & _U32
+    x ^= x >> 15
+    x = (x * 0x846CA68B) & _U32
+    x ^= x >> 16
+    return x
+
+
+def step_key(t: int, seed: int) -> int:
+    """The part of :func:`block_hash` shared by all blocks of step ``t``: a uint32 as int."""
+    return mix32(mix32((seed & _U32) ^ _GOLDEN) ^ (t & _U32))
+
+
+def block_hash(jz, jy, jx, t: int, seed: int):
+    """32 random bits of block ``(jz, jy, jx)`` at step ``t``; ints or broadcastable arrays.
+
+    ``mix32(mix32(mix32(step_key(t, seed) ^ jz) ^ jy) ^ jx)``.
+    """
+    key = step_key(t, seed)
+    if any(isinstance(j, np.ndarray) for j in (jz, jy, jx)):
+        u = np.uint32
+        hz = mix32(np.asarray(jz, dtype=u) ^ u(key))
+        hy = mix32(hz ^ np.asarray(jy, dtype=u))
+        return mix32(hy ^ np.asarray(jx, dtype=u))
+    return mix32(mix32(mix32(key ^ jz) ^ jy) ^ jx)
+
+
+def _symmetry_gather(s: int) -> list[int]:
+    """Physical cell seen as logical cell ``c`` under horizontal symmetry ``s``.
+
+    Bit 2 of ``s`` swaps x and y, then bit 0 mirrors x and bit 1 mirrors y.
+    """
+    cells = []
+    for c in range(8):
+        dx, dy, dz = c & 1, (c >> 1) & 1, c >> 2
+        if s & 4:
+            dx, dy = dy, dx
+        dx ^= s & 1
+        dy ^= (s >> 1) & 1
+        cells.append(dx + 2 * dy + 4 * dz)
+    return cells
+
+
+#: ``SYMMETRIES[s, c]``: the physical cell of a block that the rules see as cell ``c`` when the
+#: block's hash chose symmetry ``s``. Shape ``(8, 8)``, dtype ``int64``. Each row is one of the 8
+#: symmetries of the square acting on (x, y); z is never mirrored (gravity has a direction).
+SYMMETRIES = np.array([_symmetry_gather(s) for s in range(8)], dtype=np.int64)
+
+#: ``INVERSE_SYMMETRIES[s, p]``: the logical cell that physical cell ``p`` is under symmetry ``s``.
+INVERSE_SYMMETRIES = np.argsort(SYMMETRIES, axis=1).astype(np.int64)
+
+
+def pack_permutation(src) -> int:
+    """Pack a gather permutation ``out[c] = in[src[c]]`` into 24 bits: ``sum(src[c] << 3*c)``."""
+    return sum(int(s) << (3 * c) for c, s in enumerate(src))
+
+
+def unpack_permutation(packed: int) -> list[int]:
+    """Inverse of :func:`pack_permutation` (ignores the threshold byte)."""
+    return [(packed >> (3 * c)) & 7 for c in range(8)]
+
+
+def check_grid(cells: object, n_materials: int, what: str = "cells") -> np.ndarray:
+    """Validate a grid and return it as a C-contiguous ``uint8`` array of shape ``(nz, ny, nx)``.
+
+    Raises ``TypeError``/``ValueError`` naming the problem: not an array, wrong dtype or number
+    of dimensions, an axis shorter than 2, or a material id at or beyond ``n_materials``.
+    """
+    if not isinstance(cells, np.ndarray):
+        raise TypeError(f"{what} must be a numpy array, got {type(cells).__name__}")
+    if cells.dtype != np.uint8:
+        raise TypeError(f"{what} must have dtype uint8, got {cells.dtype}")
+    if cells.ndim != 3:
+        raise ValueError(f"{what} must have 3 dimensions (nz, ny, nx), got shape {cells.shape}")
+    if min(cells.shape) < 2:
+        raise ValueError(
+            f"{what} must be at least 2 cells along every axis, got shape {cells.shape}"
+        )
+    present = np.bincount((cells & MATERIAL_MASK).ravel(), minlength=MAX_MATERIALS)
+    beyond = np.nonzero(present[n_materials:])[0]
+    if beyond.size:
+        bad = int(beyond[0]) + n_materials
+        where = tuple(int(i) for i in np.argwhere((cells & MATERIAL_MASK) == bad)[0])
+        raise ValueError(
+            f"{what} holds material id {bad} at (z, y, x) = {where}, but the material table "
+            f"has only ids 0..{n_materials - 1}"
+        )
+    return np.ascontiguousarray(cells)

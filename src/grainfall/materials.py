@@ -1,0 +1,216 @@
+"""Materials: what each cell state is, and the table of at most 8 of them a simulation uses.
+
+A material's id is its position in its :class:`MaterialTable`. Ids 0 and 1 are always a void
+and a solid: the void is the ambient medium every other fluid is compared with, and the solid
+is what the closed-box boundary looks like to the rules.
+
+>>> from grainfall import materials
+>>> table = materials.default().with_material(materials.OIL)
+>>> table.id("oil")
+5
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+
+from .core import MAX_MATERIALS, SOLID_ID, VOID_ID
+
+
+class Kind(enum.StrEnum):
+    """How a material moves. Values are the strings used in files and messages."""
+
+    VOID = "void"  # the ambient medium: moves only as the partner of another cell's move
+    SOLID = "solid"  # never moves
+    GRANULAR = "granular"  # falls, topples into piles, sinks through lighter fluids
+    LIQUID = "liquid"  # falls, topples and spreads sideways until level
+    GAS = "gas"  # lighter than the void: rises, and spreads sideways under ceilings
+
+    @property
+    def is_fluid(self) -> bool:
+        """Whether heavier cells can fall or flow through cells of this kind."""
+        return self in (Kind.VOID, Kind.LIQUID, Kind.GAS)
+
+    @property
+    def is_mobile(self) -> bool:
+        return self is not Kind.SOLID
+
+
+@dataclass(frozen=True)
+class Material:
+    """One cell state.
+
+    Attributes:
+        name: unique within a table; how scenes, files and counts refer to it.
+        kind: a :class:`Kind` (or its string value).
+        density: kg/m^3, > 0. Decides who sinks through whom: a mobile cell falls or flows
+            into a fluid cell of lower density. Densities of a table's mobile materials must
+            be distinct.
+        color: display colour, ``(r, g, b, a)`` with each in 0..255 (``a`` 255 is opaque).
+        mobility: probability, in (0, 1], that a possible sideways move (toppling, spreading)
+            of this material happens in a step. Falling is always certain.
+    """
+
+    name: str
+    kind: Kind
+    density: float
+    color: tuple[int, int, int, int] = (128, 128, 128, 255)
+    mobility: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ValueError(f"material name must be a non-empty string, got {self.name!r}")
+        try:
+            object.__setattr__(self, "kind", Kind(self.kind))
+        except ValueError:
+            kinds = ", ".join(k.value for k in Kind)
+            raise ValueError(
+                f"material {self.name!r}: unknown kind {self.kind!r} (expected one of {kinds})"
+            ) from None
+        if not _is_real(self.density) or not (math.isfinite(self.density) and self.density > 0):
+            raise ValueError(
+                f"material {self.name!r}: density must be a finite number > 0, got {self.density!r}"
+            )
+        color = tuple(self.color)
+        if len(color) == 3:
+            color = (*color, 255)
+        if len(color) != 4 or not all(isinstance(v, int) and 0 <= v <= 255 for v in color):
+            raise ValueError(
+                f"material {self.name!r}: color must be 3 or 4 integers in 0..255, "
+                f"got {self.color!r}"
+            )
+        object.__setattr__(self, "color", color)
+        if not _is_real(self.mobility) or not (0.0 < self.mobility <= 1.0):
+            raise ValueError(
+                f"material {self.name!r}: mobility must be in (0, 1], got {self.mobility!r}"
+            )
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "kind": self.kind.value,
+            "density": self.density,
+            "color": list(self.color),
+            "mobility": self.mobility,
+        }
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class MaterialTable:
+    """An immutable, validated sequence of at most 8 materials; a material's id is its index."""
+
+    materials: tuple[Material, ...]
+    _ids: Mapping[str, int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        mats = tuple(self.materials)
+        object.__setattr__(self, "materials", mats)
+        if not all(isinstance(m, Material) for m in mats):
+            raise TypeError("a material table holds Material objects only")
+        if len(mats) > MAX_MATERIALS:
+            raise ValueError(
+                f"a material table holds at most {MAX_MATERIALS} materials (3 bits per cell), "
+                f"got {len(mats)}: {', '.join(m.name for m in mats)}"
+            )
+        if (
+            len(mats) < 2
+            or mats[VOID_ID].kind is not Kind.VOID
+            or mats[SOLID_ID].kind is not Kind.SOLID
+        ):
+            raise ValueError(
+                "a material table must start with a void (id 0) and a solid (id 1), got "
+                + ", ".join(f"{m.name} ({m.kind.value})" for m in mats[:2])
+            )
+        ids: dict[str, int] = {}
+        for i, m in enumerate(mats):
+            if m.name in ids:
+                raise ValueError(f"duplicate material name {m.name!r} (ids {ids[m.name]} and {i})")
+            ids[m.name] = i
+        voids = [m.name for m in mats if m.kind is Kind.VOID]
+        if len(voids) > 1:
+            raise ValueError(f"a material table has one void, got {len(voids)}: {', '.join(voids)}")
+        densities: dict[float, str] = {}
+        for m in mats:
+            if m.kind is Kind.SOLID:
+                continue  # solids never move, so their density decides nothing
+            if m.density in densities:
+                raise ValueError(
+                    f"materials {densities[m.density]!r} and {m.name!r} have the same density "
+                    f"{m.density}: densities must be distinct so it is clear which one sinks"
+                )
+            densities[m.density] = m.name
+        object.__setattr__(self, "_ids", ids)
+
+    def __len__(self) -> int:
+        return len(self.materials)
+
+    def __iter__(self) -> Iterator[Material]:
+        return iter(self.materials)
+
+    def __getitem__(self, key: int | str) -> Material:
+        """A material by id or by name."""
+        if isinstance(key, str):
+            return self.materials[self.id(key)]
+        return self.materials[key]
+
+    @property
+    def names(self) -> list[str]:
+        return [m.name for m in self.materials]
+
+    def id(self, name: str) -> int:
+        """The id of the material called ``name``."""
+        try:
+            return self._ids[name]
+        except KeyError:
+            raise KeyError(
+                f"unknown material {name!r} (this table has: {', '.join(self.names)})"
+            ) from None
+
+    def with_material(self, material: Material) -> MaterialTable:
+        """A new table with ``material`` appended (its id is ``len(self)``)."""
+        return MaterialTable((*self.materials, material))
+
+    def to_dict(self) -> dict:
+        return {"materials": [m.to_dict() for m in self.materials]}
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> MaterialTable:
+        """Inverse of :meth:`to_dict`; errors name the offending entry."""
+        entries = data.get("materials") if isinstance(data, Mapping) else None
+        if not isinstance(entries, list):
+            raise ValueError("a material table needs a 'materials' list")
+        mats = []
+        for i, entry in enumerate(entries):
+            if not isinstance(entry, Mapping):
+                raise ValueError(f"materials[{i}] must be a table of fields, got {entry!r}")
+            unknown = set(entry) - {"name", "kind", "density", "color", "mobility"}
+            if unknown:
+                raise ValueError(f"materials[{i}]: unknown field(s) {', '.join(sorted(unknown))}")
+            missing = {"name", "kind", "density"} - set(entry)
+            if missing:
+                raise ValueError(f"materials[{i}]: missing field(s) {', '.join(sorted(missing))}")
+            mats.append(Material(**{k: tuple(v) if k == "color" else v for k, v in entry.items()}))
+        return cls(tuple(mats))
+
+
+VOID = Material("void", Kind.VOID, 1.2, (0, 0, 0, 0))
+SOLID = Material("solid", Kind.SOLID, 2500.0, (120, 120, 130, 255))
+WATER = Material("water", Kind.LIQUID, 1000.0, (40, 110, 220, 150))
+GAS = Material("gas", Kind.GAS, 0.6, (220, 220, 240, 40))
+SAND = Material("sand", Kind.GRANULAR, 1600.0, (220, 190, 110, 255))
+#: A heavy granular material that topples half as often as sand.
+GRAVEL = Material("gravel", Kind.GRANULAR, 2700.0, (110, 100, 95, 255), mobility=0.5)
+#: A light liquid that floats on water.
+OIL = Material("oil", Kind.LIQUID, 850.0, (160, 120, 20, 200))
+
+
+def default() -> MaterialTable:
+    """The default table of ``DESIGN.md``: 0 void, 1 solid, 2 water, 3 gas, 4 sand."""
+    return MaterialTable((VOID, SOLID, WATER, GAS, SAND))

@@ -1,0 +1,338 @@
+"""The rule compiler: a material table in, the block transition table (LUT) out.
+
+The table has one ``uint32`` entry for every state of a 2x2x2 block. A state's index is its
+8 material ids read as base-``k`` digits, ``sum(material(c) * k**c)``, where ``k`` is the
+table's *radix* (the number of materials, or 8 for the full table). With ``k = 8`` this is the
+paper's 24-bit index ``sum(material(c) << 3*c)``; fewer materials give a compact table that
+stays in cache (5 materials: 390,625 entries, 1.5 MiB).
+
+An entry packs:
+
+* bits 0-23: the gather permutation ``out[c] = in[src(c)]``, ``sum(src(c) << 3*c)``;
+* bits 24-31: a rejection threshold ``q``: a block applies the permutation only when its
+  random byte (bits 8-15 of its hash) is ``>= q``, and otherwise stays as it is.
+
+The rules, applied to a block in the orientation chosen by its random symmetry:
+
+1. **Gravity** (certain): in each of the 4 columns, a mobile upper cell over a lighter fluid
+   cell swaps with it. Sand and water fall through void, sand sinks through water, water sinks
+   under oil, and the void sinks under gas, which is how gas rises.
+2. **Flow**, only in blocks where gravity moved nothing, with the probability of the least
+   mobile material that moves:
+
+   * *toppling*: a granular or liquid upper cell moves diagonally down into a lighter fluid
+     cell when the cell above that target is a lighter fluid too (so nothing leaks through
+     the corner of two solids); side neighbours first, then the body diagonal, which also
+     needs both cells beside the path open. The stable heaps are the lattice's 45 degree
+     slopes: 45 degrees along the axes, 35.3 degrees along the diagonals.
+   * *spreading*: a liquid upper cell resting on something swaps with a lighter fluid beside
+     it, so a liquid keeps moving until its surface is level.
+   * gas does the mirror image: it topples diagonally up, and spreads along the lower layer
+     under a ceiling.
+
+Solid cells are fixed points of every entry; the compiler checks it. Compiling runs in
+parallel (numba) and the result is cached on disk, keyed by the physical fields of the table
+and :data:`COMPILER_VERSION`, so a table is compiled once and then loaded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from .core import IDENTITY, MAX_MATERIALS, PERM_MASK, THRESHOLD_SHIFT
+from .materials import Kind, MaterialTable
+
+#: Bump whenever the rules below change what any entry holds: it invalidates cached tables.
+COMPILER_VERSION = 1
+# The cache key also covers this file's text, so an edited rule can never load a stale table.
+_SOURCE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
+
+_KIND_CODE = {Kind.VOID: 0, Kind.SOLID: 1, Kind.GRANULAR: 2, Kind.LIQUID: 3, Kind.GAS: 4}
+_VOID, _SOLID, _GRANULAR, _LIQUID, _GAS = 0, 1, 2, 3, 4
+
+
+@dataclass(frozen=True, eq=False)
+class Rules:
+    """A compiled transition table.
+
+    Attributes:
+        materials: the table it was compiled from.
+        radix: ``k``; a state's index is ``sum(material(c) * k**c)``.
+        table: ``uint32`` array of ``k**8`` entries (see the module docstring).
+        key: hex digest identifying the physics of ``materials`` and the compiler version.
+    """
+
+    materials: MaterialTable
+    radix: int
+    table: np.ndarray
+    key: str
+
+    def index(self, block_materials) -> int:
+        """Index of a block state given its 8 material ids in cell order."""
+        return sum(int(m) * self.radix**c for c, m in enumerate(block_materials))
+
+    def transition(self, block_materials) -> tuple[list[int], int]:
+        """``(src, threshold)`` of a block state: ``out[c] = in[src[c]]``."""
+        entry = int(self.table[self.index(block_materials)])
+        src = [(entry >> (3 * c)) & 7 for c in range(8)]
+        return src, entry >> THRESHOLD_SHIFT
+
+
+def cache_dir() -> Path:
+    """Where compiled tables are kept: ``$GRAINFALL_CACHE_DIR`` or ``~/.cache/grainfall``."""
+    env = os.environ.get("GRAINFALL_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "grainfall"
+
+
+def rules_key(materials: MaterialTable, radix: int) -> str:
+    """Digest of what the table depends on: kinds, densities, mobilities, radix, compiler."""
+    physics = [(m.kind.value, float(m.density), float(m.mobility)) for m in materials]
+    blob = json.dumps(
+        {"v": COMPILER_VERSION, "src": _SOURCE_DIGEST, "radix": radix, "materials": physics}
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:24]
+
+
+_memory_cache: dict[str, Rules] = {}
+
+
+def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True) -> Rules:
+    """Compile (or load from cache) the transition table of ``materials``.
+
+    Args:
+        materials: the material table.
+        full: build the paper's full 8^8 table (radix 8) even when the table has fewer
+            materials; ids beyond the table then behave as solids.
+        cache: look in and write to the on-disk cache (:func:`cache_dir`).
+    """
+    if not isinstance(materials, MaterialTable):
+        raise TypeError(f"materials must be a MaterialTable, got {type(materials).__name__}")
+    radix = MAX_MATERIALS if full else len(materials)
+    key = rules_key(materials, radix)
+    if cache and key in _memory_cache:
+        return _memory_cache[key]
+    path = cache_dir() / f"rules-{key}.npy"
+    table = _load_cached(path, radix) if cache else None
+    if table is None:
+        table = compile_table(materials, radix)
+        if cache:
+            _save_cached(path, table)
+    rules = Rules(materials, radix, table, key)
+    if cache:
+        _memory_cache[key] = rules
+    return rules
+
+
+def compile_table(materials: MaterialTable, radix: int) -> np.ndarray:
+    """Build the ``uint32`` table of ``radix**8`` entries (no caching)."""
+    n = MAX_MATERIALS
+    kind = np.full(n, _SOLID, dtype=np.int64)  # ids beyond the table (full table) are inert
+    heaviness = np.zeros(n, dtype=np.int64)
+    reject = np.zeros(n, dtype=np.int64)
+    order = sorted(range(len(materials)), key=lambda i: materials[i].density)
+    for rank, i in enumerate(order):
+        m = materials[i]
+        kind[i] = _KIND_CODE[m.kind]
+        heaviness[i] = rank
+        reject[i] = min(255, round((1.0 - m.mobility) * 256))
+    table = np.empty(radix**8, dtype=np.uint32)
+    _fill_table(table, radix, kind, heaviness, reject)
+    _check_solids_fixed(table, radix, kind)
+    return table
+
+
+def _load_cached(path: Path, radix: int) -> np.ndarray | None:
+    try:
+        table = np.load(path, allow_pickle=False)
+    except (OSError, ValueError):
+        return None
+    if table.dtype != np.uint32 or table.shape != (radix**8,):
+        return None
+    return table
+
+
+def _save_cached(path: Path, table: np.ndarray) -> None:
+    """Write atomically (temporary file, then rename); a read-only cache is not an error."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            np.save(f, table, allow_pickle=False)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
+def _check_solids_fixed(table: np.ndarray, radix: int, kind: np.ndarray) -> None:
+    bad = _first_moved_solid(table, radix, kind, numba.get_num_threads())
+    if bad >= 0:
+        raise AssertionError(f"rule compiler bug: state {bad} moves a solid cell")
+
+
+@numba.njit(cache=True, inline="always")
+def _get(packed, c):
+    return (packed >> (3 * c)) & 7
+
+
+@numba.njit(cache=True, inline="always")
+def _swap(packed, a, b):
+    va = (packed >> (3 * a)) & 7
+    vb = (packed >> (3 * b)) & 7
+    packed &= ~((7 << (3 * a)) | (7 << (3 * b)))
+    return packed | (vb << (3 * a)) | (va << (3 * b))
+
+
+@numba.njit(cache=True, inline="always")
+def _passable(state, c, mover_weight, kind, heaviness):
+    """Whether cell ``c`` is a fluid lighter than a cell of heaviness ``mover_weight``."""
+    m = _get(state, c)
+    k = kind[m]
+    return (k == _VOID or k == _LIQUID or k == _GAS) and heaviness[m] < mover_weight
+
+
+@numba.njit(cache=True, inline="always")
+def _buoyant(state, c, mover_weight, kind, heaviness):
+    """Whether cell ``c`` is a fluid heavier than a rising cell of heaviness ``mover_weight``."""
+    m = _get(state, c)
+    k = kind[m]
+    return (k == _VOID or k == _LIQUID or k == _GAS) and heaviness[m] > mover_weight
+
+
+@numba.njit(cache=True)
+def _transition(state, kind, heaviness, reject):
+    """Entry for one block state (3-bit packed materials, cell order ``dx + 2dy + 4dz``)."""
+    perm = IDENTITY
+    # 1. gravity, column by column
+    for col in range(4):
+        top = _get(state, col + 4)
+        if kind[top] != _SOLID and _passable(state, col, heaviness[top], kind, heaviness):
+            state = _swap(state, col, col + 4)
+            perm = _swap(perm, col, col + 4)
+    if perm != IDENTITY:
+        return perm
+    threshold = 0
+    done = 0  # bit c set: cell c took part in a move this step; each cell moves at most once
+    # 2a. heavy movers topple diagonally down; liquids then spread along the upper layer
+    for col in range(4):
+        u = col + 4
+        m = _get(state, u)
+        if (kind[m] != _GRANULAR and kind[m] != _LIQUID) or done >> u & 1:
+            continue
+        w = heaviness[m]
+        target = -1
+        for j in range(3):
+            n = col ^ (1 << j) if j < 2 else col ^ 3
+            if done >> n & 1 or not (
+                _passable(state, n, w, kind, heaviness)
+                and _passable(state, n + 4, w, kind, heaviness)
+            ):
+                continue
+            if j == 2 and not (
+                _passable(state, (col ^ 1) + 4, w, kind, heaviness)
+                and _passable(state, (col ^ 2) + 4, w, kind, heaviness)
+            ):
+                continue
+            target = n
+            break
+        if target < 0 and kind[m] == _LIQUID:
+            for j in range(2):
+                n = col ^ (1 << j)
+                if (
+                    not done >> (n + 4) & 1
+                    and _passable(state, n + 4, w, kind, heaviness)
+                    and not _passable(state, n, w, kind, heaviness)
+                ):
+                    target = n + 4
+                    break
+        if target >= 0:
+            state = _swap(state, u, target)
+            perm = _swap(perm, u, target)
+            done |= (1 << u) | (1 << target)
+            threshold = max(threshold, reject[m])
+    # 2b. gas: the mirror image, rising diagonally and spreading along the lower layer
+    for col in range(4):
+        m = _get(state, col)
+        if kind[m] != _GAS or done >> col & 1:
+            continue
+        w = heaviness[m]
+        target = -1
+        for j in range(3):
+            n = col ^ (1 << j) if j < 2 else col ^ 3
+            if done >> (n + 4) & 1 or not (
+                _buoyant(state, n + 4, w, kind, heaviness)
+                and _buoyant(state, n, w, kind, heaviness)
+            ):
+                continue
+            if j == 2 and not (
+                _buoyant(state, col ^ 1, w, kind, heaviness)
+                and _buoyant(state, col ^ 2, w, kind, heaviness)
+            ):
+                continue
+            target = n + 4
+            break
+        if target < 0:
+            for j in range(2):
+                n = col ^ (1 << j)
+                if (
+                    not done >> n & 1
+                    and _buoyant(state, n, w, kind, heaviness)
+                    and not _buoyant(state, n + 4, w, kind, heaviness)
+                ):
+                    target = n
+                    break
+        if target >= 0:
+            state = _swap(state, col, target)
+            perm = _swap(perm, col, target)
+            done |= (1 << col) | (1 << target)
+            threshold = max(threshold, reject[m])
+    if perm == IDENTITY:
+        return perm
+    return perm | (threshold << THRESHOLD_SHIFT)
+
+
+@numba.njit(cache=True, parallel=True)
+def _fill_table(table, radix, kind, heaviness, reject):
+    quarter = radix**4
+    packed_quarter = np.empty(quarter, dtype=np.int64)  # 4 base-radix digits -> 12 packed bits
+    for i in range(quarter):
+        v = i
+        p = 0
+        for c in range(4):
+            p |= (v % radix) << (3 * c)
+            v //= radix
+        packed_quarter[i] = p
+    for hi in numba.prange(quarter):
+        high = packed_quarter[hi] << 12
+        base = hi * quarter
+        for lo in range(quarter):
+            table[base + lo] = _transition(high | packed_quarter[lo], kind, heaviness, reject)
+
+
+@numba.njit(cache=True, parallel=True)
+def _first_moved_solid(table, radix, kind, parts):
+    n = table.size
+    bad = np.full(parts, -1, dtype=np.int64)
+    chunk = (n + bad.size - 1) // bad.size
+    for part in numba.prange(bad.size):
+        for i in range(part * chunk, min(n, (part + 1) * chunk)):
+            entry = table[i] & PERM_MASK
+            v = i
+            for c in range(8):
+                if kind[v % radix] == _SOLID and ((entry >> (3 * c)) & 7) != c:
+                    bad[part] = i
+                    break
+                v //= radix
+            if bad[part] >= 0:
+                break
+    for b in bad:
+        if b >= 0:
+            return b
+    return -1

@@ -1,0 +1,76 @@
+"""The suite every backend must pass: exactly the reference, conservation, determinism."""
+
+import numpy as np
+import pytest
+
+from grainfall import Simulation, backends, scenes
+from grainfall.core import MATERIAL_MASK, SOLID_ID
+
+SHAPES = [(2, 2, 2), (5, 7, 9), (8, 8, 8), (9, 4, 13), (16, 15, 22)]
+
+
+def run(cells, table, backend, seed, steps):
+    sim = Simulation(cells, materials=table, backend=backend, seed=seed)
+    sim.step(steps)
+    return sim.cells
+
+
+@pytest.mark.parametrize("shape", SHAPES, ids=lambda s: "x".join(map(str, s)))
+@pytest.mark.parametrize("seed", [0, 1, 12345])
+def test_equals_the_reference_bit_for_bit_on_random_grids(backend, rich_table, shape, seed):
+    cells = scenes.random_fill(shape, rich_table, seed=seed)
+    expected = run(cells, rich_table, "reference", seed, 64)
+    assert np.array_equal(run(cells, rich_table, backend, seed, 64), expected)
+
+
+@pytest.mark.parametrize("n", [19, 24])
+def test_equals_the_reference_on_the_bowl_with_large_uniform_regions(backend, n):
+    cells = scenes.bowl(n)
+    cells[::3, ::2, ::5] |= 0b1000  # tags inside the uniform regions too
+    expected = run(cells, None, "reference", 5, 80)
+    assert np.array_equal(run(cells, None, backend, 5, 80), expected)
+
+
+def test_counts_are_exact_after_every_step_and_solids_never_move(backend, rich_table):
+    cells = scenes.random_fill((10, 11, 12), rich_table, seed=3)
+    sim = Simulation(cells, materials=rich_table, backend=backend, seed=3)
+    before = sim.counts()
+    solid = (cells & MATERIAL_MASK) == SOLID_ID
+    for _ in range(40):
+        sim.step()
+        now = sim.cells
+        assert sim.counts() == before
+        assert np.array_equal(now[solid], cells[solid])  # same cells, same tags, same places
+
+
+def test_tags_travel_with_their_cell(backend):
+    cells = np.zeros((12, 6, 6), np.uint8)
+    cells[10, 2, 3] = 4 | (0b10101 << 3)  # a tagged grain of sand
+    sim = Simulation(cells, backend=backend)
+    sim.step(30)
+    out = sim.cells
+    (z,), (y,), (x,) = np.nonzero(out)
+    assert z == 0 and out[z, y, x] == cells[10, 2, 3]
+
+
+def test_same_seed_same_result_other_seed_other_result(backend, rich_table):
+    cells = scenes.random_fill((8, 9, 10), rich_table, seed=0)
+    a = run(cells, rich_table, backend, 7, 32)
+    assert np.array_equal(a, run(cells, rich_table, backend, 7, 32))
+    assert not np.array_equal(a, run(cells, rich_table, backend, 8, 32))
+
+
+def test_many_steps_in_one_call_equal_the_same_steps_one_by_one(backend, rich_table):
+    cells = scenes.random_fill((9, 8, 10), rich_table, seed=4)
+    once = Simulation(cells, materials=rich_table, backend=backend, seed=2)
+    once.step(24)
+    stepwise = Simulation(cells, materials=rich_table, backend=backend, seed=2)
+    for _ in range(24):
+        stepwise.step()
+    assert np.array_equal(once.cells, stepwise.cells) and once.t == stepwise.t == 24
+
+
+def test_available_backends_describe_their_device():
+    found = backends.available()
+    assert "reference" in found and "cpu" in found
+    assert all(isinstance(d, str) and d for d in found.values())

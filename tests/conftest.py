@@ -1,0 +1,32 @@
+import pytest
+
+from grainfall import backends, materials
+from grainfall.materials import Material
+
+BACKENDS = list(backends.available())
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_rules_cache(tmp_path_factory):
+    """Compiled tables go to a fresh folder, so the tests never depend on a user's cache."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("GRAINFALL_CACHE_DIR", str(tmp_path_factory.mktemp("rules-cache")))
+    yield
+    mp.undo()
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request) -> str:
+    """Each test taking this fixture runs once per backend available on this machine."""
+    return request.param
+
+
+@pytest.fixture
+def rich_table():
+    """Every kind, two user materials, and a mobility below 1 (probabilistic entries)."""
+    return (
+        materials.default()
+        .with_material(materials.GRAVEL)
+        .with_material(materials.OIL)
+        .with_material(Material("steam", "gas", 0.3, (250, 250, 250, 30), mobility=0.75))
+    )

@@ -1,0 +1,83 @@
+import pytest
+
+from grainfall import materials
+from grainfall.materials import Kind, Material, MaterialTable
+
+
+def test_default_table_follows_the_design():
+    table = materials.default()
+    assert table.names == ["void", "solid", "water", "gas", "sand"]
+    kinds = [m.kind for m in table]
+    assert kinds == [Kind.VOID, Kind.SOLID, Kind.LIQUID, Kind.GAS, Kind.GRANULAR]
+    assert table["sand"].density > table["water"].density > table["void"].density
+    assert table["gas"].density < table["void"].density  # gas rises through the void
+
+
+def test_user_materials_are_appended_with_the_next_id():
+    table = materials.default().with_material(materials.GRAVEL).with_material(materials.OIL)
+    assert table.id("gravel") == 5 and table.id("oil") == 6
+    assert table[6] is materials.OIL
+    assert len(materials.default()) == 5  # the default table itself is unchanged
+
+
+def test_round_trip_through_dict():
+    table = materials.default().with_material(materials.OIL)
+    assert MaterialTable.from_dict(table.to_dict()) == table
+
+
+def test_a_ninth_material_is_refused_naming_the_limit():
+    table = materials.default()
+    for i in range(3):
+        table = table.with_material(Material(f"m{i}", "granular", 3000.0 + i))
+    with pytest.raises(ValueError, match=r"at most 8 materials.*got 9"):
+        table.with_material(Material("one-too-many", "liquid", 900.0))
+
+
+def test_duplicate_names_are_refused():
+    with pytest.raises(ValueError, match="duplicate material name 'sand'"):
+        materials.default().with_material(Material("sand", "granular", 1700.0))
+
+
+def test_unknown_kind_is_refused():
+    with pytest.raises(ValueError, match=r"unknown kind 'plasma'.*granular"):
+        Material("spark", "plasma", 1.0)
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({"density": -1.0}, "density must be a finite number > 0"),
+        ({"density": float("nan")}, "density must be a finite number > 0"),
+        ({"color": (300, 0, 0)}, "color must be 3 or 4 integers"),
+        ({"mobility": 0.0}, r"mobility must be in \(0, 1\]"),
+        ({"name": ""}, "non-empty string"),
+    ],
+)
+def test_bad_fields_are_refused(fields, message):
+    base = {"name": "mud", "kind": "liquid", "density": 1200.0}
+    with pytest.raises(ValueError, match=message):
+        Material(**{**base, **fields})
+
+
+def test_table_must_start_with_void_and_solid():
+    with pytest.raises(ValueError, match="void \\(id 0\\) and a solid \\(id 1\\)"):
+        MaterialTable((materials.SAND, materials.SOLID))
+
+
+def test_equal_densities_of_mobile_materials_are_refused():
+    with pytest.raises(ValueError, match="same density"):
+        materials.default().with_material(Material("wet", "liquid", 1000.0))
+    # solids never move, so a second solid may share any density
+    materials.default().with_material(Material("rock", "solid", 2500.0))
+
+
+def test_unknown_name_lookup_lists_the_table():
+    with pytest.raises(KeyError, match=r"unknown material 'lava'.*void, solid"):
+        materials.default().id("lava")
+
+
+def test_from_dict_names_the_bad_entry():
+    with pytest.raises(ValueError, match=r"materials\[1\]: missing field\(s\) density"):
+        MaterialTable.from_dict(
+            {"materials": [materials.VOID.to_dict(), {"name": "solid", "kind": "solid"}]}
+        )

@@ -1,0 +1,120 @@
+import numpy as np
+import pytest
+
+from grainfall import core, materials, rules
+from grainfall.materials import Material
+
+V, S, W, G, SAND = 0, 1, 2, 3, 4
+
+
+def block(**cells):
+    """A block of void with the named cells (c0..c7) set."""
+    out = [V] * 8
+    for name, m in cells.items():
+        out[int(name[1:])] = m
+    return out
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    return rules.compile(materials.default())
+
+
+def test_compact_table_has_one_entry_per_state(compiled):
+    assert compiled.radix == 5
+    assert compiled.table.shape == (5**8,) and compiled.table.dtype == np.uint32
+
+
+def test_uniform_blocks_do_not_change(compiled):
+    for m in range(5):
+        assert compiled.transition([m] * 8) == (list(range(8)), 0)
+
+
+def test_gravity_sand_falls_into_void_below(compiled):
+    src, threshold = compiled.transition(block(c4=SAND))
+    out = [block(c4=SAND)[s] for s in src]
+    assert out == block(c0=SAND) and threshold == 0
+
+
+def test_gravity_sand_sinks_through_water_and_gas_rises(compiled):
+    state = block(c4=SAND, c0=W, c5=V, c1=G)
+    src, _ = compiled.transition(state)
+    out = [state[s] for s in src]
+    assert out[0] == SAND and out[4] == W  # sand below water
+    assert out[5] == G and out[1] == V  # gas above void
+
+
+def test_supported_sand_topples_diagonally_but_not_through_a_solid_corner(compiled):
+    state = block(c4=SAND, c0=SAND)
+    src, _ = compiled.transition(state)
+    out = [state[s] for s in src]
+    assert out.count(SAND) == 2 and out[4] == V and out[0] == SAND
+    walled = block(c4=SAND, c0=SAND, c5=S, c6=S, c7=S)
+    src, _ = compiled.transition(walled)
+    assert src == list(range(8))
+
+
+def test_water_on_a_floor_spreads_sideways(compiled):
+    state = block(c4=W, c0=S, c1=S, c2=S, c3=S)
+    src, _ = compiled.transition(state)
+    out = [state[s] for s in src]
+    assert out[4] == V and W in (out[5], out[6])
+
+
+def test_solids_never_move_in_the_full_table():
+    full = rules.compile(materials.default(), full=True)
+    assert full.radix == 8 and full.table.size == 8**8
+    solid = np.zeros(8**8, bool)
+    idx = np.arange(8**8)
+    perm = full.table & core.PERM_MASK
+    for c in range(8):
+        holds_solid = ((idx >> (3 * c)) & 7) == S
+        stays = ((perm >> (3 * c)) & 7) == c
+        solid |= holds_solid & ~stays
+    assert not solid.any()
+
+
+def test_full_and_compact_tables_agree_on_the_materials_in_use(compiled):
+    full = rules.compile(materials.default(), full=True)
+    rng = np.random.default_rng(0)
+    for state in rng.integers(0, 5, size=(2000, 8)):
+        assert compiled.transition(state) == full.transition(state)
+
+
+def test_mobility_sets_the_rejection_threshold():
+    table = materials.default().with_material(materials.GRAVEL)  # mobility 0.5
+    gravel = table.id("gravel")
+    compiled = rules.compile(table)
+    assert compiled.transition(block(c4=gravel, c0=gravel))[1] == 128
+    assert compiled.transition(block(c4=SAND, c0=SAND))[1] == 0
+    assert compiled.transition(block(c4=gravel))[1] == 0  # falling is always certain
+
+
+def test_every_entry_is_a_permutation(compiled):
+    perm = compiled.table & core.PERM_MASK
+    seen = np.zeros(compiled.table.size, dtype=np.int64)
+    for c in range(8):
+        seen |= np.int64(1) << ((perm >> (3 * c)) & 7).astype(np.int64)
+    assert (seen == 0xFF).all()
+
+
+def test_compiled_tables_are_cached_on_disk(tmp_path, monkeypatch):
+    monkeypatch.setenv("GRAINFALL_CACHE_DIR", str(tmp_path))
+    table = materials.default().with_material(Material("silt", "granular", 1300.0))
+    first = rules.compile(table, cache=False)
+    rules._memory_cache.clear()
+    cached = rules.compile(table)
+    files = list(tmp_path.glob("rules-*.npy"))
+    assert len(files) == 1 and np.array_equal(np.load(files[0]), first.table)
+    rules._memory_cache.clear()
+    files[0].write_bytes(b"not a table")  # a corrupt cache file is rebuilt, not trusted
+    assert np.array_equal(rules.compile(table).table, cached.table)
+    assert np.array_equal(np.load(files[0]), first.table)
+
+
+def test_names_and_colours_do_not_change_the_key():
+    table = materials.default()
+    renamed = table.with_material(Material("grit", "granular", 2000.0, (1, 2, 3)))
+    recoloured = table.with_material(Material("dust", "granular", 2000.0, (9, 9, 9)))
+    assert rules.rules_key(renamed, 6) == rules.rules_key(recoloured, 6)
+    assert rules.rules_key(renamed, 6) != rules.rules_key(renamed, 8)

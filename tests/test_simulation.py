@@ -1,0 +1,78 @@
+import numpy as np
+import pytest
+
+import grainfall
+from grainfall import Simulation, backends, materials, scenes
+
+
+def test_api_basics():
+    cells = scenes.bowl(12)
+    sim = Simulation(cells, seed=3)
+    assert sim.t == 0 and sim.seed == 3 and sim.shape == (12, 12, 12)
+    assert sim.backend_name in backends.available()
+    before = sim.counts()
+    assert set(before) == set(materials.default().names)
+    sim.step(5)
+    assert sim.t == 5 and sim.counts() == before
+    copy = sim.cells
+    copy[:] = 0
+    assert sim.counts() == before  # cells is a copy
+    assert "12x12x12" in repr(sim) and "t=5" in repr(sim)
+
+
+def test_step_zero_does_nothing():
+    sim = Simulation(scenes.bowl(8))
+    sim.step(0)
+    assert sim.t == 0 and np.array_equal(sim.cells, scenes.bowl(8))
+
+
+def test_cells_can_be_replaced_and_are_validated():
+    sim = Simulation(np.zeros((4, 4, 4), np.uint8))
+    new = np.full((4, 4, 4), 4, np.uint8)
+    sim.cells = new
+    assert sim.counts()["sand"] == 64
+    with pytest.raises(ValueError, match="keep the shape"):
+        sim.cells = np.zeros((4, 4, 6), np.uint8)
+    with pytest.raises(ValueError, match="material id 7"):
+        sim.cells = np.full((4, 4, 4), 7, np.uint8)
+
+
+def test_a_later_start_step_continues_a_run():
+    cells = scenes.random_fill((6, 7, 8), seed=1)
+    whole = Simulation(cells, seed=9)
+    whole.step(20)
+    first = Simulation(cells, seed=9)
+    first.step(11)
+    rest = Simulation(first.cells, seed=9, t=first.t)
+    rest.step(9)
+    assert np.array_equal(rest.cells, whole.cells) and rest.t == 20
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        ({"cells": np.zeros((4, 4, 4), np.float32)}, TypeError, "dtype uint8"),
+        ({"cells": np.zeros((4, 4), np.uint8)}, ValueError, "3 dimensions"),
+        ({"cells": np.full((4, 4, 4), 5, np.uint8)}, ValueError, "material id 5"),
+        ({"backend": "quantum"}, ValueError, "unknown backend 'quantum'"),
+        ({"seed": 1.5}, TypeError, "seed must be an integer"),
+        ({"materials": ["sand"]}, TypeError, "MaterialTable"),
+    ],
+)
+def test_bad_arguments_are_named(kwargs, error, message):
+    args = {"cells": np.zeros((4, 4, 4), np.uint8), **kwargs}
+    with pytest.raises(error, match=message):
+        Simulation(**args)
+
+
+def test_negative_step_count_is_refused():
+    sim = Simulation(np.zeros((4, 4, 4), np.uint8))
+    with pytest.raises(ValueError, match="n must be >= 0, got -1"):
+        sim.step(-1)
+    with pytest.raises(TypeError, match="n must be an integer"):
+        sim.step(2.0)
+
+
+def test_package_exports():
+    assert grainfall.__version__
+    assert grainfall.Simulation is Simulation
