@@ -16,11 +16,18 @@ _BOWL_RIM = 0.45
 
 def bowl_mask(n: int) -> np.ndarray:
     """Boolean ``(n, n, n)`` mask of a hemispherical solid bowl floating in the lower half."""
-    z, y, x = np.ogrid[:n, :n, :n]
-    centre, rim = n / 2, _BOWL_RIM * n
-    r_out = _BOWL_RADIUS * n
-    d = np.sqrt((x + 0.5 - centre) ** 2 + (y + 0.5 - centre) ** 2 + (z + 0.5 - rim) ** 2)
-    return (d <= r_out) & (d >= r_out - _BOWL_THICKNESS * n) & (z + 0.5 <= rim)
+    centre, rim, r_out = n / 2, _BOWL_RIM * n, _BOWL_RADIUS * n
+    r_in = r_out - _BOWL_THICKNESS * n
+    # Only the bowl's bounding box is evaluated, so large grids need little extra memory.
+    lo_xy, hi_xy = max(0, int(centre - r_out) - 1), min(n, int(centre + r_out) + 2)
+    lo_z, hi_z = max(0, int(rim - r_out) - 1), min(n, int(rim) + 1)
+    z, y, x = np.ogrid[lo_z:hi_z, lo_xy:hi_xy, lo_xy:hi_xy]
+    d2 = (x + 0.5 - centre) ** 2 + (y + 0.5 - centre) ** 2 + (z + 0.5 - rim) ** 2
+    mask = np.zeros((n, n, n), dtype=bool)
+    mask[lo_z:hi_z, lo_xy:hi_xy, lo_xy:hi_xy] = (
+        (d2 <= r_out**2) & (d2 >= r_in**2) & (z + 0.5 <= rim)
+    )
+    return mask
 
 
 def bowl(n: int = 64, materials: MaterialTable | None = None) -> np.ndarray:

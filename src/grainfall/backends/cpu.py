@@ -35,7 +35,8 @@ def _mix32(x):
 def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
     """Advance the padded ``grid`` (uint8, (nz+2, ny+2, nxp)) by ``n`` steps from ``t0``.
 
-    ``words`` is the same memory viewed as uint64 rows; ``weights[s, p]`` is the base-radix
+    ``words`` is the same memory viewed as int64 rows (int64, not uint64: numba turns
+    mixed int64/uint64 arithmetic into floats); ``weights[s, p]`` is the base-radix
     weight of physical cell ``p`` under symmetry ``s``.
     """
     nz, ny, nx = shape[0], shape[1], shape[2]
@@ -58,16 +59,20 @@ def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
             )
             v = np.empty(8, dtype=np.uint8)
             jx = 0
+            checked_word, uniform_word = -1, False
             while jx < nbx:
                 x = x_first + 2 * jx
                 w = x >> 3
-                a = word0[w]
-                if (
-                    a == word1[w]
-                    and a == word2[w]
-                    and a == word3[w]
-                    and a == (a & 0xFF) * _REPEAT_BYTE
-                ):
+                if w != checked_word:
+                    checked_word = w
+                    a = word0[w]
+                    uniform_word = (
+                        a == word1[w]
+                        and a == word2[w]
+                        and a == word3[w]
+                        and a == (a & 0xFF) * _REPEAT_BYTE
+                    )
+                if uniform_word:
                     if x <= 8 * w + 6:
                         jx = (8 * w + 8 - x_first) // 2  # first block that reaches the next word
                         continue
@@ -132,7 +137,7 @@ class CpuBackend(Backend):
         nz, ny, nx = cells.shape
         nxp = (nx + 2 + 7) // 8 * 8
         self._grid = np.full((nz + 2, ny + 2, nxp), SOLID_ID, dtype=np.uint8)
-        self._words = self._grid.view(np.uint64)
+        self._words = self._grid.view(np.int64)
         self._rules = rules
         self._weights = rules.radix ** INVERSE_SYMMETRIES.astype(np.int64)
         self.set_cells(cells)

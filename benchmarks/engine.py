@@ -1,0 +1,114 @@
+"""Cell updates per second of the backends, as ratios measured in one run.
+
+For each grid: the backend under test, the reference backend (at the smallest size, it is
+slow) and a numpy copy of the same grid. A step reads and writes every cell once at most, so
+the copy is the memory-bandwidth bound; a backend can beat it where it skips blocks that
+cannot change (it reads them and writes nothing). A grid larger than the last-level cache
+measures DRAM; smaller ones measure the cache, and the output says which.
+
+    python benchmarks/engine.py                      # 128^3, 256^3, 512^3 and a grid > 1 GiB
+    python benchmarks/engine.py --sizes 64 128 --backends cpu reference
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+import grainfall
+from grainfall import scenes
+
+GIB = 1 << 30
+
+
+def last_level_cache_bytes() -> int | None:
+    """Size of the largest CPU cache, from sysfs (None where unknown)."""
+    sizes = []
+    root = "/sys/devices/system/cpu/cpu0/cache"
+    for entry in os.listdir(root) if os.path.isdir(root) else []:
+        try:
+            with open(os.path.join(root, entry, "size")) as f:
+                text = f.read().strip()
+        except OSError:
+            continue
+        units = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
+        sizes.append(int(text[:-1]) * units[text[-1]] if text[-1] in units else int(text))
+    return max(sizes) if sizes else None
+
+
+def rate_of_steps(cells: np.ndarray, backend: str, steps: int, repeats: int = 3) -> float:
+    """Cell updates per second over steps 1..steps (step 0 is untimed: it compiles), best of
+    ``repeats`` runs from the same start (this machine is noisy)."""
+    best = float("inf")
+    for _ in range(repeats):
+        sim = grainfall.Simulation(cells, backend=backend)
+        sim.step(1)
+        start = time.perf_counter()
+        sim.step(steps)
+        best = min(best, time.perf_counter() - start)
+    return cells.size * steps / best
+
+
+def rate_of_copy(cells: np.ndarray, repeats: int) -> float:
+    """Cells per second of ``np.copyto`` of the grid into another buffer, best of repeats."""
+    out = np.empty_like(cells)
+    np.copyto(out, cells)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        np.copyto(out, cells)
+        best = min(best, time.perf_counter() - start)
+    return cells.size / best
+
+
+def steps_for(n_cells: int, budget_cell_updates: float) -> int:
+    return int(max(4, min(256, budget_cell_updates // n_cells)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[128, 256, 512, 1032])
+    parser.add_argument("--backends", nargs="+", default=["cpu"])
+    parser.add_argument("--reference-size", type=int, default=128)
+    parser.add_argument("--budget", type=float, default=4e9, help="cell updates per timing")
+    parser.add_argument("--repeats", type=int, default=3, help="timings per case (best kept)")
+    args = parser.parse_args()
+
+    llc = last_level_cache_bytes()
+    print(f"grainfall {grainfall.__version__}; backends here: {grainfall.backends.available()}")
+    print(f"last-level cache: {llc / 2**20:.0f} MiB" if llc else "last-level cache: unknown")
+    ref_cells = scenes.bowl(args.reference_size)
+    reference = rate_of_steps(ref_cells, "reference", 4, repeats=1)
+    print(f"reference on bowl {args.reference_size}^3: {reference:.3g} cell updates/s\n")
+
+    header = f"{'scene':<8}{'grid':>8}{'MiB':>7}{'regime':>8}{'backend':>10}{'steps':>7}"
+    header += f"{'updates/s':>12}{'copy/s':>11}{'x copy':>8}{'x ref':>8}"
+    print(header)
+    for n in args.sizes:
+        for scene in ("bowl", "random"):
+            if scene == "bowl":
+                cells = scenes.bowl(n)
+            else:
+                cells = scenes.random_fill((n, n, n), seed=1)
+            regime = "DRAM" if llc is None or cells.nbytes > llc else "cache"
+            copy = rate_of_copy(cells, repeats=5)
+            for backend in args.backends:
+                steps = steps_for(cells.size, args.budget / (1 if scene == "bowl" else 8))
+                rate = rate_of_steps(cells, backend, steps, args.repeats)
+                print(
+                    f"{scene:<8}{n:>7}^3{cells.nbytes / 2**20:>7.0f}{regime:>8}{backend:>10}"
+                    f"{steps:>7}{rate:>12.3g}{copy:>11.3g}{rate / copy:>8.2f}"
+                    f"{rate / reference:>8.0f}"
+                )
+            del cells
+    print(
+        "\nsteps are timed from step 1 of the scene: the bowl's sand is falling, so later "
+        "steps (more moving blocks) run slower than the first ones."
+    )
+
+
+if __name__ == "__main__":
+    main()
