@@ -7,6 +7,7 @@ import numpy as np
 from . import backends, rules
 from .core import MATERIAL_MASK, check_grid
 from .materials import MaterialTable, default
+from .sources import Source
 
 
 class Simulation:
@@ -23,6 +24,8 @@ class Simulation:
             fastest one here.
         seed: seeds the counter-based hash behind every random choice.
         t: the step counter to start from (to continue a saved run).
+        sources: emitters and drains (:class:`~grainfall.sources.Source`) applied after
+            each step; :attr:`source_totals` counts what they changed.
 
     >>> import grainfall
     >>> sim = grainfall.Simulation(grainfall.scenes.bowl(16), backend="cpu")
@@ -38,6 +41,7 @@ class Simulation:
         backend: str = "auto",
         seed: int = 0,
         t: int = 0,
+        sources: tuple[Source, ...] | list[Source] = (),
     ) -> None:
         self.materials = default() if materials is None else materials
         if not isinstance(self.materials, MaterialTable):
@@ -55,13 +59,40 @@ class Simulation:
         self.backend_name = backend_class.name
         self._backend = backend_class(cells, self.rules)
         self.shape: tuple[int, int, int] = cells.shape
+        self.sources = tuple(sources)
+        for source in self.sources:
+            if not 0 <= source.material < len(self.materials):
+                raise ValueError(f"source material id {source.material} is not in the table")
+        #: Net cells each material gained (emitters) or lost (drains, negative) so far.
+        self.source_totals: dict[str, int] = {m.name: 0 for m in self.materials}
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps (``n >= 0``)."""
         _check_count("n", n)
-        if n:
-            self._backend.run(self.t, int(n), self.seed)
-            self.t += int(n)
+        n = int(n)
+        if not self.sources:
+            if n:
+                self._backend.run(self.t, n, self.seed)
+                self.t += n
+            return
+        end = self.t + n
+        while self.t < end:
+            # run to the next step after which a source acts, then apply those that do
+            ahead = min(s.every - self.t % s.every for s in self.sources)
+            chunk = min(ahead, end - self.t)
+            self._backend.run(self.t, chunk, self.seed)
+            self.t += chunk
+            for source in self.sources:
+                if self.t % source.every == 0:
+                    self._apply(source)
+
+    def _apply(self, source: Source) -> None:
+        block = self._backend.get_region(source.region)
+        changed = source.apply(block)
+        if changed:
+            self._backend.set_region(source.region, block)
+            name = self.materials[source.material].name
+            self.source_totals[name] += changed if source.action == "emit" else -changed
 
     @property
     def cells(self) -> np.ndarray:

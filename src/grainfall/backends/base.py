@@ -43,3 +43,13 @@ class Backend(abc.ABC):
     @abc.abstractmethod
     def set_cells(self, cells: np.ndarray) -> None:
         """Replace the grid by a validated grid of the same shape."""
+
+    def get_region(self, region: tuple[slice, slice, slice]) -> np.ndarray:
+        """A copy of the grid over ``(z, y, x)`` slices (with steps of 1)."""
+        return self.get_cells()[region]
+
+    def set_region(self, region: tuple[slice, slice, slice], values: np.ndarray) -> None:
+        """Write ``values`` over ``(z, y, x)`` slices of the grid."""
+        cells = self.get_cells()
+        cells[region] = values
+        self.set_cells(cells)

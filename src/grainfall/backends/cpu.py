@@ -31,7 +31,7 @@ def _mix32(x):
     return x
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
     """Advance the padded ``grid`` (uint8, (nz+2, ny+2, nxp)) by ``n`` steps from ``t0``.
 
@@ -123,6 +123,16 @@ def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
                 jx += 1
 
 
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _copy_interior(grid, out):
+    """``out[:] = grid[1:-1, 1:-1, 1:nx+1]``, on the worker threads that just stepped (a numpy
+    copy on the main thread would compete with them while they wait for the next step)."""
+    nz, ny, nx = out.shape
+    for z in numba.prange(nz):
+        for y in range(ny):
+            out[z, y, :] = grid[z + 1, y + 1, 1 : nx + 1]
+
+
 class CpuBackend(Backend):
     """numba on every core of this machine."""
 
@@ -161,7 +171,15 @@ class CpuBackend(Backend):
         return self._grid[1 : nz + 1, 1 : ny + 1, 1 : nx + 1]
 
     def get_cells(self) -> np.ndarray:
-        return self._interior().copy()
+        out = np.empty(tuple(self._shape), dtype=np.uint8)
+        _copy_interior(self._grid, out)
+        return out
 
     def set_cells(self, cells: np.ndarray) -> None:
         self._interior()[...] = cells
+
+    def get_region(self, region):
+        return self._interior()[region].copy()
+
+    def set_region(self, region, values):
+        self._interior()[region] = values

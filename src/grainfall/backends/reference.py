@@ -84,3 +84,9 @@ class ReferenceBackend(Backend):
 
     def set_cells(self, cells: np.ndarray) -> None:
         self._cells = cells.copy()
+
+    def get_region(self, region):
+        return self._cells[region].copy()
+
+    def set_region(self, region, values):
+        self._cells[region] = values

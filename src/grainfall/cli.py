@@ -1,0 +1,263 @@
+"""The ``grainfall`` command line: run scenes, keep and resume runs, describe them, benchmark.
+
+grainfall run                         # the bowl scene, written to ./bowl.zarr
+grainfall run hourglass --size 48 --steps 2000 --every 50
+grainfall run my-scene.toml --out my-run.zarr
+grainfall run --resume bowl.zarr      # continue a stopped run, bit for bit
+grainfall scenes                      # the built-in scenes
+grainfall info bowl.zarr
+grainfall bench --sizes 32 64 128
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+from . import __version__, backends, scenes
+from .backends import BackendUnavailable
+from .runs import RunError, RunWriter, open_run
+from .scenes import Scene, SceneError
+from .simulation import Simulation, counts
+
+DEFAULT_STEPS = 600
+DEFAULT_EVERY = 25
+
+USER_ERRORS = (SceneError, RunError, BackendUnavailable, ValueError, TypeError, KeyError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except USER_ERRORS as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"grainfall: error: {message}", file=sys.stderr)
+        return 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="grainfall", description="Sand, liquids and gases in 3D with a block automaton."
+    )
+    parser.add_argument("--version", action="version", version=f"grainfall {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a scene and save it as a run (zarr)")
+    run.add_argument(
+        "scene", nargs="?", default="bowl", help="a built-in scene or a .toml file (bowl)"
+    )
+    run.add_argument("--size", type=int, help="size of a built-in scene (its default)")
+    run.add_argument("--steps", type=int, help=f"total steps of the run ({DEFAULT_STEPS})")
+    run.add_argument("--backend", default="auto", help="backend name, or auto (auto)")
+    run.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    run.add_argument("--out", type=Path, help="run folder (SCENE.zarr in this folder)")
+    run.add_argument("--every", type=int, help=f"save a frame every E steps ({DEFAULT_EVERY})")
+    run.add_argument("--resume", type=Path, metavar="RUN", help="continue a stopped run")
+    run.add_argument("--overwrite", action="store_true", help="replace an existing --out run")
+    run.set_defaults(func=cmd_run)
+
+    sc = sub.add_parser("scenes", help="list the built-in scenes")
+    sc.set_defaults(func=cmd_scenes)
+
+    info = sub.add_parser("info", help="describe a saved run")
+    info.add_argument("run", type=Path)
+    info.set_defaults(func=cmd_info)
+
+    bench = sub.add_parser("bench", help="the paper's benchmark: steps/s against grid size")
+    bench.add_argument("--sizes", type=int, nargs="+", default=[32, 48, 64, 96, 128, 192, 256])
+    bench.add_argument("--trials", type=int, default=3)
+    bench.add_argument("--seconds", type=float, default=1.0, help="timed seconds per trial")
+    bench.add_argument("--backend", default="auto")
+    bench.add_argument("--out", type=Path, default=Path("bench"), help="folder for CSV and PNG")
+    bench.set_defaults(func=cmd_bench)
+    return parser
+
+
+def resolve_scene(name: str, size: int | None) -> Scene:
+    """A built-in scene by name, or a scene file by path."""
+    path = Path(name)
+    if name.endswith(".toml") or (path.exists() and name not in scenes.BUILTIN):
+        if size is not None:
+            raise SceneError(f"{path}: --size applies to built-in scenes; a file sets grid.size")
+        return Scene.load(path)
+    return scenes.builtin(name, size)
+
+
+def fresh_run_path(name: str) -> Path:
+    path = Path(f"{name}.zarr")
+    k = 2
+    while path.exists():
+        path = Path(f"{name}-{k}.zarr")
+        k += 1
+    return path
+
+
+def _positive(name: str, value: int | None) -> None:
+    if value is not None and value < 1:
+        raise ValueError(f"--{name} must be >= 1, got {value}")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    for name in ("steps", "every", "size"):
+        _positive(name, getattr(args, name))
+    if args.resume:
+        if args.out or args.size or args.every or args.scene != "bowl":
+            raise ValueError("--resume continues a run as it was: give only --steps or --backend")
+        writer, run = RunWriter.resume(args.resume)
+        attrs = run.attrs
+        flows = Scene.from_dict(
+            {k: v for k, v in attrs["scene"].items() if k != "shapes"}, name=str(run.path)
+        )
+        sim = Simulation(
+            run.frame(-1),
+            run.materials,
+            backend=args.backend,
+            seed=attrs["seed"],
+            t=run.steps[-1],
+            sources=flows.sources(),
+        )
+        sim.source_totals.update(run.source_totals[-1])
+        total, every = args.steps or attrs["steps"], attrs["every"]
+        print(f"resuming {run.path} at step {sim.t} of {total} ({sim.backend_name} backend)")
+    else:
+        scene = resolve_scene(args.scene, args.size)
+        sim = scene.simulation(backend=args.backend, seed=args.seed)
+        total, every = args.steps or DEFAULT_STEPS, args.every or DEFAULT_EVERY
+        attrs = {
+            "version": __version__,
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            "scene_name": scene.name,
+            "scene": scene.to_dict(),
+            "materials": scene.materials.to_dict(),
+            "seed": args.seed,
+            "backend": sim.backend_name,
+            "every": every,
+            "steps": total,
+        }
+        out = args.out or fresh_run_path(scene.name)
+        writer = RunWriter.create(out, sim.shape, attrs, overwrite=args.overwrite)
+        writer.append(sim.t, sim.cells, sim.source_totals)
+        nz, ny, nx = sim.shape
+        print(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {sim.backend_name}")
+    start_t, start = sim.t, time.perf_counter()
+    interrupted = _step_and_save(sim, writer, total, every)
+    elapsed = time.perf_counter() - start
+    writer.close()
+    _summary(sim, writer, start_t, elapsed)
+    if interrupted:
+        print(
+            f"stopped at step {sim.t}; continue with: grainfall run --resume {writer.path}",
+            file=sys.stderr,
+        )
+        return 130
+    return 0
+
+
+def _step_and_save(sim: Simulation, writer: RunWriter, total: int, every: int) -> bool:
+    """Step to ``total`` saving a frame every ``every`` steps and at the end. Ctrl-C or
+    SIGTERM stops after the step in progress, saving it; returns whether it was stopped."""
+    from tqdm import tqdm
+
+    stop = []
+    previous = {
+        s: signal.signal(s, lambda *_: stop.append(1)) for s in (signal.SIGINT, signal.SIGTERM)
+    }
+    cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
+    try:
+        with tqdm(total=total, initial=sim.t, unit="step", dynamic_ncols=True, disable=None) as bar:
+            while sim.t < total and not stop:
+                n = min(every - sim.t % every, total - sim.t)
+                sim.step(n)
+                bar.update(n)
+                rate = bar.format_dict["rate"]
+                if rate:
+                    bar.set_postfix_str(f"{rate * cells:.3g} cell updates/s", refresh=False)
+                if sim.t % every == 0 or sim.t == total or stop:
+                    writer.append(sim.t, sim.cells, sim.source_totals)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return bool(stop) and sim.t < total
+
+
+def _summary(sim: Simulation, writer: RunWriter, start_t: int, elapsed: float) -> None:
+    steps = sim.t - start_t
+    cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
+    rate = steps / elapsed if elapsed > 0 else float("inf")
+    print(
+        f"{steps} steps in {elapsed:.2f} s: {rate:.1f} steps/s, {rate * cells:.3g} cell updates/s"
+    )
+    tally = sim.counts()
+    print("counts: " + ", ".join(f"{k} {v:,}" for k, v in tally.items()))
+    fed = {k: v for k, v in sim.source_totals.items() if v}
+    if fed:
+        print("emitters and drains: " + ", ".join(f"{k} {v:+,}" for k, v in fed.items()))
+    print(f"saved {len(writer.steps)} frames to {writer.path}")
+
+
+def cmd_scenes(args: argparse.Namespace) -> int:
+    for name, factory in scenes.BUILTIN.items():
+        scene = factory()
+        doc = (factory.__doc__ or "").strip().splitlines()[0]
+        size = "x".join(map(str, scene.size))
+        print(f"{name:<10} {size:>12}  {doc}")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    run = open_run(args.run)
+    a = run.attrs
+    nz, ny, nx = run.shape
+    print(f"run        {run.path}")
+    print(f"scene      {a.get('scene_name', '?')}, {nx}x{ny}x{nz} cells")
+    print(f"materials  {', '.join(run.materials.names)}")
+    print(f"seed       {a['seed']}, backend {a['backend']}, grainfall {a.get('version', '?')}")
+    if run.steps:
+        done = "complete" if run.steps[-1] >= a["steps"] else "stopped early"
+        print(
+            f"frames     {len(run)} (every {a['every']} steps), "
+            f"steps {run.steps[0]}..{run.steps[-1]} of {a['steps']}: {done}"
+        )
+        last = counts(run.frame(-1), run.materials)
+        print("last frame " + ", ".join(f"{k} {v:,}" for k, v in last.items()))
+    else:
+        print("frames     none yet")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from . import bench
+
+    for name in ("trials",):
+        _positive(name, getattr(args, name))
+    if args.seconds <= 0:
+        raise ValueError(f"--seconds must be > 0, got {args.seconds}")
+    backend = backends.resolve(args.backend).name
+    cases = [(n, k) for n in args.sizes for k in range(args.trials)]
+    trials = [
+        bench.measure(n, k, backend, args.seconds)
+        for n, k in tqdm(cases, unit="trial", desc="bench", disable=None)
+    ]
+    args.out.mkdir(parents=True, exist_ok=True)
+    csv_path, png_path = args.out / "bench.csv", args.out / "bench.png"
+    bench.write_csv(trials, csv_path)
+    bench.plot(trials, png_path, backend)
+    print(f"bowl scene on the {backend} backend ({backends.available()[backend]})")
+    print(bench.table(trials))
+    a, b, r2 = bench.linear_fit(trials)
+    print(f"time per step = {a * 1e9:.3f} ns/cell * cells + {b:.3f} ms (R² = {r2:.4f})")
+    print(f"paper: about {bench.PAPER_STEPS_PER_S:.0f} steps/s at about 1e6 cells")
+    print(f"wrote {csv_path} and {png_path}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

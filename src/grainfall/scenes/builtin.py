@@ -1,0 +1,87 @@
+"""The built-in scenes. Each is a function of a size ``n`` returning a :class:`Scene`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from .. import materials as mats
+from .scene import Flow, Scene
+from .shapes import Bowl, Box, Cone, Cylinder, Mix, Sphere
+
+# The paper's bowl as fractions of n: outer radius, thickness and rim height, chosen so the
+# bowl has exactly the paper's 863 solid cells at n = 35.
+BOWL_RADIUS, BOWL_THICKNESS, BOWL_RIM = 0.24, 0.072, 0.45
+
+
+def bowl(n: int = 128) -> Scene:
+    """The paper's benchmark: an n x n x n/2 block of sand above a floating solid bowl."""
+    c = n / 2
+    return Scene(
+        (n, n, n),
+        shapes=[
+            Box("sand", lo=(0, 0, n - n // 2), hi=(n, n, n)),
+            Bowl(
+                "solid",
+                center=(c, c, BOWL_RIM * n),
+                radius=BOWL_RADIUS * n,
+                thickness=BOWL_THICKNESS * n,
+            ),
+        ],
+        name="bowl",
+    )
+
+
+def hourglass(n: int = 64) -> Scene:
+    """Two conical chambers in a solid block, joined by an orifice; sand in the upper one."""
+    c, half = n / 2, n / 2
+    orifice = max(1.0, n / 24)
+    return Scene(
+        (n, n, n),
+        shapes=[
+            Box("solid", lo=(0, 0, 0), hi=(n, n, n)),
+            Cone("void", base=(c, c, n - 1), radius=0.45 * n, height=-(half - 1)),
+            Cone("void", base=(c, c, 1), radius=0.45 * n, height=half - 1),
+            Cylinder("void", base=(c, c, half - 2), radius=orifice, height=4),
+            Box("sand", lo=(0, 0, half + 1), hi=(n, n, n - 0.15 * n), only="void"),
+        ],
+        name="hourglass",
+    )
+
+
+def pile(n: int = 64) -> Scene:
+    """Sand poured from a spout onto the floor, where it builds a heap."""
+    c = n / 2
+    spout = Sphere("sand", center=(c, c, n - 2), radius=max(1.0, n / 32))
+    return Scene((n, n, n), emitters=[Flow(spout, "sand")], name="pile")
+
+
+def dam_break(n: int = 64) -> Scene:
+    """A water column against one wall of a tank, released at step 0."""
+    return Scene(
+        (n, n // 2, n // 2),
+        shapes=[Box("water", lo=(0, 0, 0), hi=(n / 4, n // 2, 0.8 * (n // 2)))],
+        name="dam-break",
+    )
+
+
+def layers(n: int = 48) -> Scene:
+    """Sand, water, oil and gas mixed at random, sorting themselves by density."""
+    table = mats.default().with_material(mats.OIL)
+    mix = Mix(
+        "sand",
+        lo=(0, 0, 0),
+        hi=(n, n, 0.75 * n),
+        materials=("sand", "water", "oil", "gas", "void"),
+        weights=(0.2, 0.25, 0.2, 0.15, 0.2),
+        seed=1,
+    )
+    return Scene((n, n, n), materials=table, shapes=[mix], name="layers")
+
+
+BUILTIN: dict[str, Callable[[int], Scene]] = {
+    "bowl": bowl,
+    "hourglass": hourglass,
+    "pile": pile,
+    "dam-break": dam_break,
+    "layers": layers,
+}

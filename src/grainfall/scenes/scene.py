@@ -1,0 +1,283 @@
+"""A scene: grid size, material table, shapes, emitters and drains; in Python or a TOML file.
+
+A scene file::
+
+    [grid]
+    size = [64, 64, 64]            # x, y, z (cells)
+
+    [[materials]]                  # optional: the default table when absent
+    name = "void"
+    kind = "void"
+    density = 1.2
+    ...
+
+    [[shapes]]                     # later shapes are drawn over earlier ones
+    type = "box"
+    material = "sand"
+    lo = [0, 0, 32]
+    hi = [64, 64, 64]
+
+    [[emitters]]                   # drains look the same
+    material = "sand"
+    every = 1
+    shape = { type = "sphere", center = [32, 32, 60], radius = 2 }
+
+Shape types and their fields are those of :mod:`grainfall.scenes.shapes`.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core import MATERIAL_MASK
+from ..materials import MaterialTable, default
+from ..simulation import Simulation
+from ..sources import Source
+from .shapes import Array, Mix, SceneError, Shape, shape_from_dict
+
+
+@dataclass(frozen=True)
+class Flow:
+    """An emitter (adds ``material`` to the void cells of ``shape``) or a drain (removes it)."""
+
+    shape: Shape
+    material: str
+    every: int = 1
+
+    def to_dict(self) -> dict[str, Any]:
+        shape = self.shape.to_dict()
+        shape.pop("material", None)  # the flow's material, given once
+        return {"material": self.material, "every": self.every, "shape": shape}
+
+
+@dataclass
+class Scene:
+    """Everything needed to build the initial grid of a run and the sources that feed it.
+
+    Attributes:
+        size: ``(nx, ny, nz)`` in cells.
+        materials: the material table (default table if not given).
+        shapes: drawn in order, later over earlier.
+        emitters, drains: :class:`Flow` regions acting after every ``every``-th step.
+        name: for messages and file names.
+    """
+
+    size: tuple[int, int, int]
+    materials: MaterialTable = field(default_factory=default)
+    shapes: list[Shape] = field(default_factory=list)
+    emitters: list[Flow] = field(default_factory=list)
+    drains: list[Flow] = field(default_factory=list)
+    name: str = "scene"
+
+    def __post_init__(self) -> None:
+        self.size = _check_size(self.size, f"{self.name}: grid.size")
+        self.validate()
+
+    @property
+    def grid_shape(self) -> tuple[int, int, int]:
+        """``(nz, ny, nx)``: the shape of the grid array."""
+        nx, ny, nz = self.size
+        return nz, ny, nx
+
+    def validate(self) -> None:
+        """Check every material name and that every shape covers cells of the grid."""
+        for where, shape in self._all_shapes():
+            names = shape.materials if isinstance(shape, Mix) else (shape.material,)
+            for name in (*names, shape.only):
+                if name and name not in self.materials.names:
+                    raise SceneError(
+                        f"{where}: unknown material {name!r} "
+                        f"(this scene's table has: {', '.join(self.materials.names)})"
+                    )
+            _, mask = shape.mask(self.grid_shape)
+            if not mask.any():
+                lo, hi = shape.bounds()
+                raise SceneError(
+                    f"{where}: the {shape.type} (from {list(lo)} to {list(hi)}) lies outside "
+                    f"the {'x'.join(map(str, self.size))} grid"
+                )
+
+    def _all_shapes(self):
+        for i, s in enumerate(self.shapes):
+            yield f"{self.name}: shapes[{i}]", s
+        for kind, flows in (("emitters", self.emitters), ("drains", self.drains)):
+            for i, f in enumerate(flows):
+                if f.material not in self.materials.names:
+                    raise SceneError(
+                        f"{self.name}: {kind}[{i}].material: unknown material {f.material!r} "
+                        f"(this scene's table has: {', '.join(self.materials.names)})"
+                    )
+                yield f"{self.name}: {kind}[{i}].shape", f.shape
+
+    def cells(self) -> np.ndarray:
+        """The initial grid: ``uint8``, shape ``(nz, ny, nx)``."""
+        cells = np.zeros(self.grid_shape, dtype=np.uint8)
+        for shape in self.shapes:
+            region, mask = shape.mask(self.grid_shape)
+            view = cells[region]
+            if shape.only is not None:
+                mask = mask & ((view & MATERIAL_MASK) == self.materials.id(shape.only))
+            if isinstance(shape, Mix):
+                ids = np.array([self.materials.id(m) for m in shape.materials], dtype=np.uint8)
+                view[mask] = ids[shape.choices(int(np.count_nonzero(mask)))]
+            elif isinstance(shape, Array) and not shape.material:
+                values = shape.values(region)
+                if (values & MATERIAL_MASK).max() >= len(self.materials):
+                    raise SceneError(
+                        f"{self.name}: array {shape.path} holds material ids beyond the table "
+                        f"(0..{len(self.materials) - 1})"
+                    )
+                view[mask] = values[mask]
+            else:
+                view[mask] = self.materials.id(shape.material)
+        return cells
+
+    def sources(self) -> list[Source]:
+        """The emitters and drains as :class:`~grainfall.sources.Source` objects."""
+        out = []
+        for action, flows in (("emit", self.emitters), ("drain", self.drains)):
+            for flow in flows:
+                region, mask = flow.shape.mask(self.grid_shape)
+                out.append(
+                    Source(action, self.materials.id(flow.material), region, mask, flow.every)
+                )
+        return out
+
+    def simulation(self, backend: str = "auto", seed: int = 0) -> Simulation:
+        """A :class:`~grainfall.Simulation` of this scene, with its emitters and drains."""
+        return Simulation(
+            self.cells(), self.materials, backend=backend, seed=seed, sources=self.sources()
+        )
+
+    # --- files -----------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"grid": {"size": list(self.size)}}
+        if self.materials != default():
+            out["materials"] = self.materials.to_dict()["materials"]
+        out["shapes"] = [s.to_dict() for s in self.shapes]
+        if self.emitters:
+            out["emitters"] = [f.to_dict() for f in self.emitters]
+        if self.drains:
+            out["drains"] = [f.to_dict() for f in self.drains]
+        return out
+
+    def to_toml(self) -> str:
+        """The scene file text (readable back with :meth:`load`)."""
+        data = self.to_dict()
+        lines = ["[grid]", f"size = {_toml_value(data['grid']['size'])}"]
+        for key in ("materials", "shapes", "emitters", "drains"):
+            for table in data.get(key, []):
+                lines += ["", f"[[{key}]]"]
+                lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+        return "\n".join(lines) + "\n"
+
+    def save(self, path: str | Path) -> None:
+        """Write the scene as TOML (atomically: a temporary file, then a rename)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(self.to_toml())
+        tmp.replace(path)
+
+    @classmethod
+    def from_dict(cls, data: Mapping, name: str = "scene", base_dir: str | Path = ".") -> Scene:
+        """Build from a scene file's tables; messages start with ``name`` (the file)."""
+        base_dir = Path(base_dir)
+        if not isinstance(data, Mapping):
+            raise SceneError(f"{name}: expected a table at the top level")
+        unknown = sorted(set(data) - {"grid", "materials", "shapes", "emitters", "drains"})
+        if unknown:
+            raise SceneError(f"{name}: unknown section(s) {', '.join(unknown)}")
+        grid = data.get("grid")
+        if not isinstance(grid, Mapping) or "size" not in grid:
+            raise SceneError(f"{name}: grid.size is missing (expected [x, y, z] cells)")
+        size = _check_size(grid["size"], f"{name}: grid.size")
+        materials = default()
+        if "materials" in data:
+            try:
+                materials = MaterialTable.from_dict({"materials": data["materials"]})
+            except (ValueError, TypeError) as exc:
+                raise SceneError(f"{name}: {exc}") from None
+        shapes = [
+            shape_from_dict(s, f"{name}: shapes[{i}]", base_dir)
+            for i, s in enumerate(_list(data, "shapes", name))
+        ]
+        flows = {
+            kind: [
+                _flow_from_dict(f, f"{name}: {kind}[{i}]", base_dir)
+                for i, f in enumerate(_list(data, kind, name))
+            ]
+            for kind in ("emitters", "drains")
+        }
+        return cls(size, materials, shapes, flows["emitters"], flows["drains"], name=name)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Scene:
+        """Read a TOML scene file."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise SceneError(f"{path}: cannot read the scene file: {exc.strerror}") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise SceneError(f"{path}: not valid TOML: {exc}") from None
+        return cls.from_dict(data, name=str(path), base_dir=path.parent)
+
+
+def _toml_value(value: object) -> str:
+    """A scalar, list or inline table in TOML syntax (what scene files hold)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"cannot write {value!r} to a scene file")
+
+
+def _list(data: Mapping, key: str, name: str) -> list:
+    value = data.get(key, [])
+    if not isinstance(value, list):
+        raise SceneError(f"{name}: {key} must be a list of tables ([[{key}]]), got {value!r}")
+    return value
+
+
+def _flow_from_dict(data: object, where: str, base_dir: Path) -> Flow:
+    if not isinstance(data, Mapping):
+        raise SceneError(f"{where}: expected a table with material and shape")
+    unknown = sorted(set(data) - {"material", "every", "shape"})
+    if unknown:
+        raise SceneError(f"{where}: unknown field(s) {', '.join(unknown)}")
+    material = data.get("material")
+    if not isinstance(material, str):
+        raise SceneError(f"{where}.material: expected a material name, got {material!r}")
+    every = data.get("every", 1)
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise SceneError(f"{where}.every: expected an integer >= 1, got {every!r}")
+    shape_data = data.get("shape")
+    if isinstance(shape_data, Mapping):
+        shape_data = {"material": material, **shape_data}
+    shape = shape_from_dict(shape_data, f"{where}.shape", base_dir)
+    return Flow(shape, material, every)
+
+
+def _check_size(size: object, where: str) -> tuple[int, int, int]:
+    if (
+        not isinstance(size, list | tuple)
+        or len(size) != 3
+        or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 2 for v in size)
+    ):
+        raise SceneError(f"{where}: expected 3 integers >= 2 [x, y, z], got {size!r}")
+    return tuple(int(v) for v in size)
