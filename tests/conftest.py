@@ -30,3 +30,10 @@ def rich_table():
         .with_material(materials.OIL)
         .with_material(Material("steam", "gas", 0.3, (250, 250, 250, 30), mobility=0.75))
     )
+
+
+@pytest.fixture
+def examples():
+    from pathlib import Path
+
+    return Path(__file__).resolve().parent.parent / "examples" / "scenes"

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from . import __version__, backends, scenes
 from .backends import BackendUnavailable
-from .runs import RunError, RunWriter, open_run
+from .runs import RunError, RunWriter, open_run, update_attrs
 from .scenes import Scene, SceneError
 from .simulation import Simulation, counts
 
@@ -63,6 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=cmd_run)
 
     sc = sub.add_parser("scenes", help="list the built-in scenes")
+    sc.add_argument(
+        "--write", type=Path, metavar="DIR", help="also write each one as DIR/NAME.toml"
+    )
+    sc.add_argument("--size", type=int, help="size of the written scenes (their defaults)")
     sc.set_defaults(func=cmd_scenes)
 
     info = sub.add_parser("info", help="describe a saved run")
@@ -124,6 +128,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
         sim.source_totals.update(run.source_totals[-1])
         total, every = args.steps or attrs["steps"], attrs["every"]
+        if total != attrs["steps"]:
+            update_attrs(run.path, steps=total)
         print(f"resuming {run.path} at step {sim.t} of {total} ({sim.backend_name} backend)")
     else:
         scene = resolve_scene(args.scene, args.size)
@@ -202,11 +208,22 @@ def _summary(sim: Simulation, writer: RunWriter, start_t: int, elapsed: float) -
 
 
 def cmd_scenes(args: argparse.Namespace) -> int:
+    _positive("size", args.size)
+    if args.write:
+        args.write.mkdir(parents=True, exist_ok=True)
     for name, factory in scenes.BUILTIN.items():
-        scene = factory()
-        doc = (factory.__doc__ or "").strip().splitlines()[0]
+        scene = scenes.builtin(name, args.size)
+        doc = " ".join((factory.__doc__ or "").split())
         size = "x".join(map(str, scene.size))
         print(f"{name:<10} {size:>12}  {doc}")
+        if args.write:
+            path = args.write / f"{name}.toml"
+            size_arg = f" --size {args.size}" if args.size else ""
+            scene.save(
+                path,
+                header=f"{doc}\nThe built-in scene {name!r}, as written by: "
+                f"grainfall scenes --write DIR{size_arg}",
+            )
     return 0
 
 

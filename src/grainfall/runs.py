@@ -111,6 +111,12 @@ def open_run(path: str | Path) -> Run:
     return Run(path, attrs, steps, totals, frames)
 
 
+def update_attrs(path: str | Path, **changes: Any) -> None:
+    """Change fields of a run's ``grainfall`` attributes (one atomic metadata write)."""
+    group = _zarr().open_group(str(path), mode="r+")
+    group.attrs["grainfall"] = {**group.attrs["grainfall"], **changes}
+
+
 class RunWriter:
     """Appends frames to a run, on a background thread. Use as a context manager.
 

@@ -168,21 +168,22 @@ class Scene:
             out["drains"] = [f.to_dict() for f in self.drains]
         return out
 
-    def to_toml(self) -> str:
-        """The scene file text (readable back with :meth:`load`)."""
+    def to_toml(self, header: str = "") -> str:
+        """The scene file text (readable back with :meth:`load`), after ``header`` as comments."""
         data = self.to_dict()
-        lines = ["[grid]", f"size = {_toml_value(data['grid']['size'])}"]
+        lines = [f"# {line}".rstrip() for line in header.splitlines()]
+        lines += ["[grid]", f"size = {_toml_value(data['grid']['size'])}"]
         for key in ("materials", "shapes", "emitters", "drains"):
             for table in data.get(key, []):
                 lines += ["", f"[[{key}]]"]
                 lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
         return "\n".join(lines) + "\n"
 
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path, header: str = "") -> None:
         """Write the scene as TOML (atomically: a temporary file, then a rename)."""
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(self.to_toml())
+        tmp.write_text(self.to_toml(header))
         tmp.replace(path)
 
     @classmethod

@@ -1,0 +1,128 @@
+import numpy as np
+import pytest
+
+from grainfall import materials, scenes
+from grainfall.scenes import Box, Flow, Scene, SceneError, Sphere
+
+BUILTIN = list(scenes.BUILTIN)
+
+
+@pytest.mark.parametrize("name", BUILTIN)
+def test_builtin_scenes_take_a_size_and_round_trip_through_a_file(tmp_path, name):
+    scene = scenes.builtin(name, 24)
+    assert max(scene.size) == 24
+    path = tmp_path / f"{name}.toml"
+    scene.save(path)
+    loaded = Scene.load(path)
+    assert loaded.size == scene.size and loaded.materials == scene.materials
+    assert np.array_equal(loaded.cells(), scene.cells())
+    assert len(loaded.sources()) == len(scene.sources())
+
+
+@pytest.mark.parametrize("name", BUILTIN)
+def test_example_files_are_the_builtin_scenes(name, examples):
+    """The committed examples are what ``grainfall scenes --write`` writes now."""
+    scene = scenes.builtin(name)
+    loaded = Scene.load(examples / f"{name}.toml")
+    assert np.array_equal(loaded.cells(), scene.cells())
+    assert (examples / f"{name}.toml").read_text().split("[grid]")[1] == scene.to_toml().split(
+        "[grid]"
+    )[1]
+
+
+def test_python_api_builds_the_same_grid_as_the_file(tmp_path):
+    scene = Scene(
+        (12, 10, 8),
+        shapes=[
+            Box("solid", lo=(0, 0, 0), hi=(12, 10, 1)),
+            Sphere("sand", center=(6, 5, 4), radius=3),
+            Box("water", lo=(0, 0, 0), hi=(12, 10, 8), only="void"),
+        ],
+        emitters=[Flow(Box("gas", lo=(0, 0, 0), hi=(2, 2, 2)), "gas", every=3)],
+    )
+    path = tmp_path / "s.toml"
+    path.write_text(scene.to_toml())
+    cells = Scene.load(path).cells()
+    assert np.array_equal(cells, scene.cells())
+    assert cells.shape == (8, 10, 12)
+    assert (cells[0] == 1).all() and (cells[4, 5, 6] == 4) and (cells[7, 0, 0] == 2)
+
+
+def test_array_shapes_load_npy_files_relative_to_the_scene(tmp_path):
+    block = np.zeros((2, 3, 4), np.uint8)
+    block[0] = 4
+    block[1, 1, 1] = 1
+    np.save(tmp_path / "block.npy", block)
+    path = tmp_path / "s.toml"
+    path.write_text(
+        '[grid]\nsize = [8, 8, 8]\n[[shapes]]\ntype = "array"\npath = "block.npy"\n'
+        "origin = [1, 2, 3]\n"
+    )
+    cells = Scene.load(path).cells()
+    assert np.array_equal(cells[3:5, 2:5, 1:5], block)
+    assert cells.sum() == block.sum()
+
+
+def test_custom_material_table_in_a_file(tmp_path):
+    table = materials.default().with_material(materials.GRAVEL)
+    scene = Scene((6, 6, 6), materials=table, shapes=[Box("gravel", lo=(0, 0, 0), hi=(6, 6, 2))])
+    path = tmp_path / "g.toml"
+    scene.save(path)
+    loaded = Scene.load(path)
+    assert loaded.materials == table and (loaded.cells()[:2] == table.id("gravel")).all()
+
+
+GOOD = """[grid]
+size = [8, 8, 8]
+[[shapes]]
+type = "box"
+material = "sand"
+lo = [0, 0, 0]
+hi = [8, 8, 2]
+"""
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (
+            GOOD.replace('"box"', '"pyramid"'),
+            r"bad.toml: shapes\[0\].type: unknown shape 'pyramid'",
+        ),
+        (
+            GOOD.replace("lo = [0, 0, 0]", "lo = [20, 20, 20]").replace(
+                "[8, 8, 2]", "[30, 30, 30]"
+            ),
+            r"bad.toml: shapes\[0\]: the box .* lies outside the 8x8x8 grid",
+        ),
+        (GOOD.replace('"sand"', '"lava"'), r"bad.toml: shapes\[0\]: unknown material 'lava'"),
+        (GOOD.replace("lo = [0, 0, 0]", 'lo = "origin"'), r"bad.toml: shapes\[0\].lo: expected 3"),
+        (
+            GOOD.replace("size = [8, 8, 8]", "size = [8, 1, 8]"),
+            r"bad.toml: grid.size: expected 3 integers >= 2",
+        ),
+        ("[grid\n", r"bad.toml: not valid TOML"),
+        ("[[shapes]]\ntype = 'box'\n", r"bad.toml: grid.size is missing"),
+        (
+            GOOD + "[[emitters]]\nmaterial = 'sand'\nshape = { type = 'cone' }\n",
+            r"emitters\[0\].shape: a cone needs|emitters\[0\]",
+        ),
+        (GOOD + "[colors]\n", r"unknown section\(s\) colors"),
+    ],
+)
+def test_malformed_scene_files_get_one_clear_error(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(SceneError, match=message) as info:
+        Scene.load(path)
+    assert "\n" not in str(info.value)
+
+
+def test_a_missing_file_is_named(tmp_path):
+    with pytest.raises(SceneError, match=r"nope.toml: cannot read the scene file"):
+        Scene.load(tmp_path / "nope.toml")
+
+
+def test_unknown_builtin_lists_the_builtins():
+    with pytest.raises(SceneError, match=r"unknown scene 'castle'.*hourglass"):
+        scenes.builtin("castle")

@@ -1,0 +1,176 @@
+"""The command line, run as a user would: in-process for speed, in real processes for signals."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zarr
+
+from grainfall import scenes
+from grainfall.cli import main
+from grainfall.runs import open_run
+
+
+def grainfall(*args, cwd=None, **popen):
+    """Start the real command in its own process."""
+    cmd = [sys.executable, "-m", "grainfall.cli", *map(str, args)]
+    return subprocess.Popen(
+        cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen
+    )
+
+
+@pytest.mark.parametrize("name", list(scenes.BUILTIN))
+def test_every_builtin_scene_runs_from_the_command_line(tmp_path, capsys, name):
+    out = tmp_path / f"{name}.zarr"
+    assert (
+        main(["run", name, "--size", "16", "--steps", "12", "--every", "4", "--out", str(out)]) == 0
+    )
+    printed = capsys.readouterr().out
+    assert "12 steps in" in printed and "cell updates/s" in printed and "counts:" in printed
+    assert open_run(out).steps == [0, 4, 8, 12]
+
+
+@pytest.mark.parametrize("name", list(scenes.BUILTIN))
+def test_every_example_file_runs_from_the_command_line(tmp_path, examples, name):
+    out = tmp_path / "run.zarr"
+    assert main(["run", str(examples / f"{name}.toml"), "--steps", "3", "--out", str(out)]) == 0
+    assert open_run(out).steps == [0, 3]
+
+
+def test_the_main_job_runs_with_no_options(tmp_path):
+    proc = grainfall("run", "--steps", "20", cwd=tmp_path)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert "bowl: 128x128x128 cells" in out and "saved 2 frames to bowl.zarr" in out
+    proc = grainfall("run", "--steps", "20", cwd=tmp_path)  # a second run never overwrites
+    out, _ = proc.communicate(timeout=300)
+    assert "bowl-2.zarr" in out and (tmp_path / "bowl.zarr").exists()
+
+
+def test_every_is_honoured_and_the_last_step_is_saved(tmp_path):
+    out = tmp_path / "r.zarr"
+    main(["run", "bowl", "--size", "12", "--steps", "23", "--every", "5", "--out", str(out)])
+    assert zarr.open_group(str(out))["frames"].attrs["steps"] == [0, 5, 10, 15, 20, 23]
+
+
+def uninterrupted(tmp_path, total, every):
+    out = tmp_path / "whole.zarr"
+    main(
+        [
+            "run",
+            "pile",
+            "--size",
+            "24",
+            "--steps",
+            str(total),
+            "--every",
+            str(every),
+            "--out",
+            str(out),
+        ]
+    )
+    return open_run(out)
+
+
+def wait_for_frames(path, n, proc, timeout=120):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        try:
+            if len(open_run(path).steps) >= n:
+                return
+        except Exception:
+            pass
+        time.sleep(0.05)
+    raise AssertionError("the run wrote no frames")
+
+
+def test_a_killed_run_keeps_its_frames_and_resumes_bit_for_bit(tmp_path):
+    path, total, every = tmp_path / "killed.zarr", 10**8, 10
+    proc = grainfall(
+        "run", "pile", "--size", "24", "--steps", total, "--every", every, "--out", path
+    )
+    wait_for_frames(path, 4, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    frames = zarr.open_group(str(path), mode="r")["frames"]
+    steps = frames.attrs["steps"]
+    assert 4 <= len(steps) == frames.shape[0] and steps[-1] < total
+    assert steps == list(range(0, every * len(steps), every))
+    # every kept frame is complete: what the emitter added is all there
+    totals = frames.attrs["source_totals"]
+    for k in range(len(steps)):
+        assert np.count_nonzero(frames[k] == 4) == totals[k].get("sand", 0)
+
+    end = steps[-1] + 95  # ends between two saved frames
+    resumed = grainfall("run", "--resume", path, "--steps", end)
+    out, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err
+    assert f"resuming {path} at step {steps[-1]}" in out
+    whole, again = uninterrupted(tmp_path, end, every), open_run(path)
+    assert again.steps == whole.steps
+    for k in range(len(whole)):
+        assert np.array_equal(again.frame(k), whole.frame(k))
+    assert again.source_totals == whole.source_totals
+
+
+def test_ctrl_c_saves_the_current_frame_and_says_how_to_resume(tmp_path):
+    path = tmp_path / "stopped.zarr"
+    proc = grainfall("run", "pile", "--size", "24", "--steps", 10**7, "--every", 7, "--out", path)
+    wait_for_frames(path, 2, proc)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert f"grainfall run --resume {path}" in err
+    run = open_run(path)
+    assert run.steps[-1] > 0 and f"saved {len(run)} frames" in out
+
+
+def test_info_describes_a_run(tmp_path, capsys):
+    out = tmp_path / "r.zarr"
+    main(["run", "layers", "--size", "16", "--steps", "10", "--every", "5", "--out", str(out)])
+    capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "layers, 16x16x16" in text and "oil" in text and "frames     3 (every 5 steps)" in text
+    assert "complete" in text
+
+
+def test_scenes_lists_and_writes_the_builtins(tmp_path, capsys):
+    assert main(["scenes", "--write", str(tmp_path), "--size", "20"]) == 0
+    listing = capsys.readouterr().out
+    assert all(name in listing for name in scenes.BUILTIN)
+    assert sorted(p.stem for p in tmp_path.glob("*.toml")) == sorted(scenes.BUILTIN)
+
+
+def test_bench_at_tiny_sizes_writes_table_csv_and_plot(tmp_path, capsys):
+    out = tmp_path / "bench"
+    args = ["bench", "--sizes", "8", "12", "--trials", "2", "--seconds", "0.05", "--out", str(out)]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "steps/s" in text and "ns/cell" in text and "paper" in text
+    rows = (out / "bench.csv").read_text().strip().splitlines()
+    assert rows[0].startswith("n,cells,trial") and len(rows) == 5
+    assert (out / "bench.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["run", "castle"], "unknown scene 'castle'"),
+        (["run", "nowhere.toml"], "nowhere.toml: cannot read the scene file"),
+        (["run", "bowl", "--steps", "0"], "--steps must be >= 1"),
+        (["run", "bowl", "--backend", "abacus"], "unknown backend 'abacus'"),
+        (["info", "missing.zarr"], "missing.zarr: no such run"),
+        (["run", "--resume", "missing.zarr"], "missing.zarr: no such run"),
+    ],
+)
+def test_user_errors_are_one_line_without_a_traceback(tmp_path, capsys, args, message):
+    os.chdir(tmp_path)
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and err.count("\n") == 1

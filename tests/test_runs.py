@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+import zarr
+
+from grainfall import Simulation, scenes
+from grainfall.runs import RunError, RunWriter, open_run
+
+
+def write_run(path, frames=4, every=3):
+    sim = Simulation(scenes.bowl(12), seed=1)
+    attrs = {"seed": 1, "every": every, "steps": frames * every}
+    with RunWriter.create(path, sim.shape, attrs) as writer:
+        writer.append(0, sim.cells, sim.source_totals)
+        expected = [sim.cells]
+        for _ in range(frames - 1):
+            sim.step(every)
+            writer.append(sim.t, sim.cells, sim.source_totals)
+            expected.append(sim.cells)
+    return expected
+
+
+def test_frames_and_attributes_read_back_with_plain_zarr(tmp_path):
+    expected = write_run(tmp_path / "r.zarr")
+    group = zarr.open_group(str(tmp_path / "r.zarr"), mode="r")
+    frames = group["frames"]
+    assert frames.shape == (4, 12, 12, 12) and frames.dtype == np.uint8
+    assert frames.chunks == (1, 12, 12, 12)
+    assert frames.attrs["steps"] == [0, 3, 6, 9]
+    assert group.attrs["grainfall"]["seed"] == 1
+    assert group.attrs["grainfall"]["grid"] == [12, 12, 12]
+    codecs = [c["name"] for c in frames.metadata.to_dict()["codecs"]]
+    assert "zstd" in codecs
+    for k, cells in enumerate(expected):
+        assert np.array_equal(frames[k], cells)
+
+
+def test_open_run_gives_frames_and_checks_indices(tmp_path):
+    expected = write_run(tmp_path / "r.zarr")
+    run = open_run(tmp_path / "r.zarr")
+    assert len(run) == 4 and run.steps == [0, 3, 6, 9] and run.shape == (12, 12, 12)
+    assert np.array_equal(run.frame(-1), expected[-1])
+    with pytest.raises(RunError, match="frame 4 is out of range \\(the run has 4 frames\\)"):
+        run.frame(4)
+
+
+def test_not_a_run_and_missing_runs_are_named(tmp_path):
+    with pytest.raises(RunError, match="no such run"):
+        open_run(tmp_path / "missing.zarr")
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "zarr.json").write_text("{not json")
+    with pytest.raises(RunError, match="junk: not a grainfall run"):
+        open_run(tmp_path / "junk")
+
+
+def test_existing_runs_are_never_overwritten_by_accident(tmp_path):
+    write_run(tmp_path / "r.zarr")
+    with pytest.raises(RunError, match="already exists"):
+        RunWriter.create(tmp_path / "r.zarr", (12, 12, 12), {})
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "keep.txt").write_text("precious")
+    with pytest.raises(RunError, match="not a grainfall run"):
+        RunWriter.create(tmp_path / "notes", (12, 12, 12), {}, overwrite=True)
+    assert (tmp_path / "notes" / "keep.txt").read_text() == "precious"
+
+
+def test_resume_appends_after_the_last_frame(tmp_path):
+    write_run(tmp_path / "r.zarr")
+    writer, run = RunWriter.resume(tmp_path / "r.zarr")
+    with writer:
+        writer.append(12, run.frame(-1), {"sand": 5})
+    again = open_run(tmp_path / "r.zarr")
+    assert again.steps == [0, 3, 6, 9, 12] and again.source_totals[-1] == {"sand": 5}
