@@ -13,6 +13,7 @@ from .base import Backend, BackendUnavailable
 
 #: Backend name -> ``"module:Class"``, in order of preference for ``backend="auto"``.
 REGISTRY: dict[str, str] = {
+    "wgpu": "grainfall.backends.webgpu:WgpuBackend",
     "cpu": "grainfall.backends.cpu:CpuBackend",
     "reference": "grainfall.backends.reference:ReferenceBackend",
 }
@@ -43,7 +44,8 @@ def available() -> dict[str, str]:
 
 
 def resolve(name: str) -> type[Backend]:
-    """The class for ``name``; ``"auto"`` picks the first available backend of the registry."""
+    """The class for ``name``; ``"auto"`` picks the first backend of the registry that is
+    available and wants to be picked automatically (wgpu only on a real GPU)."""
     if name != "auto":
         cls = get(name)
         cls.probe()
@@ -51,7 +53,7 @@ def resolve(name: str) -> type[Backend]:
     for candidate in REGISTRY:
         try:
             cls = get(candidate)
-            cls.probe()
+            cls.probe(automatic=True)
             return cls
         except BackendUnavailable:
             continue

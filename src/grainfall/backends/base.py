@@ -25,8 +25,9 @@ class Backend(abc.ABC):
 
     @classmethod
     @abc.abstractmethod
-    def probe(cls) -> str:
-        """Describe the device this backend would run on, or raise :class:`BackendUnavailable`."""
+    def probe(cls, automatic: bool = False) -> str:
+        """Describe the device this backend would run on, or raise :class:`BackendUnavailable`
+        (also, with ``automatic``, where it should not be chosen by ``backend="auto"``)."""
 
     @abc.abstractmethod
     def __init__(self, cells: np.ndarray, rules: Rules) -> None:

@@ -139,7 +139,7 @@ class CpuBackend(Backend):
     name = "cpu"
 
     @classmethod
-    def probe(cls) -> str:
+    def probe(cls, automatic: bool = False) -> str:
         return f"numba on the CPU ({numba.get_num_threads()} threads)"
 
     def __init__(self, cells: np.ndarray, rules: Rules) -> None:

@@ -68,7 +68,7 @@ class ReferenceBackend(Backend):
     name = "reference"
 
     @classmethod
-    def probe(cls) -> str:
+    def probe(cls, automatic: bool = False) -> str:
         return "numpy on the CPU (1 thread)"
 
     def __init__(self, cells: np.ndarray, rules: Rules) -> None:

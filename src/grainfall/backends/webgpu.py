@@ -1,0 +1,321 @@
+"""The portable GPU backend: WebGPU compute shaders (``step.wgsl``) through wgpu-py.
+
+Runs on Vulkan, Metal or DX12 GPUs, and on Mesa's lavapipe (a CPU implementation of Vulkan)
+where there is none, which is how CI tests it. ``backend="auto"`` chooses it only for a real
+GPU adapter.
+
+Cells stay on the device between steps, padded like the cpu backend's grid (a solid layer on
+every side, rows rounded up to 8 cells) and packed 4 to a ``u32``. Many steps are recorded in
+one submission; cells come back only when asked for. A grid larger than one storage binding
+(``max-storage-buffer-binding-size``, 128 MiB on lavapipe) is cut into slabs of whole layers,
+one buffer each; each slab also holds a copy of the next slab's first layer, which is
+refreshed before a step whose blocks cross the cut and copied back after it.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.resources
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core import INVERSE_SYMMETRIES, SOLID_ID, SYMMETRIES, offset, step_key
+from ..rules import Rules
+from .base import Backend, BackendUnavailable
+
+_INSTALL_HINT = (
+    "install a GPU driver with Vulkan, Metal or DX12 support; on Linux without a GPU, "
+    "Mesa's software driver works: apt-get install mesa-vulkan-drivers libvulkan1"
+)
+_PARAMS_BYTES = 64  # the Params struct of step.wgsl
+_WORKGROUP = 64
+_STEPS_PER_SUBMIT = 512
+
+
+def _wgpu():
+    try:
+        import wgpu
+    except ImportError as exc:
+        raise BackendUnavailable(
+            f"the wgpu backend needs wgpu-py: pip install wgpu ({exc})"
+        ) from None
+    return wgpu
+
+
+@functools.cache
+def _adapter():
+    """The preferred adapter, or raise :class:`BackendUnavailable` saying what is missing."""
+    wgpu = _wgpu()
+    try:
+        adapter = wgpu.gpu.request_adapter_sync(power_preference="high-performance")
+    except Exception as exc:  # wgpu raises plain RuntimeErrors when no driver loads
+        reason = " ".join(str(exc).split())
+        raise BackendUnavailable(f"no WebGPU adapter ({reason}); {_INSTALL_HINT}") from None
+    if adapter is None:
+        raise BackendUnavailable(f"no WebGPU adapter; {_INSTALL_HINT}")
+    return adapter
+
+
+def describe(adapter) -> str:
+    info = adapter.info
+    return f"{info['device']} ({info['backend_type']}, {info['adapter_type'].lower()} adapter)"
+
+
+def is_software(adapter) -> bool:
+    return adapter.info["adapter_type"].upper() == "CPU"
+
+
+@dataclass(frozen=True)
+class Slab:
+    """Padded layers ``[first, last]`` in one buffer; it owns the blocks whose lower layer is
+    in ``[first, last - 1]`` (``last`` is the next slab's first layer, or the top halo)."""
+
+    first: int
+    last: int
+
+
+def plan_slabs(layers: int, layer_bytes: int, max_binding: int) -> list[Slab]:
+    """Cut ``layers`` padded layers into slabs that fit ``max_binding`` bytes each."""
+    per_slab = max_binding // layer_bytes
+    if per_slab < 3:
+        raise BackendUnavailable(
+            f"one slab of 3 layers ({3 * layer_bytes} bytes) exceeds the device's storage "
+            f"binding limit of {max_binding} bytes: the grid is too wide for this device"
+        )
+    slabs, first = [], 0
+    while True:
+        last = min(layers - 1, first + per_slab - 1)
+        slabs.append(Slab(first, last))
+        if last == layers - 1:
+            return slabs
+        first = last
+
+
+class WgpuBackend(Backend):
+    """WebGPU compute on the machine's GPU (or lavapipe)."""
+
+    name = "wgpu"
+
+    @classmethod
+    def probe(cls, automatic: bool = False) -> str:
+        adapter = _adapter()
+        if automatic and is_software(adapter):
+            raise BackendUnavailable(f"{describe(adapter)} is a software adapter")
+        return describe(adapter)
+
+    def __init__(self, cells: np.ndarray, rules: Rules, max_binding: int | None = None) -> None:
+        """``max_binding`` lowers the bytes per storage buffer (to test slabs on any device)."""
+        wgpu = _wgpu()
+        adapter = _adapter()
+        limits = adapter.limits
+        binding_limit = limits["max-storage-buffer-binding-size"]
+        buffer_limit = limits["max-buffer-size"]
+        self._wgpu = wgpu
+        self.device = adapter.request_device_sync(
+            required_limits={
+                "max-storage-buffer-binding-size": binding_limit,
+                "max-buffer-size": buffer_limit,
+            }
+        )
+        self.device_name = describe(adapter)
+        self._rules = rules
+        nz, ny, nx = cells.shape
+        self._shape = (nz, ny, nx)
+        self._padded = (nz + 2, ny + 2, (nx + 2 + 7) // 8 * 8)
+        self._words_per_row = self._padded[2] // 4
+        layer_bytes = self._padded[1] * self._words_per_row * 4
+        limit = min(binding_limit, buffer_limit, max_binding or binding_limit)
+        self.slabs = plan_slabs(self._padded[0], layer_bytes, limit // 4 * 4)
+        self._layer_bytes = layer_bytes
+        usage = wgpu.BufferUsage
+        self._buffers = [
+            self.device.create_buffer(
+                size=(s.last - s.first + 1) * layer_bytes,
+                usage=usage.STORAGE | usage.COPY_SRC | usage.COPY_DST,
+            )
+            for s in self.slabs
+        ]
+        if rules.table.nbytes > min(binding_limit, buffer_limit):
+            raise BackendUnavailable("the transition table exceeds the device's storage binding")
+        self._table = self.device.create_buffer_with_data(data=rules.table, usage=usage.STORAGE)
+        weights = rules.radix ** INVERSE_SYMMETRIES.astype(np.uint64)
+        consts = np.concatenate([SYMMETRIES.ravel(), weights.ravel()]).astype(np.uint32)
+        self._consts = self.device.create_buffer_with_data(data=consts, usage=usage.STORAGE)
+        self._pipeline, self._layout = self._make_pipeline()
+        self._params = None
+        self._params_capacity = 0
+        self.set_cells(cells)
+
+    def _make_pipeline(self):
+        wgpu = self._wgpu
+        source = importlib.resources.files(__package__).joinpath("step.wgsl").read_text()
+        module = self.device.create_shader_module(code=source)
+        storage = wgpu.BufferBindingType
+        stage = wgpu.ShaderStage.COMPUTE
+        layout = self.device.create_bind_group_layout(
+            entries=[
+                {
+                    "binding": 0,
+                    "visibility": stage,
+                    "buffer": {
+                        "type": storage.uniform,
+                        "has_dynamic_offset": True,
+                        "min_binding_size": _PARAMS_BYTES,
+                    },
+                },
+                {"binding": 1, "visibility": stage, "buffer": {"type": storage.storage}},
+                {"binding": 2, "visibility": stage, "buffer": {"type": storage.read_only_storage}},
+                {"binding": 3, "visibility": stage, "buffer": {"type": storage.read_only_storage}},
+            ]
+        )
+        pipeline = self.device.create_compute_pipeline(
+            layout=self.device.create_pipeline_layout(bind_group_layouts=[layout]),
+            compute={"module": module, "entry_point": "step"},
+        )
+        return pipeline, layout
+
+    # --- stepping --------------------------------------------------------------------------
+
+    def _dispatches(self, t: int, seed: int):
+        """``(slab index, params, workgroup counts)`` of every dispatch of step ``t``."""
+        nz, ny, nx = self._shape
+        oz, oy, ox = offset(t)
+        key = step_key(t, seed)
+        nbz, nby = (nz + oz + 1) // 2, (ny + oy + 1) // 2
+        words_per_pass = (self._words_per_row + 1) // 2
+        for i, slab in enumerate(self.slabs):
+            # blocks whose lower layer 1 - oz + 2 jz lies in [slab.first, slab.last - 1]
+            jz_first = max(0, -(-(slab.first - (1 - oz)) // 2))
+            jz_end = min(nbz, (slab.last - 1 - (1 - oz)) // 2 + 1)
+            if jz_end <= jz_first:
+                continue
+            for parity in (0, 1):
+                params = [
+                    key,
+                    ox,
+                    oy,
+                    oz,
+                    parity,
+                    jz_first,
+                    jz_end - jz_first,
+                    nby,
+                    nx,
+                    self._words_per_row,
+                    self._padded[1],
+                    slab.first,
+                    words_per_pass,
+                    0,
+                    0,
+                    0,
+                ]
+                groups = (-(-words_per_pass // _WORKGROUP), nby, jz_end - jz_first)
+                yield i, params, groups
+
+    def _crosses(self, t: int, cut: int) -> bool:
+        """Whether a block of step ``t`` has its lower layer at ``cut - 1`` (spans the cut)."""
+        oz = offset(t)[0]
+        lower = cut - 1
+        return lower >= 1 - oz and (lower - (1 - oz)) % 2 == 0
+
+    def run(self, t: int, n: int, seed: int) -> None:
+        for start in range(t, t + n, _STEPS_PER_SUBMIT):
+            self._submit(start, min(t + n, start + _STEPS_PER_SUBMIT), seed)
+        self._sync()
+
+    def _submit(self, t0: int, t1: int, seed: int) -> None:
+        steps = [(t, list(self._dispatches(t, seed))) for t in range(t0, t1)]
+        records = [params for _, dispatches in steps for _, params, _ in dispatches]
+        stride = max(256, self.device.limits["min-uniform-buffer-offset-alignment"])
+        data = np.zeros((len(records), stride // 4), dtype=np.uint32)
+        data[:, :16] = np.array(records, dtype=np.uint64).astype(np.uint32)
+        self._ensure_params(data.nbytes)
+        self.device.queue.write_buffer(self._params, 0, data)
+        groups = self._bind_groups()
+        encoder = self.device.create_command_encoder()
+        record = 0
+        for t, dispatches in steps:
+            cuts = [s.last for s in self.slabs[:-1] if self._crosses(t, s.last)]
+            for i, slab in enumerate(self.slabs[:-1]):
+                if slab.last in cuts:  # refresh slab i's copy of the next slab's first layer
+                    encoder.copy_buffer_to_buffer(
+                        self._buffers[i + 1],
+                        0,
+                        self._buffers[i],
+                        (slab.last - slab.first) * self._layer_bytes,
+                        self._layer_bytes,
+                    )
+            compute = encoder.begin_compute_pass()
+            compute.set_pipeline(self._pipeline)
+            for i, _, (gx, gy, gz) in dispatches:
+                compute.set_bind_group(0, groups[i], [record * stride])
+                compute.dispatch_workgroups(gx, gy, gz)
+                record += 1
+            compute.end()
+            for i, slab in enumerate(self.slabs[:-1]):
+                if slab.last in cuts:  # the blocks across the cut wrote slab i's copy
+                    encoder.copy_buffer_to_buffer(
+                        self._buffers[i],
+                        (slab.last - slab.first) * self._layer_bytes,
+                        self._buffers[i + 1],
+                        0,
+                        self._layer_bytes,
+                    )
+        self.device.queue.submit([encoder.finish()])
+
+    def _ensure_params(self, nbytes: int) -> None:
+        if nbytes > self._params_capacity:
+            self._params_capacity = max(nbytes, 2 * self._params_capacity)
+            self._params = self.device.create_buffer(
+                size=self._params_capacity,
+                usage=self._wgpu.BufferUsage.UNIFORM | self._wgpu.BufferUsage.COPY_DST,
+            )
+            self._groups = None
+
+    def _bind_groups(self):
+        if getattr(self, "_groups", None) is None:
+            self._groups = [
+                self.device.create_bind_group(
+                    layout=self._layout,
+                    entries=[
+                        {
+                            "binding": 0,
+                            "resource": {
+                                "buffer": self._params,
+                                "offset": 0,
+                                "size": _PARAMS_BYTES,
+                            },
+                        },
+                        {"binding": 1, "resource": {"buffer": buffer}},
+                        {"binding": 2, "resource": {"buffer": self._table}},
+                        {"binding": 3, "resource": {"buffer": self._consts}},
+                    ],
+                )
+                for buffer in self._buffers
+            ]
+        return self._groups
+
+    def _sync(self) -> None:
+        """Wait for submitted work (reading back a few bytes is the reliable way in wgpu-py)."""
+        self.device.queue.read_buffer(self._buffers[0], 0, 4)
+
+    # --- cells in and out ------------------------------------------------------------------
+
+    def get_cells(self) -> np.ndarray:
+        nz, ny, nx = self._shape
+        layers = []
+        for slab, buffer in zip(self.slabs, self._buffers, strict=True):
+            owned = (
+                slab.last - slab.first if slab is not self.slabs[-1] else slab.last - slab.first + 1
+            )
+            raw = self.device.queue.read_buffer(buffer, 0, owned * self._layer_bytes)
+            layers.append(np.frombuffer(raw, dtype=np.uint8).reshape(owned, *self._padded[1:]))
+        padded = np.concatenate(layers)
+        return np.ascontiguousarray(padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1])
+
+    def set_cells(self, cells: np.ndarray) -> None:
+        nz, ny, nx = self._shape
+        padded = np.full(self._padded, SOLID_ID, dtype=np.uint8)
+        padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
+        for slab, buffer in zip(self.slabs, self._buffers, strict=True):
+            self.device.queue.write_buffer(buffer, 0, padded[slab.first : slab.last + 1])

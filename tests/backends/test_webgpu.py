@@ -1,0 +1,95 @@
+"""What only the wgpu backend has: slabs over several buffers, submissions, adapter choice."""
+
+import itertools
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from grainfall import backends, materials, rules, scenes
+from grainfall.backends.base import BackendUnavailable
+
+webgpu = pytest.importorskip("grainfall.backends.webgpu")
+if "wgpu" not in backends.available():
+    pytest.skip("no WebGPU adapter on this machine", allow_module_level=True)
+
+from grainfall.backends.reference import ReferenceBackend  # noqa: E402
+
+
+def stepped(backend_cls, cells, table, steps, seed, **kwargs):
+    backend = backend_cls(cells, rules.compile(table), **kwargs)
+    backend.run(0, steps, seed)
+    return backend.get_cells()
+
+
+@pytest.mark.parametrize("layers_per_slab", [3, 4, 7])
+def test_a_grid_split_over_several_buffers_equals_the_reference(rich_table, layers_per_slab):
+    cells = scenes.random_fill((21, 10, 13), rich_table, seed=2)
+    layer_bytes = (10 + 2) * ((13 + 2 + 7) // 8 * 8)  # padded rows of a layer, in bytes
+    backend = webgpu.WgpuBackend(
+        cells, rules.compile(rich_table), max_binding=layers_per_slab * layer_bytes
+    )
+    assert len(backend.slabs) >= 3
+    backend.run(0, 70, 4)
+    expected = stepped(ReferenceBackend, cells, rich_table, 70, 4)
+    assert np.array_equal(backend.get_cells(), expected)
+
+
+def test_slabs_on_the_falling_bowl_equal_one_buffer():
+    table = materials.default()
+    cells = scenes.bowl(30)
+    one = stepped(webgpu.WgpuBackend, cells, table, 90, 1)
+    many = stepped(webgpu.WgpuBackend, cells, table, 90, 1, max_binding=5 * 32 * 40)
+    assert np.array_equal(one, many)
+    assert np.array_equal(one, stepped(ReferenceBackend, cells, table, 90, 1))
+
+
+def test_plan_slabs_cover_every_layer_once():
+    slabs = webgpu.plan_slabs(layers=20, layer_bytes=100, max_binding=500)
+    assert slabs[0].first == 0 and slabs[-1].last == 19
+    for a, b in itertools.pairwise(slabs):
+        assert b.first == a.last and a.last - a.first + 1 <= 5
+    with pytest.raises(BackendUnavailable, match="storage binding limit"):
+        webgpu.plan_slabs(layers=20, layer_bytes=100, max_binding=250)
+
+
+def test_runs_longer_than_one_submission_equal_the_reference():
+    table = materials.default()
+    cells = scenes.random_fill((6, 7, 9), table, seed=3)
+    steps = webgpu._STEPS_PER_SUBMIT + 37
+    assert np.array_equal(
+        stepped(webgpu.WgpuBackend, cells, table, steps, 8),
+        stepped(ReferenceBackend, cells, table, steps, 8),
+    )
+
+
+def test_auto_never_picks_a_software_adapter():
+    adapter = webgpu._adapter()
+    chosen = backends.resolve("auto").name
+    assert (chosen == "wgpu") == (not webgpu.is_software(adapter))
+    assert "adapter" in backends.available()["wgpu"]
+
+
+def test_without_a_driver_the_message_says_what_to_install_and_cpu_still_works():
+    code = (
+        "from grainfall import backends, Simulation, scenes\n"
+        "assert 'wgpu' not in backends.available(), backends.available()\n"
+        "sim = Simulation(scenes.bowl(8), backend='cpu'); sim.step(3)\n"
+        "try:\n"
+        "    Simulation(scenes.bowl(8), backend='wgpu')\n"
+        "except backends.BackendUnavailable as exc:\n"
+        "    print(exc)\n"
+    )
+    env = {
+        **os.environ,
+        "WGPU_BACKEND_TYPE": "Vulkan",
+        "VK_ICD_FILENAMES": "/nonexistent.json",
+        "VK_DRIVER_FILES": "/nonexistent.json",
+    }
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    ).stdout
+    assert "no WebGPU adapter" in out and "apt-get install mesa-vulkan-drivers" in out
+    assert out.count("\n") == 1
