@@ -4,8 +4,9 @@
 // Cells are stored padded (a layer of solid cells on every side, rows rounded up to a
 // multiple of 8 cells) and packed 4 to a u32 word, cell x in byte x % 4 of word x / 4.
 // One invocation handles the (one or two) blocks whose first cell lies in word w of one
-// block row. With odd block origins a block straddles two words, so a step runs as two
+// block row. With odd block origins a block straddles two words, so such a step runs as two
 // dispatches, even words then odd words: invocations running together never share a word.
+// With even origins no block straddles, and one dispatch covers every word.
 // A grid larger than one storage binding is cut into slabs of whole layers; a slab also
 // holds a copy of the next slab's first layer, which the host refreshes around each step.
 
@@ -14,7 +15,7 @@ struct Params {
     ox: u32,
     oy: u32,
     oz: u32,
-    parity: u32,       // which words: w = 2 * i + parity
+    parity: u32,       // which words: w = stride * i + parity
     jz_first: u32,     // first block layer of this slab
     nbz: u32,          // block layers in this slab
     nby: u32,
@@ -23,7 +24,7 @@ struct Params {
     rows_per_layer: u32,
     layer_first: u32,  // padded z of the slab's first stored layer
     words_per_pass: u32,
-    pad0: u32,
+    stride: u32,
     pad1: u32,
     pad2: u32,
 }
@@ -62,7 +63,7 @@ fn step(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= P.words_per_pass || gid.y >= P.nby || gid.z >= P.nbz) {
         return;
     }
-    let w = 2u * gid.x + P.parity;
+    let w = P.stride * gid.x + P.parity;
     if (w >= P.words_per_row) {
         return;
     }

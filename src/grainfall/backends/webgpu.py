@@ -28,7 +28,12 @@ _INSTALL_HINT = (
     "install a GPU driver with Vulkan, Metal or DX12 support; on Linux without a GPU, "
     "Mesa's software driver works: apt-get install mesa-vulkan-drivers libvulkan1"
 )
-_PARAMS_BYTES = 64  # the Params struct of step.wgsl
+#: Fields of the Params struct of step.wgsl, in order (16 u32: 64 bytes).
+_PARAMS = (
+    "key", "ox", "oy", "oz", "parity", "jz_first", "nbz", "nby", "x_last", "words_per_row",
+    "rows_per_layer", "layer_first", "words_per_pass", "stride", "pad1", "pad2",
+)  # fmt: skip
+_PARAMS_BYTES = 4 * len(_PARAMS)
 _WORKGROUP = 64
 _STEPS_PER_SUBMIT = 512
 
@@ -183,32 +188,24 @@ class WgpuBackend(Backend):
         oz, oy, ox = offset(t)
         key = step_key(t, seed)
         nbz, nby = (nz + oz + 1) // 2, (ny + oy + 1) // 2
-        words_per_pass = (self._words_per_row + 1) // 2
+        # odd block origins (ox = 0) straddle words: even words, then odd words
+        passes = [(2, 0), (2, 1)] if ox == 0 else [(1, 0)]
         for i, slab in enumerate(self.slabs):
             # blocks whose lower layer 1 - oz + 2 jz lies in [slab.first, slab.last - 1]
             jz_first = max(0, -(-(slab.first - (1 - oz)) // 2))
             jz_end = min(nbz, (slab.last - 1 - (1 - oz)) // 2 + 1)
             if jz_end <= jz_first:
                 continue
-            for parity in (0, 1):
-                params = [
-                    key,
-                    ox,
-                    oy,
-                    oz,
-                    parity,
-                    jz_first,
-                    jz_end - jz_first,
-                    nby,
-                    nx,
-                    self._words_per_row,
-                    self._padded[1],
-                    slab.first,
-                    words_per_pass,
-                    0,
-                    0,
-                    0,
-                ]
+            for stride, parity in passes:
+                words_per_pass = self._words_per_row // stride
+                fields = {
+                    "key": key, "ox": ox, "oy": oy, "oz": oz, "parity": parity,
+                    "jz_first": jz_first, "nbz": jz_end - jz_first, "nby": nby, "x_last": nx,
+                    "words_per_row": self._words_per_row, "rows_per_layer": self._padded[1],
+                    "layer_first": slab.first, "words_per_pass": words_per_pass,
+                    "stride": stride,
+                }  # fmt: skip
+                params = [fields.get(name, 0) for name in _PARAMS]
                 groups = (-(-words_per_pass // _WORKGROUP), nby, jz_end - jz_first)
                 yield i, params, groups
 
