@@ -16,7 +16,7 @@ from pathlib import Path
 
 from grainfall import scenes
 from grainfall.cli import _step_and_save
-from grainfall.runs import RunWriter
+from grainfall.io.runs import RunWriter
 
 
 def stepping_alone(size: int, steps: int, backend: str) -> float:

@@ -12,7 +12,7 @@ import zarr
 
 from grainfall import scenes
 from grainfall.cli import main
-from grainfall.runs import open_run
+from grainfall.io.runs import open_run
 
 
 def grainfall(*args, cwd=None, **popen):

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from . import __version__, backends, scenes
 from .backends import BackendUnavailable
-from .runs import RunError, RunWriter, open_run, update_attrs
+from .io.runs import RunError, RunWriter, open_run, update_attrs
 from .scenes import Scene, SceneError
 from .simulation import Simulation, counts
 

@@ -34,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from ..materials import MaterialTable
 from . import zstd
-from .materials import MaterialTable
 
 FORMAT = 1
 _SENTINEL = object()
@@ -122,7 +122,7 @@ class RunWriter:
 
     The store is created by zarr; frames are then appended by writing what zarr would write,
     as the zarr v3 format defines it: the chunk (the frame's bytes as a zstd frame, from
-    :mod:`grainfall.zstd` on the calling thread's cores) at ``frames/K.0.0.0``, then
+    :mod:`grainfall.io.zstd` on the calling thread's cores) at ``frames/K.0.0.0``, then
     ``frames/zarr.json`` with the new shape and the frame's step. Going through zarr's own
     writer costs several milliseconds a frame, longer than the steps between two frames of a
     small grid. The metadata write is atomic (temporary file, then rename) and is the commit:

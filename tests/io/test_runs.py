@@ -3,7 +3,7 @@ import pytest
 import zarr
 
 from grainfall import Simulation, scenes
-from grainfall.runs import RunError, RunWriter, open_run
+from grainfall.io.runs import RunError, RunWriter, open_run
 
 
 def write_run(path, frames=4, every=3):

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from numcodecs.zstd import Zstd
 
-from grainfall import scenes, zstd
+from grainfall import scenes
+from grainfall.io import zstd
 
 
 @pytest.mark.parametrize(

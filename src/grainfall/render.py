@@ -1,0 +1,332 @@
+"""Pictures of grids: a shaded perspective view, written as PNG images and MP4 videos.
+
+The renderer is a voxel ray caster written here in numba rather than a rendering library:
+the libraries that draw voxels well (pyrender, moderngl, VTK, pygfx) need an OpenGL or GPU
+context, which headless CI machines lack, and their images change with the driver. A ray
+caster on the CPU runs anywhere and gives the same image for the same input, so images can
+be tested against golden files.
+
+Each pixel's ray walks the grid cell by cell (3D DDA), jumping over empty 4x4x4 bricks. Opaque
+materials stop it and are lit by a directional light with a shadow ray and an ambient term;
+translucent ones (colour alpha below 255: water, gas) tint what lies behind them; the floor
+below the grid takes shadows too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from .core import MATERIAL_MASK
+from .materials import MaterialTable, default
+
+BRICK = 4
+_LIGHT = np.array([0.55, -0.35, 0.76])  # toward the light: from the front right, above
+_LIGHT = _LIGHT / np.linalg.norm(_LIGHT)
+_SKY_TOP = np.array([0.70, 0.80, 0.92])
+_SKY_BOTTOM = np.array([0.95, 0.96, 0.97])
+
+
+@dataclass(frozen=True)
+class Camera:
+    """An orbit camera looking at ``target`` (the grid's centre if None).
+
+    Attributes:
+        azimuth: degrees around the vertical axis, 0 looking along +y.
+        elevation: degrees above the horizontal.
+        distance: from the target in cells; None frames the whole grid.
+        fov: vertical field of view in degrees.
+        target: ``(x, y, z)`` in cells.
+    """
+
+    azimuth: float = 35.0
+    elevation: float = 28.0
+    distance: float | None = None
+    fov: float = 40.0
+    target: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.fov <= 170.0:
+            raise ValueError(f"camera fov must be in [1, 170] degrees, got {self.fov}")
+        if not -89.9 <= self.elevation <= 89.9:
+            raise ValueError(f"camera elevation must be in [-89.9, 89.9], got {self.elevation}")
+        if self.distance is not None and self.distance <= 0:
+            raise ValueError(f"camera distance must be > 0, got {self.distance}")
+
+    def frame(self, shape: tuple[int, int, int], aspect: float):
+        """``(eye, forward, right, up)`` for a grid of ``shape`` (nz, ny, nx), as float64."""
+        nz, ny, nx = shape
+        target = np.array(self.target if self.target else (nx / 2, ny / 2, nz / 2), float)
+        az, el = math.radians(self.azimuth), math.radians(self.elevation)
+        back = np.array([-math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), math.sin(el)])
+        distance = self.distance
+        if distance is None:  # fit the grid's bounding sphere in the narrower field of view
+            radius = 0.5 * math.sqrt(nx * nx + ny * ny + nz * nz)
+            half = math.radians(self.fov) / 2
+            half = min(half, math.atan(math.tan(half) * aspect))
+            distance = 1.05 * radius / math.sin(half)
+        eye = target + distance * back
+        forward = -back
+        right = np.cross(forward, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        return eye, forward, right, up
+
+
+def image(
+    cells: np.ndarray,
+    materials: MaterialTable | None = None,
+    camera: Camera | None = None,
+    size: tuple[int, int] = (640, 480),
+) -> np.ndarray:
+    """Render ``cells`` (``uint8``, ``(nz, ny, nx)``): an ``(H, W, 3)`` uint8 image of ``size``
+    ``(W, H)``, each material in its colour."""
+    table = default() if materials is None else materials
+    camera = Camera() if camera is None else camera
+    width, height = size
+    if width < 1 or height < 1:
+        raise ValueError(f"image size must be positive, got {size}")
+    cells = np.ascontiguousarray(cells)
+    rgba = np.zeros((8, 4), dtype=np.float64)
+    for i, m in enumerate(table):
+        rgba[i] = np.array(m.color, float) / 255.0
+    rgba[0, 3] = 0.0  # the void is never drawn
+    eye, forward, right, up = camera.frame(cells.shape, width / height)
+    bricks = occupied_bricks(cells)
+    out = np.empty((height, width, 3), dtype=np.uint8)
+    tan_half = math.tan(math.radians(camera.fov) / 2)
+    _render(cells, bricks, rgba, eye, forward, right, up, tan_half, _LIGHT, _SKY_TOP,
+            _SKY_BOTTOM, out)  # fmt: skip
+    return out
+
+
+def occupied_bricks(cells: np.ndarray) -> np.ndarray:
+    """``bool`` array: whether each 4x4x4 brick holds any non-void cell."""
+    pad = [(0, -n % BRICK) for n in cells.shape]
+    solid = np.pad((cells & MATERIAL_MASK) != 0, pad)
+    bz, by, bx = (s // BRICK for s in solid.shape)
+    return solid.reshape(bz, BRICK, by, BRICK, bx, BRICK).any(axis=(1, 3, 5))
+
+
+@numba.njit(cache=True, inline="always")
+def _box_hit(o0, o1, o2, d0, d1, d2, nx, ny, nz):
+    """Entry and exit distances of a ray through the box [0, n] (entry > exit: a miss)."""
+    t_in, t_out = -1e30, 1e30
+    for a in range(3):
+        o = o0 if a == 0 else (o1 if a == 1 else o2)
+        d = d0 if a == 0 else (d1 if a == 1 else d2)
+        n = nx if a == 0 else (ny if a == 1 else nz)
+        if abs(d) < 1e-12:
+            if o < 0.0 or o > n:
+                return 1.0, 0.0
+            continue
+        ta, tb = (0.0 - o) / d, (n - o) / d
+        if ta > tb:
+            ta, tb = tb, ta
+        t_in = max(t_in, ta)
+        t_out = min(t_out, tb)
+    return t_in, t_out
+
+
+@numba.njit(cache=True)
+def _march(cells, bricks, rgba, o0, o1, o2, d0, d1, d2, shadow):
+    """Walk the ray ``o + t d`` from ``t = 0``.
+
+    For a primary ray returns ``(r, g, b, transmittance, t_hit, axis, material)`` with the
+    colour gathered from translucent cells; it stops at the first opaque cell (``material``
+    >= 0, entered through a face across ``axis``) or when it leaves the grid (``material``
+    -1). For a shadow ray only the transmittance matters.
+    """
+    nz, ny, nx = cells.shape
+    t_in, t_out = _box_hit(o0, o1, o2, d0, d1, d2, nx, ny, nz)
+    r = g = b = 0.0
+    trans = 1.0
+    if t_in > t_out or t_out <= 0.0:
+        return r, g, b, trans, 0.0, -1, -1
+    t = max(t_in, 0.0)
+    axis = -1
+    if t_in > 0.0:  # entering the box: through the face of the largest entry distance
+        best = -1e30
+        for a in range(3):
+            d = d0 if a == 0 else (d1 if a == 1 else d2)
+            o = o0 if a == 0 else (o1 if a == 1 else o2)
+            n = nx if a == 0 else (ny if a == 1 else nz)
+            if abs(d) > 1e-12:
+                ta = ((0.0 if d > 0 else n) - o) / d
+                if ta > best:
+                    best, axis = ta, a
+    s0, s1, s2 = (1 if d0 > 0 else -1), (1 if d1 > 0 else -1), (1 if d2 > 0 else -1)
+    td0 = abs(1.0 / d0) if abs(d0) > 1e-12 else 1e30
+    td1 = abs(1.0 / d1) if abs(d1) > 1e-12 else 1e30
+    td2 = abs(1.0 / d2) if abs(d2) > 1e-12 else 1e30
+    previous = 0
+    while t < t_out - 1e-9:
+        # the cell the ray is in just past t
+        e = t + 1e-7
+        c0 = min(max(math.floor(o0 + d0 * e), 0), nx - 1)
+        c1 = min(max(math.floor(o1 + d1 * e), 0), ny - 1)
+        c2 = min(max(math.floor(o2 + d2 * e), 0), nz - 1)
+        b0, b1, b2 = c0 // BRICK, c1 // BRICK, c2 // BRICK
+        if not bricks[b2, b1, b0]:  # jump to where the ray leaves this empty brick
+            t_next, axis = 1e30, 0
+            for a in range(3):
+                d = d0 if a == 0 else (d1 if a == 1 else d2)
+                o = o0 if a == 0 else (o1 if a == 1 else o2)
+                lo = (b0 if a == 0 else (b1 if a == 1 else b2)) * BRICK
+                if d > 1e-12:
+                    ta = (lo + BRICK - o) / d
+                elif d < -1e-12:
+                    ta = (lo - o) / d
+                else:
+                    continue
+                if ta < t_next:
+                    t_next, axis = ta, a
+            t = max(t_next, t + 1e-7)
+            previous = 0
+            continue
+        # a DDA over the cells of this brick
+        tm0 = ((c0 + (1 if d0 > 0 else 0)) - o0) / d0 if abs(d0) > 1e-12 else 1e30
+        tm1 = ((c1 + (1 if d1 > 0 else 0)) - o1) / d1 if abs(d1) > 1e-12 else 1e30
+        tm2 = ((c2 + (1 if d2 > 0 else 0)) - o2) / d2 if abs(d2) > 1e-12 else 1e30
+        while True:
+            m = cells[c2, c1, c0] & 7
+            alpha = rgba[m, 3]
+            if alpha >= 0.999:
+                return r, g, b, trans, t, axis, m
+            if alpha > 0.0:
+                # a translucent surface tints strongly, its inside a little per cell
+                weight = alpha * (0.55 if m != previous else 0.07)
+                if not shadow:
+                    r += trans * weight * rgba[m, 0]
+                    g += trans * weight * rgba[m, 1]
+                    b += trans * weight * rgba[m, 2]
+                trans *= 1.0 - weight
+                if trans < 0.02:
+                    return r, g, b, trans, t, axis, -1
+            previous = m
+            if tm0 <= tm1 and tm0 <= tm2:
+                t, axis = tm0, 0
+                tm0 += td0
+                c0 += s0
+                if c0 < 0 or c0 >= nx:
+                    return r, g, b, trans, t, axis, -1
+            elif tm1 <= tm2:
+                t, axis = tm1, 1
+                tm1 += td1
+                c1 += s1
+                if c1 < 0 or c1 >= ny:
+                    return r, g, b, trans, t, axis, -1
+            else:
+                t, axis = tm2, 2
+                tm2 += td2
+                c2 += s2
+                if c2 < 0 or c2 >= nz:
+                    return r, g, b, trans, t, axis, -1
+            if c0 // BRICK != b0 or c1 // BRICK != b1 or c2 // BRICK != b2:
+                break  # back to the brick level
+    return r, g, b, trans, t, axis, -1
+
+
+@numba.njit(cache=True)
+def _shade(cells, bricks, rgba, o0, o1, o2, d0, d1, d2, light, sky_top, sky_bottom):
+    """Colour ``(r, g, b)`` in [0, 1] seen along the ray ``o + t d``."""
+    ny, nx = cells.shape[1], cells.shape[2]
+    r, g, b, trans, t, axis, m = _march(cells, bricks, rgba, o0, o1, o2, d0, d1, d2, False)
+    n0 = n1 = n2 = 0.0
+    if m >= 0:
+        base0, base1, base2 = rgba[m, 0], rgba[m, 1], rgba[m, 2]
+        d = d0 if axis == 0 else (d1 if axis == 1 else d2)
+        sign = -1.0 if d > 0 else 1.0
+        if axis == 0:
+            n0 = sign
+        elif axis == 1:
+            n1 = sign
+        else:
+            n2 = sign
+    elif d2 < -1e-9 and trans > 0.02:  # the floor, z = 0, darker under the grid
+        t = -o2 / d2
+        fx, fy = o0 + d0 * t, o1 + d1 * t
+        grey = 0.72 if 0.0 <= fx <= nx and 0.0 <= fy <= ny else 0.86
+        base0, base1, base2 = grey, grey * 0.99, grey * 0.97
+        n2 = 1.0
+    else:
+        v = 0.5 * (d2 + 1.0)
+        return (
+            r + trans * (sky_bottom[0] + (sky_top[0] - sky_bottom[0]) * v),
+            g + trans * (sky_bottom[1] + (sky_top[1] - sky_bottom[1]) * v),
+            b + trans * (sky_bottom[2] + (sky_top[2] - sky_bottom[2]) * v),
+        )
+    lambert = max(0.0, n0 * light[0] + n1 * light[1] + n2 * light[2])
+    lit = 0.0
+    if lambert > 0.0:
+        p0, p1, p2 = o0 + d0 * t + n0 * 1e-4, o1 + d1 * t + n1 * 1e-4, o2 + d2 * t + n2 * 1e-4
+        shadow = _march(cells, bricks, rgba, p0, p1, p2, light[0], light[1], light[2], True)
+        lit = shadow[3] * lambert
+    shade = 0.38 + 0.62 * lit + 0.06 * n2
+    return r + trans * base0 * shade, g + trans * base1 * shade, b + trans * base2 * shade
+
+
+@numba.njit(cache=True, parallel=True)
+def _render(cells, bricks, rgba, eye, forward, right, up, tan_half, light, sky_top,
+            sky_bottom, out):  # fmt: skip
+    height, width = out.shape[0], out.shape[1]
+    aspect = width / height
+    for py in numba.prange(height):
+        v = (1.0 - 2.0 * (py + 0.5) / height) * tan_half
+        for px in range(width):
+            u = (2.0 * (px + 0.5) / width - 1.0) * tan_half * aspect
+            d0 = forward[0] + right[0] * u + up[0] * v
+            d1 = forward[1] + right[1] * u + up[1] * v
+            d2 = forward[2] + right[2] * u + up[2] * v
+            norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            r, g, b = _shade(cells, bricks, rgba, eye[0], eye[1], eye[2], d0 / norm,
+                             d1 / norm, d2 / norm, light, sky_top, sky_bottom)  # fmt: skip
+            out[py, px, 0] = min(255, max(0, int(r * 255.0 + 0.5)))
+            out[py, px, 1] = min(255, max(0, int(g * 255.0 + 0.5)))
+            out[py, px, 2] = min(255, max(0, int(b * 255.0 + 0.5)))
+
+
+def save_png(pixels: np.ndarray, path: str | Path) -> None:
+    """Write an (H, W, 3) uint8 image as PNG (a temporary file, then a rename)."""
+    import imageio.v3 as iio
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+    try:
+        iio.imwrite(tmp, pixels, extension=".png")
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def save_video(frames, path: str | Path, fps: int = 24, total: int | None = None) -> int:
+    """Encode an iterable of (H, W, 3) uint8 images as H.264 MP4; returns the frame count.
+
+    Frames are encoded as they come (the encoder runs in its own process, beside the
+    renderer); the file appears only when complete.
+    """
+    import imageio.v2 as imageio
+    from tqdm import tqdm
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+    count = 0
+    try:
+        writer = imageio.get_writer(
+            tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264", quality=7,
+            macro_block_size=1, ffmpeg_log_level="error",
+        )  # fmt: skip
+        with writer:
+            for frame in tqdm(frames, total=total, unit="frame", desc=path.name, disable=None):
+                writer.append_data(frame)
+                count += 1
+        if count == 0:
+            raise ValueError(f"{path}: no frames to encode")
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return count
