@@ -18,6 +18,8 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
+
 from . import __version__, backends, scenes
 from .backends import BackendUnavailable
 from .io.runs import RunError, RunWriter, open_run, update_attrs
@@ -60,7 +62,22 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--every", type=int, help=f"save a frame every E steps ({DEFAULT_EVERY})")
     run.add_argument("--resume", type=Path, metavar="RUN", help="continue a stopped run")
     run.add_argument("--overwrite", action="store_true", help="replace an existing --out run")
+    add_picture_options(run)
     run.set_defaults(func=cmd_run)
+
+    render = sub.add_parser("render", help="pictures of a saved run: a PNG of a frame, an MP4")
+    render.add_argument("run", type=Path)
+    render.add_argument("--frame", type=int, default=-1, help="frame for --png (the last)")
+    add_picture_options(render)
+    render.set_defaults(func=cmd_render)
+
+    export = sub.add_parser("export", help="a frame as a mesh or a voxel file")
+    export.add_argument("run", type=Path)
+    export.add_argument("--frame", type=int, default=-1, help="which frame (the last)")
+    export.add_argument("--mesh", type=Path, help="smooth surfaces: .glb, .ply, .obj or .stl")
+    export.add_argument("--vox", type=Path, help="MagicaVoxel .vox")
+    export.add_argument("--npy", type=Path, help="numpy .npy (uint8, (nz, ny, nx))")
+    export.set_defaults(func=cmd_export)
 
     sc = sub.add_parser("scenes", help="list the built-in scenes")
     sc.add_argument(
@@ -81,6 +98,51 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", type=Path, default=Path("bench"), help="folder for CSV and PNG")
     bench.set_defaults(func=cmd_bench)
     return parser
+
+
+def add_picture_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--png", type=Path, help="write a picture of the (last) frame")
+    parser.add_argument("--video", type=Path, help="write an MP4 of every saved frame")
+    parser.add_argument("--fps", type=int, default=24, help="video frames per second (24)")
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    parser.add_argument("--azimuth", type=float, default=35.0, help="camera, degrees (35)")
+    parser.add_argument("--elevation", type=float, default=28.0, help="camera, degrees (28)")
+    parser.add_argument("--distance", type=float, help="camera distance, cells (fits the grid)")
+    parser.add_argument("--fov", type=float, default=40.0, help="field of view, degrees (40)")
+
+
+def check_picture_options(args: argparse.Namespace) -> None:
+    """Refuse bad picture options before any work is done."""
+    from .render import Camera
+
+    if args.png and args.png.suffix.lower() != ".png":
+        raise ValueError(f"--png {args.png}: the file name must end in .png")
+    if args.video and args.video.suffix.lower() != ".mp4":
+        raise ValueError(f"--video {args.video}: the file name must end in .mp4")
+    for name in ("width", "height", "fps"):
+        _positive(name, getattr(args, name))
+    args.camera = Camera(args.azimuth, args.elevation, args.distance, args.fov)
+
+
+def write_pictures(args: argparse.Namespace, run_path: Path, frame: int = -1) -> None:
+    """The --png of ``frame`` and the --video of every frame of a saved run."""
+    from . import render
+
+    if not (args.png or args.video):
+        return
+    run = open_run(run_path)
+    size = (args.width, args.height)
+    if args.png:
+        pixels = render.image(run.frame(frame), run.materials, args.camera, size)
+        render.save_png(pixels, args.png)
+        print(f"wrote {args.png} (frame {frame % len(run)}, step {run.steps[frame]})")
+    if args.video:
+        frames = (
+            render.image(run.frame(k), run.materials, args.camera, size) for k in range(len(run))
+        )
+        count = render.save_video(frames, args.video, fps=args.fps, total=len(run))
+        print(f"wrote {args.video} ({count} frames)")
 
 
 def resolve_scene(name: str, size: int | None) -> Scene:
@@ -110,6 +172,7 @@ def _positive(name: str, value: int | None) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     for name in ("steps", "every", "size"):
         _positive(name, getattr(args, name))
+    check_picture_options(args)
     if args.resume:
         if args.out or args.size or args.every or args.scene != "bowl":
             raise ValueError("--resume continues a run as it was: give only --steps or --backend")
@@ -156,6 +219,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - start
     writer.close()
     _summary(sim, writer, start_t, elapsed)
+    write_pictures(args, writer.path)
     if interrupted:
         print(
             f"stopped at step {sim.t}; continue with: grainfall run --resume {writer.path}",
@@ -205,6 +269,47 @@ def _summary(sim: Simulation, writer: RunWriter, start_t: int, elapsed: float) -
     if fed:
         print("emitters and drains: " + ", ".join(f"{k} {v:+,}" for k, v in fed.items()))
     print(f"saved {len(writer.steps)} frames to {writer.path}")
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    check_picture_options(args)
+    if not (args.png or args.video):
+        raise ValueError("render needs --png FILE and/or --video FILE.mp4")
+    open_run(args.run).frame(args.frame)  # a bad run or frame fails before any output
+    write_pictures(args, args.run, args.frame)
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from .io import mesh, vox
+
+    targets = [t for t in (args.mesh, args.vox, args.npy) if t]
+    if not targets:
+        raise ValueError("export needs --mesh FILE, --vox FILE or --npy FILE")
+    if args.mesh and args.mesh.suffix.lower() not in mesh.FORMATS:
+        raise ValueError(
+            f"--mesh {args.mesh}: unknown format {args.mesh.suffix!r} "
+            f"(expected {', '.join(mesh.FORMATS)})"
+        )
+    for flag, path, suffix in (("--vox", args.vox, ".vox"), ("--npy", args.npy, ".npy")):
+        if path and path.suffix.lower() != suffix:
+            raise ValueError(f"{flag} {path}: the file name must end in {suffix}")
+    run = open_run(args.run)
+    cells = run.frame(args.frame)
+    step = run.steps[args.frame]
+    if args.mesh:
+        count = mesh.export(args.mesh, cells, run.materials)
+        print(f"wrote {args.mesh}: {count} meshes (step {step})")
+    if args.vox:
+        vox.write(args.vox, cells, run.materials)
+        print(f"wrote {args.vox} (step {step})")
+    if args.npy:
+        tmp = args.npy.with_name(f".{args.npy.name}.partial")
+        with open(tmp, "wb") as f:
+            np.save(f, cells)
+        tmp.replace(args.npy)
+        print(f"wrote {args.npy} (step {step})")
+    return 0
 
 
 def cmd_scenes(args: argparse.Namespace) -> int:

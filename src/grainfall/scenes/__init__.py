@@ -12,7 +12,19 @@ from ..core import MATERIAL_MASK
 from ..materials import MaterialTable, default
 from .builtin import BUILTIN
 from .scene import Flow, Scene
-from .shapes import SHAPES, Array, Bowl, Box, Cone, Cylinder, Funnel, Mix, SceneError, Sphere
+from .shapes import (
+    SHAPES,
+    Array,
+    Bowl,
+    Box,
+    Cone,
+    Cylinder,
+    Funnel,
+    Mix,
+    SceneError,
+    Sphere,
+    Vox,
+)
 
 __all__ = [
     "BUILTIN",
@@ -28,6 +40,7 @@ __all__ = [
     "Scene",
     "SceneError",
     "Sphere",
+    "Vox",
     "bowl",
     "builtin",
     "random_fill",

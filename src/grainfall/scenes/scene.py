@@ -39,7 +39,7 @@ from ..core import MATERIAL_MASK
 from ..materials import MaterialTable, default
 from ..simulation import Simulation
 from ..sources import Source
-from .shapes import Array, Mix, SceneError, Shape, shape_from_dict
+from .shapes import Array, Mix, SceneError, Shape, Vox, shape_from_dict
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,7 @@ class Scene:
 
     def __post_init__(self) -> None:
         self.size = _check_size(self.size, f"{self.name}: grid.size")
+        self.shapes = [s.bind(self.materials) if isinstance(s, Vox) else s for s in self.shapes]
         self.validate()
 
     @property

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any, ClassVar
@@ -216,7 +216,9 @@ class Array(Shape):
     @cached_property
     def data(self) -> np.ndarray:
         """The array, read once."""
-        file = self.base_dir / self.path
+        return self._read(self.base_dir / self.path)
+
+    def _read(self, file: Path) -> np.ndarray:
         try:
             data = np.load(file, allow_pickle=False)
         except (OSError, ValueError) as exc:
@@ -258,9 +260,30 @@ class Array(Shape):
     def to_dict(self):
         out = super().to_dict()
         out.pop("base_dir", None)
+        out.pop("table", None)
         if not out.get("material"):
             out.pop("material", None)
         return out
+
+
+@dataclass(frozen=True)
+class Vox(Array):
+    """Cells from a MagicaVoxel ``.vox`` file, its colours mapped to the nearest materials of
+    the scene's table (which the scene binds with :meth:`bind`)."""
+
+    type: ClassVar[str] = "vox"
+    table: Any = field(default=None, compare=False, repr=False, kw_only=True)
+
+    def bind(self, table) -> Vox:
+        return replace(self, table=table)
+
+    def _read(self, file: Path) -> np.ndarray:
+        from ..io import vox
+
+        try:
+            return vox.read(file, self.table)
+        except vox.VoxError as exc:
+            raise SceneError(str(exc)) from None
 
 
 def _around(center: Vec, rxy: float, rz: float) -> tuple[Vec, Vec]:
@@ -269,7 +292,7 @@ def _around(center: Vec, rxy: float, rz: float) -> tuple[Vec, Vec]:
 
 
 SHAPES: dict[str, type[Shape]] = {
-    cls.type: cls for cls in (Box, Sphere, Cylinder, Cone, Bowl, Funnel, Mix, Array)
+    cls.type: cls for cls in (Box, Sphere, Cylinder, Cone, Bowl, Funnel, Mix, Array, Vox)
 }
 
 
@@ -283,14 +306,14 @@ def shape_from_dict(data: object, where: str, base_dir: Path) -> Shape:
             f"{where}.type: unknown shape {kind!r} (expected one of {', '.join(SHAPES)})"
         )
     cls = SHAPES[kind]
-    spec = {f.name: f for f in fields(cls) if f.name not in ("base_dir",)}
+    spec = {f.name: f for f in fields(cls) if f.name not in ("base_dir", "table")}
     unknown = sorted(set(data) - set(spec) - {"type"})
     if unknown:
         raise SceneError(f"{where}: unknown field(s) {', '.join(unknown)} for a {kind}")
     values: dict[str, Any] = {}
     for name, f in spec.items():
         if name not in data:
-            if name == "material" and kind in ("mix", "array"):
+            if name == "material" and kind in ("mix", "array", "vox"):
                 continue
             if f.default is MISSING and f.default_factory is MISSING:
                 raise SceneError(f"{where}: a {kind} needs '{name}'")
@@ -299,7 +322,7 @@ def shape_from_dict(data: object, where: str, base_dir: Path) -> Shape:
     if kind == "mix":
         values.setdefault("material", (values.get("materials") or ("",))[0])
         _check_mix(values, where)
-    if kind == "array":
+    if kind in ("array", "vox"):
         values.setdefault("material", "")
         values["base_dir"] = base_dir
     try:
