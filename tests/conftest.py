@@ -37,3 +37,26 @@ def examples():
     from pathlib import Path
 
     return Path(__file__).resolve().parent.parent / "examples" / "scenes"
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--regenerate-golden",
+        action="store_true",
+        help="rewrite the golden images in tests/golden from the current renderer",
+    )
+
+
+@pytest.fixture
+def regenerate_golden(request) -> bool:
+    return request.config.getoption("--regenerate-golden")
+
+
+@pytest.fixture
+def output_dir(request):
+    """A folder kept after the run (test-output/TEST) for files a person may want to see."""
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parent.parent / "test-output" / request.node.name
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder

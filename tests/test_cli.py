@@ -174,3 +174,82 @@ def test_user_errors_are_one_line_without_a_traceback(tmp_path, capsys, args, me
     assert main(args) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and err.count("\n") == 1
+
+
+@pytest.fixture
+def small_run(tmp_path):
+    out = tmp_path / "small.zarr"
+    main(["run", "hourglass", "--size", "16", "--steps", "40", "--every", "8", "--out", str(out)])
+    return out
+
+
+def test_render_writes_a_png_and_an_mp4_of_every_frame(small_run, tmp_path, output_dir):
+    import imageio.v3 as iio
+
+    png, mp4 = output_dir / "frame.png", tmp_path / "run.mp4"
+    args = ["render", str(small_run), "--png", str(png), "--video", str(mp4)]
+    assert main([*args, "--width", "96", "--height", "64", "--frames", "0", "2"]) == 0
+    assert iio.imread(png).shape == (64, 192, 3)  # two frames side by side
+    import imageio_ffmpeg
+
+    reader = imageio_ffmpeg.read_frames(str(mp4))
+    meta = next(reader)
+    assert meta["size"] == (96, 64) and meta["codec"] == "h264"
+    assert sum(1 for _ in reader) == 6
+
+
+def test_run_ends_with_a_picture_and_a_video(tmp_path):
+    import imageio.v3 as iio
+
+    png, mp4 = tmp_path / "end.png", tmp_path / "all.mp4"
+    args = ["run", "pile", "--size", "16", "--steps", "20", "--every", "10"]
+    assert (
+        main([*args, "--out", str(tmp_path / "r.zarr"), "--png", str(png), "--video", str(mp4)])
+        == 0
+    )
+    assert iio.imread(png).shape == (480, 640, 3) and mp4.stat().st_size > 0
+
+
+def test_export_writes_meshes_and_voxel_files(small_run, tmp_path):
+    from grainfall.io import vox
+
+    glb, vx, npy = tmp_path / "m.glb", tmp_path / "f.vox", tmp_path / "f.npy"
+    assert (
+        main(["export", str(small_run), "--mesh", str(glb), "--vox", str(vx), "--npy", str(npy)])
+        == 0
+    )
+    last = open_run(small_run).frame(-1)
+    assert np.array_equal(np.load(npy), last)
+    assert np.array_equal(vox.read(vx), last & 7)
+    assert glb.read_bytes()[:4] == b"glTF"
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--frame", "99", "--png", "x.png"], "frame 99 is out of range (the run has 6 frames)"),
+        (["--png", "x.jpg"], "must end in .png"),
+        (["--video", "x.avi"], "must end in .mp4"),
+        ([], "render needs --png"),
+    ],
+)
+def test_render_errors_write_no_output(small_run, tmp_path, capsys, extra, message):
+    os.chdir(tmp_path)
+    assert main(["render", str(small_run), *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.glob("x.*")) and not list(tmp_path.glob(".*partial*"))
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--mesh", "m.fbx"], "unknown format '.fbx'"),
+        (["--vox", "m.txt"], "must end in .vox"),
+        (["--frame", "-9", "--npy", "m.npy"], "frame -9 is out of range"),
+    ],
+)
+def test_export_errors_write_no_output(small_run, tmp_path, capsys, extra, message):
+    os.chdir(tmp_path)
+    assert main(["export", str(small_run), *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.glob("m.*"))

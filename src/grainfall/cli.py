@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     render = sub.add_parser("render", help="pictures of a saved run: a PNG of a frame, an MP4")
     render.add_argument("run", type=Path)
     render.add_argument("--frame", type=int, default=-1, help="frame for --png (the last)")
+    render.add_argument(
+        "--frames", type=int, nargs="+", metavar="K", help="several frames side by side in --png"
+    )
     add_picture_options(render)
     render.set_defaults(func=cmd_render)
 
@@ -125,8 +128,8 @@ def check_picture_options(args: argparse.Namespace) -> None:
     args.camera = Camera(args.azimuth, args.elevation, args.distance, args.fov)
 
 
-def write_pictures(args: argparse.Namespace, run_path: Path, frame: int = -1) -> None:
-    """The --png of ``frame`` and the --video of every frame of a saved run."""
+def write_pictures(args: argparse.Namespace, run_path: Path, frames: list[int] = (-1,)) -> None:
+    """The --png of ``frames`` (side by side) and the --video of every frame of a saved run."""
     from . import render
 
     if not (args.png or args.video):
@@ -134,9 +137,12 @@ def write_pictures(args: argparse.Namespace, run_path: Path, frame: int = -1) ->
     run = open_run(run_path)
     size = (args.width, args.height)
     if args.png:
-        pixels = render.image(run.frame(frame), run.materials, args.camera, size)
+        pixels = np.concatenate(
+            [render.image(run.frame(k), run.materials, args.camera, size) for k in frames], axis=1
+        )
         render.save_png(pixels, args.png)
-        print(f"wrote {args.png} (frame {frame % len(run)}, step {run.steps[frame]})")
+        steps = ", ".join(str(run.steps[k]) for k in frames)
+        print(f"wrote {args.png} (step {steps})")
     if args.video:
         frames = (
             render.image(run.frame(k), run.materials, args.camera, size) for k in range(len(run))
@@ -275,8 +281,11 @@ def cmd_render(args: argparse.Namespace) -> int:
     check_picture_options(args)
     if not (args.png or args.video):
         raise ValueError("render needs --png FILE and/or --video FILE.mp4")
-    open_run(args.run).frame(args.frame)  # a bad run or frame fails before any output
-    write_pictures(args, args.run, args.frame)
+    frames = args.frames or [args.frame]
+    run = open_run(args.run)
+    for k in frames:
+        run.frame(k)  # a bad run or frame fails before any output
+    write_pictures(args, args.run, frames)
     return 0
 
 

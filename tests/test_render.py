@@ -1,0 +1,104 @@
+"""The renderer: golden images, colours where the materials are, determinism."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from grainfall import Simulation, materials, render, scenes
+
+GOLDEN = Path(__file__).parent / "golden"
+SIZE = (160, 120)
+TOLERANCE = 2.0  # mean absolute difference per channel, in 0..255
+
+
+def golden_scenes():
+    pile = scenes.builtin("pile", 24).simulation(seed=0)
+    pile.step(300)
+    layered = scenes.builtin("layers", 16).simulation(seed=0)
+    layered.step(150)
+    bowl = Simulation(scenes.bowl(32))
+    bowl.step(40)
+    return {
+        "pile": (pile.cells, pile.materials),
+        "layers": (layered.cells, layered.materials),
+        "bowl": (bowl.cells, bowl.materials),
+    }
+
+
+@pytest.mark.parametrize("name", ["pile", "layers", "bowl"])
+def test_golden_images(name, regenerate_golden, output_dir):
+    cells, table = golden_scenes()[name]
+    pixels = render.image(cells, table, size=SIZE)
+    path = GOLDEN / f"{name}.png"
+    if regenerate_golden:
+        render.save_png(pixels, path)
+    import imageio.v3 as iio
+
+    expected = iio.imread(path)
+    difference = np.abs(pixels.astype(int) - expected.astype(int))
+    if difference.mean() > TOLERANCE:
+        render.save_png(pixels, output_dir / f"{name}-actual.png")
+        render.save_png((255 - np.minimum(255, 4 * difference)).astype(np.uint8),
+                        output_dir / f"{name}-diff.png")  # fmt: skip
+        pytest.fail(
+            f"{name}: mean difference {difference.mean():.2f} > {TOLERANCE}; actual and diff "
+            f"images are in {output_dir} (pytest --regenerate-golden accepts the new look)"
+        )
+
+
+def hue_pixels(pixels, colour, tolerance=0.06):
+    """Pixels whose chromaticity (colour / its sum) is that of ``colour``: shading changes
+    brightness, not hue."""
+    rgb = pixels.reshape(-1, 3).astype(float) + 1
+    target = np.array(colour[:3], float) + 1
+    return int(
+        (np.abs(rgb / rgb.sum(1, keepdims=True) - target / target.sum()) < tolerance).all(1).sum()
+    )
+
+
+def test_materials_appear_in_their_colours_where_the_grid_has_them():
+    table = materials.default()
+    cells = np.zeros((24, 32, 32), np.uint8)
+    cells[:6, :, :16] = table.id("sand")  # left half (low x)
+    cells[:6, :, 16:] = table.id("solid")  # right half
+    camera = render.Camera(azimuth=0, elevation=60)  # looking along +y: x runs left to right
+    pixels = render.image(cells, table, camera, size=(200, 150))
+    left, right = pixels[:, :100], pixels[:, 100:]
+    sand, solid = table["sand"].color, table["solid"].color
+    assert hue_pixels(left, sand) > 2000 and hue_pixels(right, sand) < 200
+    assert hue_pixels(right, solid) > 2000
+    empty = render.image(np.zeros_like(cells), table, camera, size=(200, 150))
+    assert hue_pixels(empty, sand) == 0
+
+
+def test_water_is_see_through_and_blue():
+    table = materials.default()
+    cells = np.zeros((12, 24, 24), np.uint8)
+    cells[:2] = table.id("sand")
+    cells[2:6] = table.id("water")
+    pixels = render.image(cells, table, render.Camera(elevation=70), size=(120, 90))
+    centre = pixels[30:60, 40:80].reshape(-1, 3).astype(int)
+    assert (centre[:, 2] > centre[:, 0]).mean() > 0.9  # blue dominates
+    dry = cells.copy()
+    dry[2:6] = 0
+    sand_only = render.image(dry, table, render.Camera(elevation=70), size=(120, 90))
+    assert not np.array_equal(pixels, sand_only)
+
+
+def test_same_input_same_image_and_the_default_camera_frames_the_grid():
+    cells = scenes.bowl(24)
+    a = render.image(cells, size=(100, 80))
+    assert np.array_equal(a, render.image(cells, size=(100, 80)))
+    background = a[0, 0]
+    rows, cols = np.nonzero(np.abs(a.astype(int) - background).sum(2) > 30)
+    assert rows.min() > 0 and rows.max() < 79 and cols.min() > 0 and cols.max() < 99
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [({"fov": 0.5}, "fov"), ({"elevation": 95}, "elevation"), ({"distance": -3}, "distance")],
+)
+def test_bad_cameras_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        render.Camera(**kwargs)
