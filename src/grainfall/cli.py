@@ -82,6 +82,15 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--npy", type=Path, help="numpy .npy (uint8, (nz, ny, nx))")
     export.set_defaults(func=cmd_export)
 
+    view = sub.add_parser("view", help="watch and play with a simulation in the browser")
+    view.add_argument("scene", nargs="?", default="bowl", help="a built-in scene, .toml or run")
+    view.add_argument("--size", type=int, help="size of a built-in scene")
+    view.add_argument("--backend", default="auto")
+    view.add_argument("--seed", type=int, default=0)
+    view.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    view.add_argument("--port", type=int, default=8765, help="port (8765; 0 picks a free one)")
+    view.set_defaults(func=cmd_view)
+
     sc = sub.add_parser("scenes", help="list the built-in scenes")
     sc.add_argument(
         "--write", type=Path, metavar="DIR", help="also write each one as DIR/NAME.toml"
@@ -209,14 +218,15 @@ def cmd_run(args: argparse.Namespace) -> int:
             "created": datetime.now(UTC).isoformat(timespec="seconds"),
             "scene_name": scene.name,
             "scene": scene.to_dict(),
-            "materials": scene.materials.to_dict(),
             "seed": args.seed,
             "backend": sim.backend_name,
             "every": every,
             "steps": total,
         }
         out = args.out or fresh_run_path(scene.name)
-        writer = RunWriter.create(out, sim.shape, attrs, overwrite=args.overwrite)
+        writer = RunWriter.create(
+            out, sim.shape, attrs, materials=scene.materials, overwrite=args.overwrite
+        )
         writer.append(sim.t, sim.cells, sim.source_totals)
         nz, ny, nx = sim.shape
         print(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {sim.backend_name}")
@@ -318,6 +328,23 @@ def cmd_export(args: argparse.Namespace) -> int:
             np.save(f, cells)
         tmp.replace(args.npy)
         print(f"wrote {args.npy} (step {step})")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from .viewer.server import serve
+
+    _positive("size", args.size)
+    path = Path(args.scene)
+    if path.is_dir():
+        if args.size is not None:
+            raise ValueError("--size applies to scenes, not to saved runs")
+        source = open_run(path)
+    else:
+        source = resolve_scene(args.scene, args.size)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: listening on {args.host}: anyone who can reach it can use the viewer")
+    serve(source, backend=args.backend, host=args.host, port=args.port, seed=args.seed)
     return 0
 
 

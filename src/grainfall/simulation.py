@@ -106,6 +106,19 @@ class Simulation:
             raise ValueError(f"cells must keep the shape {self.shape}, got {cells.shape}")
         self._backend.set_cells(cells)
 
+    def get_region(self, region: tuple[slice, slice, slice]) -> np.ndarray:
+        """A copy of the cells over ``(z, y, x)`` slices (steps of 1)."""
+        return self._backend.get_region(region)
+
+    def set_region(self, region: tuple[slice, slice, slice], values: np.ndarray) -> None:
+        """Write ``values`` (``uint8``, the region's shape) over ``(z, y, x)`` slices."""
+        values = np.asarray(values)
+        if values.dtype != np.uint8:
+            raise TypeError(f"region values must have dtype uint8, got {values.dtype}")
+        if values.size and int((values & MATERIAL_MASK).max()) >= len(self.materials):
+            raise ValueError("region values hold a material id beyond the table")
+        self._backend.set_region(region, values)
+
     def counts(self) -> dict[str, int]:
         """Number of cells of each material, by name (every material of the table)."""
         return counts(self.cells, self.materials)

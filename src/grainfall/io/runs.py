@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from ..materials import MaterialTable
+from ..materials import MaterialTable, default
 from . import zstd
 
 FORMAT = 1
@@ -157,9 +157,11 @@ class RunWriter:
         shape: tuple[int, int, int],
         attrs: dict[str, Any],
         *,
+        materials: MaterialTable | None = None,
         overwrite: bool = False,
     ) -> RunWriter:
-        """Start a new run at ``path`` with grid ``shape`` and the ``grainfall`` attributes."""
+        """Start a new run at ``path`` with grid ``shape``, the ``grainfall`` attributes and
+        the material table of its cells (the default table if None)."""
         path = Path(path)
         zarr = _zarr()
         if path.exists():
@@ -168,7 +170,13 @@ class RunWriter:
             open_run(path)  # only ever delete something that is a grainfall run
             shutil.rmtree(path)
         group = zarr.open_group(str(path), mode="w-")
-        group.attrs["grainfall"] = {**attrs, "format": FORMAT, "grid": list(shape)}
+        table = default() if materials is None else materials
+        group.attrs["grainfall"] = {
+            **attrs,
+            "format": FORMAT,
+            "grid": list(shape),
+            "materials": table.to_dict(),
+        }
         group.create_array(
             "frames",
             shape=(0, *shape),

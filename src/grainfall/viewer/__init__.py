@@ -1,0 +1,1 @@
+"""The interactive browser viewer: ``grainfall view``. See :mod:`grainfall.viewer.server`."""
