@@ -65,7 +65,7 @@ def rate_of_copy(cells: np.ndarray, repeats: int) -> float:
 
 
 def steps_for(n_cells: int, budget_cell_updates: float) -> int:
-    return int(max(4, min(256, budget_cell_updates // n_cells)))
+    return int(max(16, min(256, budget_cell_updates // n_cells)))
 
 
 def main() -> None:

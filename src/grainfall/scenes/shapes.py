@@ -95,10 +95,10 @@ class Sphere(Shape):
 
 
 @dataclass(frozen=True)
-class Cylinder(Shape):
-    """A vertical cylinder standing on ``base`` (the centre of its bottom face)."""
+class _Upright(Shape):
+    """A vertical solid of revolution on a disc of ``radius`` centred on ``base``, ``height``
+    tall (a negative height extends it downwards)."""
 
-    type: ClassVar[str] = "cylinder"
     base: Vec = (0.0, 0.0, 0.0)
     radius: float = 1.0
     height: float = 1.0
@@ -106,6 +106,13 @@ class Cylinder(Shape):
     def bounds(self):
         (x, y, z), r = self.base, self.radius
         return (x - r, y - r, min(z, z + self.height)), (x + r, y + r, max(z, z + self.height))
+
+
+@dataclass(frozen=True)
+class Cylinder(_Upright):
+    """A vertical cylinder standing on ``base`` (the centre of its bottom face)."""
+
+    type: ClassVar[str] = "cylinder"
 
     def inside(self, x, y, z):
         bx, by, bz = self.base
@@ -114,17 +121,10 @@ class Cylinder(Shape):
 
 
 @dataclass(frozen=True)
-class Cone(Shape):
+class Cone(_Upright):
     """A vertical cone on a disc of ``radius`` at ``base``; a negative height points it down."""
 
     type: ClassVar[str] = "cone"
-    base: Vec = (0.0, 0.0, 0.0)
-    radius: float = 1.0
-    height: float = 1.0
-
-    def bounds(self):
-        (x, y, z), r = self.base, self.radius
-        return (x - r, y - r, min(z, z + self.height)), (x + r, y + r, max(z, z + self.height))
 
     def inside(self, x, y, z):
         bx, by, bz = self.base

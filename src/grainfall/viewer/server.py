@@ -178,6 +178,11 @@ class Viewer:
             self._thread.join()
 
     def _step_loop(self) -> None:
+        import numba
+
+        # Leave one core to compressing frames and to the browser: on 2 cores this keeps the
+        # page at 30 frames/s and costs the stepping almost nothing (they fight otherwise).
+        numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS - 1))
         chunk, done, since = 1, 0, time.perf_counter()
         while not self._stop.is_set():
             if self.paused and not self._pending_steps:
