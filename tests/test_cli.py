@@ -253,3 +253,20 @@ def test_export_errors_write_no_output(small_run, tmp_path, capsys, extra, messa
     assert main(["export", str(small_run), *extra]) == 2
     assert message in capsys.readouterr().err
     assert not list(tmp_path.glob("m.*"))
+
+
+def test_view_serves_the_page_and_stops_on_ctrl_c(tmp_path):
+    import urllib.request
+
+    proc = grainfall("view", "pile", "--size", "16", "--port", "0", "--backend", "cpu")
+    line = ""
+    deadline = time.time() + 120
+    while "grainfall viewer:" not in line and time.time() < deadline:
+        line = proc.stdout.readline()
+    address = line.split("grainfall viewer: ")[1].split()[0]
+    assert address.startswith("http://127.0.0.1:")
+    page = urllib.request.urlopen(address).read().decode()
+    assert "<canvas" in page and "viewer.js" in page
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0 and "viewer stopped" in out

@@ -150,6 +150,7 @@ class WgpuBackend(Backend):
         self._pipeline, self._layout = self._make_pipeline()
         self._params = None
         self._params_capacity = 0
+        self._groups = None  # bind groups, made again when the params buffer grows
         self.set_cells(cells)
 
     def _make_pipeline(self):
@@ -270,7 +271,7 @@ class WgpuBackend(Backend):
             self._groups = None
 
     def _bind_groups(self):
-        if getattr(self, "_groups", None) is None:
+        if self._groups is None:
             self._groups = [
                 self.device.create_bind_group(
                     layout=self._layout,
