@@ -230,6 +230,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         writer.append(sim.t, sim.cells, sim.source_totals)
         nz, ny, nx = sim.shape
         print(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {sim.backend_name}")
+    # compile the backend's kernels on a tiny grid first, so the figures time stepping alone
+    Simulation(np.zeros((2, 2, 2), np.uint8), sim.materials, backend=sim.backend_name).step(1)
     start_t, start = sim.t, time.perf_counter()
     interrupted = _step_and_save(sim, writer, total, every)
     elapsed = time.perf_counter() - start
