@@ -66,7 +66,7 @@ def copy_rate(backend: WgpuBackend, seconds: float) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024])
-    parser.add_argument("--cpu-sizes", type=int, nargs="+", default=[256, 512])
+    parser.add_argument("--cpu-sizes", type=int, nargs="+", default=[256, 512, 1024])
     parser.add_argument("--steps", type=int, default=256, help="steps timed per case")
     parser.add_argument("--repeats", type=int, default=3, help="timings per case (best kept)")
     parser.add_argument("--out", required=True)
