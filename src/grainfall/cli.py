@@ -1,11 +1,14 @@
-"""The ``grainfall`` command line: run scenes, keep and resume runs, describe them, benchmark.
+"""The ``grainfall`` command line: run scenes, keep and resume runs, look at them, benchmark.
 
 grainfall run                         # the bowl scene, written to ./bowl.zarr
-grainfall run hourglass --size 48 --steps 2000 --every 50
+grainfall run hourglass --size 48 --steps 2000 --every 50 --png end.png --video all.mp4
 grainfall run my-scene.toml --out my-run.zarr
 grainfall run --resume bowl.zarr      # continue a stopped run, bit for bit
 grainfall scenes                      # the built-in scenes
 grainfall info bowl.zarr
+grainfall render bowl.zarr --frames 0 5 10 --png moments.png
+grainfall export bowl.zarr --mesh bowl.glb --vox bowl.vox
+grainfall view pile                   # in the browser
 grainfall bench --sizes 32 64 128
 """
 
@@ -29,7 +32,8 @@ from .simulation import Simulation, counts
 DEFAULT_STEPS = 600
 DEFAULT_EVERY = 25
 
-USER_ERRORS = (SceneError, RunError, BackendUnavailable, ValueError, TypeError, KeyError)
+# Errors that explain themselves in one line; anything else is a bug and keeps its traceback.
+USER_ERRORS = (SceneError, RunError, BackendUnavailable, ValueError, KeyError)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -396,8 +400,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     from . import bench
 
-    for name in ("trials",):
-        _positive(name, getattr(args, name))
+    _positive("trials", args.trials)
     if args.seconds <= 0:
         raise ValueError(f"--seconds must be > 0, got {args.seconds}")
     backend = backends.resolve(args.backend).name

@@ -48,7 +48,7 @@ MAX_BRUSH = 32
 STATIC = {"/": ("index.html", "text/html"), "/viewer.js": ("viewer.js", "text/javascript"),
           "/viewer.css": ("viewer.css", "text/css")}  # fmt: skip
 TOOLS = ("pour", "erase", "solid")
-_OPTIONAL = {("step", "n"): 1, ("speed", "steps_per_second"): None}
+_REQUIRED = object()
 
 
 class BadMessage(ValueError):
@@ -269,37 +269,38 @@ class Viewer:
         if not isinstance(message, dict):
             raise BadMessage("not a JSON object")
         kind = message.get("type")
-        allowed = {
+        nz, ny, nx = self.shape
+        last_frame = len(self.run) - 1 if self.run else 0
+        # field -> (int | float | a tuple of choices, lowest, highest, default or _REQUIRED)
+        schema = {
             "pause": {}, "play": {}, "reset": {},
-            "step": {"n": (1, 10_000)},
-            "speed": {"steps_per_second": (0, 1e7)},
-            "seek": {"frame": (0, (len(self.run) - 1) if self.run else 0)},
-            "paint": {"x": (0, self.shape[2] - 1), "y": (0, self.shape[1] - 1),
-                      "z": (0, self.shape[0] - 1), "radius": (0, MAX_BRUSH),
-                      "material": (0, len(self.materials) - 1), "tool": TOOLS},
+            "step": {"n": (int, 1, 10_000, 1)},
+            "speed": {"steps_per_second": (float, 0, 1e7, None)},  # None: no limit
+            "seek": {"frame": (int, 0, last_frame, _REQUIRED)},
+            "paint": {"x": (int, 0, nx - 1, _REQUIRED), "y": (int, 0, ny - 1, _REQUIRED),
+                      "z": (int, 0, nz - 1, _REQUIRED), "radius": (int, 0, MAX_BRUSH, _REQUIRED),
+                      "material": (int, 0, len(self.materials) - 1, _REQUIRED),
+                      "tool": (TOOLS, None, None, _REQUIRED)},
         }  # fmt: skip
-        if kind not in allowed:
+        if kind not in schema:
             raise BadMessage(f"unknown message type {kind!r}")
-        fields = allowed[kind]
+        fields = schema[kind]
         unknown = set(message) - set(fields) - {"type"}
         if unknown:
             raise BadMessage(f"{kind}: unknown field(s) {', '.join(sorted(unknown))}")
-        for (k, name), default in _OPTIONAL.items():
-            if k == kind:
-                message.setdefault(name, default)
-        for name, rule in fields.items():
-            value = message.get(name)
-            if kind == "speed" and value is None:
-                continue  # no limit
-            if isinstance(rule, tuple) and isinstance(rule[0], str):
-                if value not in rule:
-                    raise BadMessage(f"{kind}.{name}: expected one of {', '.join(rule)}")
+        for name, (expected, lo, hi, default) in fields.items():
+            if name not in message and default is not _REQUIRED:
+                message[name] = default
                 continue
-            lo, hi = rule
-            is_int = isinstance(value, int) and not isinstance(value, bool)
-            if kind == "speed":
-                is_int = isinstance(value, int | float) and not isinstance(value, bool)
-            if not is_int or not lo <= value <= hi:
+            value = message.get(name)
+            if isinstance(expected, tuple):
+                if value not in expected:
+                    raise BadMessage(f"{kind}.{name}: expected one of {', '.join(expected)}")
+                continue
+            if value is None and default is None:
+                continue
+            number = isinstance(value, int | float if expected is float else int)
+            if isinstance(value, bool) or not number or not lo <= value <= hi:
                 raise BadMessage(f"{kind}.{name}: expected a number in [{lo}, {hi}], got {value!r}")
         return message
 

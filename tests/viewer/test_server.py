@@ -1,0 +1,63 @@
+"""The viewer's commands without a browser: validation and the brush."""
+
+import json
+
+import numpy as np
+import pytest
+
+from grainfall import scenes
+from grainfall.viewer.server import BadMessage, Viewer, brush_region, paint
+
+
+@pytest.fixture
+def viewer():
+    return Viewer(scenes.builtin("pile", 16), backend="reference")
+
+
+@pytest.mark.parametrize(
+    "message, reason",
+    [
+        ({"type": "paint", "x": 1, "y": 1, "z": 1, "radius": 1, "tool": "pour"}, "material"),
+        ({"type": "paint", "x": 16, "y": 1, "z": 1, "radius": 1, "tool": "pour", "material": 4},
+         r"paint.x: expected a number in \[0, 15\]"),
+        ({"type": "step", "n": True}, "step.n"),
+        ({"type": "speed", "steps_per_second": "fast"}, "steps_per_second"),
+        ({"type": "pause", "now": 1}, "unknown field"),
+        ({"type": "explode"}, "unknown message type 'explode'"),
+        ([1, 2], "not a JSON object"),
+    ],
+)  # fmt: skip
+def test_bad_commands_are_refused_with_a_reason(viewer, message, reason):
+    with pytest.raises(BadMessage, match=reason):
+        viewer.validate(json.dumps(message))
+
+
+def test_defaults_fill_optional_fields(viewer):
+    assert viewer.validate('{"type": "step"}') == {"type": "step", "n": 1}
+    assert viewer.validate('{"type": "speed"}')["steps_per_second"] is None
+    with pytest.raises(BadMessage, match="binary"):
+        viewer.validate(b"\x00")
+
+
+def test_the_brush_pours_into_void_only_and_erases_everything():
+    block = np.zeros((5, 5, 5), np.uint8)
+    block[:2] = 1  # a solid floor
+    region, mask = brush_region(block.shape, (2, 2, 2), 2)  # centre (x, y, z), radius 2
+    assert mask.sum() == 33  # the cells within 2 of the centre: 1 + 6 + 12 + 8 + 6
+    void_in_brush = np.count_nonzero(mask & (block[region] == 0))
+    part = block[region]  # a view: paint writes into block
+    assert paint(part, mask, "pour", 4) == void_in_brush
+    assert ((block[region] == 4) == (mask & (block[region] != 1))).all()  # the floor stays
+    assert paint(part, mask, "erase", 0) == np.count_nonzero(mask)
+    assert not block[region][mask].any()
+
+
+def test_reset_and_step_commands(viewer):
+    viewer.handle({"type": "pause"})
+    viewer.handle({"type": "step", "n": 3})
+    assert viewer._pending_steps == 3
+    before = viewer.sim
+    viewer.handle({"type": "reset"})
+    assert viewer.sim is not before and viewer.sim.t == 0
+    with pytest.raises(BadMessage, match="seek is for saved runs"):
+        viewer.handle({"type": "seek", "frame": 0})
