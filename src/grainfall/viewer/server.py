@@ -12,7 +12,9 @@ Messages to the page:
   ``{"type": "painted", ...}`` after a brush stroke;
 * binary: a frame, a 32-byte little-endian header -- ``b"GF01"``, u32 sequence number,
   u64 step, u32 nx, ny, nz, u32 frame index (playback) -- then the grid's material ids
-  (``uint8``, C order ``(nz, ny, nx)``), zlib-compressed.
+  (``uint8``, C order ``(nz, ny, nx)``) as one zstd frame of RLE and raw blocks
+  (:mod:`grainfall.io.zstd`: ~1 ms for 2 MiB where zlib takes ~9, and simple enough that the
+  page decodes it itself).
 
 Messages from the page are JSON text only, at most :data:`MAX_MESSAGE` bytes and
 :data:`MAX_RATE` a second, each with a known ``type`` and fields of the right type and range.
@@ -29,13 +31,13 @@ import logging
 import struct
 import threading
 import time
-import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ..core import MATERIAL_MASK, SOLID_ID, VOID_ID
+from ..io import zstd
 from ..io.runs import Run
 from ..scenes import Scene
 from ..simulation import counts
@@ -306,9 +308,10 @@ class Viewer:
 
 
 def encode_frame(sequence: int, step: int, frame: int, cells: np.ndarray) -> bytes:
+    """A binary frame message (see the module docstring)."""
     nz, ny, nx = cells.shape
     header = b"GF01" + struct.pack("<IQIIII", sequence, step, nx, ny, nz, frame)
-    return header + zlib.compress(np.ascontiguousarray(cells, dtype=np.uint8).tobytes(), 1)
+    return header + zstd.encode(np.ascontiguousarray(cells, dtype=np.uint8))
 
 
 async def _no_content(request):

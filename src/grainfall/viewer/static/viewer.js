@@ -262,15 +262,39 @@ function send(message) {
   if (socket && socket.readyState === WebSocket.OPEN) socket.send(JSON.stringify(message));
 }
 
-async function onFrame(buffer) {
+// Frames are single zstd frames of raw and RLE blocks only (grainfall/io/zstd.py): the
+// header is magic 28 B5 2F FD, descriptor 0xE0, an 8-byte content size; then 3-byte block
+// headers (last | type << 1 | size << 3) followed by size bytes (raw) or one byte (RLE).
+function decodeFrame(bytes) {
+  if (bytes[0] !== 0x28 || bytes[1] !== 0xb5 || bytes[2] !== 0x2f || bytes[3] !== 0xfd || bytes[4] !== 0xe0) {
+    throw new Error("not a grainfall zstd frame");
+  }
+  const view = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+  const size = Number(view.getBigUint64(5, true));
+  const out = new Uint8Array(size);
+  let pos = 13, at = 0, last = 0;
+  while (!last) {
+    const h = bytes[pos] | (bytes[pos + 1] << 8) | (bytes[pos + 2] << 16);
+    pos += 3;
+    last = h & 1;
+    const type = (h >> 1) & 3, n = h >>> 3;
+    if (type === 0) { out.set(bytes.subarray(pos, pos + n), at); pos += n; }
+    else if (type === 1) { out.fill(bytes[pos], at, at + n); pos += 1; }
+    else throw new Error(`unsupported zstd block type ${type}`);
+    at += n;
+  }
+  if (at !== size) throw new Error("frame size mismatch");
+  return out;
+}
+
+function onFrame(buffer) {
   const header = new DataView(buffer, 0, 32);
   const magic = String.fromCharCode(...new Uint8Array(buffer, 0, 4));
   if (magic !== "GF01") return;
   const step = Number(header.getBigUint64(8, true));
   const nx = header.getUint32(16, true), ny = header.getUint32(20, true), nz = header.getUint32(24, true);
   const frame = header.getUint32(28, true);
-  const stream = new Blob([new Uint8Array(buffer, 32)]).stream().pipeThrough(new DecompressionStream("deflate"));
-  const cells = new Uint8Array(await new Response(stream).arrayBuffer());
+  const cells = decodeFrame(new Uint8Array(buffer, 32));
   if (cells.length !== nx * ny * nz) return;
   state.cells = cells;
   state.dims = [nx, ny, nz];
