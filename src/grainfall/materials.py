@@ -29,15 +29,6 @@ class Kind(enum.StrEnum):
     LIQUID = "liquid"  # falls, topples and spreads sideways until level
     GAS = "gas"  # lighter than the void: rises, and spreads sideways under ceilings
 
-    @property
-    def is_fluid(self) -> bool:
-        """Whether heavier cells can fall or flow through cells of this kind."""
-        return self in (Kind.VOID, Kind.LIQUID, Kind.GAS)
-
-    @property
-    def is_mobile(self) -> bool:
-        return self is not Kind.SOLID
-
 
 @dataclass(frozen=True)
 class Material:
