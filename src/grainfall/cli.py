@@ -141,7 +141,9 @@ def check_picture_options(args: argparse.Namespace) -> None:
     args.camera = Camera(args.azimuth, args.elevation, args.distance, args.fov)
 
 
-def write_pictures(args: argparse.Namespace, run_path: Path, frames: list[int] = (-1,)) -> None:
+def write_pictures(
+    args: argparse.Namespace, run_path: Path, frames: tuple[int, ...] | list[int] = (-1,)
+) -> None:
     """The --png of ``frames`` (side by side) and the --video of every frame of a saved run."""
     from . import render
 

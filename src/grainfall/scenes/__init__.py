@@ -6,6 +6,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..core import MATERIAL_MASK
@@ -64,8 +66,8 @@ def bowl(n: int = 64, materials: MaterialTable | None = None) -> np.ndarray:
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 4:
         raise ValueError(f"bowl size n must be an integer >= 4, got {n!r}")
     scene = BUILTIN["bowl"](int(n))
-    if materials is not None:
-        scene.materials = materials
+    if materials is not None:  # replace() validates the shapes against the new table
+        scene = dataclasses.replace(scene, materials=materials)
     return scene.cells()
 
 

@@ -17,6 +17,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..core import MATERIAL_MASK, VOID_ID
+
 Vec = tuple[float, float, float]
 Region = tuple[slice, slice, slice]
 
@@ -244,16 +246,12 @@ class Array(Shape):
         )
         if any(s.start >= s.stop for s in region):
             return region, np.zeros((0, 0, 0), dtype=bool)
-        part = data[
-            tuple(slice(s.start - o, s.stop - o) for s, o in zip(region, (z, y, x), strict=True))
-        ]
-        return region, (part & 7) != 0
+        return region, (self.values(region) & MATERIAL_MASK) != VOID_ID
 
     def values(self, region: Region) -> np.ndarray:
         """The array's cells over ``region`` of the grid."""
         x, y, z = self.origin
-        data = self.data
-        return data[
+        return self.data[
             tuple(slice(s.start - o, s.stop - o) for s, o in zip(region, (z, y, x), strict=True))
         ]
 
