@@ -13,6 +13,9 @@ Everything here is shared by every backend and is the data contract of ``DESIGN.
   ``(jz, jy, jx)``, the step and the seed. Bits 0-2 choose one of the 8 horizontal symmetries
   of the square (:data:`SYMMETRIES`), bits 8-15 are the byte compared with a transition's
   probability threshold.
+* After every step ``t`` with ``levels_after(t)`` (one in :data:`LEVEL_EVERY`), the levelling
+  pass lets each resting liquid body find its level (gases: the mirror image under ceilings).
+  Its ties are broken by :func:`cell_hash` with the key :func:`level_key` ``(t, seed)``.
 """
 
 from __future__ import annotations
@@ -46,7 +49,19 @@ OFFSETS = (
     (1, 0, 1),
 )
 
+#: The levelling pass runs after every step ``t`` with ``(t + 1) % LEVEL_EVERY == 0``.
+LEVEL_EVERY = 4
+#: The head (in cells) at which the levelling pass pushes fluid into an open exit (one with a
+#: displaceable cell under it: an orifice, a spill over an edge) on every pass; below it, a
+#: move into such an exit happens with probability ``sqrt(head / JET_HEAD)``, as the speed of
+#: a jet grows with the square root of its head (Torricelli).
+JET_HEAD = 32
+#: ``JET_ACCEPT[d]``: a move into an open exit ``d`` cells below its source happens when 16
+#: bits of the exit's hash (:func:`jet_bits`) are below this; shape ``(JET_HEAD + 1,)``, int64.
+JET_ACCEPT = np.array([round(65536 * (d / JET_HEAD) ** 0.5) for d in range(JET_HEAD + 1)])
+
 _GOLDEN = 0x9E3779B9
+_LEVEL_SALT = 0x6A09E667
 _U32 = 0xFFFFFFFF
 
 
@@ -93,13 +108,50 @@ def block_hash(jz, jy, jx, t: int, seed: int):
 
     ``mix32(mix32(mix32(step_key(t, seed) ^ jz) ^ jy) ^ jx)``.
     """
-    key = step_key(t, seed)
-    if any(isinstance(j, np.ndarray) for j in (jz, jy, jx)):
+    return cell_hash(jz, jy, jx, step_key(t, seed))
+
+
+def levels_after(t: int) -> bool:
+    """Whether the levelling pass runs after step ``t``."""
+    return (t + 1) % LEVEL_EVERY == 0
+
+
+def segments(t: int, n: int) -> list[tuple[int, int, bool]]:
+    """Steps ``t .. t+n-1`` cut at the levelling passes: ``(first step, steps, level after)``.
+
+    A backend runs each segment's block steps and then, where the flag is set, the pass.
+    """
+    out = []
+    end = t + n
+    while t < end:
+        stop = min(end, t + LEVEL_EVERY - t % LEVEL_EVERY)
+        out.append((t, stop - t, levels_after(stop - 1)))
+        t = stop
+    return out
+
+
+def level_key(t: int, seed: int) -> int:
+    """The key of the levelling pass after step ``t``: a uint32 as int."""
+    return mix32(step_key(t, seed) ^ _LEVEL_SALT)
+
+
+def cell_hash(z, y, x, key: int):
+    """32 random bits of cell ``(z, y, x)`` for a pass with ``key``; ints or arrays.
+
+    ``mix32(mix32(mix32(key ^ z) ^ y) ^ x)``, the same chain as :func:`block_hash`.
+    """
+    if any(isinstance(j, np.ndarray) for j in (z, y, x)):
         u = np.uint32
-        hz = mix32(np.asarray(jz, dtype=u) ^ u(key))
-        hy = mix32(hz ^ np.asarray(jy, dtype=u))
-        return mix32(hy ^ np.asarray(jx, dtype=u))
-    return mix32(mix32(mix32(key ^ jz) ^ jy) ^ jx)
+        hz = mix32(np.asarray(z, dtype=u) ^ u(key))
+        hy = mix32(hz ^ np.asarray(y, dtype=u))
+        return mix32(hy ^ np.asarray(x, dtype=u))
+    return mix32(mix32(mix32(key ^ z) ^ y) ^ x)
+
+
+def jet_bits(h):
+    """The 16 bits of a cell hash ``h`` (int or uint32 array) compared with :data:`JET_ACCEPT`:
+    ``mix32(h) & 0xFFFF``, independent of the bits that order the cells."""
+    return mix32(h) & 0xFFFF
 
 
 def _symmetry_gather(s: int) -> list[int]:

@@ -30,6 +30,10 @@ The rules, applied to a block in the orientation chosen by its random symmetry:
    * gas does the mirror image: it topples diagonally up, and spreads along the lower layer
      under a ceiling.
 
+Beyond the table, :attr:`Rules.levelling` lists the liquids and gases in the order the
+levelling pass treats them (see :mod:`grainfall.backends.reference`), each with the fluids it
+displaces.
+
 Solid cells are fixed points of every entry; the compiler checks it. Compiling runs in
 parallel (numba) and the result is cached on disk, keyed by the physical fields of the table
 and :data:`COMPILER_VERSION`, so a table is compiled once and then loaded.
@@ -60,6 +64,22 @@ _VOID, _SOLID, _GRANULAR, _LIQUID, _GAS = 0, 1, 2, 3, 4
 
 
 @dataclass(frozen=True, eq=False)
+class Levelling:
+    """How the levelling pass treats one fluid material.
+
+    Attributes:
+        material: its id.
+        rises: a gas: it levels under ceilings, so the pass sees the grid upside down.
+        displaces: ``bool`` array of shape ``(8,)``: ``displaces[i]`` when material ``i`` is a
+            fluid that this one swaps places with (lighter for a liquid, heavier for a gas).
+    """
+
+    material: int
+    rises: bool
+    displaces: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class Rules:
     """A compiled transition table.
 
@@ -68,12 +88,14 @@ class Rules:
         radix: ``k``; a state's index is ``sum(material(c) * k**c)``.
         table: ``uint32`` array of ``k**8`` entries (see the module docstring).
         key: hex digest identifying the physics of ``materials`` and the compiler version.
+        levelling: the fluids of the levelling pass, in the order it treats them (by id).
     """
 
     materials: MaterialTable
     radix: int
     table: np.ndarray
     key: str
+    levelling: tuple[Levelling, ...] = ()
 
     def index(self, block_materials) -> int:
         """Index of a block state given its 8 material ids in cell order."""
@@ -125,7 +147,7 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
         table = compile_table(materials, radix)
         if cache:
             _save_cached(path, table)
-    rules = Rules(materials, radix, table, key)
+    rules = Rules(materials, radix, table, key, levelling_of(materials))
     if cache:
         _memory_cache[key] = rules
     return rules
@@ -147,6 +169,22 @@ def compile_table(materials: MaterialTable, radix: int) -> np.ndarray:
     _fill_table(table, radix, kind, heaviness, reject)
     _check_solids_fixed(table, radix, kind)
     return table
+
+
+def levelling_of(materials: MaterialTable) -> tuple[Levelling, ...]:
+    """The liquids and gases of ``materials`` with what each displaces, by id."""
+    fluid = {Kind.VOID, Kind.LIQUID, Kind.GAS}
+    out = []
+    for i, m in enumerate(materials):
+        if m.kind not in (Kind.LIQUID, Kind.GAS):
+            continue
+        rises = m.kind is Kind.GAS
+        displaces = np.zeros(MAX_MATERIALS, dtype=np.bool_)
+        for j, other in enumerate(materials):
+            if other.kind in fluid and j != i:
+                displaces[j] = other.density > m.density if rises else other.density < m.density
+        out.append(Levelling(i, rises, displaces))
+    return tuple(out)
 
 
 def _load_cached(path: Path, radix: int) -> np.ndarray | None:

@@ -7,7 +7,9 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..core import segments
 from ..rules import Rules
+from .levelling import has_fluid
 
 
 class BackendUnavailable(RuntimeError):
@@ -18,10 +20,17 @@ class Backend(abc.ABC):
     """Holds a grid in whatever layout suits the device and steps it with a transition table.
 
     A backend knows nothing of scenes, files or pictures: it takes a grid and a table, runs
-    ``n`` steps from step ``t`` with a seed, and gives the grid back.
+    ``n`` steps from step ``t`` with a seed, and gives the grid back. A step is a block step and,
+    one step in ``LEVEL_EVERY``, the levelling pass (:mod:`grainfall.backends.reference`):
+    subclasses implement both, and :meth:`run` calls them in order.
+
+    Every write goes through :meth:`set_cells` or :meth:`set_region`, which call
+    :meth:`_note_written`; steps conserve every count, so :attr:`holds_fluid` stays exact and
+    the pass, a no-op without liquids and gases, is skipped then.
     """
 
     name: ClassVar[str]
+    holds_fluid: bool = False
 
     @classmethod
     @abc.abstractmethod
@@ -33,9 +42,29 @@ class Backend(abc.ABC):
     def __init__(self, cells: np.ndarray, rules: Rules) -> None:
         """Take a validated ``uint8`` grid of shape ``(nz, ny, nx)`` and compiled rules."""
 
-    @abc.abstractmethod
     def run(self, t: int, n: int, seed: int) -> None:
         """Advance the grid by steps ``t, t+1, ..., t+n-1``."""
+        if not self.holds_fluid:
+            self.run_blocks(t, n, seed)
+            return
+        for first, count, then_level in segments(t, n):
+            self.run_blocks(first, count, seed)
+            if then_level:
+                self.level(first + count - 1, seed)
+
+    @abc.abstractmethod
+    def run_blocks(self, t: int, n: int, seed: int) -> None:
+        """The block steps of steps ``t .. t+n-1``, with no levelling pass among them."""
+
+    @abc.abstractmethod
+    def level(self, t: int, seed: int) -> None:
+        """The levelling pass after step ``t``."""
+
+    def _note_written(self, values: np.ndarray, whole: bool) -> None:
+        """Keep :attr:`holds_fluid` true to the grid after ``values`` were written to it
+        (``whole``: they are the whole grid)."""
+        fluid = has_fluid(values, self._rules)
+        self.holds_fluid = fluid if whole else self.holds_fluid or fluid
 
     @abc.abstractmethod
     def get_cells(self) -> np.ndarray:

@@ -15,20 +15,12 @@ import numpy as np
 
 from ..core import INVERSE_SYMMETRIES, OFFSETS, SOLID_ID, SYMMETRIES
 from ..rules import Rules
+from . import levelling
 from .base import Backend
+from .levelling import mix32 as _mix32
 
 _OFFSETS = np.array(OFFSETS, dtype=np.int64)
 _REPEAT_BYTE = 0x0101010101010101
-
-
-@numba.njit(cache=True, inline="always")
-def _mix32(x):
-    x ^= x >> 16
-    x = (x * 0x7FEB352D) & 0xFFFFFFFF
-    x ^= x >> 15
-    x = (x * 0x846CA68B) & 0xFFFFFFFF
-    x ^= x >> 16
-    return x
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
@@ -152,7 +144,7 @@ class CpuBackend(Backend):
         self._weights = rules.radix ** INVERSE_SYMMETRIES.astype(np.int64)
         self.set_cells(cells)
 
-    def run(self, t: int, n: int, seed: int) -> None:
+    def run_blocks(self, t: int, n: int, seed: int) -> None:
         _run(
             self._grid,
             self._words,
@@ -166,6 +158,9 @@ class CpuBackend(Backend):
             _OFFSETS,
         )
 
+    def level(self, t: int, seed: int) -> None:
+        levelling.level(self._interior(), self._rules, t, seed)
+
     def _interior(self) -> np.ndarray:
         nz, ny, nx = self._shape
         return self._grid[1 : nz + 1, 1 : ny + 1, 1 : nx + 1]
@@ -177,9 +172,11 @@ class CpuBackend(Backend):
 
     def set_cells(self, cells: np.ndarray) -> None:
         self._interior()[...] = cells
+        self._note_written(cells, whole=True)
 
     def get_region(self, region):
         return self._interior()[region].copy()
 
     def set_region(self, region, values):
         self._interior()[region] = values
+        self._note_written(np.asarray(values), whole=False)

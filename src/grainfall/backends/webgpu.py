@@ -22,6 +22,7 @@ import numpy as np
 
 from ..core import INVERSE_SYMMETRIES, SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
+from . import levelling
 from .base import Backend, BackendUnavailable
 
 _INSTALL_HINT = (
@@ -216,7 +217,7 @@ class WgpuBackend(Backend):
         lower = cut - 1
         return lower >= 1 - oz and (lower - (1 - oz)) % 2 == 0
 
-    def run(self, t: int, n: int, seed: int) -> None:
+    def run_blocks(self, t: int, n: int, seed: int) -> None:
         for start in range(t, t + n, _STEPS_PER_SUBMIT):
             self._submit(start, min(t + n, start + _STEPS_PER_SUBMIT), seed)
         self._sync()
@@ -260,6 +261,14 @@ class WgpuBackend(Backend):
                         self._layer_bytes,
                     )
         self.device.queue.submit([encoder.finish()])
+
+    def level(self, t: int, seed: int) -> None:
+        """The pass runs on the host (the numba code of the cpu backend) over a copy of the
+        grid; only the slabs it changed are written back."""
+        cells = self.get_cells()
+        before = cells.copy()
+        if levelling.level(cells, self._rules, t, seed):
+            self._write_changed(cells, before)
 
     def _ensure_params(self, nbytes: int) -> None:
         if nbytes > self._params_capacity:
@@ -315,5 +324,29 @@ class WgpuBackend(Backend):
         nz, ny, nx = self._shape
         padded = np.full(self._padded, SOLID_ID, dtype=np.uint8)
         padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
+        self._write_padded(padded, 0)
+        self._note_written(cells, whole=True)
+
+    def _write_changed(self, cells: np.ndarray, before: np.ndarray) -> None:
+        """Write back the layers of ``cells`` (the whole grid) that differ from ``before``."""
+        changed = np.flatnonzero((cells != before).any(axis=(1, 2)))
+        if changed.size:
+            lo, hi = int(changed[0]), int(changed[-1]) + 1
+            self._write_layers(cells[lo:hi], lo)
+
+    def _write_layers(self, layers: np.ndarray, z: int) -> None:
+        """Write grid layers ``z .. z + len(layers) - 1`` (uint8, (k, ny, nx))."""
+        _, ny, nx = self._shape
+        padded = np.full((len(layers), *self._padded[1:]), SOLID_ID, dtype=np.uint8)
+        padded[:, 1 : ny + 1, 1 : nx + 1] = layers
+        self._write_padded(padded, z + 1)
+
+    def _write_padded(self, padded: np.ndarray, first: int) -> None:
+        """Write padded layers ``first ..`` to every buffer that stores them (a layer at a
+        slab cut is in two)."""
+        lo, hi = first, first + len(padded)
         for slab, buffer in zip(self.slabs, self._buffers, strict=True):
-            self.device.queue.write_buffer(buffer, 0, padded[slab.first : slab.last + 1])
+            a, b = max(lo, slab.first), min(hi, slab.last + 1)
+            if a < b:
+                offset_bytes = (a - slab.first) * self._layer_bytes
+                self.device.queue.write_buffer(buffer, offset_bytes, padded[a - lo : b - lo])

@@ -1,0 +1,319 @@
+"""The levelling pass in numba, for the backends that run it on the host (cpu, wgpu).
+
+It computes exactly what :func:`grainfall.backends.reference.level` specifies, in time and
+memory that grow with the fluid's runs and surfaces rather than with the grid:
+
+1. one parallel scan counts, for every row ``(z, y)``, the runs of the fluid along x and the
+   cells it displaces, and a second one records the runs;
+2. runs are joined into bodies with union-find (a body's root is its first run in C order,
+   which is the reference's numbering), row by row against the rows at ``y - 1`` and ``z - 1``;
+3. rows without displaceable cells hold no exit and lie under no source, so they are skipped;
+   of the rest, only exits below their body's highest source and sources above their body's
+   lowest exit can move, and only those are collected and sorted.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..core import JET_ACCEPT, MATERIAL_MASK, level_key
+from ..rules import Rules
+
+_NONE = np.int64(1) << 62
+
+
+@numba.njit(cache=True, inline="always")
+def mix32(x):
+    """:func:`grainfall.core.mix32` on an int64 holding a uint32."""
+    x ^= x >> 16
+    x = (x * 0x7FEB352D) & 0xFFFFFFFF
+    x ^= x >> 15
+    x = (x * 0x846CA68B) & 0xFFFFFFFF
+    x ^= x >> 16
+    return x
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_hash(z, y, x, key):
+    return mix32(mix32(mix32(key ^ z) ^ y) ^ x)
+
+
+@numba.njit(cache=True, parallel=True)
+def _count_rows(view, material, displaces, runs, opens):
+    nz, ny, nx = view.shape
+    for r in numba.prange(nz * ny):
+        z, y = r // ny, r % ny
+        row = view[z, y]
+        n_runs, n_open, inside = 0, 0, False
+        for x in range(nx):
+            m = row[x] & 7
+            is_body = m == material
+            if is_body and not inside:
+                n_runs += 1
+            inside = is_body
+            if displaces[m]:
+                n_open += 1
+        runs[r] = n_runs
+        opens[r] = n_open
+
+
+@numba.njit(cache=True, parallel=True)
+def _fill_runs(view, material, row_first, x0, x1):
+    nz, ny, nx = view.shape
+    for r in numba.prange(nz * ny):
+        i = row_first[r]
+        if i == row_first[r + 1]:
+            continue
+        z, y = r // ny, r % ny
+        row = view[z, y]
+        inside = False
+        for x in range(nx):
+            is_body = (row[x] & 7) == material
+            if is_body and not inside:
+                x0[i] = x
+            if inside and not is_body:
+                x1[i] = x
+                i += 1
+            inside = is_body
+        if inside:
+            x1[i] = nx
+
+
+@numba.njit(cache=True, inline="always")
+def _find(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@numba.njit(cache=True)
+def _join_rows(parent, row_first, x0, x1, ra, rb):
+    """Union the overlapping runs of rows ``ra`` and ``rb`` (each sorted along x)."""
+    i, i_end = row_first[ra], row_first[ra + 1]
+    j, j_end = row_first[rb], row_first[rb + 1]
+    while i < i_end and j < j_end:
+        if x0[i] < x1[j] and x0[j] < x1[i]:
+            a, b = _find(parent, i), _find(parent, j)
+            if a < b:
+                parent[b] = a
+            elif b < a:
+                parent[a] = b
+        if x1[i] <= x1[j]:
+            i += 1
+        else:
+            j += 1
+
+
+@numba.njit(cache=True)
+def _level(view, material, displaces, key, jet_accept):
+    """Level one fluid's bodies in ``view`` (uint8, (nz, ny, nx)) in place; return the moves."""
+    nz, ny, nx = view.shape
+    rows = nz * ny
+    run_count = np.empty(rows, dtype=np.int64)
+    opens = np.empty(rows, dtype=np.int64)
+    _count_rows(view, material, displaces, run_count, opens)
+    row_first = np.zeros(rows + 1, dtype=np.int64)
+    for r in range(rows):
+        row_first[r + 1] = row_first[r] + run_count[r]
+    n = row_first[rows]
+    if n == 0:
+        return 0
+    x0 = np.empty(n, dtype=np.int64)
+    x1 = np.empty(n, dtype=np.int64)
+    _fill_runs(view, material, row_first, x0, x1)
+    run_row = np.empty(n, dtype=np.int64)
+    for r in range(rows):
+        for i in range(row_first[r], row_first[r + 1]):
+            run_row[i] = r
+
+    parent = np.arange(n)
+    for r in range(rows):
+        if row_first[r] == row_first[r + 1]:
+            continue
+        if r % ny > 0:
+            _join_rows(parent, row_first, x0, x1, r, r - 1)
+        if r >= ny:
+            _join_rows(parent, row_first, x0, x1, r, r - ny)
+    for i in range(n):
+        parent[i] = _find(parent, i)  # the root: the body's first run
+
+    # which bodies rest on something, and their highest source
+    resting = np.zeros(n, dtype=np.bool_)
+    top = np.full(n, -1, dtype=np.int64)
+    for i in range(n):
+        root = parent[i]
+        r = run_row[i]
+        z, y = r // ny, r % ny
+        if not resting[root]:
+            if z == 0:
+                resting[root] = True
+            else:
+                below = view[z - 1, y]
+                for x in range(x0[i], x1[i]):
+                    m = below[x] & 7
+                    if m != material and not displaces[m]:
+                        resting[root] = True
+                        break
+        if z + 1 < nz and opens[r + ny] > 0 and z > top[root]:
+            above = view[z + 1, y]
+            for x in range(x0[i], x1[i]):
+                if displaces[above[x] & 7]:
+                    top[root] = z
+                    break
+
+    # exits below their body's highest source; the lowest exit of each body
+    scratch = np.full(nx, _NONE, dtype=np.int64)
+    lowest = np.full(n, nz, dtype=np.int64)
+    exit_cap = 1024
+    exit_flat = np.empty(exit_cap, dtype=np.int64)
+    exit_owner = np.empty(exit_cap, dtype=np.int64)
+    n_exits = 0
+    for r in range(rows):
+        if opens[r] == 0:
+            continue
+        z, y = r // ny, r % ny
+        touched = False
+        for dz, dy in ((0, 0), (0, -1), (0, 1), (-1, 0), (1, 0)):
+            zz, yy = z + dz, y + dy
+            if zz < 0 or zz >= nz or yy < 0 or yy >= ny:
+                continue
+            rr = zz * ny + yy
+            grow = 1 if dz == 0 and dy == 0 else 0
+            for i in range(row_first[rr], row_first[rr + 1]):
+                owner = parent[i]
+                for x in range(max(0, x0[i] - grow), min(nx, x1[i] + grow)):
+                    if owner < scratch[x]:
+                        scratch[x] = owner
+                touched = True
+        if not touched:
+            continue
+        row = view[z, y]
+        for x in range(nx):
+            owner = scratch[x]
+            if owner == _NONE:
+                continue
+            scratch[x] = _NONE
+            if displaces[row[x] & 7] and resting[owner] and z < top[owner]:
+                if n_exits == exit_cap:
+                    exit_cap *= 2
+                    exit_flat = _grow(exit_flat, exit_cap)
+                    exit_owner = _grow(exit_owner, exit_cap)
+                exit_flat[n_exits] = r * nx + x
+                exit_owner[n_exits] = owner
+                n_exits += 1
+                if z < lowest[owner]:
+                    lowest[owner] = z
+    if n_exits == 0:
+        return 0
+
+    # sources above their body's lowest exit
+    src_flat = np.empty(1024, dtype=np.int64)
+    src_owner = np.empty(1024, dtype=np.int64)
+    n_src = 0
+    for i in range(n):
+        root = parent[i]
+        r = run_row[i]
+        z, y = r // ny, r % ny
+        if z + 1 >= nz or opens[r + ny] == 0 or z <= lowest[root] or not resting[root]:
+            continue
+        above = view[z + 1, y]
+        for x in range(x0[i], x1[i]):
+            if displaces[above[x] & 7]:
+                if n_src == src_flat.size:
+                    src_flat = _grow(src_flat, 2 * n_src)
+                    src_owner = _grow(src_owner, 2 * n_src)
+                src_flat[n_src] = r * nx + x
+                src_owner[n_src] = root
+                n_src += 1
+    if n_src == 0:
+        return 0
+
+    src = _by_owner(src_flat[:n_src], src_owner[:n_src], ny, nx, nz, key, True)
+    ext = _by_owner(exit_flat[:n_exits], exit_owner[:n_exits], ny, nx, nz, key, False)
+    # decide every move on the grid as the pass found it, then swap
+    move_src = np.empty(min(n_src, n_exits), dtype=np.int64)
+    move_exit = np.empty(min(n_src, n_exits), dtype=np.int64)
+    moves = 0
+    i = j = 0
+    while i < n_src and j < n_exits:
+        a, b = src_owner[src[i]], exit_owner[ext[j]]
+        if a < b:
+            i += 1
+            continue
+        if b < a:
+            j += 1
+            continue
+        # the same body: pair in order while the source lies higher than the exit
+        i_end, j_end = i, j
+        while i_end < n_src and src_owner[src[i_end]] == a:
+            i_end += 1
+        while j_end < n_exits and exit_owner[ext[j_end]] == a:
+            j_end += 1
+        for k in range(min(i_end - i, j_end - j)):
+            fs, fe = src_flat[src[i + k]], exit_flat[ext[j + k]]
+            zs, ze = fs // (ny * nx), fe // (ny * nx)
+            if zs <= ze:
+                break
+            ye, xe = (fe // nx) % ny, fe % nx
+            if ze > 0 and displaces[view[ze - 1, ye, xe] & 7]:  # an open exit: a jet
+                bits = mix32(_cell_hash(ze, ye, xe, key)) & 0xFFFF
+                if bits >= jet_accept[min(zs - ze, jet_accept.size - 1)]:
+                    continue
+            move_src[moves] = fs
+            move_exit[moves] = fe
+            moves += 1
+        i, j = i_end, j_end
+    for k in range(moves):
+        fs, fe = move_src[k], move_exit[k]
+        zs, ys, xs = fs // (ny * nx), (fs // nx) % ny, fs % nx
+        ze, ye, xe = fe // (ny * nx), (fe // nx) % ny, fe % nx
+        v = view[zs, ys, xs]
+        view[zs, ys, xs] = view[ze, ye, xe]
+        view[ze, ye, xe] = v
+    return moves
+
+
+@numba.njit(cache=True)
+def _grow(a, size):
+    out = np.empty(size, dtype=a.dtype)
+    out[: a.size] = a
+    return out
+
+
+@numba.njit(cache=True)
+def _by_owner(flat, owner, ny, nx, nz, key, highest_first):
+    """Order of the cells ``flat`` (C order, ascending) by owner, height, hash, C order."""
+    z = flat // (ny * nx)
+    y = (flat // nx) % ny
+    x = flat % nx
+    height = (nz - 1 - z) if highest_first else z
+    sort_key = np.empty(flat.size, dtype=np.int64)
+    for i in range(flat.size):
+        sort_key[i] = (height[i] << 32) | _cell_hash(z[i], y[i], x[i], key)
+    by_key = np.argsort(sort_key, kind="mergesort")  # stable: C order breaks ties
+    return by_key[np.argsort(owner[by_key], kind="mergesort")]
+
+
+def level(view: np.ndarray, rules: Rules, t: int, seed: int) -> int:
+    """The levelling pass after step ``t`` on ``view`` (uint8, (nz, ny, nx)), in place.
+
+    ``view`` may be a strided view (such as a padded grid's interior). Returns the cells moved.
+    """
+    key = level_key(t, seed)
+    moves = 0
+    for fluid in rules.levelling:
+        target = view[::-1] if fluid.rises else view
+        moves += _level(
+            target, np.int64(fluid.material), fluid.displaces, np.int64(key), JET_ACCEPT
+        )
+    return moves
+
+
+def has_fluid(cells: np.ndarray, rules: Rules) -> bool:
+    """Whether ``cells`` hold a material that the levelling pass moves."""
+    if not rules.levelling:
+        return False
+    present = np.bincount((cells & MATERIAL_MASK).ravel(), minlength=8)
+    return bool(any(present[f.material] for f in rules.levelling))
