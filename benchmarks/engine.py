@@ -1,10 +1,14 @@
 """Cell updates per second of the backends, as ratios measured in one run.
 
 For each grid: the backend under test, the reference backend (at the smallest size, it is
-slow) and a numpy copy of the same grid. A step reads and writes every cell once at most, so
-the copy is the memory-bandwidth bound; a backend can beat it where it skips blocks that
-cannot change (it reads them and writes nothing). A grid larger than the last-level cache
-measures DRAM; smaller ones measure the cache, and the output says which.
+slow) and a numpy copy of the same grid. The random fill holds water and gas: its main figure
+is the block steps alone (the dense kernel), and up to ``--pass-sizes`` ``passes`` is the rate
+with the levelling pass and ``x blocks`` its ratio to the block steps (the pass's cost while a
+random mix sorts, the worst case; ``benchmarks/levelling.py`` measures settled scenes). A
+step reads and writes every cell once at most, so the copy is the memory-bandwidth bound; a
+backend can beat it where it skips blocks that cannot change (it reads them and writes nothing).
+A grid larger than the last-level cache measures DRAM; smaller ones measure the cache, and the
+output says which.
 
     python benchmarks/engine.py                      # 128^3, 256^3, 512^3 and a grid > 1 GiB
     python benchmarks/engine.py --sizes 64 128 --backends cpu reference
@@ -39,15 +43,22 @@ def last_level_cache_bytes() -> int | None:
     return max(sizes) if sizes else None
 
 
-def rate_of_steps(cells: np.ndarray, backend: str, steps: int, repeats: int = 3) -> float:
-    """Cell updates per second over steps 1..steps (step 0 is untimed: it compiles), best of
-    ``repeats`` runs from the same start (this machine is noisy)."""
+def rate_of_steps(
+    cells: np.ndarray, backend: str, steps: int, repeats: int = 3, blocks_only: bool = False
+) -> float:
+    """Cell updates per second over steps 4..steps+3 (steps 0-3 are untimed: they compile),
+    best of ``repeats`` runs from the same start (this machine is noisy). ``blocks_only``:
+    without the levelling passes."""
     best = float("inf")
     for _ in range(repeats):
         sim = grainfall.Simulation(cells, backend=backend)
-        sim.step(1)
+        engine = grainfall.backends.get(sim.backend_name)(cells, sim.rules)
+        engine.run(0, 4, 0)
         start = time.perf_counter()
-        sim.step(steps)
+        if blocks_only:
+            engine.run_blocks(4, steps, 0)
+        else:
+            engine.run(4, steps, 0)
         best = min(best, time.perf_counter() - start)
     return cells.size * steps / best
 
@@ -75,6 +86,10 @@ def main() -> None:
     parser.add_argument("--reference-size", type=int, default=128)
     parser.add_argument("--budget", type=float, default=4e9, help="cell updates per timing")
     parser.add_argument("--repeats", type=int, default=3, help="timings per case (best kept)")
+    parser.add_argument(
+        "--pass-sizes", type=int, nargs="*", default=[128, 256],
+        help="sizes at which the random fill is timed with the levelling pass too",
+    )  # fmt: skip
     args = parser.parse_args()
 
     llc = last_level_cache_bytes()
@@ -85,7 +100,8 @@ def main() -> None:
     print(f"reference on bowl {args.reference_size}^3: {reference:.3g} cell updates/s\n")
 
     header = f"{'scene':<8}{'grid':>8}{'MiB':>7}{'regime':>8}{'backend':>10}{'steps':>7}"
-    header += f"{'updates/s':>12}{'copy/s':>11}{'x copy':>8}{'x ref':>8}"
+    header += f"{'updates/s':>12}{'copy/s':>11}{'x copy':>8}{'x ref':>8}{'passes':>10}"
+    header += f"{'x blocks':>9}"
     print(header)
     for n in args.sizes:
         for scene in ("bowl", "random"):
@@ -97,15 +113,20 @@ def main() -> None:
             copy = rate_of_copy(cells, repeats=5)
             for backend in args.backends:
                 steps = steps_for(cells.size, args.budget / (1 if scene == "bowl" else 8))
-                rate = rate_of_steps(cells, backend, steps, args.repeats)
-                print(
+                random = scene == "random"
+                rate = rate_of_steps(cells, backend, steps, args.repeats, blocks_only=random)
+                line = (
                     f"{scene:<8}{n:>7}^3{cells.nbytes / 2**20:>7.0f}{regime:>8}{backend:>10}"
                     f"{steps:>7}{rate:>12.3g}{copy:>11.3g}{rate / copy:>8.2f}"
                     f"{rate / reference:>8.0f}"
                 )
+                if random and n in args.pass_sizes:
+                    full = rate_of_steps(cells, backend, steps, 1)
+                    line += f"{full:>10.3g}{full / rate:>9.2f}"
+                print(line)
             del cells
     print(
-        "\nsteps are timed from step 1 of the scene: the bowl's sand is falling, so later "
+        "\nsteps are timed from step 4 of the scene: the bowl's sand is falling, so later "
         "steps (more moving blocks) run slower than the first ones."
     )
 

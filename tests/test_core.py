@@ -69,3 +69,28 @@ def test_check_grid_names_a_material_beyond_the_table():
     cells[2, 1, 0] = 6 | 0x80  # the tag bits do not hide the id
     with pytest.raises(ValueError, match=r"material id 6 at \(z, y, x\) = \(2, 1, 0\).*0\.\.4"):
         core.check_grid(cells, 5)
+
+
+def test_segments_cut_steps_at_the_levelling_passes():
+    assert core.LEVEL_EVERY == 4
+    assert core.segments(5, 10) == [(5, 3, True), (8, 4, True), (12, 3, False)]
+    assert core.segments(0, 4) == [(0, 4, True)]
+    assert core.segments(3, 0) == []
+    assert [t for t in range(12) if core.levels_after(t)] == [3, 7, 11]
+
+
+def test_cell_hash_is_the_same_on_ints_and_arrays_and_differs_from_the_block_hash():
+    key = core.level_key(7, 99)
+    z, y, x = np.array([0, 3, 9]), np.array([1, 1, 2]), np.array([5, 0, 7])
+    as_array = core.cell_hash(z, y, x, key)
+    assert as_array.dtype == np.uint32
+    expected = [core.cell_hash(*c, key) for c in zip(z, y, x, strict=True)]
+    assert [int(v) for v in as_array] == expected
+    assert key != core.step_key(7, 99)
+    assert core.block_hash(1, 2, 3, 7, 99) == core.cell_hash(1, 2, 3, core.step_key(7, 99))
+
+
+def test_jet_acceptance_grows_as_the_square_root_of_the_head():
+    accept = core.JET_ACCEPT / 65536
+    assert accept[0] == 0 and accept[-1] == 1.0 and len(accept) == core.JET_HEAD + 1
+    assert np.allclose(accept[8], 0.5, atol=1e-4) and np.all(np.diff(accept) > 0)

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from grainfall import Simulation, materials
+from grainfall import Simulation, materials, scenes
+from grainfall.validate import draining, levelling, vessels
 
 from observables import heightmap
 
@@ -93,3 +94,88 @@ def test_oil_ends_on_top_of_water_and_gravel_under_sand(backend):
     sim = Simulation(cells, materials=table, backend=backend, seed=6)
     sim.step(100)
     assert np.array_equal(sim.cells, cells)
+
+
+# --- fluids: the levelling pass -------------------------------------------------------------
+
+
+def level_within(sim, material, limit):
+    """Step ``sim`` until every column of ``material`` is within one cell of every other."""
+    while np.ptp(((sim.cells & 7) == material).sum(axis=0)) > 1:
+        assert sim.t < limit, f"not level after {sim.t} steps"
+        sim.step(4)
+    return sim.t
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+@pytest.mark.parametrize("seed", [0, 5])
+def test_a_full_width_dam_levels_along_either_axis(backend, axis, seed):
+    """The case that froze as a 45-degree staircase: uniform along one horizontal axis."""
+    cells = np.zeros((20, 24, 24), np.uint8)
+    if axis == "x":
+        cells[:16, :, :6] = WATER
+    else:
+        cells[:16, :6, :] = WATER
+    sim = Simulation(cells, backend=backend, seed=seed)
+    level_within(sim, WATER, 8 * 24)
+    heights = ((sim.cells & 7) == WATER).sum(axis=0)
+    assert heights.min() >= 4  # 16 * 6 / 24 = 4 cells everywhere: the whole floor covered
+
+
+def test_the_builtin_dam_break_levels_at_its_default_size(backend):
+    sim = scenes.builtin("dam-break").simulation(backend=backend, seed=0)
+    level_within(sim, WATER, 8 * sim.shape[2])
+
+
+def test_gas_under_a_ceiling_spreads_level_upside_down(backend):
+    cells = np.zeros((20, 24, 24), np.uint8)
+    cells[4:20, :, :6] = GAS  # a full-width column of gas against one wall, up to the lid
+    sim = Simulation(cells, backend=backend, seed=2)
+    while True:
+        depth = ((sim.cells & 7) == GAS).sum(axis=0)  # gas below the lid in each column
+        if np.ptp(depth) <= 1:
+            break
+        assert sim.t < 8 * 24, f"gas not level after {sim.t} steps"
+        sim.step(4)
+    gas = (sim.cells & 7) == GAS
+    assert gas[-4:].all() and not gas[:-4].any()  # 16 * 6 / 24 = 4 layers under the lid
+
+
+def test_levelling_time_grows_linearly_with_the_width(backend):
+    widths = [16, 32, 64]
+    steps = [levelling.steps_to_level(levelling.column_tank(w), backend) for w in widths]
+    assert all(s <= 8 * w for s, w in zip(steps, widths, strict=True)), steps
+    assert levelling.fit_exponent(widths, steps) <= 1.2, steps
+
+
+@pytest.mark.parametrize("setup", [vessels.u_tube, vessels.joined_tanks])
+def test_communicating_vessels_end_at_one_level(backend, setup):
+    cells, left, right = setup()
+    series = vessels.settle(cells, left, right, backend, steps=2000, every=500)
+    _, poured, other = series[-1]
+    assert other > 5  # the far vessel filled well past what the passage held
+    assert abs(poured - other) <= 1.0, series
+
+
+def test_a_tank_drains_faster_when_fuller(backend):
+    heads, rates = draining.outflow(width=10, depth=24, hole=2, window=100, backend=backend)
+    full, low = rates[heads > 16].mean(), rates[(heads > 2) & (heads < 8)].mean()
+    assert full > 1.1 * low, (heads, rates)
+
+
+def test_water_on_sand_and_oil_on_water_still_sort_after_levelling(backend):
+    table = materials.default().with_material(materials.OIL)
+    oil = table.id("oil")
+    cells = np.zeros((16, 10, 10), np.uint8)
+    cells[:4, :, :5] = oil  # oil under water, and everything piled to one side
+    cells[4:10, :, :5] = WATER
+    cells[10:12, :, :5] = SAND
+    sim = Simulation(cells, materials=table, backend=backend, seed=8)
+    sim.step(1200)
+    rank = np.zeros(8, int)
+    rank[[SAND, WATER, oil]] = [3, 2, 1]  # densest first; void 0
+    column_order = rank[sim.cells & 7]
+    assert (np.diff(column_order, axis=0) <= 0).all()  # in every column: sand, water, oil, void
+    oil_depth = ((sim.cells & 7) == oil).sum(axis=0)
+    assert np.ptp(oil_depth) <= 1  # the oil spread over the whole tank
+    assert sim.counts() == Simulation(cells, materials=table, backend=backend).counts()

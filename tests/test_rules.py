@@ -118,3 +118,19 @@ def test_names_and_colours_do_not_change_the_key():
     recoloured = table.with_material(Material("dust", "granular", 2000.0, (9, 9, 9)))
     assert rules.rules_key(renamed, 6) == rules.rules_key(recoloured, 6)
     assert rules.rules_key(renamed, 6) != rules.rules_key(renamed, 8)
+
+
+def test_levelling_lists_each_fluid_with_what_it_displaces(rich_table):
+    by_id = {f.material: f for f in rules.levelling_of(rich_table)}
+    names = rich_table.names
+    water, oil, gas, steam = (rich_table.id(n) for n in ("water", "oil", "gas", "steam"))
+    assert sorted(by_id) == sorted([water, oil, gas, steam])
+
+    def displaced(fluid):
+        return {names[i] for i in np.flatnonzero(by_id[fluid].displaces)}
+
+    assert displaced(water) == {"void", "oil", "gas", "steam"} and not by_id[water].rises
+    assert displaced(oil) == {"void", "gas", "steam"}
+    assert displaced(gas) == {"void", "water", "oil"} and by_id[gas].rises
+    assert displaced(steam) == {"void", "water", "oil", "gas"}
+    assert rules.levelling_of(materials.MaterialTable((materials.VOID, materials.SOLID))) == ()

@@ -1,6 +1,6 @@
 """Grid layout, block encoding, the counter-based hash and the partition offsets.
 
-Everything here is shared by every backend and is the data contract of ``DESIGN.md``:
+Everything here is shared by every backend and is the data contract of ``docs/design.md``:
 
 * A grid is a ``numpy.uint8`` array of shape ``(nz, ny, nx)``, C order, ``z = 0`` the floor.
 * A cell's low 3 bits (:data:`MATERIAL_MASK`) hold its material id; the high 5 bits are

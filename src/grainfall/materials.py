@@ -203,5 +203,5 @@ OIL = Material("oil", Kind.LIQUID, 850.0, (160, 120, 20, 200))
 
 
 def default() -> MaterialTable:
-    """The default table of ``DESIGN.md``: 0 void, 1 solid, 2 water, 3 gas, 4 sand."""
+    """The default table of ``docs/design.md``: 0 void, 1 solid, 2 water, 3 gas, 4 sand."""
     return MaterialTable((VOID, SOLID, WATER, GAS, SAND))

@@ -74,3 +74,17 @@ def test_available_backends_describe_their_device():
     found = backends.available()
     assert "reference" in found and "cpu" in found
     assert all(isinstance(d, str) and d for d in found.values())
+
+
+@pytest.mark.parametrize(("name", "n", "steps"), [("dam-break", 32, 400), ("layers", 16, 300)])
+def test_equals_the_reference_on_scenes_that_level(backend, name, n, steps):
+    scene = scenes.builtin(name, n)
+    cells = scene.cells()
+    cells[::2, 1::3, ::2] |= 0b10000  # tags, which the levelling pass must carry too
+    expected = run(cells, scene.materials, "reference", 9, steps)
+    got = run(cells, scene.materials, backend, 9, steps)
+    assert np.array_equal(got, expected)
+    # a permutation: every byte value, tag included, keeps its count
+    assert np.array_equal(
+        np.bincount(got.ravel(), minlength=256), np.bincount(cells.ravel(), minlength=256)
+    )

@@ -139,32 +139,48 @@ def _level(view, material, displaces, key, jet_accept):
     for i in range(n):
         parent[i] = _find(parent, i)  # the root: the body's first run
 
-    # which bodies rest on something, and their highest source
+    # which bodies rest on something, their highest source, and whether they can move at all:
+    # a body one cell thick moves only into an opening under it
     resting = np.zeros(n, dtype=np.bool_)
+    holed = np.zeros(n, dtype=np.bool_)
     top = np.full(n, -1, dtype=np.int64)
+    deepest = np.zeros(n, dtype=np.int64)
     for i in range(n):
         root = parent[i]
         r = run_row[i]
         z, y = r // ny, r % ny
-        if not resting[root]:
-            if z == 0:
-                resting[root] = True
-            else:
-                below = view[z - 1, y]
-                for x in range(x0[i], x1[i]):
-                    m = below[x] & 7
-                    if m != material and not displaces[m]:
-                        resting[root] = True
-                        break
+        deepest[root] = z  # runs come in C order: the last one is the highest
+        if z == 0:
+            resting[root] = True
+        elif not (resting[root] and holed[root]):
+            below = view[z - 1, y]
+            for x in range(x0[i], x1[i]):
+                m = below[x] & 7
+                if displaces[m]:
+                    holed[root] = True
+                elif m != material:
+                    resting[root] = True
         if z + 1 < nz and opens[r + ny] > 0 and z > top[root]:
             above = view[z + 1, y]
             for x in range(x0[i], x1[i]):
                 if displaces[above[x] & 7]:
                     top[root] = z
                     break
+    # per run, the highest source of its body where that body can move (else -1)
+    run_top = np.empty(n, dtype=np.int64)
+    row_top = np.full(rows, -1, dtype=np.int64)
+    for i in range(n):
+        root = parent[i]
+        z_first = run_row[root] // ny
+        movable = resting[root] and (deepest[root] > z_first or holed[root])
+        run_top[i] = top[root] if movable else -1
+        r = run_row[i]
+        if run_top[i] > row_top[r]:
+            row_top[r] = run_top[i]
 
     # exits below their body's highest source; the lowest exit of each body
     scratch = np.full(nx, _NONE, dtype=np.int64)
+    scratch_top = np.empty(nx, dtype=np.int64)
     lowest = np.full(n, nz, dtype=np.int64)
     exit_cap = 1024
     exit_flat = np.empty(exit_cap, dtype=np.int64)
@@ -174,28 +190,41 @@ def _level(view, material, displaces, key, jet_accept):
         if opens[r] == 0:
             continue
         z, y = r // ny, r % ny
-        touched = False
-        for dz, dy in ((0, 0), (0, -1), (0, 1), (-1, 0), (1, 0)):
-            zz, yy = z + dz, y + dy
+        # an exit needs a movable body beside it whose highest source lies above this row
+        best = row_top[r]
+        if y > 0:
+            best = max(best, row_top[r - 1])
+        if y + 1 < ny:
+            best = max(best, row_top[r + 1])
+        if z > 0:
+            best = max(best, row_top[r - ny])
+        if z + 1 < nz:
+            best = max(best, row_top[r + ny])
+        if best <= z:
+            continue
+        lo, hi = nx, 0
+        for k in range(5):
+            zz = z + (-1 if k == 3 else 1 if k == 4 else 0)
+            yy = y + (-1 if k == 1 else 1 if k == 2 else 0)
             if zz < 0 or zz >= nz or yy < 0 or yy >= ny:
                 continue
             rr = zz * ny + yy
-            grow = 1 if dz == 0 and dy == 0 else 0
+            grow = 1 if k == 0 else 0
             for i in range(row_first[rr], row_first[rr + 1]):
                 owner = parent[i]
-                for x in range(max(0, x0[i] - grow), min(nx, x1[i] + grow)):
+                a, b = max(0, x0[i] - grow), min(nx, x1[i] + grow)
+                lo, hi = min(lo, a), max(hi, b)
+                for x in range(a, b):
                     if owner < scratch[x]:
                         scratch[x] = owner
-                touched = True
-        if not touched:
-            continue
+                        scratch_top[x] = run_top[i]
         row = view[z, y]
-        for x in range(nx):
+        for x in range(lo, hi):
             owner = scratch[x]
             if owner == _NONE:
                 continue
             scratch[x] = _NONE
-            if displaces[row[x] & 7] and resting[owner] and z < top[owner]:
+            if z < scratch_top[x] and displaces[row[x] & 7]:
                 if n_exits == exit_cap:
                     exit_cap *= 2
                     exit_flat = _grow(exit_flat, exit_cap)
@@ -216,7 +245,7 @@ def _level(view, material, displaces, key, jet_accept):
         root = parent[i]
         r = run_row[i]
         z, y = r // ny, r % ny
-        if z + 1 >= nz or opens[r + ny] == 0 or z <= lowest[root] or not resting[root]:
+        if run_top[i] < 0 or z + 1 >= nz or opens[r + ny] == 0 or z <= lowest[root]:
             continue
         above = view[z + 1, y]
         for x in range(x0[i], x1[i]):
@@ -230,8 +259,9 @@ def _level(view, material, displaces, key, jet_accept):
     if n_src == 0:
         return 0
 
-    src = _by_owner(src_flat[:n_src], src_owner[:n_src], ny, nx, nz, key, True)
-    ext = _by_owner(exit_flat[:n_exits], exit_owner[:n_exits], ny, nx, nz, key, False)
+    slot = np.empty(n, dtype=np.int64)  # scratch for the counting sort by body
+    src = _by_owner(src_flat[:n_src], src_owner[:n_src], slot, ny, nx, nz, key, True)
+    ext = _by_owner(exit_flat[:n_exits], exit_owner[:n_exits], slot, ny, nx, nz, key, False)
     # decide every move on the grid as the pass found it, then swap
     move_src = np.empty(min(n_src, n_exits), dtype=np.int64)
     move_exit = np.empty(min(n_src, n_exits), dtype=np.int64)
@@ -283,17 +313,35 @@ def _grow(a, size):
 
 
 @numba.njit(cache=True)
-def _by_owner(flat, owner, ny, nx, nz, key, highest_first):
-    """Order of the cells ``flat`` (C order, ascending) by owner, height, hash, C order."""
-    z = flat // (ny * nx)
-    y = (flat // nx) % ny
-    x = flat % nx
-    height = (nz - 1 - z) if highest_first else z
-    sort_key = np.empty(flat.size, dtype=np.int64)
-    for i in range(flat.size):
-        sort_key[i] = (height[i] << 32) | _cell_hash(z[i], y[i], x[i], key)
+def _by_owner(flat, owner, slot, ny, nx, nz, key, highest_first):
+    """Order of the cells ``flat`` (C order, ascending) by owner, height, hash, C order.
+
+    ``slot`` is scratch of one int64 per run (owners are run indices).
+    """
+    size = flat.size
+    sort_key = np.empty(size, dtype=np.int64)
+    for i in range(size):
+        f = flat[i]
+        z, y, x = f // (ny * nx), (f // nx) % ny, f % nx
+        height = (nz - 1 - z) if highest_first else z
+        sort_key[i] = (height << 32) | _cell_hash(z, y, x, key)
     by_key = np.argsort(sort_key, kind="mergesort")  # stable: C order breaks ties
-    return by_key[np.argsort(owner[by_key], kind="mergesort")]
+    # then a stable counting sort of that order by owner, owners ascending
+    for i in range(size):
+        slot[owner[i]] = 0
+    for i in range(size):
+        slot[owner[i]] += 1
+    total = 0
+    for o in np.unique(owner):
+        count = slot[o]
+        slot[o] = total
+        total += count
+    order = np.empty(size, dtype=np.int64)
+    for j in by_key:
+        o = owner[j]
+        order[slot[o]] = j
+        slot[o] += 1
+    return order
 
 
 def level(view: np.ndarray, rules: Rules, t: int, seed: int) -> int:
