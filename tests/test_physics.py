@@ -122,6 +122,14 @@ def test_a_full_width_dam_levels_along_either_axis(backend, axis, seed):
     assert heights.min() >= 4  # 16 * 6 / 24 = 4 cells everywhere: the whole floor covered
 
 
+def test_a_random_pour_levels(backend):
+    rng = np.random.default_rng(4)
+    cells = np.zeros((24, 20, 20), np.uint8)
+    cells[8:22] = np.where(rng.random((14, 20, 20)) < 0.4, WATER, 0)  # rain from mid-air
+    sim = Simulation(cells, backend=backend, seed=4)
+    level_within(sim, WATER, 8 * 20)
+
+
 def test_the_builtin_dam_break_levels_at_its_default_size(backend):
     sim = scenes.builtin("dam-break").simulation(backend=backend, seed=0)
     level_within(sim, WATER, 8 * sim.shape[2])
