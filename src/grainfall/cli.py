@@ -10,6 +10,7 @@ grainfall render bowl.zarr --frames 0 5 10 --png moments.png
 grainfall export bowl.zarr --mesh bowl.glb --vox bowl.vox
 grainfall view pile                   # in the browser
 grainfall bench --sizes 32 64 128
+grainfall validate --quick            # the physics against the literature: report.md
 """
 
 from __future__ import annotations
@@ -105,6 +106,21 @@ def build_parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="describe a saved run")
     info.add_argument("run", type=Path)
     info.set_defaults(func=cmd_info)
+
+    validate = sub.add_parser(
+        "validate", help="measure the physics against the literature and write a report"
+    )
+    validate.add_argument("--quick", action="store_true", help="small grids (under a minute)")
+    validate.add_argument("--out", type=Path, default=Path("validation"), help="(validation)")
+    validate.add_argument("--backend", default="auto", help="backend name, or auto (auto)")
+    validate.add_argument("--only", nargs="+", metavar="NAME", help="only these experiments")
+    validate.add_argument(
+        "--report", type=Path, metavar="PATH", help="where the report goes (OUT/report.md)"
+    )
+    validate.add_argument(
+        "--strict", action="store_true", help="exit 1 when any measurement misses its reference"
+    )
+    validate.set_defaults(func=cmd_validate)
 
     bench = sub.add_parser("bench", help="the paper's benchmark: steps/s against grid size")
     bench.add_argument("--sizes", type=int, nargs="+", default=[32, 48, 64, 96, 128, 192, 256])
@@ -422,6 +438,26 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print(f"paper: about {bench.PAPER_STEPS_PER_S:.0f} steps/s at about 1e6 cells")
     print(f"wrote {csv_path} and {png_path}")
     return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from . import validate
+
+    backend = backends.resolve(args.backend).name
+    results = validate.run(args.only, quick=args.quick, backend=backend)
+    command = "grainfall validate" + " --quick" * args.quick + f" --out {args.out}"
+    if args.report:
+        command += f" --report {args.report}"
+    if args.only:
+        command += " --only " + " ".join(args.only)
+    report = validate.write_report(results, args.out, command, args.report)
+    width = max(len(r.name) for r in results)
+    for r in results:
+        verdict = "meets" if r.passed else "MISSES"
+        print(f"{r.name:<{width}}  {r.value:>9.4g}  ref {r.reference:<7g} {verdict}  {r.unit}")
+    missed = [r.name for r in results if not r.passed]
+    print(f"{len(results) - len(missed)} of {len(results)} meet their reference; wrote {report}")
+    return 1 if args.strict and missed else 0
 
 
 if __name__ == "__main__":  # pragma: no cover

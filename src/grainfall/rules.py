@@ -42,9 +42,9 @@ and :data:`COMPILER_VERSION`, so a table is compiled once and then loaded.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,6 +52,7 @@ import numba
 import numpy as np
 
 from .core import IDENTITY, MAX_MATERIALS, PERM_MASK, THRESHOLD_SHIFT
+from .files import write_atomic
 from .materials import Kind, MaterialTable
 
 #: Bump whenever the rules below change what any entry holds: it invalidates cached tables.
@@ -201,10 +202,9 @@ def _save_cached(path: Path, table: np.ndarray) -> None:
     """Write atomically (temporary file, then rename); a read-only cache is not an error."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, table, allow_pickle=False)
-        os.replace(tmp, path)
+        buffer = io.BytesIO()
+        np.save(buffer, table, allow_pickle=False)
+        write_atomic(path, buffer.getvalue())
     except OSError:
         pass
 

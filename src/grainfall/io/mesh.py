@@ -8,12 +8,12 @@ cells. Coordinates are ``(x, y, z)`` in cell units, a cell spanning ``[i, i + 1]
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ..core import MATERIAL_MASK, VOID_ID
+from ..files import write_atomic
 from ..materials import MaterialTable, default
 
 FORMATS = (".glb", ".ply", ".obj", ".stl")
@@ -67,7 +67,5 @@ def export(path: str | Path, cells: np.ndarray, materials: MaterialTable | None 
         data = scene.export(file_type="glb")
     else:
         data = trimesh.util.concatenate(list(parts.values())).export(file_type=suffix[1:])
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
-    os.replace(tmp, path)
+    write_atomic(path, data)
     return len(parts)

@@ -23,7 +23,6 @@ Writing happens on a background thread, so that stepping goes on meanwhile.
 from __future__ import annotations
 
 import json
-import os
 import queue
 import shutil
 import threading
@@ -34,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ..files import write_atomic
 from ..materials import MaterialTable, default
 from . import zstd
 
@@ -238,7 +238,7 @@ class RunWriter:
         """Make the chunks written so far part of the array: one atomic metadata write."""
         self._meta["shape"][0] = len(self._steps)
         self._meta["attributes"].update(steps=self._steps, source_totals=self._totals)
-        _atomic_write(self._meta_path, json.dumps(self._meta).encode())
+        write_atomic(self._meta_path, json.dumps(self._meta))
 
     def _raise_if_failed(self) -> None:
         if self._error is not None:
@@ -261,9 +261,3 @@ class RunWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)

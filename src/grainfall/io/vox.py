@@ -18,13 +18,13 @@ nearest colour (exact for files this module wrote; without a palette, index ``i`
 
 from __future__ import annotations
 
-import os
 import struct
 from pathlib import Path
 
 import numpy as np
 
 from ..core import MATERIAL_MASK, SOLID_ID
+from ..files import write_atomic
 from ..materials import MaterialTable, default
 
 MAX_MODEL = 256
@@ -61,10 +61,7 @@ def write(path: str | Path, cells: np.ndarray, materials: MaterialTable | None =
     children.append(_chunk(b"RGBA", palette.tobytes()))
     body = b"".join(children)
     data = b"VOX " + struct.pack("<i", 200) + b"MAIN" + struct.pack("<ii", 0, len(body)) + body
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    write_atomic(path, data)
 
 
 def _chunk(tag: bytes, content: bytes, children: bytes = b"") -> bytes:

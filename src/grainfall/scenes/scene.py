@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..core import MATERIAL_MASK
+from ..files import write_atomic
 from ..materials import MaterialTable, default
 from ..simulation import Simulation
 from ..sources import Source
@@ -182,10 +183,7 @@ class Scene:
 
     def save(self, path: str | Path, header: str = "") -> None:
         """Write the scene as TOML (atomically: a temporary file, then a rename)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(self.to_toml(header))
-        tmp.replace(path)
+        write_atomic(path, self.to_toml(header))
 
     @classmethod
     def from_dict(cls, data: Mapping, name: str = "scene", base_dir: str | Path = ".") -> Scene:

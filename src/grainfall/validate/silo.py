@@ -1,0 +1,139 @@
+"""Silo discharge: the flow out of a round orifice against fill height and orifice size.
+
+A flat-bottomed cylindrical silo of sand drains through a round orifice of diameter ``D`` in
+its floor; grains that leave are removed at the bottom of the grid. Real grains flow at a rate
+independent of the fill height while it is above about one orifice diameter (the walls carry
+the weight: Janssen), and the rate follows Beverloo's law ``W ~ (D - k d)^(5/2)`` (Mankoc et
+al., Granular Matter 9, 2007: k about 1.5). A flat floor keeps a dead zone of grains at the
+angle of repose around the orifice, so the flow stops before the silo is empty; only the span
+while the fill is above 1.5 D and grains still flow is measured.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..materials import default
+from ..simulation import Simulation
+from ..sources import Source
+from .result import Result
+
+SOLID, SAND = default().id("solid"), default().id("sand")
+
+
+def silo(radius: int = 10, height: int = 40, orifice: float = 4.0, below: int = 6):
+    """A silo grid and the drain under it. The floor is at ``z = below``; the sand fills the
+    cylinder above it to ``height``; the orifice is the disc of diameter ``orifice`` at the
+    centre of the floor. Returns ``(cells, drain, floor z)``."""
+    n = 2 * radius + 4
+    nz = below + 1 + height + 2
+    cells = np.full((nz, n, n), SOLID, np.uint8)
+    c = n / 2
+    y, x = np.mgrid[0:n, 0:n] + 0.5
+    r = np.hypot(x - c, y - c)
+    cells[:below] = 0  # open space under the silo
+    cells[below + 1 :][:, r < radius] = 0
+    cells[below][r < orifice / 2] = 0
+    cells[below + 1 : below + 1 + height][:, r < radius] = SAND
+    drain = Source("drain", SAND, (slice(0, 1), slice(None), slice(None)), np.ones((1, n, n), bool))
+    return cells, drain, below
+
+
+def discharge(radius=10, height=40, orifice=4.0, window=20, backend="auto", seed=0):
+    """Fill height (cells above the floor, mean over the silo) and discharge rate (grains per
+    step) over windows of ``window`` steps while sand remains in the silo."""
+    cells, drain, floor = silo(radius, height, orifice)
+    sim = Simulation(cells, backend=backend, seed=seed, sources=[drain])
+    area = float(np.count_nonzero((cells[floor + 1] & 7) == SAND))
+    inside = int(((cells[floor + 1 :] & 7) == SAND).sum())
+    fills, rates = [], []
+    while inside > 0.02 * area * height and sim.t < 400 * height:
+        sim.step(window)
+        now = int(((sim.cells[floor + 1 :] & 7) == SAND).sum())
+        fills.append((inside + now) / 2 / area)
+        rates.append((inside - now) / window)
+        inside = now
+        if len(rates) > 3 and max(rates[-3:]) == 0:
+            break  # the dead zone is all that is left
+    return np.array(fills), np.array(rates)
+
+
+def beverloo_fit(diameters, rates) -> tuple[float, float]:
+    """``(beta, k)`` of ``W = C (D - k)^beta`` (k on a grid below the smallest D)."""
+    diameters, rates = np.asarray(diameters, float), np.asarray(rates, float)
+    best = (np.inf, 0.0, 0.0)
+    for k in np.linspace(0.0, diameters.min() * 0.95, 96):
+        x = np.log(diameters - k)
+        beta, c = np.polyfit(x, np.log(rates), 1)
+        residual = float(np.sum((np.log(rates) - beta * x - c) ** 2))
+        best = min(best, (residual, float(beta), float(k)))
+    return best[1], best[2]
+
+
+def steady_rate(fills, rates, orifice):
+    """Mean rate of the steady flow, and the rates of the first and last third of its span:
+    from when the fill has dropped by one orifice diameter (the column over the just-opened
+    orifice falls freely first) while it is above 1.5 diameters and grains flow (until the
+    rate first falls under a fifth of its largest)."""
+    flowing = rates >= 0.2 * rates.max()
+    end = int(np.argmin(flowing[1:])) + 1 if not flowing[1:].all() else rates.size
+    fills, rates = fills[:end], rates[:end]
+    span = rates[(fills <= fills[0] - orifice) & (fills > 1.5 * orifice)]
+    third = max(1, span.size // 3)
+    return float(span.mean()), float(span[:third].mean()), float(span[-third:].mean())
+
+
+def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
+    radius, height = (10, 40) if quick else (14, 56)
+    diameters = [2.0, 4.0, 6.0] if quick else [2.0, 4.0, 6.0, 8.0]
+    series = {d: discharge(radius, height, d, backend=backend) for d in diameters}
+    means, firsts, lasts = zip(*(steady_rate(*series[d], d) for d in diameters), strict=True)
+    beta, k = beverloo_fit(diameters, means)
+    mid = diameters.index(4.0)
+    drift = lasts[mid] / firsts[mid]
+
+    def plot_fill(ax):
+        for d in diameters:
+            ax.plot(*series[d], label=f"D = {d:g}")
+        ax.set_xlabel("fill height (cells)")
+        ax.set_ylabel("discharge (grains per step)")
+        ax.invert_xaxis()
+        ax.legend()
+
+    def plot_size(ax):
+        ax.loglog(diameters, means, "o", label="measured")
+        d = np.linspace(min(diameters), max(diameters), 50)
+        scale = means[-1] / (diameters[-1] - k) ** beta
+        ax.loglog(d, scale * (d - k) ** beta, "--", label=f"(D - {k:.2f})^{beta:.2f}")
+        ax.set_xlabel("orifice diameter D (cells)")
+        ax.set_ylabel("discharge (grains per step)")
+        ax.legend()
+
+    return [
+        Result(
+            "silo-fill-height",
+            drift,
+            "last third / first third of the rate",
+            1.0,
+            0.1,
+            "Janssen effect: the rate does not depend on the fill above ~1 D (Beverloo 1961)",
+            note=f"D = 4: {firsts[mid]:.2f} then {lasts[mid]:.2f} grains/step",
+            plot=plot_fill,
+            data={"diameters": diameters, "first": list(firsts), "last": list(lasts)},
+        ),
+        Result(
+            "silo-beverloo",
+            beta,
+            "exponent beta of W ~ (D - k)^beta",
+            2.5,
+            0.3,
+            "Beverloo's law in 3D, beta = 5/2 (Mankoc et al., Granular Matter 9, 2007)",
+            note=(
+                f"k = {k:.2f} cells; the rate grows about as the orifice's rim, not as its area "
+                "x sqrt(g D): the fall speed is capped at one cell per step and grains reach "
+                "the column over the orifice mostly by toppling in over its edge"
+            ),
+            plot=plot_size,
+            data={"diameters": diameters, "rates": list(means), "k": k},
+        ),
+    ]
