@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
-# Every GPU measurement in one command, within 8 minutes: the wgpu backend on the bowl scene at
-# 256^3, 512^3 and 1024^3 beside a device-to-device copy of the same bytes and the cpu backend.
+# Every GPU measurement in one command, within 8 minutes: the cuda and wgpu backends on the bowl
+# and a random fill at 256^3, 512^3 and 1024^3 (the bowl at 2048^3 where memory allows), each
+# beside a device-to-device copy of the same bytes, and the cpu backend at 256^3.
 #
 #   bash benchmarks/gpu.sh [RESULTS_FILE]        # default: $OUT/gpu.txt, or ./gpu.txt
-#   GPU_BENCH_ARGS="--sizes 64 --cpu-sizes 64 --steps 16" bash benchmarks/gpu.sh  # a quick try
+#   GPU_BENCH_ARGS="--sizes 64 --large --cpu-sizes 64 --seconds 0.2" bash benchmarks/gpu.sh
 #
-# It needs numpy and numba (present on the GPU machines) and wgpu-py with a Vulkan loader. A
-# machine without network gets them carried along, prepared once on a machine with network:
+# It needs numpy, numba and numba-cuda (present on the GPU machines) and wgpu-py with a Vulkan
+# loader. A machine without network gets wgpu carried along, prepared once with network:
 #   pip download --only-binary=:all: -d .wheels wgpu cffi pycparser sniffio
 #   mkdir -p .gl && (cd .gl && apt-get download libvulkan1)
 # and run with both folders carried: .wheels is installed from, .gl unpacked, when missing.

@@ -1,9 +1,13 @@
+import os
+
 import pytest
 
 from grainfall import backends, materials
 from grainfall.materials import Material
 
-BACKENDS = list(backends.available())
+# GRAINFALL_TEST_BACKENDS=cuda (say) runs the per-backend tests on those backends alone: the
+# cuda backend's tests run the suite so on numba's CUDA simulator (tests/backends/test_cuda.py).
+BACKENDS = os.environ.get("GRAINFALL_TEST_BACKENDS", "").split() or list(backends.available())
 
 
 @pytest.fixture(autouse=True, scope="session")

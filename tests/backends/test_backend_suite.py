@@ -88,3 +88,27 @@ def test_equals_the_reference_on_scenes_that_level(backend, name, n, steps):
     assert np.array_equal(
         np.bincount(got.ravel(), minlength=256), np.bincount(cells.ravel(), minlength=256)
     )
+
+
+def test_regions_read_and_write_only_their_cells(backend):
+    cells = scenes.random_fill((9, 10, 11), seed=6)
+    sim = Simulation(cells, backend=backend, seed=6)
+    region = (slice(2, 7), slice(3, 4), slice(1, 10))
+    assert np.array_equal(sim.get_region(region), cells[region])
+    values = np.full((5, 1, 9), 4, np.uint8)
+    sim.set_region(region, values)
+    expected = cells.copy()
+    expected[region] = values
+    assert np.array_equal(sim.cells, expected)
+    sim.set_region((slice(0, 0), slice(None), slice(None)), np.zeros((0, 10, 11), np.uint8))
+    assert np.array_equal(sim.cells, expected)
+
+
+def test_emitters_and_drains_equal_the_reference(backend):
+    scene = scenes.builtin("pile", 16)
+    expected = scene.simulation(backend="reference", seed=3)
+    got = scene.simulation(backend=backend, seed=3)
+    expected.step(60)
+    got.step(60)
+    assert np.array_equal(got.cells, expected.cells)
+    assert got.source_totals == expected.source_totals

@@ -13,6 +13,7 @@ from .base import Backend, BackendUnavailable
 
 #: Backend name -> ``"module:Class"``, in order of preference for ``backend="auto"``.
 REGISTRY: dict[str, str] = {
+    "cuda": "grainfall.backends.cuda:CudaBackend",  # NVIDIA GPUs first
     "wgpu": "grainfall.backends.webgpu:WgpuBackend",
     "cpu": "grainfall.backends.cpu:CpuBackend",
     "reference": "grainfall.backends.reference:ReferenceBackend",
@@ -28,8 +29,10 @@ def get(name: str) -> type[Backend]:
     module, cls = REGISTRY[name].split(":")
     try:
         return getattr(importlib.import_module(module), cls)
-    except ImportError as exc:
-        raise BackendUnavailable(f"backend {name!r} cannot be imported: {exc}") from exc
+    except Exception as exc:  # an optional dependency may fail in its own ways (a missing
+        # CUDA runtime raises DynamicLibNotFoundError): the backend is then unavailable
+        reason = " ".join(str(exc).split())
+        raise BackendUnavailable(f"backend {name!r} cannot be imported: {reason}") from exc
 
 
 def available() -> dict[str, str]:

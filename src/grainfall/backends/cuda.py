@@ -1,0 +1,175 @@
+"""The NVIDIA backend: CUDA kernels written with numba-cuda.
+
+Chosen over CuPy with a CUDA C kernel because numba-cuda keeps the kernel in the same Python
+dialect as the cpu backend (the same hash, the same index and permutation code), and because its
+CUDA simulator (``NUMBA_ENABLE_CUDASIM=1``) runs the very same kernel on a CPU, which is how CI
+checks bit equality without a GPU.
+
+Cells stay on the device, padded like the cpu backend's grid (a solid layer on every side) so
+that every block is an interior block. One thread handles one 2x2x2 block; one launch is one
+step, and the launches of a :meth:`~CudaBackend.run_blocks` call are queued without waiting.
+Uniform blocks are skipped before any hash or look-up. The levelling pass runs on the host
+(the numba code of the cpu backend) and only the layers it changed are copied back; regions
+(sources, the brush) copy only the layers they span.
+
+``backend="auto"`` prefers this backend on a machine with an NVIDIA GPU; the simulator is
+never chosen automatically.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import config, cuda
+
+from ..core import INVERSE_SYMMETRIES, SOLID_ID, SYMMETRIES, offset, step_key
+from ..rules import Rules
+from . import levelling
+from .base import Backend, BackendUnavailable
+
+_INSTALL_HINT = (
+    "the cuda backend needs an NVIDIA GPU with its driver and numba-cuda (pip install numba-cuda)"
+)
+_THREADS = (32, 4, 2)  # threads per CUDA block along (jx, jy, jz)
+_SIMULATOR_THREADS = (4, 2, 2)  # the simulator runs a Python thread per CUDA thread
+
+
+def _simulated() -> bool:
+    return bool(config.ENABLE_CUDASIM)
+
+
+@cuda.jit(device=True, inline=True)
+def _mix32(x):
+    x ^= x >> 16
+    x = (x * 0x7FEB352D) & 0xFFFFFFFF
+    x ^= x >> 15
+    x = (x * 0x846CA68B) & 0xFFFFFFFF
+    x ^= x >> 16
+    return x
+
+
+@cuda.jit
+def _step(grid, nbz, nby, nbx, oz, oy, ox, key, table, symmetries, weights):
+    """One step's blocks, one per thread: ``grid`` is the padded grid (uint8, (nz+2, ny+2,
+    nx+2)); ``weights[s, p]`` the base-radix weight of physical cell ``p`` under symmetry ``s``."""
+    jx, jy, jz = cuda.grid(3)
+    if jx >= nbx or jy >= nby or jz >= nbz:
+        return
+    z, y, x = 1 - oz + 2 * jz, 1 - oy + 2 * jy, 1 - ox + 2 * jx
+    v = cuda.local.array(8, dtype=np.uint8)
+    for c in range(8):
+        v[c] = grid[z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)]
+    same = True
+    for c in range(1, 8):
+        same = same and v[c] == v[0]
+    if same:
+        return
+    h = _mix32(_mix32(_mix32(key ^ jz) ^ jy) ^ jx)
+    s = h & 7
+    index = 0
+    for p in range(8):
+        index += (v[p] & 7) * weights[s, p]
+    entry = np.int64(table[index])
+    if entry == 0o76543210 or ((h >> 8) & 0xFF) < (entry >> 24):
+        return
+    out = cuda.local.array(8, dtype=np.uint8)
+    for c in range(8):
+        # logical cell c (physical symmetries[s, c]) receives logical cell src(c)
+        out[symmetries[s, c]] = v[symmetries[s, (entry >> (3 * c)) & 7]]
+    for c in range(8):
+        grid[z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)] = out[c]
+
+
+class CudaBackend(Backend):
+    """CUDA on an NVIDIA GPU (numba-cuda), or on its simulator for tests."""
+
+    name = "cuda"
+
+    @classmethod
+    def probe(cls, automatic: bool = False) -> str:
+        if _simulated():
+            if automatic:
+                raise BackendUnavailable("the CUDA simulator is for tests, not chosen by auto")
+            return "numba's CUDA simulator (on the CPU, for tests)"
+        try:
+            available = cuda.is_available()
+        except Exception as exc:  # a broken driver raises instead of answering
+            raise BackendUnavailable(f"CUDA driver error ({exc}); {_INSTALL_HINT}") from None
+        if not available:
+            raise BackendUnavailable(f"no CUDA GPU found; {_INSTALL_HINT}")
+        device = cuda.get_current_device()
+        name = device.name.decode() if isinstance(device.name, bytes) else device.name
+        major, minor = device.compute_capability
+        return f"{name} (CUDA, compute capability {major}.{minor})"
+
+    def __init__(self, cells: np.ndarray, rules: Rules) -> None:
+        self.probe()
+        self._rules = rules
+        nz, ny, nx = cells.shape
+        self._shape = (nz, ny, nx)
+        self._padded = (nz + 2, ny + 2, nx + 2)
+        self._grid = cuda.device_array(self._padded, dtype=np.uint8)
+        self._table = cuda.to_device(rules.table)
+        self._symmetries = cuda.to_device(SYMMETRIES)
+        self._weights = cuda.to_device(rules.radix ** INVERSE_SYMMETRIES.astype(np.int64))
+        self.set_cells(cells)
+
+    def run_blocks(self, t: int, n: int, seed: int) -> None:
+        nz, ny, nx = self._shape
+        threads = _SIMULATOR_THREADS if _simulated() else _THREADS
+        for i in range(t, t + n):
+            oz, oy, ox = offset(i)
+            counts = ((nx + ox + 1) // 2, (ny + oy + 1) // 2, (nz + oz + 1) // 2)
+            blocks = tuple(-(-c // k) for c, k in zip(counts, threads, strict=True))
+            _step[blocks, threads](
+                self._grid, counts[2], counts[1], counts[0], oz, oy, ox, step_key(i, seed),
+                self._table, self._symmetries, self._weights,
+            )  # fmt: skip
+        cuda.synchronize()
+
+    def level(self, t: int, seed: int) -> None:
+        cells = self.get_cells()
+        before = cells.copy()
+        if levelling.level(cells, self._rules, t, seed):
+            changed = np.flatnonzero((cells != before).any(axis=(1, 2)))
+            lo, hi = int(changed[0]), int(changed[-1]) + 1
+            self._write_layers(cells[lo:hi], lo)
+
+    def _read_layers(self, lo: int, hi: int) -> np.ndarray:
+        """Grid layers ``lo .. hi - 1`` (uint8, (k, ny, nx)) from the device."""
+        _, ny, nx = self._shape
+        padded = self._grid[lo + 1 : hi + 1].copy_to_host()
+        return padded[:, 1 : ny + 1, 1 : nx + 1]
+
+    def _write_layers(self, layers: np.ndarray, z: int) -> None:
+        """Write grid layers ``z .. z + len(layers) - 1`` (uint8, (k, ny, nx)) to the device."""
+        _, ny, nx = self._shape
+        padded = np.full((len(layers), *self._padded[1:]), SOLID_ID, dtype=np.uint8)
+        padded[:, 1 : ny + 1, 1 : nx + 1] = layers
+        self._grid[z + 1 : z + 1 + len(layers)].copy_to_device(padded)
+
+    def get_cells(self) -> np.ndarray:
+        return np.ascontiguousarray(self._read_layers(0, self._shape[0]))
+
+    def set_cells(self, cells: np.ndarray) -> None:
+        padded = np.full(self._padded, SOLID_ID, dtype=np.uint8)
+        nz, ny, nx = self._shape
+        padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
+        self._grid.copy_to_device(padded)
+        self._note_written(cells, whole=True)
+
+    def _layer_span(self, region) -> tuple[int, int, tuple[slice, slice, slice]]:
+        zs = range(self._shape[0])[region[0]]
+        lo, hi = (zs.start, zs.stop) if len(zs) else (0, 0)
+        return lo, hi, (slice(0, hi - lo), region[1], region[2])
+
+    def get_region(self, region):
+        lo, hi, local = self._layer_span(region)
+        return self._read_layers(lo, hi)[local].copy()
+
+    def set_region(self, region, values):
+        lo, hi, local = self._layer_span(region)
+        if hi > lo:
+            layers = self._read_layers(lo, hi).copy()
+            layers[local] = values
+            self._write_layers(layers, lo)
+        self._note_written(np.asarray(values), whole=False)

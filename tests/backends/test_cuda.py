@@ -1,0 +1,48 @@
+"""The cuda backend without a GPU: the backend suite on numba's CUDA simulator, and one clear
+line for a user who asks for it on a machine without one."""
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from grainfall import backends, cli
+
+SUITE = Path(__file__).with_name("test_backend_suite.py")
+# The simulator runs one Python thread per CUDA thread: the suite at its small sizes only.
+SMALL = "not scenes_that_level and not bowl and not 16x15x22 and not 9x4x13"
+
+
+def test_the_backend_suite_passes_on_the_cuda_simulator():
+    env = {**os.environ, "NUMBA_ENABLE_CUDASIM": "1", "GRAINFALL_TEST_BACKENDS": "cuda"}
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(SUITE), "-k", SMALL],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+    passed = re.search(r"(\d+) passed", done.stdout)
+    assert passed and int(passed.group(1)) >= 12, done.stdout[-2000:]  # not an empty selection
+
+
+def _has_cuda() -> bool:
+    try:
+        backends.get("cuda").probe()
+    except backends.BackendUnavailable:
+        return False
+    return True
+
+
+@pytest.mark.skipif(_has_cuda(), reason="this machine has a CUDA GPU: the suite runs on it")
+def test_without_a_gpu_cuda_is_left_out_and_asking_for_it_is_one_line(tmp_path, capsys):
+    assert "cuda" not in backends.available()
+    out = tmp_path / "run.zarr"
+    assert cli.main(["run", "bowl", "--size", "8", "--steps", "1", "--backend", "cuda",
+                     "--out", str(out)]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "CUDA" in err and "numba-cuda" in err
