@@ -167,6 +167,10 @@ def test_bench_at_tiny_sizes_writes_table_csv_and_plot(tmp_path, capsys):
         (["run", "bowl", "--backend", "abacus"], "unknown backend 'abacus'"),
         (["info", "missing.zarr"], "missing.zarr: no such run"),
         (["run", "--resume", "missing.zarr"], "missing.zarr: no such run"),
+        (["run", "bowl", "--seed", str(2**32)], "seed must be in 0..2**32-1"),
+        (["run", "bowl", "--seed", "-1"], "seed must be in 0..2**32-1"),
+        (["view", "pile", "--port", "99999"], "--port must be in 0..65535"),
+        (["view", "pile", "--port", "-1"], "--port must be in 0..65535"),
     ],
 )
 def test_user_errors_are_one_line_without_a_traceback(tmp_path, capsys, args, message):
@@ -231,6 +235,8 @@ def test_export_writes_meshes_and_voxel_files(small_run, tmp_path):
         (["--png", "x.jpg"], "must end in .png"),
         (["--video", "x.avi"], "must end in .mp4"),
         ([], "render needs --png"),
+        (["--azimuth", "nan", "--png", "x.png"], "camera values must be finite"),
+        (["--elevation", "inf", "--png", "x.png"], "camera values must be finite"),
     ],
 )
 def test_render_errors_write_no_output(small_run, tmp_path, capsys, extra, message):
@@ -270,3 +276,35 @@ def test_view_serves_the_page_and_stops_on_ctrl_c(tmp_path):
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0 and "viewer stopped" in out
+
+
+def test_bench_reports_nanoseconds_per_cell(tmp_path, capsys, monkeypatch):
+    from grainfall import bench
+
+    def measure(n, trial, backend, seconds):  # 0.16 ns/cell: 0.16 ms a step at 1e6 cells
+        return bench.Trial(n, n**3, trial, 1000, 1000 * 0.16e-9 * n**3 + 1000 * 1e-4)
+
+    monkeypatch.setattr(bench, "measure", measure)
+    assert main(["bench", "--sizes", "50", "100", "--trials", "1", "--out", str(tmp_path)]) == 0
+    assert "time per step = 0.16 ns/cell * cells + 0.100 ms" in capsys.readouterr().out
+
+
+def test_a_port_in_use_is_one_line(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["view", "pile", "--size", "8", "--port", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot listen on 127.0.0.1:{port}" in err and err.count("\n") == 1
+
+
+def test_probing_the_backends_is_silent_without_a_runtime_dir():
+    env = {k: v for k, v in os.environ.items() if k != "XDG_RUNTIME_DIR"}
+    done = subprocess.run(
+        [sys.executable, "-c", "import grainfall; grainfall.backends.available()"],
+        env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0 and done.stderr == "", done.stderr

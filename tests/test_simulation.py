@@ -76,3 +76,10 @@ def test_negative_step_count_is_refused():
 def test_package_exports():
     assert grainfall.__version__
     assert grainfall.Simulation is Simulation
+
+
+@pytest.mark.parametrize("seed", [-1, 2**32, 2**63, 2**70])
+def test_seeds_outside_32_bits_are_refused_not_folded(seed):
+    with pytest.raises(ValueError, match=r"seed must be in 0..2\*\*32-1"):
+        Simulation(np.zeros((4, 4, 4), np.uint8), seed=seed)
+    Simulation(np.zeros((4, 4, 4), np.uint8), seed=2**32 - 1).step(2)  # the largest one runs

@@ -52,8 +52,12 @@ def measure(n: int, trial: int, backend: str, seconds: float, min_steps: int = 8
         chunk = min(64, chunk * 2)
 
 
+NS_PER_MS = 1e6  # the fit's slope is in milliseconds per cell
+
+
 def linear_fit(trials: list[Trial]) -> tuple[float, float, float]:
-    """Least-squares ``ms_per_step = a * cells + b``; returns ``(a, b, r_squared)``."""
+    """Least-squares ``ms_per_step = a * cells + b``; returns ``(a, b, r_squared)``: ``a`` in
+    milliseconds per cell (``a * NS_PER_MS`` nanoseconds), ``b`` in milliseconds."""
     x = np.array([t.cells for t in trials], dtype=np.float64)
     y = np.array([t.ms_per_step for t in trials])
     a, b = np.polyfit(x, y, 1)
@@ -111,7 +115,7 @@ def plot(trials: list[Trial], path: Path, backend: str) -> None:
     right.plot(cells, [t.ms_per_step for t in trials], "o", label=f"grainfall ({backend})")
     a, b, r2 = linear_fit(trials)
     xs = np.linspace(0, cells.max(), 50)
-    right.plot(xs, a * xs + b, "-", label=f"fit: {a * 1e9:.2f} ns/cell, R² = {r2:.3f}")
+    right.plot(xs, a * xs + b, "-", label=f"fit: {a * NS_PER_MS:.3g} ns/cell, R² = {r2:.3f}")
     right.plot([PAPER_CELLS], [1e3 / PAPER_STEPS_PER_S], "r*", ms=12, label="paper (GTX 960M)")
     right.set(xlabel="cells", ylabel="milliseconds per step")
     right.set_title("Time per step against grid size")

@@ -359,6 +359,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     from .viewer.server import serve
 
     _positive("size", args.size)
+    if not 0 <= args.port <= 65535:
+        raise ValueError(f"--port must be in 0..65535 (0 picks a free one), got {args.port}")
     path = Path(args.scene)
     if path.is_dir():
         if args.size is not None:
@@ -434,7 +436,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print(f"bowl scene on the {backend} backend ({backends.available()[backend]})")
     print(bench.table(trials))
     a, b, r2 = bench.linear_fit(trials)
-    print(f"time per step = {a * 1e9:.3f} ns/cell * cells + {b:.3f} ms (R² = {r2:.4f})")
+    print(f"time per step = {a * bench.NS_PER_MS:.4g} ns/cell * cells + {b:.3f} ms (R² = {r2:.4f})")
     print(f"paper: about {bench.PAPER_STEPS_PER_S:.0f} steps/s at about 1e6 cells")
     print(f"wrote {csv_path} and {png_path}")
     return 0

@@ -50,6 +50,10 @@ class Camera:
     target: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
+        numbers = [self.azimuth, self.elevation, self.fov]
+        numbers += [self.distance or 1.0, *(self.target or ())]
+        if not all(math.isfinite(v) for v in numbers):
+            raise ValueError(f"camera values must be finite numbers, got {self}")
         if not 1.0 <= self.fov <= 170.0:
             raise ValueError(f"camera fov must be in [1, 170] degrees, got {self.fov}")
         if not -89.9 <= self.elevation <= 89.9:

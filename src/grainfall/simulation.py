@@ -22,7 +22,7 @@ class Simulation:
         materials: a :class:`~grainfall.materials.MaterialTable`; the default table if None.
         backend: a name from :func:`grainfall.backends.available`, or ``"auto"`` for the
             fastest one here.
-        seed: seeds the counter-based hash behind every random choice.
+        seed: in ``0 .. 2**32 - 1``; seeds the counter-based hash behind every random choice.
         t: the step counter to start from (to continue a saved run).
         sources: emitters and drains (:class:`~grainfall.sources.Source`) applied after
             each step; :attr:`source_totals` counts what they changed.
@@ -51,6 +51,8 @@ class Simulation:
         cells = check_grid(cells, len(self.materials))
         if not isinstance(seed, int | np.integer) or isinstance(seed, bool):
             raise TypeError(f"seed must be an integer, got {seed!r}")
+        if not 0 <= seed < 2**32:
+            raise ValueError(f"seed must be in 0..2**32-1 (the hash takes 32 bits), got {seed}")
         _check_count("t", t)
         self.seed = int(seed)
         self.t = int(t)

@@ -74,3 +74,24 @@ def test_a_truncated_real_file_is_refused(tmp_path):
     (tmp_path / "cut.vox").write_bytes(data[: len(data) // 2])
     with pytest.raises(vox.VoxError, match=r"cut\.vox: truncated"):
         vox.read(tmp_path / "cut.vox")
+
+
+@pytest.mark.parametrize("where", ["main", "chunk"])
+def test_a_negative_chunk_size_is_refused_at_once(tmp_path, where):
+    """It made the reader loop forever; an alarm turns a hang into a failure."""
+    import signal
+    import struct
+
+    if where == "main":
+        data = b"VOX " + struct.pack("<i", 200) + b"MAIN" + struct.pack("<ii", -12, 0)
+    else:
+        chunk = b"SIZE" + struct.pack("<ii", -12, 0)
+        data = b"VOX " + struct.pack("<i", 200) + b"MAIN" + struct.pack("<ii", 0, len(chunk))
+        data += chunk
+    (tmp_path / "bad.vox").write_bytes(data)
+    signal.alarm(5)
+    try:
+        with pytest.raises(vox.VoxError, match="negative size"):
+            vox.read(tmp_path / "bad.vox")
+    finally:
+        signal.alarm(0)

@@ -108,6 +108,10 @@ hi = [8, 8, 2]
             r"emitters\[0\].shape: a cone needs|emitters\[0\]",
         ),
         (GOOD + "[colors]\n", r"unknown section\(s\) colors"),
+        (
+            GOOD.replace("size = [8, 8, 8]", "size = [8, 8, 8]\nsized = 3"),
+            r"bad.toml: unknown field\(s\) in \[grid\]: sized",
+        ),
     ],
 )
 def test_malformed_scene_files_get_one_clear_error(tmp_path, text, message):

@@ -67,6 +67,9 @@ def test_round_trip_through_dict():
         ({"type": "box", "material": "sand", "size": 3}, r"unknown field\(s\) size for a box"),
         ({"type": "box"}, r"a box needs 'material'"),
         ({"type": "mix", "materials": ["sand"], "weights": [1, 2]}, r"here.weights: expected 1"),
+        ({"type": "sphere", "material": "sand", "radius": 2}, r"a sphere needs 'center'"),
+        ({"type": "box", "material": "sand", "lo": [0, 0, 0]}, r"a box needs 'hi'"),
+        ({"type": "cylinder", "material": "sand", "radius": 2}, r"a cylinder needs 'base'"),
     ],
 )
 def test_bad_shapes_are_named(data, message):

@@ -22,6 +22,8 @@ def viewer():
          r"paint.x: expected a number in \[0, 15\]"),
         ({"type": "step", "n": True}, "step.n"),
         ({"type": "speed", "steps_per_second": "fast"}, "steps_per_second"),
+        ({"type": "speed", "steps_per_second": 1e-300}, r"steps_per_second: .* in \[0.1,"),
+        ({"type": "speed", "steps_per_second": 1e-6}, "steps_per_second"),
         ({"type": "pause", "now": 1}, "unknown field"),
         ({"type": "explode"}, "unknown message type 'explode'"),
         ([1, 2], "not a JSON object"),

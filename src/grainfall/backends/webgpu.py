@@ -16,6 +16,9 @@ from __future__ import annotations
 
 import functools
 import importlib.resources
+import os
+import stat
+import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,10 +52,23 @@ def _wgpu():
     return wgpu
 
 
+def _private_runtime_dir() -> None:
+    """Mesa's Vulkan drivers print an error whenever ``XDG_RUNTIME_DIR`` is missing or not a
+    private folder; give this process one, so that probing for an adapter stays silent."""
+    current = os.environ.get("XDG_RUNTIME_DIR")
+    try:
+        info = os.stat(current) if current else None
+    except OSError:
+        info = None
+    if info is None or info.st_uid != os.getuid() or stat.S_IMODE(info.st_mode) != 0o700:
+        os.environ["XDG_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="grainfall-runtime-")
+
+
 @functools.cache
 def _adapter():
     """The preferred adapter, or raise :class:`BackendUnavailable` saying what is missing."""
     wgpu = _wgpu()
+    _private_runtime_dir()
     try:
         adapter = wgpu.gpu.request_adapter_sync(power_preference="high-performance")
     except Exception as exc:  # wgpu raises plain RuntimeErrors when no driver loads

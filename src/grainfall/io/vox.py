@@ -131,6 +131,8 @@ def read(path: str | Path, materials: MaterialTable | None = None) -> np.ndarray
     if data[8:12] != b"MAIN":
         raise VoxError(f"{path}: no MAIN chunk where one must start")
     content, children = r.ints(12, 2, "MAIN")
+    if content < 0 or children < 0:
+        raise VoxError(f"{path}: the MAIN chunk has a negative size")
     end = 20 + content + children
     r.need(20, content + children, "MAIN")
     sizes, voxel_sets, translations, shape_of = [], [], {}, {}
@@ -140,6 +142,10 @@ def read(path: str | Path, materials: MaterialTable | None = None) -> np.ndarray
         r.need(pos, 12, "a chunk header")
         tag = data[pos : pos + 4]
         n_content, n_children = r.ints(pos + 4, 2, tag.decode("latin-1"))
+        if n_content < 0 or n_children < 0:
+            raise VoxError(
+                f"{path}: chunk {tag.decode('latin-1')!r} at byte {pos} has a negative size"
+            )
         body = pos + 12
         r.need(body, n_content + n_children, tag.decode("latin-1"))
         if tag == b"SIZE":

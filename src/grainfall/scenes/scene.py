@@ -197,6 +197,9 @@ class Scene:
         grid = data.get("grid")
         if not isinstance(grid, Mapping) or "size" not in grid:
             raise SceneError(f"{name}: grid.size is missing (expected [x, y, z] cells)")
+        extra = sorted(set(grid) - {"size"})
+        if extra:
+            raise SceneError(f"{name}: unknown field(s) in [grid]: {', '.join(extra)}")
         size = _check_size(grid["size"], f"{name}: grid.size")
         materials = default()
         if "materials" in data:

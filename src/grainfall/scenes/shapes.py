@@ -32,6 +32,9 @@ class Shape:
     """Base of all shapes: a material, and optionally the only material it may overwrite."""
 
     type: ClassVar[str]
+    #: Fields a scene file must give (they place the shape; their defaults would silently put
+    #: it at the origin).
+    placement: ClassVar[tuple[str, ...]] = ()
     material: str
     only: str | None = field(default=None, kw_only=True)
 
@@ -70,6 +73,8 @@ class Shape:
 class Box(Shape):
     """Cells with ``lo <= centre <= hi`` on every axis."""
 
+    placement: ClassVar[tuple[str, ...]] = ("lo", "hi")
+
     type: ClassVar[str] = "box"
     lo: Vec = (0.0, 0.0, 0.0)
     hi: Vec = (0.0, 0.0, 0.0)
@@ -85,6 +90,7 @@ class Box(Shape):
 @dataclass(frozen=True)
 class Sphere(Shape):
     type: ClassVar[str] = "sphere"
+    placement: ClassVar[tuple[str, ...]] = ("center",)
     center: Vec = (0.0, 0.0, 0.0)
     radius: float = 1.0
 
@@ -100,6 +106,8 @@ class Sphere(Shape):
 class _Upright(Shape):
     """A vertical solid of revolution on a disc of ``radius`` centred on ``base``, ``height``
     tall (a negative height extends it downwards)."""
+
+    placement: ClassVar[tuple[str, ...]] = ("base",)
 
     base: Vec = (0.0, 0.0, 0.0)
     radius: float = 1.0
@@ -139,6 +147,8 @@ class Cone(_Upright):
 class Bowl(Shape):
     """The lower half of a spherical shell: outer ``radius``, rim centred on ``center``."""
 
+    placement: ClassVar[tuple[str, ...]] = ("center",)
+
     type: ClassVar[str] = "bowl"
     center: Vec = (0.0, 0.0, 0.0)
     radius: float = 4.0
@@ -158,6 +168,8 @@ class Bowl(Shape):
 @dataclass(frozen=True)
 class Funnel(Shape):
     """A hopper: a conical wall widening from an ``outlet`` disc up to ``top_radius``."""
+
+    placement: ClassVar[tuple[str, ...]] = ("outlet",)
 
     type: ClassVar[str] = "funnel"
     outlet: Vec = (0.0, 0.0, 0.0)
@@ -184,6 +196,8 @@ class Mix(Shape):
 
     ``material`` is unused by a mix (kept for a uniform shape interface) and names the first.
     """
+
+    placement: ClassVar[tuple[str, ...]] = ("lo", "hi")
 
     type: ClassVar[str] = "mix"
     lo: Vec = (0.0, 0.0, 0.0)
@@ -320,6 +334,9 @@ def shape_from_dict(data: object, where: str, base_dir: Path) -> Shape:
     if kind == "mix":
         values.setdefault("material", (values.get("materials") or ("",))[0])
         _check_mix(values, where)
+    for name in cls.placement:
+        if name not in data:
+            raise SceneError(f"{where}: a {kind} needs '{name}'")
     if kind in ("array", "vox"):
         values.setdefault("material", "")
         values["base_dir"] = base_dir

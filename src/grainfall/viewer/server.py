@@ -211,7 +211,7 @@ class Viewer:
                 limit = self.steps_per_second_limit
                 if limit:
                     chunk = max(1, min(chunk, int(limit / 20) or 1))
-                    time.sleep(max(0.0, n / limit - elapsed))
+                    self._stop.wait(max(0.0, n / limit - elapsed))  # stop() ends the wait
 
     # --- commands ---------------------------------------------------------------------------
 
@@ -277,7 +277,7 @@ class Viewer:
         schema = {
             "pause": {}, "play": {}, "reset": {},
             "step": {"n": (int, 1, 10_000, 1)},
-            "speed": {"steps_per_second": (float, 0, 1e7, None)},  # None: no limit
+            "speed": {"steps_per_second": (float, MIN_SPEED, 1e7, None)},  # None: no limit
             "seek": {"frame": (int, 0, last_frame, _REQUIRED)},
             "paint": {"x": (int, 0, nx - 1, _REQUIRED), "y": (int, 0, ny - 1, _REQUIRED),
                       "z": (int, 0, nz - 1, _REQUIRED), "radius": (int, 0, MAX_BRUSH, _REQUIRED),
@@ -305,6 +305,10 @@ class Viewer:
             if isinstance(value, bool) or not number or not lo <= value <= hi:
                 raise BadMessage(f"{kind}.{name}: expected a number in [{lo}, {hi}], got {value!r}")
         return message
+
+
+#: The slowest speed limit a client may ask for, in steps per second: one step every 10 s.
+MIN_SPEED = 0.1
 
 
 def encode_frame(sequence: int, step: int, frame: int, cells: np.ndarray) -> bytes:
@@ -357,7 +361,15 @@ class ViewerServer:
         self._runner = web.AppRunner(self.app(), handle_signals=False, access_log=None)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
-        await site.start()
+        try:
+            await site.start()
+        except OSError as exc:
+            await self._runner.cleanup()
+            self.viewer.stop()
+            raise ValueError(
+                f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}"
+                " (is another viewer running? --port 0 picks a free port)"
+            ) from None
         self.port = site._server.sockets[0].getsockname()[1]
         self._broadcast_task = asyncio.get_running_loop().create_task(self._broadcast())
         return f"http://{self.host}:{self.port}/"
