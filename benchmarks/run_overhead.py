@@ -1,5 +1,6 @@
-"""Does saving a run slow stepping? The bowl scene, stepping alone against ``grainfall run``'s
-own loop saving a frame every 8 steps, alternated, best of several repeats (noisy machine).
+"""Does saving a run slow stepping? The bowl scene, stepping alone against
+``grainfall.io.runs.record`` (what ``grainfall run`` does) saving a frame every 8 steps,
+alternated, best of several repeats (noisy machine).
 
     python benchmarks/run_overhead.py [--size 128] [--steps 800] [--every 8] [--repeats 5]
 
@@ -15,8 +16,7 @@ import time
 from pathlib import Path
 
 from grainfall import scenes
-from grainfall.cli import _step_and_save
-from grainfall.io.runs import RunWriter
+from grainfall.io import runs
 
 
 def stepping_alone(size: int, steps: int, backend: str) -> float:
@@ -28,15 +28,13 @@ def stepping_alone(size: int, steps: int, backend: str) -> float:
 
 
 def stepping_and_saving(size: int, steps: int, every: int, backend: str, folder: Path) -> float:
-    sim = scenes.builtin("bowl", size).simulation(backend=backend)
-    sim.step(1)
+    """Steps per second of ``record``'s own timing (stepping and saving, start-up excluded)."""
     out = folder / "run.zarr"
     shutil.rmtree(out, ignore_errors=True)
-    writer = RunWriter.create(out, sim.shape, {})
-    start = time.perf_counter()
-    _step_and_save(sim, writer, steps + 1, every)
-    writer.close()
-    return steps / (time.perf_counter() - start)
+    done = runs.record(
+        scenes.builtin("bowl", size), out, steps, every, backend=backend, progress=False
+    )
+    return steps / done.seconds
 
 
 def main() -> None:

@@ -5,28 +5,39 @@
 >>> sim.step(16)
 >>> sim.counts()["sand"]
 16384
+
+Submodules and the names below load on first use, so that ``import grainfall`` (and the
+command line's start, which Ctrl-C may interrupt) stays quick.
 """
 
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
-
-from . import backends, core, materials, rules, scenes
-from .materials import Kind, Material, MaterialTable
-from .simulation import Simulation
 
 try:
     __version__ = version("grainfall")
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0"
 
-__all__ = [
-    "Kind",
-    "Material",
-    "MaterialTable",
-    "Simulation",
-    "__version__",
-    "backends",
-    "core",
-    "materials",
-    "rules",
-    "scenes",
-]
+#: Public name -> the submodule that defines it.
+_NAMES = {
+    "Kind": "materials",
+    "Material": "materials",
+    "MaterialTable": "materials",
+    "Simulation": "simulation",
+    "GrainfallError": "errors",
+}
+_SUBMODULES = ("backends", "core", "errors", "materials", "rules", "scenes", "validate")
+
+__all__ = [*_NAMES, "__version__", *_SUBMODULES]
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        return getattr(import_module(f".{_NAMES[name]}", __name__), name)
+    if name in _SUBMODULES:
+        return import_module(f".{name}", __name__)
+    raise AttributeError(f"module 'grainfall' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

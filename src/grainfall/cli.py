@@ -16,36 +16,44 @@ grainfall validate --quick            # the physics against the literature: repo
 from __future__ import annotations
 
 import argparse
+import io
 import signal
 import sys
-import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__, backends, scenes
-from .backends import BackendUnavailable
-from .io.runs import RunError, RunWriter, open_run, update_attrs
+from .errors import GrainfallError, InputError
+from .files import write_atomic
+from .io import runs
+from .io.runs import open_run
 from .scenes import Scene, SceneError
-from .simulation import Simulation, counts
+from .simulation import counts
 
+MAX_SIDE = 8192  # pixels along a picture's side; more would take minutes and gigabytes
 DEFAULT_STEPS = 600
 DEFAULT_EVERY = 25
 
-# Errors that explain themselves in one line; anything else is a bug and keeps its traceback.
-USER_ERRORS = (SceneError, RunError, BackendUnavailable, ValueError, KeyError)
-
 
 def main(argv: list[str] | None = None) -> int:
+    """Errors a user can cause (:class:`~grainfall.errors.GrainfallError`) are one line and
+    exit 2; Ctrl-C before a run's own handling exits 130; anything else is a bug and keeps its
+    traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except USER_ERRORS as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"grainfall: error: {message}", file=sys.stderr)
+    except GrainfallError as exc:
+        print(f"grainfall: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print("grainfall: error: not enough memory for this grid (try a smaller --size)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    except KeyboardInterrupt:
+        print("grainfall: interrupted", file=sys.stderr)
+        return 130
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,10 +70,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--size", type=int, help="size of a built-in scene (its default)")
     run.add_argument("--steps", type=int, help=f"total steps of the run ({DEFAULT_STEPS})")
     run.add_argument("--backend", default="auto", help="backend name, or auto (auto)")
-    run.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    run.add_argument("--seed", type=int, help="random seed, 0 .. 2**32-1 (0)")
     run.add_argument("--out", type=Path, help="run folder (SCENE.zarr in this folder)")
     run.add_argument("--every", type=int, help=f"save a frame every E steps ({DEFAULT_EVERY})")
     run.add_argument("--resume", type=Path, metavar="RUN", help="continue a stopped run")
+    run.add_argument(
+        "--from-frame", type=int, metavar="K",
+        help="with --resume: continue from frame K, dropping the frames after it",
+    )  # fmt: skip
     run.add_argument("--overwrite", action="store_true", help="replace an existing --out run")
     add_picture_options(run)
     run.set_defaults(func=cmd_run)
@@ -149,12 +161,23 @@ def check_picture_options(args: argparse.Namespace) -> None:
     from .render import Camera
 
     if args.png and args.png.suffix.lower() != ".png":
-        raise ValueError(f"--png {args.png}: the file name must end in .png")
+        raise InputError(f"--png {args.png}: the file name must end in .png")
     if args.video and args.video.suffix.lower() != ".mp4":
-        raise ValueError(f"--video {args.video}: the file name must end in .mp4")
+        raise InputError(f"--video {args.video}: the file name must end in .mp4")
+    for flag in ("png", "video"):
+        check_output_folder(f"--{flag}", getattr(args, flag))
     for name in ("width", "height", "fps"):
         _positive(name, getattr(args, name))
+    for name in ("width", "height"):
+        if getattr(args, name) > MAX_SIDE:
+            raise InputError(f"--{name} {getattr(args, name)}: at most {MAX_SIDE} pixels")
     args.camera = Camera(args.azimuth, args.elevation, args.distance, args.fov)
+
+
+def check_output_folder(flag: str, path: Path | None) -> None:
+    """Refuse, before any work, an output file whose folder does not exist."""
+    if path is not None and not path.parent.is_dir():
+        raise InputError(f"{flag} {path}: the folder {path.parent} does not exist")
 
 
 def write_pictures(
@@ -203,101 +226,65 @@ def fresh_run_path(name: str) -> Path:
 
 def _positive(name: str, value: int | None) -> None:
     if value is not None and value < 1:
-        raise ValueError(f"--{name} must be >= 1, got {value}")
+        raise InputError(f"--{name} must be >= 1, got {value}")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     for name in ("steps", "every", "size"):
         _positive(name, getattr(args, name))
     check_picture_options(args)
-    if args.resume:
-        if args.out or args.size or args.every or args.scene != "bowl":
-            raise ValueError("--resume continues a run as it was: give only --steps or --backend")
-        writer, run = RunWriter.resume(args.resume)
-        attrs = run.attrs
-        flows = Scene.from_dict(
-            {k: v for k, v in attrs["scene"].items() if k != "shapes"}, name=str(run.path)
-        )
-        sim = Simulation(
-            run.frame(-1),
-            run.materials,
-            backend=args.backend,
-            seed=attrs["seed"],
-            t=run.steps[-1],
-            sources=flows.sources(),
-        )
-        sim.source_totals.update(run.source_totals[-1])
-        total, every = args.steps or attrs["steps"], attrs["every"]
-        if total != attrs["steps"]:
-            update_attrs(run.path, steps=total)
-        print(f"resuming {run.path} at step {sim.t} of {total} ({sim.backend_name} backend)")
-    else:
-        scene = resolve_scene(args.scene, args.size)
-        sim = scene.simulation(backend=args.backend, seed=args.seed)
-        total, every = args.steps or DEFAULT_STEPS, args.every or DEFAULT_EVERY
-        attrs = {
-            "version": __version__,
-            "created": datetime.now(UTC).isoformat(timespec="seconds"),
-            "scene_name": scene.name,
-            "scene": scene.to_dict(),
-            "seed": args.seed,
-            "backend": sim.backend_name,
-            "every": every,
-            "steps": total,
-        }
-        out = args.out or fresh_run_path(scene.name)
-        writer = RunWriter.create(
-            out, sim.shape, attrs, materials=scene.materials, overwrite=args.overwrite
-        )
-        writer.append(sim.t, sim.cells, sim.source_totals)
-        nz, ny, nx = sim.shape
-        print(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {sim.backend_name}")
-    # compile the backend's kernels on a tiny grid first, so the figures time stepping alone
-    Simulation(np.zeros((2, 2, 2), np.uint8), sim.materials, backend=sim.backend_name).step(1)
-    start_t, start = sim.t, time.perf_counter()
-    interrupted = _step_and_save(sim, writer, total, every)
-    elapsed = time.perf_counter() - start
-    writer.close()
-    _summary(sim, writer, start_t, elapsed)
-    write_pictures(args, writer.path)
-    if interrupted:
+    stop: list[int] = []
+    previous = {
+        s: signal.signal(s, lambda *_: stop.append(1)) for s in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        if args.resume:
+            if args.out or args.size or args.every or args.scene != "bowl" or args.overwrite:
+                raise InputError(
+                    "--resume continues a run as it was: give only --steps, --backend or "
+                    "--from-frame"
+                )
+            if args.seed is not None:
+                raise InputError("--resume keeps the run's own seed: --seed does not apply")
+            run = open_run(args.resume)
+            k = -1 if args.from_frame is None else args.from_frame
+            if run.steps and -len(run) <= k < len(run):
+                start = run.steps[k]
+                total = args.steps or run.attrs["steps"]
+                print(f"resuming {run.path} at step {start} of {total}")
+            done = runs.resume(
+                args.resume, args.steps, args.backend, from_frame=args.from_frame,
+                stop=lambda: bool(stop),
+            )  # fmt: skip
+        else:
+            if args.from_frame is not None:
+                raise InputError("--from-frame applies to --resume")
+            scene = resolve_scene(args.scene, args.size)
+            backend = backends.resolve(args.backend).name
+            total, every = args.steps or DEFAULT_STEPS, args.every or DEFAULT_EVERY
+            nx, ny, nz = scene.size
+            print(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {backend}")
+            done = runs.record(
+                scene, args.out or fresh_run_path(scene.name), total, every, backend=backend,
+                seed=args.seed or 0, overwrite=args.overwrite, stop=lambda: bool(stop),
+            )  # fmt: skip
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    _summary(done)
+    write_pictures(args, done.path)
+    if done.interrupted:
         print(
-            f"stopped at step {sim.t}; continue with: grainfall run --resume {writer.path}",
+            f"stopped at step {done.sim.t}; continue with: grainfall run --resume {done.path}",
             file=sys.stderr,
         )
         return 130
     return 0
 
 
-def _step_and_save(sim: Simulation, writer: RunWriter, total: int, every: int) -> bool:
-    """Step to ``total`` saving a frame every ``every`` steps and at the end. Ctrl-C or
-    SIGTERM stops after the step in progress, saving it; returns whether it was stopped."""
-    from tqdm import tqdm
-
-    stop = []
-    previous = {
-        s: signal.signal(s, lambda *_: stop.append(1)) for s in (signal.SIGINT, signal.SIGTERM)
-    }
-    cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
-    try:
-        with tqdm(total=total, initial=sim.t, unit="step", dynamic_ncols=True, disable=None) as bar:
-            while sim.t < total and not stop:
-                n = min(every - sim.t % every, total - sim.t)
-                sim.step(n)
-                bar.update(n)
-                rate = bar.format_dict["rate"]
-                if rate:
-                    bar.set_postfix_str(f"{rate * cells:.3g} cell updates/s", refresh=False)
-                if sim.t % every == 0 or sim.t == total or stop:
-                    writer.append(sim.t, sim.cells, sim.source_totals)
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    return bool(stop) and sim.t < total
-
-
-def _summary(sim: Simulation, writer: RunWriter, start_t: int, elapsed: float) -> None:
-    steps = sim.t - start_t
+def _summary(done: runs.Recording) -> None:
+    sim, elapsed = done.sim, done.seconds
+    steps = sim.t - done.first_step
     cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
     rate = steps / elapsed if elapsed > 0 else float("inf")
     print(
@@ -308,13 +295,13 @@ def _summary(sim: Simulation, writer: RunWriter, start_t: int, elapsed: float) -
     fed = {k: v for k, v in sim.source_totals.items() if v}
     if fed:
         print("emitters and drains: " + ", ".join(f"{k} {v:+,}" for k, v in fed.items()))
-    print(f"saved {len(writer.steps)} frames to {writer.path}")
+    print(f"saved {len(open_run(done.path))} frames to {done.path}")
 
 
 def cmd_render(args: argparse.Namespace) -> int:
     check_picture_options(args)
     if not (args.png or args.video):
-        raise ValueError("render needs --png FILE and/or --video FILE.mp4")
+        raise InputError("render needs --png FILE and/or --video FILE.mp4")
     frames = args.frames or [args.frame]
     run = open_run(args.run)
     for k in frames:
@@ -328,15 +315,17 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     targets = [t for t in (args.mesh, args.vox, args.npy) if t]
     if not targets:
-        raise ValueError("export needs --mesh FILE, --vox FILE or --npy FILE")
+        raise InputError("export needs --mesh FILE, --vox FILE or --npy FILE")
     if args.mesh and args.mesh.suffix.lower() not in mesh.FORMATS:
-        raise ValueError(
+        raise InputError(
             f"--mesh {args.mesh}: unknown format {args.mesh.suffix!r} "
             f"(expected {', '.join(mesh.FORMATS)})"
         )
     for flag, path, suffix in (("--vox", args.vox, ".vox"), ("--npy", args.npy, ".npy")):
         if path and path.suffix.lower() != suffix:
-            raise ValueError(f"{flag} {path}: the file name must end in {suffix}")
+            raise InputError(f"{flag} {path}: the file name must end in {suffix}")
+    for flag in ("mesh", "vox", "npy"):
+        check_output_folder(f"--{flag}", getattr(args, flag))
     run = open_run(args.run)
     cells = run.frame(args.frame)
     step = run.steps[args.frame]
@@ -347,10 +336,9 @@ def cmd_export(args: argparse.Namespace) -> int:
         vox.write(args.vox, cells, run.materials)
         print(f"wrote {args.vox} (step {step})")
     if args.npy:
-        tmp = args.npy.with_name(f".{args.npy.name}.partial")
-        with open(tmp, "wb") as f:
-            np.save(f, cells)
-        tmp.replace(args.npy)
+        buffer = io.BytesIO()
+        np.save(buffer, cells)
+        write_atomic(args.npy, buffer.getvalue())
         print(f"wrote {args.npy} (step {step})")
     return 0
 
@@ -360,11 +348,11 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     _positive("size", args.size)
     if not 0 <= args.port <= 65535:
-        raise ValueError(f"--port must be in 0..65535 (0 picks a free one), got {args.port}")
+        raise InputError(f"--port must be in 0..65535 (0 picks a free one), got {args.port}")
     path = Path(args.scene)
     if path.is_dir():
         if args.size is not None:
-            raise ValueError("--size applies to scenes, not to saved runs")
+            raise InputError("--size applies to scenes, not to saved runs")
         source = open_run(path)
     else:
         source = resolve_scene(args.scene, args.size)
@@ -408,8 +396,19 @@ def cmd_info(args: argparse.Namespace) -> int:
             f"frames     {len(run)} (every {a['every']} steps), "
             f"steps {run.steps[0]}..{run.steps[-1]} of {a['steps']}: {done}"
         )
-        last = counts(run.frame(-1), run.materials)
-        print("last frame " + ", ".join(f"{k} {v:,}" for k, v in last.items()))
+        problems = run.check()
+        for what in ("missing", "damaged"):
+            bad = [k for k, reason in problems if reason.startswith(what)]
+            if bad:
+                print(f"{what}: frame{'s' * (len(bad) > 1)} {', '.join(map(str, bad))}")
+        good = run.last_good()
+        if good is not None:
+            tally = counts(run.frame(good), run.materials)
+            label = "last frame" if good == len(run) - 1 else f"frame {good}"
+            print(f"{label:<10} " + ", ".join(f"{k} {v:,}" for k, v in tally.items()))
+        if problems and good is not None:
+            print(f"resume from the last good frame with: grainfall run --resume {run.path} "
+                  f"--from-frame {good}")  # fmt: skip
     else:
         print("frames     none yet")
     return 0
@@ -422,7 +421,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     _positive("trials", args.trials)
     if args.seconds <= 0:
-        raise ValueError(f"--seconds must be > 0, got {args.seconds}")
+        raise InputError(f"--seconds must be > 0, got {args.seconds}")
     backend = backends.resolve(args.backend).name
     cases = [(n, k) for n in args.sizes for k in range(args.trials)]
     trials = [

@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from .core import MATERIAL_MASK
+from .errors import InputError
 from .materials import MaterialTable, default
 
 BRICK = 4
@@ -53,13 +54,13 @@ class Camera:
         numbers = [self.azimuth, self.elevation, self.fov]
         numbers += [self.distance or 1.0, *(self.target or ())]
         if not all(math.isfinite(v) for v in numbers):
-            raise ValueError(f"camera values must be finite numbers, got {self}")
+            raise InputError(f"camera values must be finite numbers, got {self}")
         if not 1.0 <= self.fov <= 170.0:
-            raise ValueError(f"camera fov must be in [1, 170] degrees, got {self.fov}")
+            raise InputError(f"camera fov must be in [1, 170] degrees, got {self.fov}")
         if not -89.9 <= self.elevation <= 89.9:
-            raise ValueError(f"camera elevation must be in [-89.9, 89.9], got {self.elevation}")
+            raise InputError(f"camera elevation must be in [-89.9, 89.9], got {self.elevation}")
         if self.distance is not None and self.distance <= 0:
-            raise ValueError(f"camera distance must be > 0, got {self.distance}")
+            raise InputError(f"camera distance must be > 0, got {self.distance}")
 
     def frame(self, shape: tuple[int, int, int], aspect: float):
         """``(eye, forward, right, up)`` for a grid of ``shape`` (nz, ny, nx), as float64."""
@@ -93,7 +94,7 @@ def image(
     camera = Camera() if camera is None else camera
     width, height = size
     if width < 1 or height < 1:
-        raise ValueError(f"image size must be positive, got {size}")
+        raise InputError(f"image size must be positive, got {size}")
     cells = np.ascontiguousarray(cells)
     rgba = np.zeros((8, 4), dtype=np.float64)
     for i, m in enumerate(table):
@@ -329,7 +330,7 @@ def save_video(frames, path: str | Path, fps: int = 24, total: int | None = None
                 writer.append_data(frame)
                 count += 1
         if count == 0:
-            raise ValueError(f"{path}: no frames to encode")
+            raise InputError(f"{path}: no frames to encode")
         tmp.replace(path)
     finally:
         tmp.unlink(missing_ok=True)

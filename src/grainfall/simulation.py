@@ -6,6 +6,7 @@ import numpy as np
 
 from . import backends, rules
 from .core import MATERIAL_MASK, check_grid
+from .errors import InputError
 from .materials import MaterialTable, default
 from .sources import Source
 
@@ -52,7 +53,7 @@ class Simulation:
         if not isinstance(seed, int | np.integer) or isinstance(seed, bool):
             raise TypeError(f"seed must be an integer, got {seed!r}")
         if not 0 <= seed < 2**32:
-            raise ValueError(f"seed must be in 0..2**32-1 (the hash takes 32 bits), got {seed}")
+            raise InputError(f"seed must be in 0..2**32-1 (the hash takes 32 bits), got {seed}")
         _check_count("t", t)
         self.seed = int(seed)
         self.t = int(t)
@@ -143,4 +144,4 @@ def _check_count(name: str, value: object) -> None:
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
         raise TypeError(f"{name} must be an integer, got {value!r}")
     if value < 0:
-        raise ValueError(f"{name} must be >= 0, got {value}")
+        raise InputError(f"{name} must be >= 0, got {value}")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 
+from ..errors import InputError
 from .base import Backend, BackendUnavailable
 
 #: Backend name -> ``"module:Class"``, in order of preference for ``backend="auto"``.
@@ -25,7 +26,7 @@ __all__ = ["REGISTRY", "Backend", "BackendUnavailable", "available", "get", "res
 def get(name: str) -> type[Backend]:
     """The backend class registered as ``name``."""
     if name not in REGISTRY:
-        raise ValueError(f"unknown backend {name!r} (expected one of: auto, {', '.join(REGISTRY)})")
+        raise InputError(f"unknown backend {name!r} (expected one of: auto, {', '.join(REGISTRY)})")
     module, cls = REGISTRY[name].split(":")
     try:
         return getattr(importlib.import_module(module), cls)

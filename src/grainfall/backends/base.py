@@ -8,11 +8,12 @@ from typing import ClassVar
 import numpy as np
 
 from ..core import segments
+from ..errors import GrainfallError
 from ..rules import Rules
 from .levelling import has_fluid
 
 
-class BackendUnavailable(RuntimeError):
+class BackendUnavailable(GrainfallError, RuntimeError):
     """A backend cannot run on this machine; the message says what is missing and how to fix it."""
 
 

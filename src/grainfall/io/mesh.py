@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import MATERIAL_MASK, VOID_ID
+from ..errors import InputError
 from ..files import write_atomic
 from ..materials import MaterialTable, default
 
@@ -56,10 +57,10 @@ def export(path: str | Path, cells: np.ndarray, materials: MaterialTable | None 
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
-        raise ValueError(f"{path}: unknown mesh format {suffix!r} (expected {', '.join(FORMATS)})")
+        raise InputError(f"{path}: unknown mesh format {suffix!r} (expected {', '.join(FORMATS)})")
     parts = meshes(cells, materials)
     if not parts:
-        raise ValueError(f"{path}: the grid holds no material to mesh")
+        raise InputError(f"{path}: the grid holds no material to mesh")
     if suffix == ".glb":
         scene = trimesh.Scene()
         for name, mesh in parts.items():

@@ -5,15 +5,20 @@ Layout of ``RUN.zarr`` (readable with plain zarr)::
     RUN.zarr/                  group; attributes["grainfall"]: format, package version,
                                material table, scene, seed, backend, every, steps (target)
     RUN.zarr/frames            uint8 array (frame, z, y, x), chunks (1, nz, ny, nx);
-                               attributes: "steps" (the step of each frame) and
+                               attributes: "steps" (the step of each frame),
                                "source_totals" (cells each material gained from emitters
-                               minus those drains took, up to that frame)
+                               minus those drains took, up to that frame) and "checksums"
+                               (the CRC-32 of each frame's chunk file, frames/K.0.0.0)
 
 Frames are appended while the run goes: the chunk is written, then the array's metadata with
 the new shape and the frame's step, which commits the frame (an atomic write; frames that
 come faster than every :data:`COMMIT_SECONDS` are committed together). A run killed at any
 moment keeps every frame committed before, and the array holds complete frames only.
 Writing happens on a background thread, so that stepping goes on meanwhile.
+
+A run verifies itself: :meth:`Run.frame` reads the chunk file and checks its checksum, so a
+missing or damaged frame is an error naming its number (plain zarr would read a missing chunk
+as an empty grid), and :meth:`Run.check` lists every such frame.
 
 >>> import zarr
 >>> frames = zarr.open_group("bowl.zarr", mode="r")["frames"]     # doctest: +SKIP
@@ -23,16 +28,21 @@ Writing happens on a background thread, so that stepping goes on meanwhile.
 from __future__ import annotations
 
 import json
+import os
 import queue
 import shutil
 import threading
 import time
+import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..errors import GrainfallError, InputError
 from ..files import write_atomic
 from ..materials import MaterialTable, default
 from . import zstd
@@ -43,7 +53,7 @@ _SENTINEL = object()
 COMMIT_SECONDS = 0.1
 
 
-class RunError(ValueError):
+class RunError(GrainfallError, ValueError):
     """A run folder is missing, not a grainfall run, or inconsistent; the message says which."""
 
 
@@ -62,13 +72,15 @@ class Run:
         attrs: the ``grainfall`` attributes of the group (see the module docstring).
         steps: the step of each complete frame.
         source_totals: per complete frame, material name -> net cells from emitters/drains.
+        checksums: per complete frame, the CRC-32 of its chunk file (None in runs written
+            before grainfall kept them).
     """
 
     path: Path
     attrs: dict[str, Any]
     steps: list[int]
     source_totals: list[dict[str, int]]
-    _frames: Any
+    checksums: list[int] | None
 
     @property
     def materials(self) -> MaterialTable:
@@ -83,11 +95,54 @@ class Run:
         return len(self.steps)
 
     def frame(self, k: int) -> np.ndarray:
-        """Frame ``k`` (negative counts from the end): ``uint8``, ``(nz, ny, nx)``."""
+        """Frame ``k`` (negative counts from the end): ``uint8``, ``(nz, ny, nx)``; a missing
+        or damaged frame raises :class:`RunError` naming it."""
         n = len(self.steps)
         if isinstance(k, bool) or not isinstance(k, int | np.integer) or not -n <= k < n:
             raise RunError(f"{self.path}: frame {k} is out of range (the run has {n} frames)")
-        return np.asarray(self._frames[int(k) % n])
+        k = int(k) % n
+        chunk = self.path / "frames" / f"{k}.0.0.0"
+        try:
+            data = chunk.read_bytes()
+        except FileNotFoundError:
+            raise RunError(f"{self.path}: frame {k} is missing (no file {chunk})") from None
+        except OSError as exc:
+            raise RunError(f"{self.path}: frame {k} cannot be read: {exc.strerror}") from None
+        if self.checksums is not None and zlib.crc32(data) != self.checksums[k]:
+            raise RunError(f"{self.path}: frame {k} is damaged (its checksum does not match)")
+        try:
+            raw = _decoder().decode(data)
+        except Exception:  # numcodecs raises plain RuntimeErrors for corrupt input
+            raise RunError(f"{self.path}: frame {k} is damaged (it does not decompress)") from None
+        if len(raw) != int(np.prod(self.shape)):
+            raise RunError(f"{self.path}: frame {k} is damaged (it holds {len(raw)} bytes)")
+        return np.frombuffer(raw, dtype=np.uint8).reshape(self.shape).copy()
+
+    def check(self) -> list[tuple[int, str]]:
+        """``(frame, what is wrong)`` for every missing or damaged frame."""
+        problems = []
+        for k in range(len(self)):
+            try:
+                self.frame(k)
+            except RunError as exc:
+                problems.append((k, str(exc).split(f"frame {k} is ", 1)[-1]))
+        return problems
+
+    def last_good(self) -> int | None:
+        """The last frame that reads back intact (None if none does)."""
+        for k in range(len(self) - 1, -1, -1):
+            try:
+                self.frame(k)
+            except RunError:
+                continue
+            return k
+        return None
+
+
+def _decoder():
+    from numcodecs import Zstd
+
+    return Zstd()
 
 
 def open_run(path: str | Path) -> Run:
@@ -104,11 +159,12 @@ def open_run(path: str | Path) -> Run:
         raise RunError(f"{path}: not a grainfall run ({type(exc).__name__}: {exc})") from None
     steps = list(frames.attrs.get("steps", []))
     totals = list(frames.attrs.get("source_totals", [{}] * len(steps)))
+    checksums = frames.attrs.get("checksums")
     if attrs.get("format") != FORMAT:
         raise RunError(f"{path}: run format {attrs.get('format')!r}, expected {FORMAT}")
-    if frames.shape[0] != len(steps):
+    if frames.shape[0] != len(steps) or (checksums is not None and len(checksums) != len(steps)):
         raise RunError(f"{path}: {len(steps)} frame steps recorded but {frames.shape[0]} frames")
-    return Run(path, attrs, steps, totals, frames)
+    return Run(path, attrs, steps, totals, None if checksums is None else list(checksums))
 
 
 def update_attrs(path: str | Path, **changes: Any) -> None:
@@ -129,7 +185,9 @@ class RunWriter:
     a plain zarr reader always sees complete frames.
     """
 
-    def __init__(self, path: Path, steps: list[int], totals: list[dict]) -> None:
+    def __init__(
+        self, path: Path, steps: list[int], totals: list[dict], checksums: list[int] | None
+    ) -> None:
         self.path = path
         self._meta_path = path / "frames" / "zarr.json"
         self._meta = json.loads(self._meta_path.read_text())
@@ -145,6 +203,9 @@ class RunWriter:
         self._encoder = zstd.Encoder()
         self._steps = list(steps)
         self._totals = list(totals)
+        # a run from before checksums gets none for its old frames (0 never matches a crc of a
+        # zstd frame, whose magic number makes it non-zero) -- keep it unverified instead
+        self._checksums = None if checksums is None and steps else list(checksums or [])
         self._queue: queue.Queue = queue.Queue(maxsize=2)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._work, name="grainfall-run-writer", daemon=True)
@@ -159,16 +220,43 @@ class RunWriter:
         *,
         materials: MaterialTable | None = None,
         overwrite: bool = False,
+        first: tuple[int, np.ndarray, dict[str, int]] | None = None,
     ) -> RunWriter:
         """Start a new run at ``path`` with grid ``shape``, the ``grainfall`` attributes and
-        the material table of its cells (the default table if None)."""
+        the material table of its cells (the default table if None); ``first`` is the first
+        frame ``(step, cells, source totals)``, committed before this returns.
+
+        With ``overwrite``, an existing run at ``path`` is replaced only once the new one has
+        committed its first frame (it is built in a hidden folder beside it until then)."""
         path = Path(path)
-        zarr = _zarr()
-        if path.exists():
+        replacing = path.exists()
+        if replacing:
             if not overwrite:
                 raise RunError(f"{path}: already exists (choose another --out, or --overwrite)")
-            open_run(path)  # only ever delete something that is a grainfall run
-            shutil.rmtree(path)
+            open_run(path)  # only ever replace something that is a grainfall run
+        build = path.with_name(f".{path.name}.new-{os.getpid()}") if replacing else path
+        try:
+            if replacing and build.exists():
+                shutil.rmtree(build)
+            cls._create_store(build, shape, attrs, materials)
+        except OSError as exc:
+            raise RunError(f"{path}: cannot create the run: {exc.strerror or exc}") from None
+        writer = cls(build, [], [], [])
+        if first is not None:
+            t, cells, totals = first
+            writer._write_chunk(int(t), writer._encoder.encode(cells), dict(totals))
+            writer._commit()
+        if replacing:
+            old = path.with_name(f".{path.name}.old-{os.getpid()}")
+            os.replace(path, old)
+            os.replace(build, path)
+            writer._move_to(path)
+            shutil.rmtree(old, ignore_errors=True)
+        return writer
+
+    @staticmethod
+    def _create_store(path: Path, shape, attrs, materials) -> None:
+        zarr = _zarr()
         group = zarr.open_group(str(path), mode="w-")
         table = default() if materials is None else materials
         group.attrs["grainfall"] = {
@@ -185,19 +273,41 @@ class RunWriter:
             compressors=zarr.codecs.ZstdCodec(level=1),
             fill_value=0,
             dimension_names=("frame", "z", "y", "x"),
-            attributes={"steps": [], "source_totals": []},
+            attributes={"steps": [], "source_totals": [], "checksums": []},
             # chunk K is the file frames/K.0.0.0: one file a frame, no folder to create
             chunk_key_encoding={"name": "v2", "separator": "."},
         )
-        return cls(path, [], [])
 
     @classmethod
-    def resume(cls, path: str | Path) -> tuple[RunWriter, Run]:
-        """Reopen a run to append to it."""
+    def resume(cls, path: str | Path, from_frame: int | None = None) -> tuple[RunWriter, Run]:
+        """Reopen a run to append to it after its last frame, or after ``from_frame`` (the
+        frames after it are dropped). A missing or damaged frame to resume from is an error
+        that names the last good frame."""
         run = open_run(path)
         if not run.steps:
             raise RunError(f"{run.path}: has no complete frame to resume from")
-        return cls(run.path, run.steps, run.source_totals), run
+        k = len(run) - 1 if from_frame is None else from_frame
+        if not 0 <= k < len(run):
+            raise RunError(f"{run.path}: --from-frame {k} is out of range (0..{len(run) - 1})")
+        try:
+            run.frame(k)
+        except RunError as exc:
+            good = run.last_good()
+            hint = "" if good is None else f"; resume from frame {good} with --from-frame {good}"
+            raise RunError(f"{exc}{hint}") from None
+        keep = k + 1
+        if keep < len(run):  # drop the later frames: one atomic metadata write
+            run.steps, run.source_totals = run.steps[:keep], run.source_totals[:keep]
+            if run.checksums is not None:
+                run.checksums = run.checksums[:keep]
+            meta_path = run.path / "frames" / "zarr.json"
+            meta = json.loads(meta_path.read_text())
+            meta["shape"][0] = keep
+            meta["attributes"].update(steps=run.steps, source_totals=run.source_totals)
+            if run.checksums is not None:
+                meta["attributes"]["checksums"] = run.checksums
+            write_atomic(meta_path, json.dumps(meta))
+        return cls(run.path, run.steps, run.source_totals, run.checksums), run
 
     def append(self, t: int, cells: np.ndarray, source_totals: dict[str, int]) -> None:
         """Compress frame ``cells`` of step ``t`` and queue it for writing."""
@@ -233,12 +343,21 @@ class RunWriter:
         (self.path / "frames" / f"{len(self._steps)}.0.0.0").write_bytes(chunk)
         self._steps.append(t)
         self._totals.append(totals)
+        if self._checksums is not None:
+            self._checksums.append(zlib.crc32(chunk))
 
     def _commit(self) -> None:
         """Make the chunks written so far part of the array: one atomic metadata write."""
         self._meta["shape"][0] = len(self._steps)
         self._meta["attributes"].update(steps=self._steps, source_totals=self._totals)
+        if self._checksums is not None:
+            self._meta["attributes"]["checksums"] = self._checksums
         write_atomic(self._meta_path, json.dumps(self._meta))
+
+    def _move_to(self, path: Path) -> None:
+        """The store was renamed to ``path`` (only while nothing is queued)."""
+        self.path = path
+        self._meta_path = path / "frames" / "zarr.json"
 
     def _raise_if_failed(self) -> None:
         if self._error is not None:
@@ -261,3 +380,166 @@ class RunWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+@dataclass
+class Recording:
+    """What :func:`record` or :func:`resume` did.
+
+    Attributes:
+        path: the run folder.
+        sim: the simulation, at its last step.
+        first_step: the step the stepping started from.
+        seconds: time spent stepping and saving (start-up excluded).
+        interrupted: ``stop`` ended it before its last step.
+    """
+
+    path: Path
+    sim: Any
+    first_step: int
+    seconds: float
+    interrupted: bool
+
+
+def record(
+    source: Any,
+    out: str | Path,
+    steps: int,
+    every: int = 25,
+    *,
+    backend: str = "auto",
+    seed: int = 0,
+    overwrite: bool = False,
+    progress: bool = True,
+    stop: Callable[[], bool] | None = None,
+) -> Recording:
+    """Run ``source`` (a :class:`~grainfall.scenes.Scene`, or a
+    :class:`~grainfall.Simulation` without sources) to step ``steps``, saving a frame every
+    ``every`` steps and at the end as the run ``out``; what ``grainfall run`` does.
+
+    ``overwrite`` replaces an existing run at ``out``, which is kept until the new one has
+    committed its first frame. ``stop`` is asked after every saved stretch of steps (Ctrl-C
+    handling, say); when it answers true the current step is saved and recording ends.
+    """
+    from ..scenes import Scene
+    from ..simulation import Simulation
+
+    if isinstance(source, Scene):
+        sim = source.simulation(backend=backend, seed=seed)
+        scene, name, scene_dir = source.to_dict(), source.name, source.base_dir
+    elif isinstance(source, Simulation):
+        if source.sources:
+            raise InputError(
+                "a simulation with emitters or drains cannot be resumed from its run: "
+                "record its Scene instead"
+            )
+        sim, scene, name, scene_dir = source, None, "simulation", Path(".")
+    else:
+        raise InputError(f"record takes a Scene or a Simulation, got {type(source).__name__}")
+    _check_schedule(steps, every)
+    attrs = {
+        "version": _version(),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "scene_name": name,
+        "scene": scene,
+        "scene_dir": str(Path(scene_dir).resolve()),
+        "seed": sim.seed,
+        "backend": sim.backend_name,
+        "every": every,
+        "steps": steps,
+    }
+    writer = RunWriter.create(
+        out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
+        first=(sim.t, sim.cells, sim.source_totals),
+    )  # fmt: skip
+    return _record_steps(sim, writer, steps, every, progress, stop)
+
+
+def resume(
+    path: str | Path,
+    steps: int | None = None,
+    backend: str = "auto",
+    *,
+    from_frame: int | None = None,
+    progress: bool = True,
+    stop: Callable[[], bool] | None = None,
+) -> Recording:
+    """Continue the run at ``path`` bit for bit from its last frame (or from ``from_frame``,
+    dropping the frames after it) to its target step, or to ``steps`` (which becomes the new
+    target; it must lie beyond the frame resumed from). The seed, the schedule of frames and
+    the emitters are the run's own; file paths of emitters resolve against the folder of the
+    scene the run was made from."""
+    from ..scenes import Scene
+    from ..simulation import Simulation
+
+    run = open_run(path)
+    resumed = run.steps[from_frame if from_frame is not None else -1] if run.steps else 0
+    total = run.attrs["steps"] if steps is None else steps
+    _check_schedule(total, run.attrs["every"])
+    if total < resumed:
+        raise InputError(
+            f"{run.path}: the frame resumed from is at step {resumed}, beyond --steps {total}"
+        )
+    writer, run = RunWriter.resume(path, from_frame)
+    try:
+        scene = run.attrs.get("scene") or {}
+        flows = Scene.from_dict(
+            {"grid": {"size": list(run.shape[::-1])}}
+            | {k: v for k, v in scene.items() if k in ("emitters", "drains")},
+            name=str(run.path),
+            base_dir=Path(run.attrs.get("scene_dir", ".")),
+        )
+        sim = Simulation(
+            run.frame(-1), run.materials, backend=backend, seed=run.attrs["seed"],
+            t=run.steps[-1], sources=flows.sources(),
+        )  # fmt: skip
+    except BaseException:
+        writer.close()
+        raise
+    sim.source_totals.update(run.source_totals[-1])
+    if total != run.attrs["steps"]:
+        update_attrs(run.path, steps=total)
+    return _record_steps(sim, writer, total, run.attrs["every"], progress, stop)
+
+
+def _check_schedule(steps: int, every: int) -> None:
+    for name, value in (("steps", steps), ("every", every)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise InputError(f"{name} must be an integer >= 1, got {value!r}")
+
+
+def _version() -> str:
+    from .. import __version__
+
+    return __version__
+
+
+def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop) -> Recording:
+    """Step to ``total``, saving every ``every`` steps, at the end and when ``stop()``."""
+    from tqdm import tqdm
+
+    from ..simulation import Simulation
+
+    try:
+        # compile the backend's kernels on a tiny grid first: the time is the stepping's
+        Simulation(np.zeros((2, 2, 2), np.uint8), sim.materials, backend=sim.backend_name).step(1)
+        first, start, stopped = sim.t, time.perf_counter(), False
+        cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
+        disable = None if progress else True
+        with tqdm(
+            total=total, initial=sim.t, unit="step", dynamic_ncols=True, disable=disable
+        ) as bar:
+            while sim.t < total and not stopped:
+                n = min(every - sim.t % every, total - sim.t)
+                sim.step(n)
+                bar.update(n)
+                rate = bar.format_dict["rate"]
+                if rate:
+                    bar.set_postfix_str(f"{rate * cells:.3g} cell updates/s", refresh=False)
+                stopped = bool(stop and stop())
+                if sim.t % every == 0 or sim.t == total or stopped:
+                    writer.append(sim.t, sim.cells, sim.source_totals)
+        seconds = time.perf_counter() - start
+    finally:
+        writer.close()
+    return Recording(writer.path, sim, first, seconds, stopped and sim.t < total)

@@ -24,13 +24,19 @@ from pathlib import Path
 import numpy as np
 
 from ..core import MATERIAL_MASK, SOLID_ID
+from ..errors import GrainfallError
 from ..files import write_atomic
 from ..materials import MaterialTable, default
 
 MAX_MODEL = 256
 
 
-class VoxError(ValueError):
+#: Largest model along an axis (MagicaVoxel's limit) and largest grid a file may describe.
+MAX_MODEL = 256
+MAX_CELLS = 2**32
+
+
+class VoxError(GrainfallError, ValueError):
     """A file is not a readable ``.vox`` file; the message names it and says why."""
 
 
@@ -172,6 +178,9 @@ def read(path: str | Path, materials: MaterialTable | None = None) -> np.ndarray
         pos = body + n_content + n_children
     if not sizes or len(sizes) != len(voxel_sets):
         raise VoxError(f"{path}: no complete model (SIZE and XYZI chunks)")
+    for size in sizes:
+        if not all(1 <= s <= MAX_MODEL for s in size):
+            raise VoxError(f"{path}: a model's SIZE {size} is outside 1..{MAX_MODEL} per axis")
     origins = []
     for k, size in enumerate(sizes):
         node = shape_of.get(k)
@@ -183,6 +192,11 @@ def read(path: str | Path, materials: MaterialTable | None = None) -> np.ndarray
     lo = np.min(np.array(origins), axis=0)
     hi = np.max(np.array(origins) + np.array(sizes), axis=0)
     nx, ny, nz = (hi - lo).tolist()
+    if nx * ny * nz > MAX_CELLS:
+        raise VoxError(
+            f"{path}: its models span {nx}x{ny}x{nz} cells, more than the {MAX_CELLS:,} "
+            "a grid read from a .vox file may hold"
+        )
     cells = np.zeros((nz, ny, nx), dtype=np.uint8)
     lookup = _palette_to_materials(palette, table)
     for origin, size, voxels in zip(origins, sizes, voxel_sets, strict=True):

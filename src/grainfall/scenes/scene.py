@@ -27,6 +27,7 @@ Shape types and their fields are those of :mod:`grainfall.scenes.shapes`.
 
 from __future__ import annotations
 
+import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -67,6 +68,8 @@ class Scene:
         shapes: drawn in order, later over earlier.
         emitters, drains: :class:`Flow` regions acting after every ``every``-th step.
         name: for messages and file names.
+        base_dir: the folder that file paths of ``array`` and ``vox`` shapes are relative to
+            (the scene file's folder).
     """
 
     size: tuple[int, int, int]
@@ -75,9 +78,11 @@ class Scene:
     emitters: list[Flow] = field(default_factory=list)
     drains: list[Flow] = field(default_factory=list)
     name: str = "scene"
+    base_dir: Path = field(default=Path("."), compare=False, kw_only=True)
 
     def __post_init__(self) -> None:
         self.size = _check_size(self.size, f"{self.name}: grid.size")
+        _check_fits_in_memory(self.size, self.name)
         self.shapes = [s.bind(self.materials) if isinstance(s, Vox) else s for s in self.shapes]
         self.validate()
 
@@ -218,21 +223,49 @@ class Scene:
             ]
             for kind in ("emitters", "drains")
         }
-        return cls(size, materials, shapes, flows["emitters"], flows["drains"], name=name)
+        return cls(
+            size, materials, shapes, flows["emitters"], flows["drains"], name=name,
+            base_dir=base_dir,
+        )  # fmt: skip
 
     @classmethod
     def load(cls, path: str | Path) -> Scene:
         """Read a TOML scene file."""
         path = Path(path)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise SceneError(f"{path}: cannot read the scene file: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            bad = exc.object[exc.start]
+            raise SceneError(
+                f"{path}: not a text file in UTF-8 (byte {exc.start} is {bad:#04x})"
+            ) from None
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise SceneError(f"{path}: not valid TOML: {exc}") from None
         return cls.from_dict(data, name=str(path), base_dir=path.parent)
+
+
+#: Bytes a simulation needs per cell at least: the grid, the backend's padded copy, a frame.
+BYTES_PER_CELL = 3
+
+
+def _check_fits_in_memory(size: tuple[int, int, int], name: str) -> None:
+    """Refuse, before any allocation, a grid this machine cannot hold."""
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # not a POSIX system: let numpy decide
+        return
+    cells = size[0] * size[1] * size[2]
+    if cells * BYTES_PER_CELL > memory:
+        nx, ny, nz = size
+        raise SceneError(
+            f"{name}: a {nx}x{ny}x{nz} grid ({cells:,} cells) needs about "
+            f"{cells * BYTES_PER_CELL / 2**30:,.0f} GiB; this machine has "
+            f"{memory / 2**30:,.0f} GiB (not enough memory: try a smaller --size)"
+        )
 
 
 def _toml_value(value: object) -> str:

@@ -18,12 +18,13 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..core import MATERIAL_MASK, VOID_ID
+from ..errors import GrainfallError
 
 Vec = tuple[float, float, float]
 Region = tuple[slice, slice, slice]
 
 
-class SceneError(ValueError):
+class SceneError(GrainfallError, ValueError):
     """A scene or scene file is malformed. The message names the file, the field and the problem."""
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Iterable
 
+from ..errors import InputError
 from .result import Result
 
 #: Experiment name -> module in this package (each has ``experiment(quick, backend)``).
@@ -38,7 +39,7 @@ def run(
     chosen = list(EXPERIMENTS) if names is None else list(names)
     unknown = [n for n in chosen if n not in EXPERIMENTS]
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"unknown experiment(s) {', '.join(unknown)} (expected: {', '.join(EXPERIMENTS)})"
         )
     results: list[Result] = []

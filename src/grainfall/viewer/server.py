@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..core import MATERIAL_MASK, SOLID_ID, VOID_ID
+from ..errors import GrainfallError, InputError
 from ..io import zstd
 from ..io.runs import Run
 from ..scenes import Scene
@@ -53,7 +54,7 @@ TOOLS = ("pour", "erase", "solid")
 _REQUIRED = object()
 
 
-class BadMessage(ValueError):
+class BadMessage(GrainfallError, ValueError):
     """A client message that closes its connection; the text is the logged reason."""
 
 
@@ -366,7 +367,7 @@ class ViewerServer:
         except OSError as exc:
             await self._runner.cleanup()
             self.viewer.stop()
-            raise ValueError(
+            raise InputError(
                 f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}"
                 " (is another viewer running? --port 0 picks a free port)"
             ) from None

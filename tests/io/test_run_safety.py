@@ -1,0 +1,156 @@
+"""Runs that verify themselves and never lose what was saved: damaged and missing frames,
+overwriting, resuming with other options, and scene files found wherever a resume runs."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from grainfall import scenes
+from grainfall.cli import main
+from grainfall.io import runs
+from grainfall.io.runs import RunError, RunWriter, open_run
+
+
+@pytest.fixture
+def run_path(tmp_path):
+    out = tmp_path / "hg.zarr"
+    assert main(["run", "hourglass", "--size", "16", "--steps", "40", "--every", "8",
+                 "--out", str(out)]) == 0  # fmt: skip
+    return out
+
+
+def damage(path, k):
+    chunk = path / "frames" / f"{k}.0.0.0"
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    chunk.write_bytes(bytes(data))
+
+
+def test_info_names_missing_and_damaged_frames(run_path, capsys):
+    (run_path / "frames" / "2.0.0.0").unlink()
+    damage(run_path, 4)
+    missing = f"missing (no file {run_path / 'frames' / '2.0.0.0'})"
+    damaged = "damaged (its checksum does not match)"
+    assert open_run(run_path).check() == [(2, missing), (4, damaged)]
+    assert main(["info", str(run_path)]) == 0
+    out = capsys.readouterr().out
+    assert "missing: frame 2" in out and "damaged: frame 4" in out
+
+
+@pytest.mark.parametrize("command", [["render", "--frame", "2", "--png", "x.png"],
+                                     ["export", "--frame", "2", "--npy", "x.npy"]])  # fmt: skip
+def test_render_and_export_refuse_a_damaged_frame_in_one_line(run_path, tmp_path, capsys, command):
+    os.chdir(tmp_path)
+    damage(run_path, 2)
+    assert main([command[0], str(run_path), *command[1:]]) == 2
+    err = capsys.readouterr().err
+    assert "frame 2 is damaged" in err and err.count("\n") == 1
+    assert not list(tmp_path.glob("x.*"))
+
+
+def test_resume_refuses_a_damaged_last_frame_and_continues_from_an_earlier_one(run_path, capsys):
+    good = open_run(run_path)
+    damage(run_path, len(good) - 1)
+    assert main(["run", "--resume", str(run_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"--from-frame {len(good) - 2}" in err
+    assert main(["run", "--resume", str(run_path), "--from-frame", "2"]) == 0
+    resumed = open_run(run_path)
+    assert resumed.steps == good.steps and resumed.check() == []
+    # bit for bit what the run gave before the damage, from frame 2 on
+    for k in range(len(good) - 1):
+        assert np.array_equal(resumed.frame(k), good.frame(k))
+
+
+def test_overwrite_keeps_the_old_run_until_the_new_one_has_a_frame(run_path, monkeypatch):
+    before = open_run(run_path).frame(-1)
+
+    def broken_commit(self):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(RunWriter, "_commit", broken_commit)
+    with pytest.raises(OSError, match="disk full"):
+        runs.record(scenes.builtin("pile", 16), run_path, 16, 8, overwrite=True, progress=False)
+    assert np.array_equal(open_run(run_path).frame(-1), before)
+    monkeypatch.undo()
+    runs.record(scenes.builtin("pile", 16), run_path, 16, 8, overwrite=True, progress=False)
+    assert open_run(run_path).attrs["scene_name"] == "pile"
+    assert sorted(p.name for p in run_path.parent.iterdir()) == ["hg.zarr"]  # nothing left over
+
+
+def test_resume_keeps_the_seed_and_refuses_a_target_behind_it(run_path, capsys):
+    assert main(["run", "--resume", str(run_path), "--seed", "3"]) == 2
+    assert "keeps the run's own seed" in capsys.readouterr().err
+    assert main(["run", "--resume", str(run_path), "--steps", "10"]) == 2
+    assert "beyond --steps 10" in capsys.readouterr().err
+    assert open_run(run_path).attrs["steps"] == 40  # the target is untouched
+
+
+def test_a_resumed_emitter_finds_its_file_beside_the_scene(tmp_path, monkeypatch):
+    folder = tmp_path / "scenes"
+    folder.mkdir()
+    spout = np.zeros((2, 2, 2), np.uint8)
+    spout[1] = 4
+    np.save(folder / "spout.npy", spout)
+    (folder / "feed.toml").write_text(
+        "[grid]\nsize = [8, 8, 12]\n[[emitters]]\nmaterial = 'sand'\n"
+        "shape = { type = 'array', path = 'spout.npy', origin = [3, 3, 9] }\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    whole, split = tmp_path / "whole.zarr", tmp_path / "split.zarr"
+    assert main(["run", str(folder / "feed.toml"), "--steps", "60", "--every", "10",
+                 "--out", str(whole)]) == 0  # fmt: skip
+    assert main(["run", str(folder / "feed.toml"), "--steps", "30", "--every", "10",
+                 "--out", str(split)]) == 0  # fmt: skip
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert main(["run", "--resume", str(split), "--steps", "60"]) == 0
+    assert np.array_equal(open_run(split).frame(-1), open_run(whole).frame(-1))
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["run", "pile", "--size", "8", "--steps", "4", "--png", "nowhere/x.png"],
+         "the folder nowhere does not exist"),
+        (["run", "pile", "--size", "8", "--steps", "4", "--out", "afile/run.zarr"],
+         "cannot create the run"),
+        (["run", "bowl", "--size", "100000"], "not enough memory"),
+        (["render", "RUN", "--width", "100000", "--png", "x.png"], "at most 8192 pixels"),
+        (["export", "RUN", "--mesh", "nowhere/x.glb"], "the folder nowhere does not exist"),
+        (["run", "bad.toml"], "bad.toml: not a text file in UTF-8"),
+    ],
+)  # fmt: skip
+def test_more_user_errors_are_one_line_before_any_work(run_path, tmp_path, capsys, args, message):
+    os.chdir(tmp_path)
+    (tmp_path / "afile").write_text("a file, not a folder")
+    (tmp_path / "bad.toml").write_bytes(b"[grid]\nsize = [8, 8, 8] # \xff\xfe\n")
+    args = [str(run_path) if a == "RUN" else a for a in args]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not list(tmp_path.glob("pile*.zarr")) and not list(tmp_path.glob("x.*"))
+
+
+def test_ctrl_c_at_any_moment_ends_without_a_traceback(tmp_path):
+    for delay in (0.2, 0.6, 2.0):  # while loading, while compiling, while stepping
+        process = subprocess.Popen(
+            [sys.executable, "-m", "grainfall", "run", "bowl", "--size", "48",
+             "--steps", "100000", "--out", str(tmp_path / f"r{delay}.zarr")],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        time.sleep(delay)
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=120)
+        assert process.returncode == 130 and "Traceback" not in err, err
+
+
+def test_open_run_refuses_what_is_not_a_run(tmp_path):
+    with pytest.raises(RunError, match="no such run"):
+        open_run(tmp_path / "none.zarr")
