@@ -20,11 +20,17 @@ Messages from the page are JSON text only, at most :data:`MAX_MESSAGE` bytes and
 :data:`MAX_RATE` a second, each with a known ``type`` and fields of the right type and range.
 Anything else closes that connection (the reason is logged); the simulation and other clients
 go on.
+
+Only pages the server itself served may talk to it: a request whose ``Host`` header is not the
+server's address (DNS rebinding) and a WebSocket whose ``Origin`` is another site (or
+``null``) are refused with 403. Each client has its own sender holding only the newest frame,
+so a client that reads slowly (or never) gets fewer frames and delays nobody else.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib.resources
 import json
 import logging
@@ -39,7 +45,7 @@ import numpy as np
 from ..core import MATERIAL_MASK, SOLID_ID, VOID_ID
 from ..errors import GrainfallError, InputError
 from ..io import zstd
-from ..io.runs import Run
+from ..io.runs import Run, RunError
 from ..scenes import Scene
 from ..simulation import counts
 
@@ -47,6 +53,7 @@ log = logging.getLogger("grainfall.viewer")
 
 MAX_MESSAGE = 1024
 MAX_RATE = 120.0  # messages per second a client may send (a burst of as many is allowed)
+MAX_PENDING_STEPS = 10_000  # requested steps not yet run; more requests are not queued
 MAX_BRUSH = 32
 STATIC = {"/": ("index.html", "text/html"), "/viewer.js": ("viewer.js", "text/javascript"),
           "/viewer.css": ("viewer.css", "text/css")}  # fmt: skip
@@ -86,10 +93,38 @@ def paint(block: np.ndarray, mask: np.ndarray, tool: str, material: int) -> int:
 
 @dataclass(eq=False)
 class _Client:
+    """One connection: its rate limit, and a sender that holds only the newest frame and
+    stats, so a slow reader never holds up the broadcast (or other clients)."""
+
     ws: Any
-    sent_version: int = -1
+    sent_version: int = -1  # the grid version of the newest frame handed to the sender
     tokens: float = MAX_RATE
     last: float = field(default_factory=time.monotonic)
+    frame: bytes | None = None
+    text: str | None = None
+    ready: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def offer(self, data: bytes | str, version: int | None) -> None:
+        """Hand ``data`` to the sender, replacing what it has not sent yet."""
+        if isinstance(data, bytes):
+            self.frame, self.sent_version = data, version
+        else:
+            self.text = data
+        self.ready.set()
+
+    async def pump(self) -> None:
+        """Send what :meth:`offer` leaves, newest only, until the connection ends."""
+        try:
+            while not self.ws.closed:
+                await self.ready.wait()
+                self.ready.clear()
+                text, frame, self.text, self.frame = self.text, self.frame, None, None
+                if text is not None:
+                    await self.ws.send_str(text)
+                if frame is not None:
+                    await self.ws.send_bytes(frame)
+        except (ConnectionError, RuntimeError) as exc:
+            log.info("viewer: dropping a client: %s", exc)
 
     def allow(self) -> bool:
         now = time.monotonic()
@@ -117,6 +152,8 @@ class Viewer:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._pending_steps = 0
+        self._waiting = 0  # commands waiting for the lock; the stepping thread yields to them
+        self._count_lock = threading.Lock()
         if self.scene is not None:
             self.sim = self.scene.simulation(backend=backend, seed=seed)
             self.materials = self.scene.materials
@@ -128,6 +165,17 @@ class Viewer:
         self._thread = threading.Thread(
             target=self._step_loop, name="grainfall-stepper", daemon=True
         )
+
+    @contextlib.contextmanager
+    def _commanding(self):
+        """The lock, for anyone but the stepping thread, which lets such a waiter go first
+        (a plain lock would let it take the lock straight back after each stretch)."""
+        with self._count_lock:
+            self._waiting += 1
+        with self.lock:
+            with self._count_lock:
+                self._waiting -= 1
+            yield
 
     # --- what the page sees -----------------------------------------------------------------
 
@@ -149,7 +197,7 @@ class Viewer:
 
     def snapshot(self) -> tuple[int, int, np.ndarray]:
         """``(version, step, material ids)`` of the grid now."""
-        with self.lock:
+        with self._commanding():
             if self.sim is not None:
                 return self.version, self.sim.t, self.sim.cells & MATERIAL_MASK
             k = self.frame_index
@@ -196,14 +244,18 @@ class Viewer:
                 continue
             start = time.perf_counter()
             with self.lock:
-                n = self._pending_steps if self.paused else chunk
-                self._pending_steps = 0
+                # paused, requested steps go in the same short stretches: a flood of step
+                # requests never holds the lock long enough to delay a paint
+                n = min(self._pending_steps, chunk) if self.paused else chunk
+                self._pending_steps -= n if self.paused else self._pending_steps
                 self.sim.step(n)
                 self.version += 1
             elapsed = time.perf_counter() - start
+            # hold the lock ~10 ms at a time, so painting and frames never wait long
+            chunk = max(1, min(4096, int(chunk * 0.010 / max(elapsed, 1e-6))))
+            if self._waiting:
+                time.sleep(0.001)  # a command waits for the lock: let it have it first
             if not self.paused:
-                # hold the lock ~10 ms at a time, so painting and frames never wait long
-                chunk = max(1, min(4096, int(chunk * 0.010 / max(elapsed, 1e-6))))
                 done += n
                 now = time.perf_counter()
                 if now - since > 0.5:
@@ -226,11 +278,11 @@ class Viewer:
             self._wake.set()
         elif kind == "step":
             self._require_live(kind)
-            self._pending_steps += message["n"]
+            self._pending_steps = min(MAX_PENDING_STEPS, self._pending_steps + message["n"])
             self._wake.set()
         elif kind == "reset":
             self._require_live(kind)
-            with self.lock:
+            with self._commanding():
                 self.sim = self.scene.simulation(backend=self.backend, seed=self.seed)
                 self.version += 1
         elif kind == "speed":
@@ -238,13 +290,18 @@ class Viewer:
         elif kind == "seek":
             if self.run is None:
                 raise BadMessage("seek is for saved runs")
-            with self.lock:
+            try:
+                self.run.frame(message["frame"])
+            except RunError as exc:  # a damaged frame: say so, and keep showing the last one
+                log.warning("viewer: %s", exc)
+                return {"type": "error", "message": str(exc)}
+            with self._commanding():
                 self.frame_index = message["frame"]
                 self.version += 1
         elif kind == "paint":
             self._require_live(kind)
             centre = (message["x"], message["y"], message["z"])
-            with self.lock:
+            with self._commanding():
                 region, mask = brush_region(self.shape, centre, message["radius"])
                 block = self.sim.get_region(region)
                 changed = paint(block, mask, message["tool"], message["material"])
@@ -336,12 +393,41 @@ class ViewerServer:
     def app(self):
         from aiohttp import web
 
-        app = web.Application()
+        app = web.Application(middlewares=[self._same_origin_only()])
         for route, (name, content_type) in STATIC.items():
             app.router.add_get(route, self._static(name, content_type))
         app.router.add_get("/ws", self._websocket)
         app.router.add_get("/favicon.ico", _no_content)
         return app
+
+    def _same_origin_only(self):
+        """Middleware refusing requests not meant for this server (DNS rebinding: a foreign
+        ``Host``) and WebSockets opened by other sites (a foreign or ``null`` ``Origin``)."""
+        from aiohttp import web
+
+        @web.middleware
+        async def check(request, handler):
+            host = request.headers.get("Host", "")
+            if not self._is_own_host(host):
+                log.warning("viewer: refused a request for host %r", host)
+                raise web.HTTPForbidden(text="this viewer serves only its own address")
+            origin = request.headers.get("Origin")
+            if origin is not None and origin != f"http://{host}":
+                log.warning("viewer: refused a request from origin %r", origin)
+                raise web.HTTPForbidden(text="this viewer talks only to its own page")
+            return await handler(request)
+
+        return check
+
+    def _is_own_host(self, host: str) -> bool:
+        """Whether a ``Host`` header names this server: a loopback name (or the address it
+        listens on) with its port; any name when it listens on every address."""
+        name, _, port = host.rpartition(":")
+        if not name or port != str(self.port):
+            return False
+        if self.host in ("0.0.0.0", "::", ""):
+            return True
+        return name.strip("[]") in {"127.0.0.1", "localhost", "::1", self.host.strip("[]")}
 
     def _static(self, name: str, content_type: str):
         from aiohttp import web
@@ -416,6 +502,7 @@ class ViewerServer:
         client = _Client(ws)
         self.clients.add(client)
         peer = request.remote
+        sender = asyncio.get_running_loop().create_task(client.pump())
         try:
             await ws.send_str(json.dumps(self.viewer.info()))
             async for msg in ws:
@@ -437,46 +524,41 @@ class ViewerServer:
                 log.warning("viewer: closed %s: message over %d bytes", peer, MAX_MESSAGE)
         finally:
             self.clients.discard(client)
+            sender.cancel()
         return ws
 
     async def _broadcast(self) -> None:
-        """Send the newest frame to each client that lacks it, and stats, ``fps`` times a second."""
+        """Offer the newest frame to each client that lacks it, and stats, ``fps`` times a
+        second; an error in one round is logged and the next round goes on."""
         loop = asyncio.get_running_loop()
-        sequence, last_stats, frame = 0, 0.0, None
+        sequence, last_stats = 0, 0.0
         tick = time.monotonic()
         while True:
             tick = max(tick + 1.0 / self.viewer.fps, time.monotonic())
             await asyncio.sleep(tick - time.monotonic())
             if not self.clients:
                 continue
-            version = self.viewer.version
-            stale = [c for c in self.clients if c.sent_version != version]
-            now = time.monotonic()
-            if stale or now - last_stats > 0.25:
+            try:
+                version = self.viewer.version
+                stale = [c for c in self.clients if c.sent_version != version]
+                now = time.monotonic()
+                if not stale and now - last_stats <= 0.25:
+                    continue
                 version, step, cells = await loop.run_in_executor(None, self.viewer.snapshot)
-            if stale:
-                sequence += 1
-                frame = await loop.run_in_executor(
-                    None, encode_frame, sequence, step, self.viewer.frame_index, cells
-                )
-                for client in stale:
-                    await self._send(client, frame, version)
-            if now - last_stats > 0.25:
-                last_stats = now
-                text = json.dumps(self.viewer.stats(cells, step))
-                for client in list(self.clients):
-                    await self._send(client, text, None)
-
-    async def _send(self, client: _Client, data: bytes | str, version: int | None) -> None:
-        try:
-            if isinstance(data, bytes):
-                await client.ws.send_bytes(data)
-                client.sent_version = version
-            else:
-                await client.ws.send_str(data)
-        except (ConnectionError, RuntimeError) as exc:
-            log.info("viewer: dropping a client: %s", exc)
-            self.clients.discard(client)
+                if stale:
+                    sequence += 1
+                    frame = await loop.run_in_executor(
+                        None, encode_frame, sequence, step, self.viewer.frame_index, cells
+                    )
+                    for client in stale:
+                        client.offer(frame, version)
+                if now - last_stats > 0.25:
+                    last_stats = now
+                    text = json.dumps(self.viewer.stats(cells, step))
+                    for client in list(self.clients):
+                        client.offer(text, None)
+            except Exception:  # never let one bad round stop the frames of every client
+                log.exception("viewer: a broadcast round failed")
 
 
 def serve(source: Scene | Run, backend: str = "auto", host: str = "127.0.0.1",

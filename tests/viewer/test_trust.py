@@ -1,0 +1,132 @@
+"""The viewer trusts only its own page, and no client can hold up the others: foreign origins
+and hosts, a client that never reads, a flood of step requests, a damaged frame in playback."""
+
+import asyncio
+import json
+import time
+import urllib.request
+
+import aiohttp
+import pytest
+
+from grainfall import scenes
+from grainfall.cli import main
+from grainfall.io.runs import open_run
+from grainfall.viewer.server import Viewer, ViewerServer
+
+
+@pytest.fixture
+def serve():
+    servers = []
+
+    def start(source, backend="cpu"):
+        server = ViewerServer(Viewer(source, backend=backend), "127.0.0.1", 0)
+        url = server.start_in_thread()
+        servers.append(server)
+        return server.viewer, url
+
+    yield start
+    for server in servers:
+        server.stop_thread()
+
+
+def ws_url(url: str) -> str:
+    return url.replace("http", "ws") + "ws"
+
+
+async def handshake(url, headers):
+    async with aiohttp.ClientSession() as session:
+        try:
+            async with session.ws_connect(ws_url(url), headers=headers) as ws:
+                return (await ws.receive(timeout=10)).json()["type"]
+        except aiohttp.WSServerHandshakeError as exc:
+            return exc.status
+
+
+@pytest.mark.parametrize(
+    "origin, expected",
+    [("http://evil.example", 403), ("null", 403), (None, "info"), ("OWN", "info")],
+)
+def test_only_the_viewers_own_page_may_open_a_websocket(serve, origin, expected):
+    _, url = serve(scenes.builtin("pile", 16))
+    host = url.split("/")[2]
+    headers = {} if origin is None else {"Origin": f"http://{host}" if origin == "OWN" else origin}
+    assert asyncio.run(handshake(url, headers)) == expected
+
+
+def test_a_foreign_host_header_is_refused(serve):
+    _, url = serve(scenes.builtin("pile", 16))
+    request = urllib.request.Request(url, headers={"Host": "evil.example"})
+    with pytest.raises(urllib.error.HTTPError) as info:
+        urllib.request.urlopen(request)
+    assert info.value.code == 403
+    assert urllib.request.urlopen(url).status == 200
+
+
+async def frames_while_another_client_never_reads(url, seconds):
+    async with aiohttp.ClientSession() as session:
+        stuck = await session.ws_connect(ws_url(url))  # never reads a byte after this
+        async with session.ws_connect(ws_url(url)) as reader:
+            frames, end = 0, time.monotonic() + seconds
+            while time.monotonic() < end:
+                msg = await reader.receive(timeout=10)
+                frames += msg.type == aiohttp.WSMsgType.BINARY
+        await stuck.close()
+        return frames
+
+
+def test_a_client_that_never_reads_delays_no_one(serve):
+    # a random mix compresses poorly: the stuck client's buffers fill within a second
+    _, url = serve(scenes.builtin("layers", 48))
+    assert asyncio.run(frames_while_another_client_never_reads(url, 4.0)) >= 20
+
+
+async def paint_latency_under_a_step_flood(url):
+    async with aiohttp.ClientSession() as session:
+        async with session.ws_connect(ws_url(url)) as flood, \
+                session.ws_connect(ws_url(url)) as painter:  # fmt: skip
+            await flood.send_str(json.dumps({"type": "pause"}))
+            for _ in range(100):  # within the rate limit
+                await flood.send_str(json.dumps({"type": "step", "n": 10_000}))
+            await asyncio.sleep(0.2)
+            start = time.monotonic()
+            paint = {"type": "paint", "x": 8, "y": 8, "z": 20, "radius": 2, "tool": "pour",
+                     "material": 4}  # fmt: skip
+            await painter.send_str(json.dumps(paint))
+            while True:
+                msg = await painter.receive(timeout=30)
+                if msg.type == aiohttp.WSMsgType.TEXT and msg.json()["type"] == "painted":
+                    return time.monotonic() - start
+
+
+def test_a_flood_of_step_requests_does_not_hold_up_a_paint(serve):
+    viewer, url = serve(scenes.builtin("pile", 32))
+    assert asyncio.run(paint_latency_under_a_step_flood(url)) < 1.0
+
+
+async def seek(url, frames):
+    async with aiohttp.ClientSession() as session:
+        async with session.ws_connect(ws_url(url)) as ws:
+            await ws.receive(timeout=10)
+            replies = []
+            for k in frames:
+                await ws.send_str(json.dumps({"type": "seek", "frame": k}))
+                while True:
+                    msg = await ws.receive(timeout=10)
+                    if msg.type == aiohttp.WSMsgType.TEXT and msg.json()["type"] == "error":
+                        replies.append("error")
+                        break
+                    if msg.type == aiohttp.WSMsgType.BINARY:
+                        replies.append("frame")
+                        break
+            return replies
+
+
+def test_a_damaged_frame_in_playback_is_refused_and_playback_goes_on(serve, tmp_path):
+    out = tmp_path / "run.zarr"
+    main(["run", "hourglass", "--size", "16", "--steps", "40", "--every", "8", "--out", str(out)])
+    chunk = out / "frames" / "2.0.0.0"
+    chunk.write_bytes(chunk.read_bytes()[:-5])
+    _, url = serve(open_run(out))
+    assert asyncio.run(seek(url, [2, 3])) == ["error", "frame"]
+    assert asyncio.run(seek(url, [4])) == ["frame"]  # a new client is served too
