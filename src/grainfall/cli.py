@@ -354,6 +354,12 @@ def cmd_view(args: argparse.Namespace) -> int:
         if args.size is not None:
             raise InputError("--size applies to scenes, not to saved runs")
         source = open_run(path)
+        damaged = [k for k, _ in source.check()]
+        if len(damaged) == len(source):
+            raise InputError(f"{path}: no frame of the run reads back intact")
+        if damaged:
+            print(f"warning: {path}: frames {', '.join(map(str, damaged))} are missing or "
+                  "damaged; the viewer refuses them", file=sys.stderr)  # fmt: skip
     else:
         source = resolve_scene(args.scene, args.size)
     if args.host not in ("127.0.0.1", "localhost", "::1"):

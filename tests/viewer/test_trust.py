@@ -12,7 +12,7 @@ import pytest
 from grainfall import scenes
 from grainfall.cli import main
 from grainfall.io.runs import open_run
-from grainfall.viewer.server import Viewer, ViewerServer
+from grainfall.viewer.server import MAX_PENDING_STEPS, Viewer, ViewerServer
 
 
 @pytest.fixture
@@ -81,27 +81,31 @@ def test_a_client_that_never_reads_delays_no_one(serve):
     assert asyncio.run(frames_while_another_client_never_reads(url, 4.0)) >= 20
 
 
-async def paint_latency_under_a_step_flood(url):
+async def paint_during_a_step_flood(url, viewer):
+    """The steps run between the start of a flood of step requests and a paint after it."""
     async with aiohttp.ClientSession() as session:
         async with session.ws_connect(ws_url(url)) as flood, \
                 session.ws_connect(ws_url(url)) as painter:  # fmt: skip
             await flood.send_str(json.dumps({"type": "pause"}))
-            for _ in range(100):  # within the rate limit
+            await asyncio.sleep(0.2)
+            start = viewer.sim.t
+            for _ in range(100):  # a million steps asked for, within the rate limit
                 await flood.send_str(json.dumps({"type": "step", "n": 10_000}))
             await asyncio.sleep(0.2)
-            start = time.monotonic()
             paint = {"type": "paint", "x": 8, "y": 8, "z": 20, "radius": 2, "tool": "pour",
                      "material": 4}  # fmt: skip
             await painter.send_str(json.dumps(paint))
             while True:
-                msg = await painter.receive(timeout=30)
+                msg = await painter.receive(timeout=60)
                 if msg.type == aiohttp.WSMsgType.TEXT and msg.json()["type"] == "painted":
-                    return time.monotonic() - start
+                    return msg.json()["step"] - start
 
 
 def test_a_flood_of_step_requests_does_not_hold_up_a_paint(serve):
-    viewer, url = serve(scenes.builtin("pile", 32))
-    assert asyncio.run(paint_latency_under_a_step_flood(url)) < 1.0
+    viewer, url = serve(scenes.builtin("pile", 64))
+    # the paint went in while requested steps still waited: it did not queue behind them
+    # (10,000 steps of this grid take seconds here; the paint came 0.2 s after the flood)
+    assert asyncio.run(paint_during_a_step_flood(url, viewer)) < MAX_PENDING_STEPS
 
 
 async def seek(url, frames):

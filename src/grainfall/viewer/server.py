@@ -9,7 +9,7 @@ Messages to the page:
 
 * text, JSON: ``{"type": "info", ...}`` once (mode, grid, materials, backend, frames),
   ``{"type": "stats", ...}`` a few times a second (step, steps/s, counts, paused),
-  ``{"type": "painted", ...}`` after a brush stroke;
+  ``{"type": "painted", ...}`` after a brush stroke (with the step it was applied at);
 * binary: a frame, a 32-byte little-endian header -- ``b"GF01"``, u32 sequence number,
   u64 step, u32 nx, ny, nz, u32 frame index (playback) -- then the grid's material ids
   (``uint8``, C order ``(nz, ny, nx)``) as one zstd frame of RLE and raw blocks
@@ -93,8 +93,9 @@ def paint(block: np.ndarray, mask: np.ndarray, tool: str, material: int) -> int:
 
 @dataclass(eq=False)
 class _Client:
-    """One connection: its rate limit, and a sender that holds only the newest frame and
-    stats, so a slow reader never holds up the broadcast (or other clients)."""
+    """One connection: its rate limit, and the one task that writes to it, which sends every
+    reply in order but holds only the newest frame and stats, so a slow reader never holds up
+    the broadcast (or other clients)."""
 
     ws: Any
     sent_version: int = -1  # the grid version of the newest frame handed to the sender
@@ -102,7 +103,13 @@ class _Client:
     last: float = field(default_factory=time.monotonic)
     frame: bytes | None = None
     text: str | None = None
+    replies: list[str] = field(default_factory=list)
     ready: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def reply(self, text: str) -> None:
+        """Queue a reply to this client (replies are never dropped)."""
+        self.replies.append(text)
+        self.ready.set()
 
     def offer(self, data: bytes | str, version: int | None) -> None:
         """Hand ``data`` to the sender, replacing what it has not sent yet."""
@@ -118,6 +125,9 @@ class _Client:
             while not self.ws.closed:
                 await self.ready.wait()
                 self.ready.clear()
+                replies, self.replies = self.replies, []
+                for reply in replies:
+                    await self.ws.send_str(reply)
                 text, frame, self.text, self.frame = self.text, self.frame, None, None
                 if text is not None:
                     await self.ws.send_str(text)
@@ -162,6 +172,8 @@ class Viewer:
             self.sim = None
             self.materials = self.run.materials
             self.shape = self.run.shape
+            damaged = {k for k, _ in self.run.check()}  # start on the first intact frame
+            self.frame_index = next((k for k in range(len(self.run)) if k not in damaged), 0)
         self._thread = threading.Thread(
             target=self._step_loop, name="grainfall-stepper", daemon=True
         )
@@ -308,8 +320,9 @@ class Viewer:
                 if changed:
                     self.sim.set_region(region, block)
                     self.version += 1
+                step = self.sim.t
             return {"type": "painted", "tool": message["tool"], "changed": changed,
-                    "center": list(centre), "radius": message["radius"]}  # fmt: skip
+                    "center": list(centre), "radius": message["radius"], "step": step}  # fmt: skip
         return None
 
     def _require_live(self, kind: str) -> None:
@@ -342,8 +355,8 @@ class Viewer:
                       "material": (int, 0, len(self.materials) - 1, _REQUIRED),
                       "tool": (TOOLS, None, None, _REQUIRED)},
         }  # fmt: skip
-        if kind not in schema:
-            raise BadMessage(f"unknown message type {kind!r}")
+        if not isinstance(kind, str) or kind not in schema:
+            raise BadMessage(f"unknown message type {kind!r}"[:120])
         fields = schema[kind]
         unknown = set(message) - set(fields) - {"type"}
         if unknown:
@@ -504,7 +517,7 @@ class ViewerServer:
         peer = request.remote
         sender = asyncio.get_running_loop().create_task(client.pump())
         try:
-            await ws.send_str(json.dumps(self.viewer.info()))
+            client.reply(json.dumps(self.viewer.info()))
             async for msg in ws:
                 if msg.type == WSMsgType.ERROR:
                     log.warning("viewer: closing %s: %s", peer, ws.exception())
@@ -519,7 +532,7 @@ class ViewerServer:
                     await ws.close(code=1008, message=str(exc)[:120].encode())
                     break
                 if reply is not None:
-                    await ws.send_str(json.dumps(reply))
+                    client.reply(json.dumps(reply))
             if ws.close_code == 1009:
                 log.warning("viewer: closed %s: message over %d bytes", peer, MAX_MESSAGE)
         finally:
