@@ -38,8 +38,8 @@ DEFAULT_EVERY = 25
 
 def main(argv: list[str] | None = None) -> int:
     """Errors a user can cause (:class:`~grainfall.errors.GrainfallError`) are one line and
-    exit 2; Ctrl-C before a run's own handling exits 130; anything else is a bug and keeps its
-    traceback."""
+    exit 2; anything else is a bug and keeps its traceback (Ctrl-C outside a run's own handling
+    is left to :mod:`grainfall.__main__`)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -51,9 +51,6 @@ def main(argv: list[str] | None = None) -> int:
         print("grainfall: error: not enough memory for this grid (try a smaller --size)",
               file=sys.stderr)  # fmt: skip
         return 2
-    except KeyboardInterrupt:
-        print("grainfall: interrupted", file=sys.stderr)
-        return 130
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -468,4 +465,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    from .__main__ import main as guarded_main
+
+    sys.exit(guarded_main())

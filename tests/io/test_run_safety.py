@@ -148,7 +148,8 @@ def test_ctrl_c_at_any_moment_ends_without_a_traceback(tmp_path):
         time.sleep(delay)
         process.send_signal(signal.SIGINT)
         _, err = process.communicate(timeout=120)
-        assert process.returncode == 130 and "Traceback" not in err, err
+        outcome = (delay, process.returncode, err)
+        assert process.returncode == 130 and "Traceback" not in err, outcome
 
 
 def test_open_run_refuses_what_is_not_a_run(tmp_path):
