@@ -95,3 +95,31 @@ def test_a_negative_chunk_size_is_refused_at_once(tmp_path, where):
             vox.read(tmp_path / "bad.vox")
     finally:
         signal.alarm(0)
+
+
+def test_models_spread_over_a_huge_extent_are_refused_before_any_allocation(tmp_path):
+    """Two 1-voxel models placed far apart would need a grid of 2**45 cells."""
+    import struct
+
+    def chunk(tag, content=b"", children=b""):
+        return tag + struct.pack("<ii", len(content), len(children)) + content + children
+
+    def attrs(pairs):
+        out = struct.pack("<i", len(pairs))
+        for k, v in pairs:
+            out += struct.pack("<i", len(k)) + k + struct.pack("<i", len(v)) + v
+        return out
+
+    body = b""
+    for _ in range(2):
+        body += chunk(b"SIZE", struct.pack("<3i", 1, 1, 1))
+        body += chunk(b"XYZI", struct.pack("<i", 1) + bytes([0, 0, 0, 4]))
+    for model, offset in ((0, b"0 0 0"), (1, b"32000 32000 32000")):
+        trn = struct.pack("<i", 10 + model) + attrs([]) + struct.pack("<4i", 20 + model, -1, 0, 1)
+        body += chunk(b"nTRN", trn + attrs([(b"_t", offset)]))
+        shp = struct.pack("<i", 20 + model) + attrs([]) + struct.pack("<i", 1)
+        body += chunk(b"nSHP", shp + struct.pack("<i", model) + attrs([]))
+    data = b"VOX " + struct.pack("<i", 200) + chunk(b"MAIN", b"", body)
+    (tmp_path / "far.vox").write_bytes(data)
+    with pytest.raises(vox.VoxError, match="span 32001x32001x32001 cells"):
+        vox.read(tmp_path / "far.vox")
