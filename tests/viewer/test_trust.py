@@ -12,22 +12,7 @@ import pytest
 from grainfall import scenes
 from grainfall.cli import main
 from grainfall.io.runs import open_run
-from grainfall.viewer.server import MAX_PENDING_STEPS, Viewer, ViewerServer
-
-
-@pytest.fixture
-def serve():
-    servers = []
-
-    def start(source, backend="cpu"):
-        server = ViewerServer(Viewer(source, backend=backend), "127.0.0.1", 0)
-        url = server.start_in_thread()
-        servers.append(server)
-        return server.viewer, url
-
-    yield start
-    for server in servers:
-        server.stop_thread()
+from grainfall.viewer.server import MAX_PENDING_STEPS
 
 
 def ws_url(url: str) -> str:

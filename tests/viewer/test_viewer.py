@@ -12,7 +12,7 @@ from grainfall import Simulation, scenes
 from grainfall.core import MATERIAL_MASK
 from grainfall.io.runs import RunWriter, open_run
 from grainfall.scenes import Box, Scene
-from grainfall.viewer.server import MAX_MESSAGE, Viewer, ViewerServer, brush_region
+from grainfall.viewer.server import MAX_MESSAGE, brush_region
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 CHROMIUM = "/usr/bin/chromium"
@@ -43,21 +43,6 @@ def browser():
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
         yield browser
         browser.close()
-
-
-@pytest.fixture
-def serve():
-    servers = []
-
-    def start(source):
-        server = ViewerServer(Viewer(source, backend="cpu"), "127.0.0.1", 0)
-        url = server.start_in_thread()
-        servers.append(server)
-        return server.viewer, url
-
-    yield start
-    for server in servers:
-        server.stop_thread()
 
 
 @pytest.fixture
