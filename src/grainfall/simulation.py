@@ -122,6 +122,17 @@ class Simulation:
             raise ValueError("region values hold a material id beyond the table")
         self._backend.set_region(region, values)
 
+    def close(self) -> None:
+        """Release what the backend holds on its device (GPU memory); the simulation is not
+        used afterwards. ``with Simulation(...) as sim:`` closes it at the end."""
+        self._backend.close()
+
+    def __enter__(self) -> Simulation:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def counts(self) -> dict[str, int]:
         """Number of cells of each material, by name (every material of the table)."""
         return counts(self.cells, self.materials)

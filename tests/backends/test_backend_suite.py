@@ -112,3 +112,12 @@ def test_emitters_and_drains_equal_the_reference(backend):
     got.step(60)
     assert np.array_equal(got.cells, expected.cells)
     assert got.source_totals == expected.source_totals
+
+
+def test_a_closed_simulation_releases_its_backend(backend):
+    cells = scenes.random_fill((6, 6, 6), seed=2)
+    for _ in range(3):  # devices and buffers are not piled up
+        with Simulation(cells, backend=backend) as sim:
+            sim.step(4)
+            stepped = sim.cells
+    assert np.array_equal(stepped, run(cells, None, "reference", 0, 4))

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from grainfall import backends, materials, rules, scenes
+from grainfall import Simulation, backends, materials, rules, scenes
 from grainfall.backends.base import BackendUnavailable
 
 webgpu = pytest.importorskip("grainfall.backends.webgpu")
@@ -93,3 +93,27 @@ def test_without_a_driver_the_message_says_what_to_install_and_cpu_still_works()
     ).stdout
     assert "no WebGPU adapter" in out and "apt-get install mesa-vulkan-drivers" in out
     assert out.count("\n") == 1
+
+
+@pytest.mark.parametrize("layers_per_slab", [3, 5])
+def test_regions_across_slab_cuts_touch_only_their_cells(rich_table, layers_per_slab):
+    cells = scenes.random_fill((11, 6, 10), rich_table, seed=8)
+    table = rules.compile(rich_table)
+    probe = webgpu.WgpuBackend(cells, table)
+    backend = webgpu.WgpuBackend(cells, table, max_binding=layers_per_slab * probe._layer_bytes)
+    assert len(backend.slabs) > 2
+    region = (slice(1, 9), slice(2, 5), slice(3, 8))
+    assert np.array_equal(backend.get_region(region), cells[region])
+    values = np.full((8, 3, 5), 4, np.uint8)
+    backend.set_region(region, values)
+    expected = cells.copy()
+    expected[region] = values
+    assert np.array_equal(backend.get_cells(), expected)
+    probe.close()
+    backend.close()
+
+
+def test_every_simulation_of_a_process_shares_one_device():
+    cells = np.zeros((4, 4, 4), np.uint8)
+    with Simulation(cells, backend="wgpu") as a, Simulation(cells, backend="wgpu") as b:
+        assert a._backend.device is b._backend.device

@@ -25,7 +25,7 @@ def vox_file(chunk_list, main_sizes):
     return b"VOX " + struct.pack("<i", 200) + b"MAIN" + struct.pack("<ii", content, children) + body
 
 
-@settings(max_examples=400, deadline=1000)
+@settings(max_examples=1200, deadline=1000, derandomize=True, database=None)
 @given(st.lists(chunks, max_size=6), st.none() | st.tuples(sizes, sizes))
 def test_any_chunks_are_a_grid_or_a_vox_error(tmp_path_factory, chunk_list, main_sizes):
     path = tmp_path_factory.mktemp("fuzz") / "fuzz.vox"

@@ -28,7 +28,10 @@ values = st.recursive(
     max_leaves=30,
 )
 documents = st.dictionaries(st.sampled_from(WORDS), values, max_size=5)
-FUZZ = settings(max_examples=300, deadline=1000, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=900, deadline=1000, derandomize=True, database=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)  # fmt: skip
 
 
 def one_line_or_scene(build):

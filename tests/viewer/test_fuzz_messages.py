@@ -28,7 +28,7 @@ def viewer():
     return Viewer(scenes.builtin("pile", 16), backend="cpu")
 
 
-@settings(max_examples=400, deadline=1000)
+@settings(max_examples=1200, deadline=1000, derandomize=True, database=None)
 @given(messages | st.text(max_size=40))
 def test_any_message_is_a_command_or_a_bad_message(viewer, message):
     text = message if isinstance(message, str) else json.dumps(message, allow_nan=True)

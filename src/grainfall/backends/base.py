@@ -10,6 +10,7 @@ import numpy as np
 from ..core import segments
 from ..errors import GrainfallError
 from ..rules import Rules
+from . import levelling
 from .levelling import has_fluid
 
 
@@ -75,6 +76,9 @@ class Backend(abc.ABC):
     def set_cells(self, cells: np.ndarray) -> None:
         """Replace the grid by a validated grid of the same shape."""
 
+    def close(self) -> None:  # noqa: B027 - most backends hold nothing to release
+        """Release what the backend holds on its device; it is not used afterwards."""
+
     def get_region(self, region: tuple[slice, slice, slice]) -> np.ndarray:
         """A copy of the grid over ``(z, y, x)`` slices (with steps of 1)."""
         return self.get_cells()[region]
@@ -84,3 +88,47 @@ class Backend(abc.ABC):
         cells = self.get_cells()
         cells[region] = values
         self.set_cells(cells)
+
+
+class LayeredBackend(Backend):
+    """A backend whose grid lives on a device and moves to and from the host a layer at a
+    time: regions (sources, the brush) copy only the layers they span, and the levelling pass
+    runs on the host (:mod:`grainfall.backends.levelling`) and writes back only the layers it
+    changed."""
+
+    @abc.abstractmethod
+    def _read_layers(self, lo: int, hi: int) -> np.ndarray:
+        """Grid layers ``lo .. hi - 1``: ``uint8``, ``(hi - lo, ny, nx)``."""
+
+    @abc.abstractmethod
+    def _write_layers(self, layers: np.ndarray, z: int) -> None:
+        """Write ``layers`` (``uint8``, ``(k, ny, nx)``) as grid layers ``z .. z + k - 1``."""
+
+    def get_cells(self) -> np.ndarray:
+        return np.ascontiguousarray(self._read_layers(0, self._shape[0]))
+
+    def level(self, t: int, seed: int) -> None:
+        cells = self.get_cells()
+        before = cells.copy()
+        if levelling.level(cells, self._rules, t, seed):
+            changed = np.flatnonzero((cells != before).any(axis=(1, 2)))
+            lo, hi = int(changed[0]), int(changed[-1]) + 1
+            self._write_layers(cells[lo:hi], lo)
+
+    def _layer_span(self, region) -> tuple[int, int, tuple[slice, slice, slice]]:
+        """The layers ``lo .. hi - 1`` that ``region`` spans, and the region within them."""
+        zs = range(self._shape[0])[region[0]]
+        lo, hi = (zs.start, zs.stop) if len(zs) else (0, 0)
+        return lo, hi, (slice(0, hi - lo), region[1], region[2])
+
+    def get_region(self, region):
+        lo, hi, local = self._layer_span(region)
+        return self._read_layers(lo, hi)[local].copy()
+
+    def set_region(self, region, values):
+        lo, hi, local = self._layer_span(region)
+        if hi > lo:
+            layers = self._read_layers(lo, hi).copy()
+            layers[local] = values
+            self._write_layers(layers, lo)
+        self._note_written(np.asarray(values), whole=False)

@@ -23,8 +23,7 @@ from numba import config, cuda
 
 from ..core import INVERSE_SYMMETRIES, SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
-from . import levelling
-from .base import Backend, BackendUnavailable
+from .base import BackendUnavailable, LayeredBackend
 
 _INSTALL_HINT = (
     "the cuda backend needs an NVIDIA GPU with its driver and numba-cuda (pip install numba-cuda)"
@@ -79,7 +78,7 @@ def _step(grid, nbz, nby, nbx, oz, oy, ox, key, table, symmetries, weights):
         grid[z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)] = out[c]
 
 
-class CudaBackend(Backend):
+class CudaBackend(LayeredBackend):
     """CUDA on an NVIDIA GPU (numba-cuda), or on its simulator for tests."""
 
     name = "cuda"
@@ -126,14 +125,6 @@ class CudaBackend(Backend):
             )  # fmt: skip
         cuda.synchronize()
 
-    def level(self, t: int, seed: int) -> None:
-        cells = self.get_cells()
-        before = cells.copy()
-        if levelling.level(cells, self._rules, t, seed):
-            changed = np.flatnonzero((cells != before).any(axis=(1, 2)))
-            lo, hi = int(changed[0]), int(changed[-1]) + 1
-            self._write_layers(cells[lo:hi], lo)
-
     def _read_layers(self, lo: int, hi: int) -> np.ndarray:
         """Grid layers ``lo .. hi - 1`` (uint8, (k, ny, nx)) from the device."""
         _, ny, nx = self._shape
@@ -147,9 +138,6 @@ class CudaBackend(Backend):
         padded[:, 1 : ny + 1, 1 : nx + 1] = layers
         self._grid[z + 1 : z + 1 + len(layers)].copy_to_device(padded)
 
-    def get_cells(self) -> np.ndarray:
-        return np.ascontiguousarray(self._read_layers(0, self._shape[0]))
-
     def set_cells(self, cells: np.ndarray) -> None:
         padded = np.full(self._padded, SOLID_ID, dtype=np.uint8)
         nz, ny, nx = self._shape
@@ -157,19 +145,6 @@ class CudaBackend(Backend):
         self._grid.copy_to_device(padded)
         self._note_written(cells, whole=True)
 
-    def _layer_span(self, region) -> tuple[int, int, tuple[slice, slice, slice]]:
-        zs = range(self._shape[0])[region[0]]
-        lo, hi = (zs.start, zs.stop) if len(zs) else (0, 0)
-        return lo, hi, (slice(0, hi - lo), region[1], region[2])
-
-    def get_region(self, region):
-        lo, hi, local = self._layer_span(region)
-        return self._read_layers(lo, hi)[local].copy()
-
-    def set_region(self, region, values):
-        lo, hi, local = self._layer_span(region)
-        if hi > lo:
-            layers = self._read_layers(lo, hi).copy()
-            layers[local] = values
-            self._write_layers(layers, lo)
-        self._note_written(np.asarray(values), whole=False)
+    def close(self) -> None:
+        """Free the grid on the device."""
+        self._grid = self._table = self._symmetries = self._weights = None

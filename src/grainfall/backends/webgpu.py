@@ -25,8 +25,7 @@ import numpy as np
 
 from ..core import INVERSE_SYMMETRIES, SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
-from . import levelling
-from .base import Backend, BackendUnavailable
+from .base import BackendUnavailable, LayeredBackend
 
 _INSTALL_HINT = (
     "install a GPU driver with Vulkan, Metal or DX12 support; on Linux without a GPU, "
@@ -79,6 +78,19 @@ def _adapter():
     return adapter
 
 
+@functools.cache
+def _device():
+    """The one device of this process, shared by every wgpu backend (a device per simulation
+    would pile up: the viewer makes a new simulation at each reset)."""
+    limits = _adapter().limits
+    return _adapter().request_device_sync(
+        required_limits={
+            "max-storage-buffer-binding-size": limits["max-storage-buffer-binding-size"],
+            "max-buffer-size": limits["max-buffer-size"],
+        }
+    )
+
+
 def describe(adapter) -> str:
     info = adapter.info
     return f"{info['device']} ({info['backend_type']}, {info['adapter_type'].lower()} adapter)"
@@ -114,7 +126,7 @@ def plan_slabs(layers: int, layer_bytes: int, max_binding: int) -> list[Slab]:
         first = last
 
 
-class WgpuBackend(Backend):
+class WgpuBackend(LayeredBackend):
     """WebGPU compute on the machine's GPU (or lavapipe)."""
 
     name = "wgpu"
@@ -134,12 +146,7 @@ class WgpuBackend(Backend):
         binding_limit = limits["max-storage-buffer-binding-size"]
         buffer_limit = limits["max-buffer-size"]
         self._wgpu = wgpu
-        self.device = adapter.request_device_sync(
-            required_limits={
-                "max-storage-buffer-binding-size": binding_limit,
-                "max-buffer-size": buffer_limit,
-            }
-        )
+        self.device = _device()
         self.device_name = describe(adapter)
         self._rules = rules
         nz, ny, nx = cells.shape
@@ -278,14 +285,6 @@ class WgpuBackend(Backend):
                     )
         self.device.queue.submit([encoder.finish()])
 
-    def level(self, t: int, seed: int) -> None:
-        """The pass runs on the host (the numba code of the cpu backend) over a copy of the
-        grid; only the slabs it changed are written back."""
-        cells = self.get_cells()
-        before = cells.copy()
-        if levelling.level(cells, self._rules, t, seed):
-            self._write_changed(cells, before)
-
     def _ensure_params(self, nbytes: int) -> None:
         if nbytes > self._params_capacity:
             self._params_capacity = max(nbytes, 2 * self._params_capacity)
@@ -324,17 +323,31 @@ class WgpuBackend(Backend):
 
     # --- cells in and out ------------------------------------------------------------------
 
-    def get_cells(self) -> np.ndarray:
-        nz, ny, nx = self._shape
-        layers = []
+    def _read_layers(self, lo: int, hi: int) -> np.ndarray:
+        """Grid layers ``lo .. hi - 1`` (uint8, (k, ny, nx)), read from the slabs that own
+        them (a slab owns its layers but the last, which is the next slab's first)."""
+        _, ny, nx = self._shape
+        want_lo, want_hi = lo + 1, hi + 1  # padded layer numbers
+        parts = []
         for slab, buffer in zip(self.slabs, self._buffers, strict=True):
-            owned = (
-                slab.last - slab.first if slab is not self.slabs[-1] else slab.last - slab.first + 1
+            owned_end = slab.last + (1 if slab is self.slabs[-1] else 0)
+            a, b = max(want_lo, slab.first), min(want_hi, owned_end)
+            if a >= b:
+                continue
+            raw = self.device.queue.read_buffer(
+                buffer, (a - slab.first) * self._layer_bytes, (b - a) * self._layer_bytes
             )
-            raw = self.device.queue.read_buffer(buffer, 0, owned * self._layer_bytes)
-            layers.append(np.frombuffer(raw, dtype=np.uint8).reshape(owned, *self._padded[1:]))
-        padded = np.concatenate(layers)
-        return np.ascontiguousarray(padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1])
+            parts.append(np.frombuffer(raw, dtype=np.uint8).reshape(b - a, *self._padded[1:]))
+        padded = np.concatenate(parts) if parts else np.empty((0, *self._padded[1:]), np.uint8)
+        return padded[:, 1 : ny + 1, 1 : nx + 1]
+
+    def close(self) -> None:
+        """Release the grid's buffers (the device stays, shared by the process)."""
+        for buffer in (*self._buffers, self._table, self._consts, self._params):
+            if buffer is not None:
+                buffer.destroy()
+        self._buffers, self._table, self._consts, self._params = [], None, None, None
+        self._groups = None
 
     def set_cells(self, cells: np.ndarray) -> None:
         nz, ny, nx = self._shape
@@ -342,13 +355,6 @@ class WgpuBackend(Backend):
         padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
         self._write_padded(padded, 0)
         self._note_written(cells, whole=True)
-
-    def _write_changed(self, cells: np.ndarray, before: np.ndarray) -> None:
-        """Write back the layers of ``cells`` (the whole grid) that differ from ``before``."""
-        changed = np.flatnonzero((cells != before).any(axis=(1, 2)))
-        if changed.size:
-            lo, hi = int(changed[0]), int(changed[-1]) + 1
-            self._write_layers(cells[lo:hi], lo)
 
     def _write_layers(self, layers: np.ndarray, z: int) -> None:
         """Write grid layers ``z .. z + len(layers) - 1`` (uint8, (k, ny, nx))."""

@@ -109,6 +109,8 @@ class _Reader:
         self.data, self.name = data, name
 
     def need(self, pos: int, n: int, what: str) -> None:
+        if n < 0 or pos < 0:
+            raise VoxError(f"{self.name}: a negative size (in {what} at byte {pos})")
         if pos + n > len(self.data):
             raise VoxError(f"{self.name}: truncated (in {what} at byte {pos})")
 
@@ -147,17 +149,17 @@ def read(path: str | Path, materials: MaterialTable | None = None) -> np.ndarray
     while pos < end:
         r.need(pos, 12, "a chunk header")
         tag = data[pos : pos + 4]
-        n_content, n_children = r.ints(pos + 4, 2, tag.decode("latin-1"))
+        n_content, n_children = r.ints(pos + 4, 2, _tag_name(tag))
         if n_content < 0 or n_children < 0:
-            raise VoxError(
-                f"{path}: chunk {tag.decode('latin-1')!r} at byte {pos} has a negative size"
-            )
+            raise VoxError(f"{path}: chunk {_tag_name(tag)!r} at byte {pos} has a negative size")
         body = pos + 12
-        r.need(body, n_content + n_children, tag.decode("latin-1"))
+        r.need(body, n_content + n_children, _tag_name(tag))
         if tag == b"SIZE":
             sizes.append(r.ints(body, 3, "SIZE"))
         elif tag == b"XYZI":
             (count,) = r.ints(body, 1, "XYZI")
+            if count < 0 or 4 + 4 * count > n_content:
+                raise VoxError(f"{path}: an XYZI chunk at byte {pos} counts {count} voxels")
             r.need(body + 4, 4 * count, "XYZI")
             voxel_sets.append(np.frombuffer(data, np.uint8, 4 * count, body + 4).reshape(count, 4))
         elif tag == b"RGBA":
@@ -208,6 +210,11 @@ def read(path: str | Path, materials: MaterialTable | None = None) -> np.ndarray
         ox, oy, oz = (o - lo_i for o, lo_i in zip(origin, lo, strict=True))
         cells[z + oz, y + oy, x + ox] = lookup[colour]
     return cells
+
+
+def _tag_name(tag: bytes) -> str:
+    """A chunk tag for messages: as text when printable, else as its bytes."""
+    return tag.decode("ascii") if all(33 <= b < 127 for b in tag) else repr(tag)
 
 
 def _read_dict(r: _Reader, pos: int) -> tuple[dict[str, str], int]:

@@ -295,7 +295,9 @@ class Viewer:
         elif kind == "reset":
             self._require_live(kind)
             with self._commanding():
+                old = self.sim
                 self.sim = self.scene.simulation(backend=self.backend, seed=self.seed)
+                old.close()
                 self.version += 1
         elif kind == "speed":
             self.steps_per_second_limit = message["steps_per_second"]
