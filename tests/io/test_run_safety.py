@@ -114,6 +114,24 @@ def test_a_resumed_emitter_finds_its_file_beside_the_scene(tmp_path, monkeypatch
     assert np.array_equal(open_run(split).frame(-1), open_run(whole).frame(-1))
 
 
+def test_a_resumed_emitter_of_a_custom_material_equals_an_uninterrupted_run(tmp_path):
+    scene = tmp_path / "oily.toml"
+    scene.write_text(
+        "[grid]\nsize = [8, 8, 12]\n"
+        "[[materials]]\nname = 'void'\nkind = 'void'\ndensity = 1.2\n"
+        "[[materials]]\nname = 'solid'\nkind = 'solid'\ndensity = 2500\n"
+        "[[materials]]\nname = 'oil'\nkind = 'liquid'\ndensity = 850\n"
+        "[[emitters]]\nmaterial = 'oil'\n"
+        "shape = { type = 'box', lo = [3, 3, 10], hi = [5, 5, 11] }\n"
+    )
+    whole, split = tmp_path / "whole.zarr", tmp_path / "split.zarr"
+    assert main(["run", str(scene), "--steps", "40", "--every", "10", "--out", str(whole)]) == 0
+    assert main(["run", str(scene), "--steps", "20", "--every", "10", "--out", str(split)]) == 0
+    assert main(["run", "--resume", str(split), "--steps", "40"]) == 0
+    assert np.array_equal(open_run(split).frame(-1), open_run(whole).frame(-1))
+    assert main(["run", "--resume", str(split), "--from-frame", "99"]) == 2  # one line
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

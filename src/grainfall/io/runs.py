@@ -473,7 +473,8 @@ def resume(
     from ..simulation import Simulation
 
     run = open_run(path)
-    resumed = run.steps[from_frame if from_frame is not None else -1] if run.steps else 0
+    k = -1 if from_frame is None else from_frame
+    resumed = run.steps[k] if run.steps and -len(run) <= k < len(run) else 0
     total = run.attrs["steps"] if steps is None else steps
     _check_schedule(total, run.attrs["every"])
     if total < resumed:
@@ -482,12 +483,11 @@ def resume(
         )
     writer, run = RunWriter.resume(path, from_frame)
     try:
-        scene = run.attrs.get("scene") or {}
+        # the scene without its shapes (the frame holds the grid): its table and sources
+        scene = {k: v for k, v in (run.attrs.get("scene") or {}).items() if k != "shapes"}
+        scene.setdefault("grid", {"size": list(run.shape[::-1])})
         flows = Scene.from_dict(
-            {"grid": {"size": list(run.shape[::-1])}}
-            | {k: v for k, v in scene.items() if k in ("emitters", "drains")},
-            name=str(run.path),
-            base_dir=Path(run.attrs.get("scene_dir", ".")),
+            scene, name=str(run.path), base_dir=Path(run.attrs.get("scene_dir", "."))
         )
         sim = Simulation(
             run.frame(-1), run.materials, backend=backend, seed=run.attrs["seed"],
