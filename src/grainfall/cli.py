@@ -350,13 +350,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     if path.is_dir():
         if args.size is not None:
             raise InputError("--size applies to scenes, not to saved runs")
-        source = open_run(path)
-        damaged = [k for k, _ in source.check()]
-        if len(damaged) == len(source):
-            raise InputError(f"{path}: no frame of the run reads back intact")
-        if damaged:
-            print(f"warning: {path}: frames {', '.join(map(str, damaged))} are missing or "
-                  "damaged; the viewer refuses them", file=sys.stderr)  # fmt: skip
+        source = open_run(path)  # the viewer names its damaged frames, if any
     else:
         source = resolve_scene(args.scene, args.size)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
@@ -404,12 +398,13 @@ def cmd_info(args: argparse.Namespace) -> int:
             bad = [k for k, reason in problems if reason.startswith(what)]
             if bad:
                 print(f"{what}: frame{'s' * (len(bad) > 1)} {', '.join(map(str, bad))}")
-        good = run.last_good()
+        bad = {k for k, _ in problems}
+        good = next((k for k in range(len(run) - 1, -1, -1) if k not in bad), None)
         if good is not None:
             tally = counts(run.frame(good), run.materials)
             label = "last frame" if good == len(run) - 1 else f"frame {good}"
             print(f"{label:<10} " + ", ".join(f"{k} {v:,}" for k, v in tally.items()))
-        if problems and good is not None:
+        if good is not None and good < len(run) - 1:  # the last frame cannot be resumed from
             print(f"resume from the last good frame with: grainfall run --resume {run.path} "
                   f"--from-frame {good}")  # fmt: skip
     else:

@@ -203,8 +203,7 @@ class RunWriter:
         self._encoder = zstd.Encoder()
         self._steps = list(steps)
         self._totals = list(totals)
-        # a run from before checksums gets none for its old frames (0 never matches a crc of a
-        # zstd frame, whose magic number makes it non-zero) -- keep it unverified instead
+        # a run written before frames had checksums stays without them as it grows
         self._checksums = None if checksums is None and steps else list(checksums or [])
         self._queue: queue.Queue = queue.Queue(maxsize=2)
         self._error: BaseException | None = None

@@ -172,8 +172,14 @@ class Viewer:
             self.sim = None
             self.materials = self.run.materials
             self.shape = self.run.shape
-            damaged = {k for k, _ in self.run.check()}  # start on the first intact frame
-            self.frame_index = next((k for k in range(len(self.run)) if k not in damaged), 0)
+            damaged = [k for k, _ in self.run.check()]
+            intact = sorted(set(range(len(self.run))) - set(damaged))
+            if not intact:
+                raise InputError(f"{self.run.path}: no frame of the run reads back intact")
+            if damaged:
+                log.warning("viewer: %s: frames %s are missing or damaged; the viewer refuses "
+                            "them", self.run.path, ", ".join(map(str, damaged)))  # fmt: skip
+            self.frame_index = intact[0]
         self._thread = threading.Thread(
             target=self._step_loop, name="grainfall-stepper", daemon=True
         )
@@ -258,8 +264,11 @@ class Viewer:
             with self.lock:
                 # paused, requested steps go in the same short stretches: a flood of step
                 # requests never holds the lock long enough to delay a paint
-                n = min(self._pending_steps, chunk) if self.paused else chunk
-                self._pending_steps -= n if self.paused else self._pending_steps
+                if self.paused:
+                    n = min(self._pending_steps, chunk)
+                    self._pending_steps -= n
+                else:
+                    n, self._pending_steps = chunk, 0
                 self.sim.step(n)
                 self.version += 1
             elapsed = time.perf_counter() - start
