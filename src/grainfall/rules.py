@@ -46,12 +46,13 @@ import io
 import json
 import os
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numba
 import numpy as np
 
-from .core import IDENTITY, MAX_MATERIALS, PERM_MASK, THRESHOLD_SHIFT
+from .core import IDENTITY, INVERSE_SYMMETRIES, MAX_MATERIALS, PERM_MASK, THRESHOLD_SHIFT
 from .files import write_atomic
 from .materials import Kind, MaterialTable
 
@@ -107,6 +108,22 @@ class Rules:
         entry = int(self.table[self.index(block_materials)])
         src = [(entry >> (3 * c)) & 7 for c in range(8)]
         return src, entry >> THRESHOLD_SHIFT
+
+    @property
+    def weights(self) -> np.ndarray:
+        """``weights[s, p]``: the base-radix weight of physical cell ``p`` of a block under
+        symmetry ``s``, so the block's index is ``sum(material(p) * weights[s, p])``; int64,
+        shape ``(8, 8)``."""
+        return self.radix ** INVERSE_SYMMETRIES.astype(np.int64)
+
+    @cached_property
+    def quiet(self) -> np.ndarray:
+        """``quiet[i]``: the block whose physical cells hold the base-radix digits of ``i``
+        (cell ``p`` the digit of ``radix**p``) stays as it is under every symmetry and every
+        random byte. ``bool``, shape ``(radix**8,)``; what lets settled regions sleep."""
+        out = np.empty(self.table.size, dtype=np.bool_)
+        _fill_quiet(out, self.table, self.radix, self.weights)
+        return out
 
 
 def cache_dir() -> Path:
@@ -352,6 +369,27 @@ def _fill_table(table, radix, kind, heaviness, reject):
         base = hi * quarter
         for lo in range(quarter):
             table[base + lo] = _transition(high | packed_quarter[lo], kind, heaviness, reject)
+
+
+@numba.njit(cache=True, parallel=True)
+def _fill_quiet(out, table, radix, weights):
+    # every rule moves cells of different materials, so an entry changes its block exactly
+    # when its permutation is not the identity
+    for i in numba.prange(out.size):
+        digits = np.empty(8, dtype=np.int64)
+        place = 1
+        for p in range(8):
+            digits[p] = (i // place) % radix
+            place *= radix
+        still = True
+        for s in range(8):
+            index = 0
+            for p in range(8):
+                index += digits[p] * weights[s, p]
+            if (table[index] & PERM_MASK) != IDENTITY:
+                still = False
+                break
+        out[i] = still
 
 
 @numba.njit(cache=True, parallel=True)

@@ -27,6 +27,10 @@ class Simulation:
         t: the step counter to start from (to continue a saved run).
         sources: emitters and drains (:class:`~grainfall.sources.Source`) applied after
             each step; :attr:`source_totals` counts what they changed.
+        sparse: let settled regions sleep: bricks of ``8**3`` cells in which no block can
+            change are skipped until a cell near them changes or is written (the cpu
+            backend; the others step every block). The result is the same either way;
+            ``False`` steps every block, for comparison.
 
     >>> import grainfall
     >>> sim = grainfall.Simulation(grainfall.scenes.bowl(16), backend="cpu")
@@ -43,6 +47,7 @@ class Simulation:
         seed: int = 0,
         t: int = 0,
         sources: tuple[Source, ...] | list[Source] = (),
+        sparse: bool = True,
     ) -> None:
         self.materials = default() if materials is None else materials
         if not isinstance(self.materials, MaterialTable):
@@ -60,7 +65,7 @@ class Simulation:
         self.rules = rules.compile(self.materials)
         backend_class = backends.resolve(backend)
         self.backend_name = backend_class.name
-        self._backend = backend_class(cells, self.rules)
+        self._backend = backend_class(cells, self.rules, sparse=bool(sparse))
         self.shape: tuple[int, int, int] = cells.shape
         self.sources = tuple(sources)
         for source in self.sources:
@@ -121,6 +126,12 @@ class Simulation:
         if values.size and int((values & MATERIAL_MASK).max()) >= len(self.materials):
             raise ValueError("region values hold a material id beyond the table")
         self._backend.set_region(region, values)
+
+    @property
+    def awake_fraction(self) -> float:
+        """The share of the grid that the next step reads: 1.0 while everything moves (or
+        without ``sparse``), 0.0 once every region has settled."""
+        return self._backend.awake_fraction
 
     def close(self) -> None:
         """Release what the backend holds on its device (GPU memory); the simulation is not

@@ -41,8 +41,12 @@ class Backend(abc.ABC):
         (also, with ``automatic``, where it should not be chosen by ``backend="auto"``)."""
 
     @abc.abstractmethod
-    def __init__(self, cells: np.ndarray, rules: Rules) -> None:
-        """Take a validated ``uint8`` grid of shape ``(nz, ny, nx)`` and compiled rules."""
+    def __init__(self, cells: np.ndarray, rules: Rules, *, sparse: bool = True) -> None:
+        """Take a validated ``uint8`` grid of shape ``(nz, ny, nx)`` and compiled rules.
+
+        ``sparse``: skip regions where no block can change, where the backend can (the same
+        result either way); backends that cannot ignore it.
+        """
 
     def run(self, t: int, n: int, seed: int) -> None:
         """Advance the grid by steps ``t, t+1, ..., t+n-1``."""
@@ -75,6 +79,12 @@ class Backend(abc.ABC):
     @abc.abstractmethod
     def set_cells(self, cells: np.ndarray) -> None:
         """Replace the grid by a validated grid of the same shape."""
+
+    @property
+    def awake_fraction(self) -> float:
+        """The share of the grid that the next step reads: below 1 where settled regions
+        sleep (``sparse``)."""
+        return 1.0
 
     def close(self) -> None:  # noqa: B027 - most backends hold nothing to release
         """Release what the backend holds on its device; it is not used afterwards."""
@@ -109,10 +119,9 @@ class LayeredBackend(Backend):
 
     def level(self, t: int, seed: int) -> None:
         cells = self.get_cells()
-        before = cells.copy()
-        if levelling.level(cells, self._rules, t, seed):
-            changed = np.flatnonzero((cells != before).any(axis=(1, 2)))
-            lo, hi = int(changed[0]), int(changed[-1]) + 1
+        moved = levelling.level(cells, self._rules, t, seed).moved
+        if moved.size:
+            lo, hi = int(moved[:, 0].min()), int(moved[:, 0].max()) + 1
             self._write_layers(cells[lo:hi], lo)
 
     def _layer_span(self, region) -> tuple[int, int, tuple[slice, slice, slice]]:

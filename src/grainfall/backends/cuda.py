@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import config, cuda
 
-from ..core import INVERSE_SYMMETRIES, SOLID_ID, SYMMETRIES, offset, step_key
+from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
 from .base import BackendUnavailable, LayeredBackend
 
@@ -100,7 +100,7 @@ class CudaBackend(LayeredBackend):
         major, minor = device.compute_capability
         return f"{name} (CUDA, compute capability {major}.{minor})"
 
-    def __init__(self, cells: np.ndarray, rules: Rules) -> None:
+    def __init__(self, cells: np.ndarray, rules: Rules, *, sparse: bool = True) -> None:
         self.probe()
         self._rules = rules
         nz, ny, nx = cells.shape
@@ -109,7 +109,7 @@ class CudaBackend(LayeredBackend):
         self._grid = cuda.device_array(self._padded, dtype=np.uint8)
         self._table = cuda.to_device(rules.table)
         self._symmetries = cuda.to_device(SYMMETRIES)
-        self._weights = cuda.to_device(rules.radix ** INVERSE_SYMMETRIES.astype(np.int64))
+        self._weights = cuda.to_device(rules.weights)
         self.set_cells(cells)
 
     def run_blocks(self, t: int, n: int, seed: int) -> None:

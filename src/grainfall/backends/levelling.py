@@ -14,6 +14,8 @@ memory that grow with the fluid's runs and surfaces rather than with the grid:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 
@@ -108,7 +110,11 @@ def _join_rows(parent, row_first, x0, x1, ra, rb):
 
 @numba.njit(cache=True)
 def _level(view, material, displaces, key, jet_accept):
-    """Level one fluid's bodies in ``view`` (uint8, (nz, ny, nx)) in place; return the moves."""
+    """Level one fluid's bodies in ``view`` (uint8, (nz, ny, nx)) in place.
+
+    Returns ``(live, moved)``: ``live`` when some body had a source above an exit (the pass
+    can then move cells, for some key), and the flat indices of the cells it swapped (int64).
+    """
     nz, ny, nx = view.shape
     rows = nz * ny
     run_count = np.empty(rows, dtype=np.int64)
@@ -118,8 +124,9 @@ def _level(view, material, displaces, key, jet_accept):
     for r in range(rows):
         row_first[r + 1] = row_first[r] + run_count[r]
     n = row_first[rows]
+    none = np.empty(0, dtype=np.int64)
     if n == 0:
-        return 0
+        return False, none
     x0 = np.empty(n, dtype=np.int64)
     x1 = np.empty(n, dtype=np.int64)
     _fill_runs(view, material, row_first, x0, x1)
@@ -235,7 +242,7 @@ def _level(view, material, displaces, key, jet_accept):
                 if z < lowest[owner]:
                     lowest[owner] = z
     if n_exits == 0:
-        return 0
+        return False, none
 
     # sources above their body's lowest exit
     src_flat = np.empty(1024, dtype=np.int64)
@@ -257,7 +264,7 @@ def _level(view, material, displaces, key, jet_accept):
                 src_owner[n_src] = root
                 n_src += 1
     if n_src == 0:
-        return 0
+        return False, none
 
     slot = np.empty(n, dtype=np.int64)  # scratch for the counting sort by body
     src = _by_owner(src_flat[:n_src], src_owner[:n_src], slot, ny, nx, nz, key, True)
@@ -266,6 +273,7 @@ def _level(view, material, displaces, key, jet_accept):
     move_src = np.empty(min(n_src, n_exits), dtype=np.int64)
     move_exit = np.empty(min(n_src, n_exits), dtype=np.int64)
     moves = 0
+    live = False
     i = j = 0
     while i < n_src and j < n_exits:
         a, b = src_owner[src[i]], exit_owner[ext[j]]
@@ -286,6 +294,7 @@ def _level(view, material, displaces, key, jet_accept):
             zs, ze = fs // (ny * nx), fe // (ny * nx)
             if zs <= ze:
                 break
+            live = True
             ye, xe = (fe // nx) % ny, fe % nx
             if ze > 0 and displaces[view[ze - 1, ye, xe] & 7]:  # an open exit: a jet
                 bits = mix32(_cell_hash(ze, ye, xe, key)) & 0xFFFF
@@ -295,6 +304,7 @@ def _level(view, material, displaces, key, jet_accept):
             move_exit[moves] = fe
             moves += 1
         i, j = i_end, j_end
+    moved = np.empty(2 * moves, dtype=np.int64)
     for k in range(moves):
         fs, fe = move_src[k], move_exit[k]
         zs, ys, xs = fs // (ny * nx), (fs // nx) % ny, fs % nx
@@ -302,7 +312,8 @@ def _level(view, material, displaces, key, jet_accept):
         v = view[zs, ys, xs]
         view[zs, ys, xs] = view[ze, ye, xe]
         view[ze, ye, xe] = v
-    return moves
+        moved[2 * k], moved[2 * k + 1] = fs, fe
+    return live, moved
 
 
 @numba.njit(cache=True)
@@ -344,19 +355,39 @@ def _by_owner(flat, owner, slot, ny, nx, nz, key, highest_first):
     return order
 
 
-def level(view: np.ndarray, rules: Rules, t: int, seed: int) -> int:
+@dataclass(frozen=True)
+class PassResult:
+    """What one levelling pass did.
+
+    Attributes:
+        moved: ``(k, 3)`` int64 ``(z, y, x)`` of the cells it swapped (each move is 2 cells).
+        settled: no body of any fluid had a source above an exit, so the pass moved nothing
+            and moves nothing, whatever its key, until some cell changes.
+    """
+
+    moved: np.ndarray
+    settled: bool
+
+
+def level(view: np.ndarray, rules: Rules, t: int, seed: int) -> PassResult:
     """The levelling pass after step ``t`` on ``view`` (uint8, (nz, ny, nx)), in place.
 
-    ``view`` may be a strided view (such as a padded grid's interior). Returns the cells moved.
+    ``view`` may be a strided view (such as a padded grid's interior).
     """
     key = level_key(t, seed)
-    moves = 0
+    nz, ny, nx = view.shape
+    settled = True
+    moved = []
     for fluid in rules.levelling:
         target = view[::-1] if fluid.rises else view
-        moves += _level(
+        live, flat = _level(
             target, np.int64(fluid.material), fluid.displaces, np.int64(key), JET_ACCEPT
         )
-    return moves
+        settled &= not live
+        z, y, x = np.unravel_index(flat, (nz, ny, nx))
+        moved.append(np.stack([nz - 1 - z if fluid.rises else z, y, x], axis=1))
+    cells = np.concatenate(moved) if moved else np.empty((0, 3), dtype=np.int64)
+    return PassResult(cells.astype(np.int64, copy=False), settled)
 
 
 def has_fluid(cells: np.ndarray, rules: Rules) -> bool:

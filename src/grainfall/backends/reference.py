@@ -194,7 +194,7 @@ class ReferenceBackend(Backend):
     def probe(cls, automatic: bool = False) -> str:
         return "numpy on the CPU (1 thread)"
 
-    def __init__(self, cells: np.ndarray, rules: Rules) -> None:
+    def __init__(self, cells: np.ndarray, rules: Rules, *, sparse: bool = True) -> None:
         self._rules = rules
         self.set_cells(cells)
 

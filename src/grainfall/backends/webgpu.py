@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import INVERSE_SYMMETRIES, SOLID_ID, SYMMETRIES, offset, step_key
+from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
 from .base import BackendUnavailable, LayeredBackend
 
@@ -138,7 +138,14 @@ class WgpuBackend(LayeredBackend):
             raise BackendUnavailable(f"{describe(adapter)} is a software adapter")
         return describe(adapter)
 
-    def __init__(self, cells: np.ndarray, rules: Rules, max_binding: int | None = None) -> None:
+    def __init__(
+        self,
+        cells: np.ndarray,
+        rules: Rules,
+        max_binding: int | None = None,
+        *,
+        sparse: bool = True,
+    ) -> None:
         """``max_binding`` lowers the bytes per storage buffer (to test slabs on any device)."""
         wgpu = _wgpu()
         adapter = _adapter()
@@ -168,7 +175,7 @@ class WgpuBackend(LayeredBackend):
         if rules.table.nbytes > min(binding_limit, buffer_limit):
             raise BackendUnavailable("the transition table exceeds the device's storage binding")
         self._table = self.device.create_buffer_with_data(data=rules.table, usage=usage.STORAGE)
-        weights = rules.radix ** INVERSE_SYMMETRIES.astype(np.uint64)
+        weights = rules.weights
         consts = np.concatenate([SYMMETRIES.ravel(), weights.ravel()]).astype(np.uint32)
         self._consts = self.device.create_buffer_with_data(data=consts, usage=usage.STORAGE)
         self._pipeline, self._layout = self._make_pipeline()

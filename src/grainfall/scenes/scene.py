@@ -156,10 +156,15 @@ class Scene:
                 )
         return out
 
-    def simulation(self, backend: str = "auto", seed: int = 0) -> Simulation:
+    def simulation(self, backend: str = "auto", seed: int = 0, sparse: bool = True) -> Simulation:
         """A :class:`~grainfall.Simulation` of this scene, with its emitters and drains."""
         return Simulation(
-            self.cells(), self.materials, backend=backend, seed=seed, sources=self.sources()
+            self.cells(),
+            self.materials,
+            backend=backend,
+            seed=seed,
+            sources=self.sources(),
+            sparse=sparse,
         )
 
     # --- files -----------------------------------------------------------------------------
