@@ -13,11 +13,12 @@ output says which.
 Then, sparse stepping (``Simulation(..., sparse=True)``, the default) against every block
 stepped (``sparse=False``) from the same cells, on the cpu backend: the hourglass while its
 sand flows and after the flow has ended, the sorted ``layers`` and the random fill (where
-nothing sleeps), with the bricks awake at the end and the activity map's size.
+nothing sleeps), with the share of bricks awake at the end and the activity map's size, on
+the backends of ``--sparse-backends``.
 
     python benchmarks/engine.py                      # 128^3, 256^3, 512^3 and a grid > 1 GiB
     python benchmarks/engine.py --sizes 64 128 --backends cpu reference
-    python benchmarks/engine.py --sizes --sparse-size 128   # only the sparse table
+    python benchmarks/engine.py --sizes --sparse-backends cpu wgpu   # only the sparse tables
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 
 import grainfall
 from grainfall import scenes
-from grainfall.backends.cpu import CpuBackend, brick_counts
+from grainfall.backends.cpu import CpuBackend
 
 GIB = 1 << 30
 
@@ -83,31 +84,32 @@ def rate_of_copy(cells: np.ndarray, repeats: int) -> float:
 
 
 def sparse_against_dense(
-    cells: np.ndarray, rules, t: int, steps: int, repeats: int, blocks_only: bool = False
-) -> tuple[float, float, int, int]:
+    backend: str, cells: np.ndarray, rules, t: int, steps: int, repeats: int, blocks_only: bool
+) -> tuple[float, float, float, int]:
     """Seconds per step of ``steps`` steps from step ``t + 32`` with and without sparse
     stepping (best of ``repeats``; the first 32 steps let settled bricks fall asleep), the
-    bricks awake at the end, and the bytes of the activity map."""
+    share of bricks awake at the end, and the bytes of the activity map."""
+    cls = grainfall.backends.get(backend)
     best = {True: float("inf"), False: float("inf")}
     for _ in range(repeats):
         for sparse in (False, True):
-            engine = CpuBackend(cells, rules, sparse=sparse)
+            engine = cls(cells, rules, sparse=sparse)
             engine.run(t, 32, 0)
             start = time.perf_counter()
             if blocks_only:
                 engine.run_blocks(t + 32, steps, 0)
             else:
                 engine.run(t + 32, steps, 0)
+            engine.get_region((slice(0, 1), slice(0, 1), slice(0, 1)))  # waits for a GPU
             best[sparse] = min(best[sparse], (time.perf_counter() - start) / steps)
             if sparse:
-                awake, map_bytes = engine.awake_bricks, engine.activity_bytes
+                awake, map_bytes = engine.awake_fraction, engine.activity_bytes
+            engine.close()
     return best[False], best[True], awake, map_bytes
 
 
-def sparse_table(n: int, repeats: int) -> None:
+def sparse_table(n: int, backends: list[str], repeats: int) -> None:
     """Print the sparse-against-dense table at ``n``^3 (see the module docstring)."""
-    print(f"\nsparse stepping on the cpu backend at {n}^3 (ms per step, best of {repeats})")
-    print(f"{'case':<22}{'from step':>10}{'dense':>9}{'sparse':>9}{'speed-up':>10}{'awake':>12}")
     cases = []
     hourglass = scenes.builtin("hourglass", n).simulation(backend="cpu")
     engine, t = CpuBackend(hourglass.cells, hourglass.rules), n * 8
@@ -123,16 +125,18 @@ def sparse_table(n: int, repeats: int) -> None:
     cases.append(("layers sorted", engine.get_cells(), layers.rules, t, False))
     random = grainfall.Simulation(scenes.random_fill((n, n, n), seed=1), backend="cpu")
     cases.append(("random fill (blocks)", random.cells, random.rules, 0, True))
-    total = int(np.prod(brick_counts((n, n, n))))
-    for name, cells, rules, t, blocks_only in cases:
-        dense, sparse, awake, map_bytes = sparse_against_dense(
-            cells, rules, t, 128, repeats, blocks_only
-        )
-        print(
-            f"{name:<22}{t:>10}{dense * 1e3:>9.3f}{sparse * 1e3:>9.3f}{dense / sparse:>10.2f}"
-            f"{awake:>6}/{total:<5}"
-        )
-    print(f"activity map: {map_bytes} bytes, {map_bytes / n**3:.2%} of the grid's")
+    for backend in backends:
+        print(f"\nsparse stepping on {backend} at {n}^3 (ms per step, best of {repeats})")
+        print(f"{'case':<22}{'from step':>10}{'dense':>9}{'sparse':>9}{'speed-up':>10}{'awake':>8}")
+        for name, cells, rules, t, blocks_only in cases:
+            dense, sparse, awake, map_bytes = sparse_against_dense(
+                backend, cells, rules, t, 128, repeats, blocks_only
+            )
+            print(
+                f"{name:<22}{t:>10}{dense * 1e3:>9.3f}{sparse * 1e3:>9.3f}"
+                f"{dense / sparse:>10.2f}{awake:>8.1%}"
+            )
+        print(f"activity map: {map_bytes} bytes, {map_bytes / n**3:.2%} of the grid's")
 
 
 def steps_for(n_cells: int, budget_cell_updates: float) -> int:
@@ -145,6 +149,7 @@ def main() -> None:
     parser.add_argument(
         "--sparse-size", type=int, default=128, help="grid of the sparse table (0: none)"
     )
+    parser.add_argument("--sparse-backends", nargs="+", default=["cpu"])
     parser.add_argument("--backends", nargs="+", default=["cpu"])
     parser.add_argument("--reference-size", type=int, default=128)
     parser.add_argument("--budget", type=float, default=4e9, help="cell updates per timing")
@@ -193,7 +198,7 @@ def main() -> None:
         "steps (more moving blocks) run slower than the first ones."
     )
     if args.sparse_size:
-        sparse_table(args.sparse_size, args.repeats)
+        sparse_table(args.sparse_size, args.sparse_backends, args.repeats)
 
 
 if __name__ == "__main__":

@@ -5,18 +5,20 @@ import numpy as np
 import pytest
 
 from grainfall import Simulation, materials, rules, scenes
-from grainfall.backends.cpu import BRICK, CpuBackend
+from grainfall.backends.base import BRICK
+from grainfall.backends.cpu import CpuBackend
 from grainfall.core import SYMMETRIES
 from grainfall.scenes import Flow, Scene, shapes
 
 VOID, SOLID, WATER, SAND = 0, 1, 2, 4  # ids in the default table
+SPARSE = {"cpu", "wgpu"}  # the backends that let bricks sleep; the others step every block
 
 
-def dense_and_sparse(cells, table=None, seed=0, sources=()):
-    """The cpu backend stepping every block, and the same grid with sparse stepping."""
+def dense_and_sparse(backend, cells, table=None, seed=0):
+    """The cpu backend stepping every block, and ``backend`` with sparse stepping."""
     return (
-        Simulation(cells, table, backend="cpu", seed=seed, sources=sources, sparse=False),
-        Simulation(cells, table, backend="cpu", seed=seed, sources=sources, sparse=True),
+        Simulation(cells, table, backend="cpu", seed=seed, sparse=False),
+        Simulation(cells, table, backend=backend, seed=seed, sparse=True),
     )
 
 
@@ -48,9 +50,7 @@ def test_a_settled_heap_sleeps_and_stays_exact(backend):
     dense.step(600)
     sim.step(600)
     assert np.array_equal(sim.cells, dense.cells)
-    if backend == "cpu":
-        assert sim.awake_fraction == 0.0
-    assert 0.0 <= sim.awake_fraction <= 1.0
+    assert sim.awake_fraction == (0.0 if backend in SPARSE else 1.0)
 
 
 def test_painting_into_a_sleeping_region_wakes_it(backend):
@@ -59,7 +59,7 @@ def test_painting_into_a_sleeping_region_wakes_it(backend):
     sparse = Simulation(cells, backend=backend, sparse=True)
     for sim in (dense, sparse):
         sim.step(600)
-    if backend == "cpu":
+    if backend in SPARSE:
         assert sparse.awake_fraction == 0.0
     n = cells.shape[0]
     blob = np.full((3, 4, 5), SAND, dtype=np.uint8)
@@ -70,7 +70,7 @@ def test_painting_into_a_sleeping_region_wakes_it(backend):
         sim.set_region(region, blob)
         sim.set_region(puddle, water)
         sim.step(1)
-    if backend == "cpu":
+    if backend in SPARSE:
         assert 0.0 < sparse.awake_fraction < 0.5
     for sim in (dense, sparse):
         sim.step(300)
@@ -78,12 +78,12 @@ def test_painting_into_a_sleeping_region_wakes_it(backend):
     assert not np.array_equal(sparse.cells[region], blob)  # the blob fell
 
 
-def test_replacing_the_cells_wakes_every_brick():
+def test_replacing_the_cells_wakes_every_brick(backend):
     cells = heap_in_a_box()
-    dense, sparse = dense_and_sparse(cells)
+    dense, sparse = dense_and_sparse(backend, cells)
     for sim in (dense, sparse):
         sim.step(600)
-    assert sparse.awake_fraction == 0.0
+    assert sparse.awake_fraction == (0.0 if backend in SPARSE else 1.0)
     fresh = scenes.bowl(32)
     for sim in (dense, sparse):
         sim.cells = fresh
@@ -110,24 +110,24 @@ def test_an_emitter_beside_sleeping_bricks(backend):
         sim.step(250)
         assert np.array_equal(sim.cells, dense.cells)
         assert sim.source_totals == dense.source_totals
-    if backend == "cpu":
+    if backend in SPARSE:
         assert 0.0 < sim.awake_fraction < 1.0  # the stream and the heap awake, the far floor not
 
 
 @pytest.mark.parametrize("shape", [(9, 13, 17), (16, 15, 33), (2, 3, 41), (25, 8, 7)])
-def test_odd_grid_sizes(shape, rich_table):
+def test_odd_grid_sizes(backend, shape, rich_table):
     cells = scenes.random_fill(shape, rich_table, seed=7)
     cells[: shape[0] // 2] = (cells[: shape[0] // 2] & 0xF8) | SOLID  # settled floor
-    dense, sparse = dense_and_sparse(cells, rich_table, seed=7)
+    dense, sparse = dense_and_sparse(backend, cells, rich_table, seed=7)
     for _ in range(4):
         dense.step(150)
         sparse.step(150)
         assert np.array_equal(sparse.cells, dense.cells)
-    if shape[0] // 2 >= BRICK:
+    if shape[0] // 2 >= BRICK and backend in SPARSE:
         assert sparse.awake_fraction < 1.0  # the bricks of solid sleep
 
 
-def test_equals_the_reference_after_thousands_of_steps():
+def test_equals_the_reference_after_thousands_of_steps(backend):
     table = materials.default().with_material(materials.OIL)
     rng = np.random.default_rng(3)
     shape = (17, 19, 45)
@@ -138,22 +138,23 @@ def test_equals_the_reference_after_thousands_of_steps():
     cells[:, :, 22:24] = SOLID  # keeps the fluids from the sand
     cells |= rng.integers(0, 32, size=shape, dtype=np.uint8) << 3  # tags
     reference = Simulation(cells, table, backend="reference", seed=11)
-    sparse = Simulation(cells, table, backend="cpu", seed=11, sparse=True)
+    sparse = Simulation(cells, table, backend=backend, seed=11, sparse=True)
     for _ in range(5):
         reference.step(600)
         sparse.step(600)
         assert np.array_equal(sparse.cells, reference.cells)
-    assert sparse.awake_fraction < 1.0  # the sand's bricks have settled
+    if backend in SPARSE:
+        assert sparse.awake_fraction < 1.0  # the sand's bricks have settled
 
 
-def test_a_level_tank_sleeps_until_water_is_poured_in():
+def test_a_level_tank_sleeps_until_water_is_poured_in(backend):
     n = 24
     cells = np.zeros((n, n, n), np.uint8)
     cells[:5] = WATER  # whole layers: nothing can move
-    dense, sparse = dense_and_sparse(cells)
+    dense, sparse = dense_and_sparse(backend, cells)
     for sim in (dense, sparse):
         sim.step(40)
-    assert sparse.awake_fraction == 0.0
+    assert sparse.awake_fraction == (0.0 if backend in SPARSE else 1.0)
     for sim in (dense, sparse):
         sim.set_region(
             (slice(n - 6, n - 2), slice(2, 6), slice(2, 6)), np.full((4, 4, 4), WATER, np.uint8)

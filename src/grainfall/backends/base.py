@@ -13,6 +13,17 @@ from ..rules import Rules
 from . import levelling
 from .levelling import has_fluid
 
+#: Sparse stepping (cpu, wgpu) tracks the grid in bricks of ``BRICK**3`` cells.
+BRICK_SHIFT = 3
+BRICK = 1 << BRICK_SHIFT
+#: An awake brick unchanged for this many steps is checked, and sleeps if it is quiet.
+CALM_STEPS = 16
+
+
+def brick_counts(shape: tuple[int, int, int]) -> tuple[int, int, int]:
+    """Bricks ``(nbrz, nbry, nbrx)`` that cover a grid of ``shape`` (``BRICK`` cells a side)."""
+    return tuple(-(-int(n) // BRICK) for n in shape)
+
 
 class BackendUnavailable(GrainfallError, RuntimeError):
     """A backend cannot run on this machine; the message says what is missing and how to fix it."""
@@ -86,6 +97,11 @@ class Backend(abc.ABC):
         sleep (``sparse``)."""
         return 1.0
 
+    @property
+    def activity_bytes(self) -> int:
+        """Bytes of the map of settled regions (0 without ``sparse``)."""
+        return 0
+
     def close(self) -> None:  # noqa: B027 - most backends hold nothing to release
         """Release what the backend holds on its device; it is not used afterwards."""
 
@@ -118,11 +134,26 @@ class LayeredBackend(Backend):
         return np.ascontiguousarray(self._read_layers(0, self._shape[0]))
 
     def level(self, t: int, seed: int) -> None:
+        if not self._pass_needed():
+            return
         cells = self.get_cells()
-        moved = levelling.level(cells, self._rules, t, seed).moved
+        result = levelling.level(cells, self._rules, t, seed)
+        moved = result.moved
         if moved.size:
             lo, hi = int(moved[:, 0].min()), int(moved[:, 0].max()) + 1
             self._write_layers(cells[lo:hi], lo)
+        self._after_pass(result)
+
+    def _pass_needed(self) -> bool:
+        """Whether the levelling pass can change anything now (a backend that knows that
+        nothing changed since a settled pass says no)."""
+        return True
+
+    def _after_pass(self, result: levelling.PassResult) -> None:
+        """Called with what each levelling pass did."""
+
+    def _written(self, lo: tuple[int, int, int], hi: tuple[int, int, int]) -> None:
+        """Called after cells ``lo .. hi`` (inclusive corners, (z, y, x)) were written."""
 
     def _layer_span(self, region) -> tuple[int, int, tuple[slice, slice, slice]]:
         """The layers ``lo .. hi - 1`` that ``region`` spans, and the region within them."""
@@ -140,4 +171,9 @@ class LayeredBackend(Backend):
             layers = self._read_layers(lo, hi).copy()
             layers[local] = values
             self._write_layers(layers, lo)
+            spans = [range(n)[r] for n, r in zip(self._shape, region, strict=True)]
+            if all(len(span) for span in spans):
+                self._written(
+                    tuple(span.start for span in spans), tuple(span.stop - 1 for span in spans)
+                )
         self._note_written(np.asarray(values), whole=False)

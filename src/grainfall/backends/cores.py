@@ -28,7 +28,8 @@ def _busy_and_total_ticks() -> tuple[int, int] | None:
         return None
     if not fields or fields[0] != "cpu":
         return None
-    ticks = [int(v) for v in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    # user nice system idle iowait irq softirq; steal (other machines' time) is not ours to use
+    ticks = [int(v) for v in fields[1:8]]
     idle = ticks[3] + ticks[4]
     return sum(ticks) - idle, sum(ticks)
 

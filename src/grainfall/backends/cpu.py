@@ -16,19 +16,13 @@ import numpy as np
 from ..core import OFFSETS, SOLID_ID, SYMMETRIES
 from ..rules import Rules
 from . import levelling
-from .base import Backend
+from .base import BRICK, BRICK_SHIFT, CALM_STEPS, Backend, brick_counts
 from .cores import CoreShare
 from .levelling import mix32 as _mix32
 
 _OFFSETS = np.array(OFFSETS, dtype=np.int64)
 _REPEAT_BYTE = 0x0101010101010101
-
-#: Sparse stepping tracks the grid in bricks of ``BRICK**3`` cells (3 bytes of state each,
-#: 0.6% of the grid's bytes).
-BRICK_SHIFT = 3
-BRICK = 1 << BRICK_SHIFT
-#: An awake brick unchanged for this many steps is checked, and sleeps if it is quiet.
-CALM_STEPS = 16
+ALL_AWAKE = 2  # a row of bricks along x with every brick awake (1: some)
 
 
 @numba.njit(cache=True, inline="always")
@@ -136,18 +130,7 @@ def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
             rows, row_words = _block_rows(grid, words, z, y)
             v = np.empty(8, dtype=np.uint8)
             _step_blocks(
-                rows,
-                row_words,
-                1 - ox,
-                0,
-                nbx,
-                ky,
-                v,
-                table,
-                symmetries,
-                weights,
-                no_marks,
-                nx,
+                rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights, no_marks, nx
             )
 
 
@@ -176,7 +159,8 @@ def _run_sparse(
     row_awake = np.empty((nbrz, nbry), dtype=np.uint8)
     for bz in range(nbrz):
         for by in range(nbry):
-            row_awake[bz, by] = awake[bz, by].max()
+            count = awake[bz, by].sum()
+            row_awake[bz, by] = ALL_AWAKE if count == nbrx else min(count, 1)
     any_change = False
     for i in range(n):
         if n_awake == 0:
@@ -185,59 +169,72 @@ def _run_sparse(
         oz, oy, ox = offsets[t % 8, 0], offsets[t % 8, 1], offsets[t % 8, 2]
         key = _mix32(_mix32((seed & 0xFFFFFFFF) ^ 0x9E3779B9) ^ (t & 0xFFFFFFFF))
         nbz, nby, nbx = (nz + oz + 1) // 2, (ny + oy + 1) // 2, (nx + ox + 1) // 2
-        for r in numba.prange(nbz * nby):
-            jz, jy = r // nby, r % nby
-            z0, y0 = 2 * jz - oz, 2 * jy - oy  # the block row's lower cells (interior)
-            bza, bzb = max(z0, 0) >> BRICK_SHIFT, min(z0 + 1, nz - 1) >> BRICK_SHIFT
-            bya, byb = max(y0, 0) >> BRICK_SHIFT, min(y0 + 1, ny - 1) >> BRICK_SHIFT
-            near = row_awake[bza, bya] | row_awake[bza, byb]
-            if not (near | row_awake[bzb, bya] | row_awake[bzb, byb]):
-                continue
-            ky = _mix32(_mix32(key ^ jz) ^ jy)
-            rows, row_words = _block_rows(grid, words, z0 + 1, y0 + 1)
+        for jz in numba.prange(nbz):  # a block layer each: allocations once per layer
             v = np.empty(8, dtype=np.uint8)
             row_marks = np.zeros(nbrx, dtype=np.uint8)
-            # runs of bricks along x awake in the block row's brick rows: the blocks with a
-            # cell in them (with ox = 1, blocks straddle bricks: the run takes one more)
-            bx = 0
-            while bx < nbrx:
-                here = awake[bza, bya, bx] | awake[bza, byb, bx] | awake[bzb, bya, bx]
-                if not (here | awake[bzb, byb, bx]):
-                    bx += 1
+            for jy in range(nby):
+                z0, y0 = 2 * jz - oz, 2 * jy - oy  # the block row's lower cells (interior)
+                bza, bzb = max(z0, 0) >> BRICK_SHIFT, min(z0 + 1, nz - 1) >> BRICK_SHIFT
+                bya, byb = max(y0, 0) >> BRICK_SHIFT, min(y0 + 1, ny - 1) >> BRICK_SHIFT
+                near = row_awake[bza, bya] | row_awake[bza, byb]
+                if not (near | row_awake[bzb, bya] | row_awake[bzb, byb]):
                     continue
-                end = bx + 1
-                while end < nbrx and (
-                    awake[bza, bya, end]
-                    | awake[bza, byb, end]
-                    | awake[bzb, bya, end]
-                    | awake[bzb, byb, end]
+                ky = _mix32(_mix32(key ^ jz) ^ jy)
+                rows, row_words = _block_rows(grid, words, z0 + 1, y0 + 1)
+                # runs of bricks along x awake in the block row's brick rows: the blocks with a
+                # cell in them (with ox = 1, blocks straddle bricks: the run takes one more);
+                # where a brick row is all awake, the whole row is one run
+                full = row_awake[bza, bya] == ALL_AWAKE or row_awake[bza, byb] == ALL_AWAKE
+                full |= row_awake[bzb, bya] == ALL_AWAKE or row_awake[bzb, byb] == ALL_AWAKE
+                bx = 0
+                if full:
+                    _step_blocks(
+                        rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
+                        row_marks, nx,
+                    )  # fmt: skip
+                    bx = nbrx
+                while bx < nbrx:
+                    here = awake[bza, bya, bx] | awake[bza, byb, bx] | awake[bzb, bya, bx]
+                    if not (here | awake[bzb, byb, bx]):
+                        bx += 1
+                        continue
+                    end = bx + 1
+                    while end < nbrx and (
+                        awake[bza, bya, end]
+                        | awake[bza, byb, end]
+                        | awake[bzb, bya, end]
+                        | awake[bzb, byb, end]
+                    ):
+                        end += 1
+                    lo, hi = bx * (BRICK // 2), min(nbx, end * (BRICK // 2) + ox)
+                    _step_blocks(
+                        rows,
+                        row_words,
+                        1 - ox,
+                        lo,
+                        hi,
+                        ky,
+                        v,
+                        table,
+                        symmetries,
+                        weights,
+                        row_marks,
+                        nx,
+                    )
+                    bx = end
+                # the bricks of the row's changed blocks: cells z0 .. z0 + 1 (and y)
+                for bz in range(
+                    max(z0, 0) >> BRICK_SHIFT, (min(z0 + 1, nz - 1) >> BRICK_SHIFT) + 1
                 ):
-                    end += 1
-                lo, hi = bx * (BRICK // 2), min(nbx, end * (BRICK // 2) + ox)
-                _step_blocks(
-                    rows,
-                    row_words,
-                    1 - ox,
-                    lo,
-                    hi,
-                    ky,
-                    v,
-                    table,
-                    symmetries,
-                    weights,
-                    row_marks,
-                    nx,
-                )
-                bx = end
-            # the bricks of the row's changed blocks: cells z0 .. z0 + 1 (and y)
-            for bz in range(max(z0, 0) >> BRICK_SHIFT, (min(z0 + 1, nz - 1) >> BRICK_SHIFT) + 1):
-                for by in range(
-                    max(y0, 0) >> BRICK_SHIFT, (min(y0 + 1, ny - 1) >> BRICK_SHIFT) + 1
-                ):
-                    for bx in range(nbrx):
-                        if row_marks[bx]:
-                            marks[bz, by, bx] = 1
-                            row_marked[bz, by] = 1
+                    for by in range(
+                        max(y0, 0) >> BRICK_SHIFT, (min(y0 + 1, ny - 1) >> BRICK_SHIFT) + 1
+                    ):
+                        # write only what is not set yet: the other threads read these lines
+                        for bx in range(nbrx):
+                            if row_marks[bx] and not marks[bz, by, bx]:
+                                marks[bz, by, bx] = 1
+                                row_marked[bz, by] = 1
+                row_marks[:] = 0
         n_awake = 0
         changed_here = 0
         for r in numba.prange(nbrz * nbry):
@@ -260,7 +257,7 @@ def _run_sparse(
                         else:
                             calm[bz, by, bx] = 0
                 row_any += awake[bz, by, bx]
-            row_awake[bz, by] = 1 if row_any else 0
+            row_awake[bz, by] = ALL_AWAKE if row_any == nbrx else min(row_any, 1)
             n_awake += row_any
         if changed_here:
             any_change = True
@@ -433,8 +430,3 @@ def _cores() -> CoreShare:
     if not _core_share:
         _core_share.append(CoreShare())
     return _core_share[0]
-
-
-def brick_counts(shape: tuple[int, int, int]) -> tuple[int, int, int]:
-    """Bricks ``(nbrz, nbry, nbrx)`` that cover a grid of ``shape`` (``BRICK`` cells a side)."""
-    return tuple(-(-int(n) // BRICK) for n in shape)

@@ -9,6 +9,14 @@
 // With even origins no block straddles, and one dispatch covers every word.
 // A grid larger than one storage binding is cut into slabs of whole layers; a slab also
 // holds a copy of the next slab's first layer, which the host refreshes around each step.
+//
+// Sparse stepping (one slab only) tracks the grid in bricks of 8^3 cells, as the cpu backend
+// does (grainfall/backends/cpu.py, _run_sparse): an invocation whose cells lie only in
+// sleeping bricks returns at once, and one that changes a block marks the bricks of its
+// cells. After each step, `settle` wakes the marked bricks, lets an awake brick that stayed
+// unmarked for CALM_STEPS steps fall asleep when every block of every offset that meets it
+// is quiet, and gathers the box of awake bricks; `plan` turns that box into the next step's
+// dispatch sizes, so a settled grid dispatches nothing.
 
 struct Params {
     key: u32,          // step_key(t, seed)
@@ -25,6 +33,22 @@ struct Params {
     layer_first: u32,  // padded z of the slab's first stored layer
     words_per_pass: u32,
     stride: u32,
+    sparse: u32,       // 1: skip invocations in sleeping bricks, offset by the box of `control`
+    pad: u32,
+}
+
+// Sizes for `settle` and `plan`.
+struct Grid {
+    nbrz: u32,         // bricks along z, y, x
+    nbry: u32,
+    nbrx: u32,
+    nz: u32,           // cells along z, y, x (unpadded)
+    ny: u32,
+    nx: u32,
+    words_per_row: u32,
+    rows_per_layer: u32,
+    radix: u32,
+    pad0: u32,
     pad1: u32,
     pad2: u32,
 }
@@ -36,7 +60,21 @@ struct Params {
 // under symmetry s at 64 + 8 * s + p.
 @group(0) @binding(3) var<storage, read> consts: array<u32>;
 
+// [0, nb): per brick, bit 0 awake, bit 1 marked (the step changed one of its cells) and
+// bits 8.. its calm steps; nb: whether any brick was marked since the host last cleared it;
+// nb + 1 ..: the box of awake bricks being gathered (min z, y, x, then max z, y, x).
+@group(0) @binding(4) var<storage, read_write> bricks: array<atomic<u32>>;
+// [0, 3) and [4, 7): workgroup counts for stride 1 and 2; [8, 11): the box's first block
+// layer, block row and word.
+@group(0) @binding(5) var<storage, read> control: array<u32>;
+@group(0) @binding(6) var<storage, read> quiet: array<u32>;  // bit i: Rules.quiet[i]
+@group(0) @binding(7) var<storage, read_write> control_out: array<u32>;
+@group(0) @binding(8) var<uniform> G: Grid;
+
 const IDENTITY: u32 = 0x00FAC688u;  // 0o76543210
+const BRICK_SHIFT: u32 = 3u;
+const CALM_STEPS: u32 = 16u;
+const NONE: u32 = 0xFFFFFFFFu;
 const REPEAT: u32 = 0x01010101u;
 
 fn mix32(x0: u32) -> u32 {
@@ -58,8 +96,23 @@ fn with_byte(word: u32, b: u32, value: u32) -> u32 {
     return (word & ~(0xFFu << shift)) | (value << shift);
 }
 
+fn brick_count() -> u32 {
+    return G.nbrz * G.nbry * G.nbrx;
+}
+
+// the bricks of interior cells lo .. lo + 1 along an axis of n cells
+fn brick_span(lo: i32, n: u32) -> vec2<u32> {
+    let a = min(u32(max(lo, 0)), n - 1u);
+    let b = min(u32(lo + 1), n - 1u);
+    return vec2<u32>(a >> BRICK_SHIFT, b >> BRICK_SHIFT);
+}
+
 @compute @workgroup_size(64)
-fn step(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn step(@builtin(global_invocation_id) gid_in: vec3<u32>) {
+    var gid = gid_in;
+    if (P.sparse == 1u) {
+        gid = vec3<u32>(gid.x + control[10] / P.stride, gid.y + control[9], gid.z + control[8]);
+    }
     if (gid.x >= P.words_per_pass || gid.y >= P.nby || gid.z >= P.nbz) {
         return;
     }
@@ -69,6 +122,29 @@ fn step(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let jy = gid.y;
     let jz = P.jz_first + gid.z;
+    // the bricks of this invocation's cells: interior z 2 jz - oz and the next, y alike, and
+    // x from 4 w + (1 - ox) - 1 to 3 cells on
+    var span_z = vec2<u32>(0u, 0u);
+    var span_y = vec2<u32>(0u, 0u);
+    var span_x = vec2<u32>(0u, 0u);
+    if (P.sparse == 1u) {
+        span_z = brick_span(2 * i32(jz) - i32(P.oz), G.nz);
+        span_y = brick_span(2 * i32(jy) - i32(P.oy), G.ny);
+        let x_lo = i32(4u * w) - i32(P.ox);
+        span_x = vec2<u32>(brick_span(x_lo, G.nx).x, brick_span(x_lo + 2, G.nx).y);
+        var awake = false;
+        for (var bz = span_z.x; bz <= span_z.y; bz++) {
+            for (var by = span_y.x; by <= span_y.y; by++) {
+                for (var bx = span_x.x; bx <= span_x.y; bx++) {
+                    let b = (bz * G.nbry + by) * G.nbrx + bx;
+                    awake = awake || (atomicLoad(&bricks[b]) & 1u) == 1u;
+                }
+            }
+        }
+        if (!awake) {
+            return;
+        }
+    }
     let y = 1u - P.oy + 2u * jy;
     let z = 1u - P.oz + 2u * jz;
     let odd = 1u - P.ox;  // parity of the blocks' first x
@@ -156,6 +232,15 @@ fn step(@builtin(global_invocation_id) gid: vec3<u32>) {
         changed_a = true;
         changed_b = changed_b || spill;
     }
+    if (changed_a && P.sparse == 1u) {
+        for (var bz = span_z.x; bz <= span_z.y; bz++) {
+            for (var by = span_y.x; by <= span_y.y; by++) {
+                for (var bx = span_x.x; bx <= span_x.y; bx++) {
+                    atomicOr(&bricks[(bz * G.nbry + by) * G.nbrx + bx], 2u);
+                }
+            }
+        }
+    }
     if (changed_a) {
         for (var r = 0u; r < 4u; r++) {
             cells[rows[r] + w] = a[r];
@@ -166,4 +251,113 @@ fn step(@builtin(global_invocation_id) gid: vec3<u32>) {
             cells[rows[r] + w + 1u] = b[r];
         }
     }
+}
+
+fn cell_at(z: u32, y: u32, x: u32) -> u32 {
+    let word = cells[(z * G.rows_per_layer + y) * G.words_per_row + (x >> 2u)];
+    return byte_of(word, x & 3u);
+}
+
+// Whether every block of every offset with a cell in brick (bz, by, bx) has its 8 cells
+// equal or a quiet state (Rules.quiet), as _brick_is_quiet in cpu.py.
+fn brick_is_quiet(bz: u32, by: u32, bx: u32) -> bool {
+    for (var o = 0u; o < 8u; o++) {
+        let oz = o >> 2u;
+        let oy = (o >> 1u) & 1u;
+        let ox = o & 1u;
+        let jz_end = (min(8u * bz + 8u, G.nz) - 1u + oz) / 2u;
+        let jy_end = (min(8u * by + 8u, G.ny) - 1u + oy) / 2u;
+        let jx_end = (min(8u * bx + 8u, G.nx) - 1u + ox) / 2u;
+        for (var jz = 4u * bz; jz <= jz_end; jz++) {
+            let z = 2u * jz + 1u - oz;
+            for (var jy = 4u * by; jy <= jy_end; jy++) {
+                let y = 2u * jy + 1u - oy;
+                for (var jx = 4u * bx; jx <= jx_end; jx++) {
+                    let x = 2u * jx + 1u - ox;
+                    let first = cell_at(z, y, x);
+                    var uniform_block = true;
+                    var index = 0u;
+                    var place = 1u;
+                    for (var p = 0u; p < 8u; p++) {
+                        let cell = cell_at(z + (p >> 2u), y + ((p >> 1u) & 1u), x + (p & 1u));
+                        uniform_block = uniform_block && cell == first;
+                        index += (cell & 7u) * place;
+                        place *= G.radix;
+                    }
+                    if (!uniform_block && ((quiet[index >> 5u] >> (index & 31u)) & 1u) == 0u) {
+                        return false;
+                    }
+                }
+            }
+        }
+    }
+    return true;
+}
+
+@compute @workgroup_size(64)
+fn settle(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let nb = brick_count();
+    let b = gid.x;
+    if (b >= nb) {
+        return;
+    }
+    let bx = b % G.nbrx;
+    let by = (b / G.nbrx) % G.nbry;
+    let bz = b / (G.nbrx * G.nbry);
+    var state = atomicLoad(&bricks[b]);
+    if ((state & 2u) != 0u) {
+        state = 1u;
+        atomicStore(&bricks[nb], 1u);
+    } else if ((state & 1u) == 1u) {
+        var calm = (state >> 8u) + 1u;
+        if (calm >= CALM_STEPS) {
+            if (brick_is_quiet(bz, by, bx)) {
+                state = 0u;
+            }
+            calm = 0u;
+        }
+        state = (state & 1u) | (calm << 8u);
+    }
+    atomicStore(&bricks[b], state);
+    if ((state & 1u) == 1u) {
+        atomicMin(&bricks[nb + 1u], bz);
+        atomicMin(&bricks[nb + 2u], by);
+        atomicMin(&bricks[nb + 3u], bx);
+        atomicMax(&bricks[nb + 4u], bz);
+        atomicMax(&bricks[nb + 5u], by);
+        atomicMax(&bricks[nb + 6u], bx);
+    }
+}
+
+// The next step's dispatch from the gathered box (then reset): the blocks with a cell in the
+// box's bricks are block layers and rows 4 b0 .. 4 b1 + 4 and words 2 bx0 .. 2 bx1 + 2.
+@compute @workgroup_size(1)
+fn plan() {
+    let at = brick_count() + 1u;
+    let lo = vec3<u32>(atomicLoad(&bricks[at]), atomicLoad(&bricks[at + 1u]), atomicLoad(&bricks[at + 2u]));
+    let hi = vec3<u32>(atomicLoad(&bricks[at + 3u]), atomicLoad(&bricks[at + 4u]), atomicLoad(&bricks[at + 5u]));
+    atomicStore(&bricks[at], NONE);
+    atomicStore(&bricks[at + 1u], NONE);
+    atomicStore(&bricks[at + 2u], NONE);
+    atomicStore(&bricks[at + 3u], 0u);
+    atomicStore(&bricks[at + 4u], 0u);
+    atomicStore(&bricks[at + 5u], 0u);
+    for (var i = 0u; i < 11u; i++) {
+        control_out[i] = 0u;
+    }
+    if (lo.x == NONE) {
+        return;  // every brick sleeps
+    }
+    let layers = 4u * (hi.x - lo.x + 1u) + 1u;
+    let rows = 4u * (hi.y - lo.y + 1u) + 1u;
+    let words = min(2u * hi.z + 3u, G.words_per_row) - 2u * lo.z;
+    control_out[0] = (words + 63u) / 64u;
+    control_out[1] = rows;
+    control_out[2] = layers;
+    control_out[4] = ((words + 1u) / 2u + 63u) / 64u;
+    control_out[5] = rows;
+    control_out[6] = layers;
+    control_out[8] = 4u * lo.x;
+    control_out[9] = 4u * lo.y;
+    control_out[10] = 2u * lo.z;
 }

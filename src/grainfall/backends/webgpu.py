@@ -25,7 +25,8 @@ import numpy as np
 
 from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
-from .base import BackendUnavailable, LayeredBackend
+from . import levelling
+from .base import BRICK_SHIFT, BackendUnavailable, LayeredBackend, brick_counts
 
 _INSTALL_HINT = (
     "install a GPU driver with Vulkan, Metal or DX12 support; on Linux without a GPU, "
@@ -34,10 +35,11 @@ _INSTALL_HINT = (
 #: Fields of the Params struct of step.wgsl, in order (16 u32: 64 bytes).
 _PARAMS = (
     "key", "ox", "oy", "oz", "parity", "jz_first", "nbz", "nby", "x_last", "words_per_row",
-    "rows_per_layer", "layer_first", "words_per_pass", "stride", "pad1", "pad2",
+    "rows_per_layer", "layer_first", "words_per_pass", "stride", "sparse", "pad",
 )  # fmt: skip
 _PARAMS_BYTES = 4 * len(_PARAMS)
 _WORKGROUP = 64
+NONE = 0xFFFFFFFF  # an empty box of awake bricks (step.wgsl)
 _STEPS_PER_SUBMIT = 512
 
 
@@ -146,7 +148,10 @@ class WgpuBackend(LayeredBackend):
         *,
         sparse: bool = True,
     ) -> None:
-        """``max_binding`` lowers the bytes per storage buffer (to test slabs on any device)."""
+        """``max_binding`` lowers the bytes per storage buffer (to test slabs on any device).
+
+        ``sparse`` holds for a grid that fits one storage binding (one slab).
+        """
         wgpu = _wgpu()
         adapter = _adapter()
         limits = adapter.limits
@@ -178,15 +183,41 @@ class WgpuBackend(LayeredBackend):
         weights = rules.weights
         consts = np.concatenate([SYMMETRIES.ravel(), weights.ravel()]).astype(np.uint32)
         self._consts = self.device.create_buffer_with_data(data=consts, usage=usage.STORAGE)
+        self.sparse = sparse and len(self.slabs) == 1
+        self._make_bricks(rules)
         self._pipeline, self._layout = self._make_pipeline()
         self._params = None
         self._params_capacity = 0
         self._groups = None  # bind groups, made again when the params buffer grows
         self.set_cells(cells)
 
+    def _make_bricks(self, rules: Rules) -> None:
+        """The buffers of sparse stepping (see step.wgsl); tiny stand-ins without it."""
+        usage = self._wgpu.BufferUsage
+        nz, ny, nx = self._shape
+        counts = brick_counts(self._shape)
+        self._brick_count = int(np.prod(counts)) if self.sparse else 1
+        grid = [*counts, nz, ny, nx, self._words_per_row, self._padded[1], rules.radix, 0, 0, 0]
+        self._grid_sizes = self.device.create_buffer_with_data(
+            data=np.array(grid, dtype=np.uint32), usage=usage.UNIFORM
+        )
+        self._bricks = self.device.create_buffer(
+            size=(self._brick_count + 8) * 4,
+            usage=usage.STORAGE | usage.COPY_SRC | usage.COPY_DST,
+        )
+        self._control = self.device.create_buffer(
+            size=12 * 4, usage=usage.STORAGE | usage.INDIRECT | usage.COPY_DST
+        )
+        bits = np.packbits(rules.quiet, bitorder="little") if self.sparse else np.zeros(4, np.uint8)
+        bits = np.concatenate([bits, np.zeros(-len(bits) % 4, np.uint8)])
+        self._quiet = self.device.create_buffer_with_data(data=bits, usage=usage.STORAGE)
+        # the last levelling pass found nothing that can move, and no cell changed since
+        self._pass_settled = False
+
     def _make_pipeline(self):
         wgpu = self._wgpu
         source = importlib.resources.files(__package__).joinpath("step.wgsl").read_text()
+        self._brick_groups = None
         module = self.device.create_shader_module(code=source)
         storage = wgpu.BufferBindingType
         stage = wgpu.ShaderStage.COMPUTE
@@ -204,12 +235,23 @@ class WgpuBackend(LayeredBackend):
                 {"binding": 1, "visibility": stage, "buffer": {"type": storage.storage}},
                 {"binding": 2, "visibility": stage, "buffer": {"type": storage.read_only_storage}},
                 {"binding": 3, "visibility": stage, "buffer": {"type": storage.read_only_storage}},
+                {"binding": 4, "visibility": stage, "buffer": {"type": storage.storage}},
+                {"binding": 5, "visibility": stage, "buffer": {"type": storage.read_only_storage}},
+                {"binding": 8, "visibility": stage, "buffer": {"type": storage.uniform}},
             ]
         )
         pipeline = self.device.create_compute_pipeline(
             layout=self.device.create_pipeline_layout(bind_group_layouts=[layout]),
             compute={"module": module, "entry_point": "step"},
         )
+        if self.sparse:
+            self._brick_passes = [
+                self.device.create_compute_pipeline(
+                    layout=self._wgpu.AutoLayoutMode.auto,
+                    compute={"module": module, "entry_point": entry},
+                )
+                for entry in ("settle", "plan")
+            ]
         return pipeline, layout
 
     # --- stepping --------------------------------------------------------------------------
@@ -235,7 +277,7 @@ class WgpuBackend(LayeredBackend):
                     "jz_first": jz_first, "nbz": jz_end - jz_first, "nby": nby, "x_last": nx,
                     "words_per_row": self._words_per_row, "rows_per_layer": self._padded[1],
                     "layer_first": slab.first, "words_per_pass": words_per_pass,
-                    "stride": stride,
+                    "stride": stride, "sparse": int(self.sparse),
                 }  # fmt: skip
                 params = [fields.get(name, 0) for name in _PARAMS]
                 groups = (-(-words_per_pass // _WORKGROUP), nby, jz_end - jz_first)
@@ -276,10 +318,16 @@ class WgpuBackend(LayeredBackend):
                     )
             compute = encoder.begin_compute_pass()
             compute.set_pipeline(self._pipeline)
-            for i, _, (gx, gy, gz) in dispatches:
+            for i, params, (gx, gy, gz) in dispatches:
                 compute.set_bind_group(0, groups[i], [record * stride])
-                compute.dispatch_workgroups(gx, gy, gz)
+                if self.sparse:  # the box of awake bricks that the last `plan` wrote
+                    by_stride = 4 * 4 * (params[_PARAMS.index("stride")] - 1)
+                    compute.dispatch_workgroups_indirect(self._control, by_stride)
+                else:
+                    compute.dispatch_workgroups(gx, gy, gz)
                 record += 1
+            if self.sparse:
+                self._encode_brick_passes(compute, settle=True)
             compute.end()
             for i, slab in enumerate(self.slabs[:-1]):
                 if slab.last in cuts:  # the blocks across the cut wrote slab i's copy
@@ -318,11 +366,109 @@ class WgpuBackend(LayeredBackend):
                         {"binding": 1, "resource": {"buffer": buffer}},
                         {"binding": 2, "resource": {"buffer": self._table}},
                         {"binding": 3, "resource": {"buffer": self._consts}},
+                        {"binding": 4, "resource": {"buffer": self._bricks}},
+                        {"binding": 5, "resource": {"buffer": self._control}},
+                        {"binding": 8, "resource": {"buffer": self._grid_sizes}},
                     ],
                 )
                 for buffer in self._buffers
             ]
         return self._groups
+
+    # --- sparse stepping -------------------------------------------------------------------
+
+    def _encode_brick_passes(self, compute, settle: bool) -> None:
+        """Encode ``settle`` (with ``settle``) and ``plan`` into a compute pass."""
+        if self._brick_groups is None:
+            resources = {
+                1: self._buffers[0], 4: self._bricks, 6: self._quiet, 7: self._control,
+                8: self._grid_sizes,
+            }  # fmt: skip
+            used = {"settle": (1, 4, 6, 8), "plan": (4, 7, 8)}
+            self._brick_groups = [
+                self.device.create_bind_group(
+                    layout=pipeline.get_bind_group_layout(0),
+                    entries=[
+                        {"binding": b, "resource": {"buffer": resources[b]}} for b in used[name]
+                    ],
+                )
+                for pipeline, name in zip(self._brick_passes, ("settle", "plan"), strict=True)
+            ]
+        (settle_pipeline, plan_pipeline), (settle_group, plan_group) = (
+            self._brick_passes,
+            self._brick_groups,
+        )
+        if settle:
+            compute.set_pipeline(settle_pipeline)
+            compute.set_bind_group(0, settle_group)
+            compute.dispatch_workgroups(-(-self._brick_count // _WORKGROUP))
+        compute.set_pipeline(plan_pipeline)
+        compute.set_bind_group(0, plan_group)
+        compute.dispatch_workgroups(1)
+
+    def _brick_states(self) -> np.ndarray:
+        """Each brick's state (uint32, (nbrz, nbry, nbrx)): bit 0 awake, bit 1 marked, calm
+        steps from bit 8."""
+        raw = self.device.queue.read_buffer(self._bricks, 0, 4 * self._brick_count)
+        return np.frombuffer(raw, dtype=np.uint32).reshape(brick_counts(self._shape)).copy()
+
+    def _set_brick_states(self, states: np.ndarray) -> None:
+        """Write every brick's state, and plan the next step from the awake ones."""
+        awake = np.nonzero(states & 1)
+        box = [NONE] * 3 + [0] * 3
+        if awake[0].size:
+            box = [int(a.min()) for a in awake] + [int(a.max()) for a in awake]
+        self.device.queue.write_buffer(self._bricks, 0, states.astype(np.uint32))
+        tail = np.array([0, *box], dtype=np.uint32)  # the changed flag, then the box
+        self.device.queue.write_buffer(self._bricks, 4 * self._brick_count, tail)
+        encoder = self.device.create_command_encoder()
+        compute = encoder.begin_compute_pass()
+        self._encode_brick_passes(compute, settle=False)
+        compute.end()
+        self.device.queue.submit([encoder.finish()])
+        self._pass_settled = False
+
+    def _written(self, lo, hi):
+        if self.sparse:
+            states = self._brick_states()
+            box = tuple(
+                slice(a >> BRICK_SHIFT, (b >> BRICK_SHIFT) + 1) for a, b in zip(lo, hi, strict=True)
+            )
+            states[box] = 1
+            self._set_brick_states(states)
+
+    def _after_pass(self, result: levelling.PassResult) -> None:
+        if not self.sparse:
+            return
+        if result.moved.size:
+            states = self._brick_states()
+            bricks = result.moved >> BRICK_SHIFT
+            states[bricks[:, 0], bricks[:, 1], bricks[:, 2]] = 1
+            self._set_brick_states(states)
+        self._pass_settled = result.settled
+
+    def _pass_needed(self) -> bool:
+        if not (self.sparse and self._pass_settled):
+            return True
+        offset_bytes = 4 * self._brick_count
+        changed = np.frombuffer(
+            self.device.queue.read_buffer(self._bricks, offset_bytes, 4), np.uint32
+        )
+        if changed[0] == 0:
+            return False
+        self.device.queue.write_buffer(self._bricks, offset_bytes, np.zeros(1, np.uint32))
+        return True
+
+    @property
+    def activity_bytes(self) -> int:
+        """Bytes of the activity map on the device (0 without ``sparse``)."""
+        return 4 * self._brick_count if self.sparse else 0
+
+    @property
+    def awake_fraction(self) -> float:
+        if not self.sparse:
+            return 1.0
+        return float(np.count_nonzero(self._brick_states() & 1)) / self._brick_count
 
     def _sync(self) -> None:
         """Wait for submitted work (reading back a few bytes is the reliable way in wgpu-py)."""
@@ -350,11 +496,21 @@ class WgpuBackend(LayeredBackend):
 
     def close(self) -> None:
         """Release the grid's buffers (the device stays, shared by the process)."""
-        for buffer in (*self._buffers, self._table, self._consts, self._params):
+        for buffer in (
+            *self._buffers,
+            self._table,
+            self._consts,
+            self._params,
+            *self._sparse_buffers(),
+        ):
             if buffer is not None:
                 buffer.destroy()
         self._buffers, self._table, self._consts, self._params = [], None, None, None
-        self._groups = None
+        self._bricks = self._control = self._quiet = self._grid_sizes = None
+        self._groups = self._brick_groups = None
+
+    def _sparse_buffers(self):
+        return (self._bricks, self._control, self._quiet, self._grid_sizes)
 
     def set_cells(self, cells: np.ndarray) -> None:
         nz, ny, nx = self._shape
@@ -362,6 +518,8 @@ class WgpuBackend(LayeredBackend):
         padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
         self._write_padded(padded, 0)
         self._note_written(cells, whole=True)
+        if self.sparse:
+            self._set_brick_states(np.ones(brick_counts(self._shape), dtype=np.uint32))
 
     def _write_layers(self, layers: np.ndarray, z: int) -> None:
         """Write grid layers ``z .. z + len(layers) - 1`` (uint8, (k, ny, nx))."""
