@@ -15,8 +15,9 @@
 // sleeping bricks returns at once, and one that changes a block marks the bricks of its
 // cells. After each step, `settle` wakes the marked bricks, lets an awake brick that stayed
 // unmarked for CALM_STEPS steps fall asleep when every block of every offset that meets it
-// is quiet, and gathers the box of awake bricks; `plan` turns that box into the next step's
-// dispatch sizes, so a settled grid dispatches nothing.
+// is quiet; `plan` lists, per row of bricks, the span of bricks the next step must step, and
+// `finish` sizes the next step's dispatches (a workgroup per entry), so a settled grid
+// dispatches nothing.
 
 struct Params {
     key: u32,          // step_key(t, seed)
@@ -62,10 +63,9 @@ struct Grid {
 
 // [0, nb): per brick, bit 0 awake, bit 1 marked (the step changed one of its cells) and
 // bits 8.. its calm steps; nb: whether any brick was marked since the host last cleared it;
-// nb + 1 ..: the box of awake bricks being gathered (min z, y, x, then max z, y, x).
+// nb + 1: the length of the list being made; nb + 8 ..: the list, 2 words an entry.
 @group(0) @binding(4) var<storage, read_write> bricks: array<atomic<u32>>;
-// [0, 3) and [4, 7): workgroup counts for stride 1 and 2; [8, 11): the box's first block
-// layer, block row and word.
+// [0, 3): workgroup counts of the next step's dispatches; 3: the length of its list.
 @group(0) @binding(5) var<storage, read> control: array<u32>;
 @group(0) @binding(6) var<storage, read> quiet: array<u32>;  // bit i: Rules.quiet[i]
 @group(0) @binding(7) var<storage, read_write> control_out: array<u32>;
@@ -108,20 +108,59 @@ fn brick_span(lo: i32, n: u32) -> vec2<u32> {
 }
 
 @compute @workgroup_size(64)
-fn step(@builtin(global_invocation_id) gid_in: vec3<u32>) {
-    var gid = gid_in;
-    if (P.sparse == 1u) {
-        gid = vec3<u32>(gid.x + control[10] / P.stride, gid.y + control[9], gid.z + control[8]);
+fn step(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x < P.words_per_pass) {
+        step_word(P.stride * gid.x + P.parity, gid.y, gid.z);
     }
-    if (gid.x >= P.words_per_pass || gid.y >= P.nby || gid.z >= P.nbz) {
+}
+
+@compute @workgroup_size(64)
+fn step_sparse(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    // one workgroup per entry of the list that `plan` made: a row of bricks (bz, by) and the
+    // bricks bx0 ..= bx1 in it whose blocks need stepping; a brick's blocks are those whose
+    // upper corner cell lies in it (the last brick along an axis also takes the rest)
+    let nb = brick_count();
+    let e = wid.y * 65535u + wid.x;
+    if (e >= control[3]) {
         return;
     }
-    let w = P.stride * gid.x + P.parity;
-    if (w >= P.words_per_row) {
+    let row = atomicLoad(&bricks[nb + 8u + 2u * e]);
+    let span = atomicLoad(&bricks[nb + 9u + 2u * e]);
+    let bz = row / G.nbry;
+    let by = row % G.nbry;
+    let bx0 = span & 0xFFFFu;
+    let bx1 = span >> 16u;
+    var jz_end = 4u * bz + 4u;
+    if (bz == G.nbrz - 1u) {
+        jz_end = P.nbz;
+    }
+    var jy_end = 4u * by + 4u;
+    if (by == G.nbry - 1u) {
+        jy_end = P.nby;
+    }
+    var w_end = 2u * bx1 + 2u;
+    if (bx1 == G.nbrx - 1u) {
+        w_end = P.words_per_row;
+    }
+    let w_first = 2u * bx0 + P.parity;  // stride 2: every other word, from the parity
+    let n_w = (w_end - w_first + P.stride - 1u) / P.stride;
+    let n_y = jy_end - 4u * by;
+    let count = (jz_end - 4u * bz) * n_y * n_w;
+    for (var k = lid; k < count; k += 64u) {
+        let w = w_first + P.stride * (k % n_w);
+        step_word(w, 4u * by + (k / n_w) % n_y, 4u * bz + k / (n_w * n_y));
+    }
+}
+
+// The blocks whose first cell lies in word w of block row jy of block layer gz of the slab.
+fn step_word(w: u32, jy: u32, gz: u32) {
+    if (jy >= P.nby || gz >= P.nbz || w >= P.words_per_row) {
         return;
     }
-    let jy = gid.y;
-    let jz = P.jz_first + gid.z;
+    let jz = P.jz_first + gz;
     // the bricks of this invocation's cells: interior z 2 jz - oz and the next, y alike, and
     // x from 4 w + (1 - ox) - 1 to 3 cells on
     var span_z = vec2<u32>(0u, 0u);
@@ -319,45 +358,54 @@ fn settle(@builtin(global_invocation_id) gid: vec3<u32>) {
         state = (state & 1u) | (calm << 8u);
     }
     atomicStore(&bricks[b], state);
-    if ((state & 1u) == 1u) {
-        atomicMin(&bricks[nb + 1u], bz);
-        atomicMin(&bricks[nb + 2u], by);
-        atomicMin(&bricks[nb + 3u], bx);
-        atomicMax(&bricks[nb + 4u], bz);
-        atomicMax(&bricks[nb + 5u], by);
-        atomicMax(&bricks[nb + 6u], bx);
+}
+
+fn is_awake(bz: u32, by: u32, bx: u32) -> bool {
+    return (atomicLoad(&bricks[(bz * G.nbry + by) * G.nbrx + bx]) & 1u) == 1u;
+}
+
+// The list of the next step: per row of bricks, the bricks whose blocks have a cell in an
+// awake brick, that is, with an awake brick among itself and its lower neighbours.
+@compute @workgroup_size(64)
+fn plan(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let row = gid.x;
+    if (row >= G.nbrz * G.nbry) {
+        return;
+    }
+    let bz = row / G.nbry;
+    let by = row % G.nbry;
+    var first = NONE;
+    var last = 0u;
+    for (var bx = 0u; bx < G.nbrx; bx++) {
+        var needed = false;
+        for (var dz = 0u; dz <= min(bz, 1u); dz++) {
+            for (var dy = 0u; dy <= min(by, 1u); dy++) {
+                for (var dx = 0u; dx <= min(bx, 1u); dx++) {
+                    needed = needed || is_awake(bz - dz, by - dy, bx - dx);
+                }
+            }
+        }
+        if (needed) {
+            first = min(first, bx);
+            last = bx;
+        }
+    }
+    if (first != NONE) {
+        let nb = brick_count();
+        let e = atomicAdd(&bricks[nb + 1u], 1u);
+        atomicStore(&bricks[nb + 8u + 2u * e], row);
+        atomicStore(&bricks[nb + 9u + 2u * e], first | (last << 16u));
     }
 }
 
-// The next step's dispatch from the gathered box (then reset): the blocks with a cell in the
-// box's bricks are block layers and rows 4 b0 .. 4 b1 + 4 and words 2 bx0 .. 2 bx1 + 2.
+// The next step's workgroup counts from the list's length (then cleared for the next plan).
 @compute @workgroup_size(1)
-fn plan() {
+fn finish() {
     let at = brick_count() + 1u;
-    let lo = vec3<u32>(atomicLoad(&bricks[at]), atomicLoad(&bricks[at + 1u]), atomicLoad(&bricks[at + 2u]));
-    let hi = vec3<u32>(atomicLoad(&bricks[at + 3u]), atomicLoad(&bricks[at + 4u]), atomicLoad(&bricks[at + 5u]));
-    atomicStore(&bricks[at], NONE);
-    atomicStore(&bricks[at + 1u], NONE);
-    atomicStore(&bricks[at + 2u], NONE);
-    atomicStore(&bricks[at + 3u], 0u);
-    atomicStore(&bricks[at + 4u], 0u);
-    atomicStore(&bricks[at + 5u], 0u);
-    for (var i = 0u; i < 11u; i++) {
-        control_out[i] = 0u;
-    }
-    if (lo.x == NONE) {
-        return;  // every brick sleeps
-    }
-    let layers = 4u * (hi.x - lo.x + 1u) + 1u;
-    let rows = 4u * (hi.y - lo.y + 1u) + 1u;
-    let words = min(2u * hi.z + 3u, G.words_per_row) - 2u * lo.z;
-    control_out[0] = (words + 63u) / 64u;
-    control_out[1] = rows;
-    control_out[2] = layers;
-    control_out[4] = ((words + 1u) / 2u + 63u) / 64u;
-    control_out[5] = rows;
-    control_out[6] = layers;
-    control_out[8] = 4u * lo.x;
-    control_out[9] = 4u * lo.y;
-    control_out[10] = 2u * lo.z;
+    let count = atomicLoad(&bricks[at]);
+    atomicStore(&bricks[at], 0u);
+    control_out[0] = min(count, 65535u);
+    control_out[1] = (count + 65534u) / 65535u;
+    control_out[2] = 1u;
+    control_out[3] = count;
 }

@@ -39,7 +39,6 @@ _PARAMS = (
 )  # fmt: skip
 _PARAMS_BYTES = 4 * len(_PARAMS)
 _WORKGROUP = 64
-NONE = 0xFFFFFFFF  # an empty box of awake bricks (step.wgsl)
 _STEPS_PER_SUBMIT = 512
 
 
@@ -202,7 +201,7 @@ class WgpuBackend(LayeredBackend):
             data=np.array(grid, dtype=np.uint32), usage=usage.UNIFORM
         )
         self._bricks = self.device.create_buffer(
-            size=(self._brick_count + 8) * 4,
+            size=4 * self._brick_words(),
             usage=usage.STORAGE | usage.COPY_SRC | usage.COPY_DST,
         )
         self._control = self.device.create_buffer(
@@ -242,7 +241,7 @@ class WgpuBackend(LayeredBackend):
         )
         pipeline = self.device.create_compute_pipeline(
             layout=self.device.create_pipeline_layout(bind_group_layouts=[layout]),
-            compute={"module": module, "entry_point": "step"},
+            compute={"module": module, "entry_point": "step_sparse" if self.sparse else "step"},
         )
         if self.sparse:
             self._brick_passes = [
@@ -250,7 +249,7 @@ class WgpuBackend(LayeredBackend):
                     layout=self._wgpu.AutoLayoutMode.auto,
                     compute={"module": module, "entry_point": entry},
                 )
-                for entry in ("settle", "plan")
+                for entry in ("settle", "plan", "finish")
             ]
         return pipeline, layout
 
@@ -318,11 +317,10 @@ class WgpuBackend(LayeredBackend):
                     )
             compute = encoder.begin_compute_pass()
             compute.set_pipeline(self._pipeline)
-            for i, params, (gx, gy, gz) in dispatches:
+            for i, _, (gx, gy, gz) in dispatches:
                 compute.set_bind_group(0, groups[i], [record * stride])
-                if self.sparse:  # the box of awake bricks that the last `plan` wrote
-                    by_stride = 4 * 4 * (params[_PARAMS.index("stride")] - 1)
-                    compute.dispatch_workgroups_indirect(self._control, by_stride)
+                if self.sparse:  # a workgroup per entry of the list that `plan` made
+                    compute.dispatch_workgroups_indirect(self._control, 0)
                 else:
                     compute.dispatch_workgroups(gx, gy, gz)
                 record += 1
@@ -377,34 +375,36 @@ class WgpuBackend(LayeredBackend):
 
     # --- sparse stepping -------------------------------------------------------------------
 
+    def _brick_words(self) -> int:
+        """u32 words of the bricks buffer: states, 8 words of counters, the list (step.wgsl)."""
+        if not self.sparse:
+            return 16
+        nbrz, nbry, _ = brick_counts(self._shape)
+        return self._brick_count + 8 + 2 * nbrz * nbry
+
     def _encode_brick_passes(self, compute, settle: bool) -> None:
-        """Encode ``settle`` (with ``settle``) and ``plan`` into a compute pass."""
+        """Encode ``settle`` (with ``settle``), ``plan`` and ``finish`` into a compute pass."""
         if self._brick_groups is None:
             resources = {
                 1: self._buffers[0], 4: self._bricks, 6: self._quiet, 7: self._control,
                 8: self._grid_sizes,
             }  # fmt: skip
-            used = {"settle": (1, 4, 6, 8), "plan": (4, 7, 8)}
+            used = ((1, 4, 6, 8), (4, 8), (4, 7, 8))
             self._brick_groups = [
                 self.device.create_bind_group(
                     layout=pipeline.get_bind_group_layout(0),
-                    entries=[
-                        {"binding": b, "resource": {"buffer": resources[b]}} for b in used[name]
-                    ],
+                    entries=[{"binding": b, "resource": {"buffer": resources[b]}} for b in bound],
                 )
-                for pipeline, name in zip(self._brick_passes, ("settle", "plan"), strict=True)
+                for pipeline, bound in zip(self._brick_passes, used, strict=True)
             ]
-        (settle_pipeline, plan_pipeline), (settle_group, plan_group) = (
-            self._brick_passes,
-            self._brick_groups,
-        )
-        if settle:
-            compute.set_pipeline(settle_pipeline)
-            compute.set_bind_group(0, settle_group)
-            compute.dispatch_workgroups(-(-self._brick_count // _WORKGROUP))
-        compute.set_pipeline(plan_pipeline)
-        compute.set_bind_group(0, plan_group)
-        compute.dispatch_workgroups(1)
+        nbrz, nbry, _ = brick_counts(self._shape)
+        sizes = (-(-self._brick_count // _WORKGROUP), -(-(nbrz * nbry) // _WORKGROUP), 1)
+        passes = zip(self._brick_passes, self._brick_groups, sizes, strict=True)
+        for k, (pipeline, group, size) in enumerate(passes):
+            if k or settle:
+                compute.set_pipeline(pipeline)
+                compute.set_bind_group(0, group)
+                compute.dispatch_workgroups(size)
 
     def _brick_states(self) -> np.ndarray:
         """Each brick's state (uint32, (nbrz, nbry, nbrx)): bit 0 awake, bit 1 marked, calm
@@ -414,13 +414,9 @@ class WgpuBackend(LayeredBackend):
 
     def _set_brick_states(self, states: np.ndarray) -> None:
         """Write every brick's state, and plan the next step from the awake ones."""
-        awake = np.nonzero(states & 1)
-        box = [NONE] * 3 + [0] * 3
-        if awake[0].size:
-            box = [int(a.min()) for a in awake] + [int(a.max()) for a in awake]
         self.device.queue.write_buffer(self._bricks, 0, states.astype(np.uint32))
-        tail = np.array([0, *box], dtype=np.uint32)  # the changed flag, then the box
-        self.device.queue.write_buffer(self._bricks, 4 * self._brick_count, tail)
+        counters = np.zeros(2, dtype=np.uint32)  # the changed flag and the list's length
+        self.device.queue.write_buffer(self._bricks, 4 * self._brick_count, counters)
         encoder = self.device.create_command_encoder()
         compute = encoder.begin_compute_pass()
         self._encode_brick_passes(compute, settle=False)
@@ -462,7 +458,7 @@ class WgpuBackend(LayeredBackend):
     @property
     def activity_bytes(self) -> int:
         """Bytes of the activity map on the device (0 without ``sparse``)."""
-        return 4 * self._brick_count if self.sparse else 0
+        return 4 * self._brick_words() if self.sparse else 0
 
     @property
     def awake_fraction(self) -> float:
