@@ -63,7 +63,8 @@ struct Grid {
 
 // [0, nb): per brick, bit 0 awake, bit 1 marked (the step changed one of its cells) and
 // bits 8.. its calm steps; nb: whether any brick was marked since the host last cleared it;
-// nb + 1: the length of the list being made; nb + 8 ..: the list, 2 words an entry.
+// nb + 1: the length of the list being made; nb + 2 .. nb + 7: the first brick (z, y, x) and
+// the brick counts of a box for `wake`; nb + 8 ..: the list, 2 words an entry.
 @group(0) @binding(4) var<storage, read_write> bricks: array<atomic<u32>>;
 // [0, 3): workgroup counts of the next step's dispatches; 3: the length of its list.
 @group(0) @binding(5) var<storage, read> control: array<u32>;
@@ -358,6 +359,22 @@ fn settle(@builtin(global_invocation_id) gid: vec3<u32>) {
         state = (state & 1u) | (calm << 8u);
     }
     atomicStore(&bricks[b], state);
+}
+
+// Wake the bricks of the box at nb + 2 .. nb + 7 (cells the host wrote there).
+@compute @workgroup_size(64)
+fn wake(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let nb = brick_count();
+    let first = vec3<u32>(atomicLoad(&bricks[nb + 2u]), atomicLoad(&bricks[nb + 3u]), atomicLoad(&bricks[nb + 4u]));
+    let size = vec3<u32>(atomicLoad(&bricks[nb + 5u]), atomicLoad(&bricks[nb + 6u]), atomicLoad(&bricks[nb + 7u]));
+    let i = gid.x;
+    if (i >= size.x * size.y * size.z) {
+        return;
+    }
+    let bz = first.x + i / (size.y * size.z);
+    let by = first.y + (i / size.z) % size.y;
+    let bx = first.z + i % size.z;
+    atomicStore(&bricks[(bz * G.nbry + by) * G.nbrx + bx], 1u);
 }
 
 fn is_awake(bz: u32, by: u32, bx: u32) -> bool {

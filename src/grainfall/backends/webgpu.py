@@ -249,7 +249,7 @@ class WgpuBackend(LayeredBackend):
                     layout=self._wgpu.AutoLayoutMode.auto,
                     compute={"module": module, "entry_point": entry},
                 )
-                for entry in ("settle", "plan", "finish")
+                for entry in ("settle", "plan", "finish", "wake")
             ]
         return pipeline, layout
 
@@ -382,14 +382,15 @@ class WgpuBackend(LayeredBackend):
         nbrz, nbry, _ = brick_counts(self._shape)
         return self._brick_count + 8 + 2 * nbrz * nbry
 
-    def _encode_brick_passes(self, compute, settle: bool) -> None:
-        """Encode ``settle`` (with ``settle``), ``plan`` and ``finish`` into a compute pass."""
+    def _encode_brick_passes(self, compute, settle: bool = False, wake: int = 0) -> None:
+        """Encode ``settle`` (with ``settle``) or ``wake`` (over ``wake`` bricks), then
+        ``plan`` and ``finish``, into a compute pass."""
         if self._brick_groups is None:
             resources = {
                 1: self._buffers[0], 4: self._bricks, 6: self._quiet, 7: self._control,
                 8: self._grid_sizes,
             }  # fmt: skip
-            used = ((1, 4, 6, 8), (4, 8), (4, 7, 8))
+            used = ((1, 4, 6, 8), (4, 8), (4, 7, 8), (4, 8))
             self._brick_groups = [
                 self.device.create_bind_group(
                     layout=pipeline.get_bind_group_layout(0),
@@ -398,13 +399,14 @@ class WgpuBackend(LayeredBackend):
                 for pipeline, bound in zip(self._brick_passes, used, strict=True)
             ]
         nbrz, nbry, _ = brick_counts(self._shape)
-        sizes = (-(-self._brick_count // _WORKGROUP), -(-(nbrz * nbry) // _WORKGROUP), 1)
-        passes = zip(self._brick_passes, self._brick_groups, sizes, strict=True)
-        for k, (pipeline, group, size) in enumerate(passes):
-            if k or settle:
-                compute.set_pipeline(pipeline)
-                compute.set_bind_group(0, group)
-                compute.dispatch_workgroups(size)
+        per_row = -(-(nbrz * nbry) // _WORKGROUP)
+        settle_pass, plan_pass, finish_pass, wake_pass = range(4)
+        order = [(settle_pass, -(-self._brick_count // _WORKGROUP))] if settle else []
+        order += [(wake_pass, -(-wake // _WORKGROUP))] if wake else []
+        for k, size in [*order, (plan_pass, per_row), (finish_pass, 1)]:
+            compute.set_pipeline(self._brick_passes[k])
+            compute.set_bind_group(0, self._brick_groups[k])
+            compute.dispatch_workgroups(size)
 
     def _brick_states(self) -> np.ndarray:
         """Each brick's state (uint32, (nbrz, nbry, nbrx)): bit 0 awake, bit 1 marked, calm
@@ -417,21 +419,24 @@ class WgpuBackend(LayeredBackend):
         self.device.queue.write_buffer(self._bricks, 0, states.astype(np.uint32))
         counters = np.zeros(2, dtype=np.uint32)  # the changed flag and the list's length
         self.device.queue.write_buffer(self._bricks, 4 * self._brick_count, counters)
+        self._submit_brick_passes()
+
+    def _submit_brick_passes(self, wake: int = 0) -> None:
+        """Wake ``wake`` bricks (the box the host wrote), then plan the next step."""
         encoder = self.device.create_command_encoder()
         compute = encoder.begin_compute_pass()
-        self._encode_brick_passes(compute, settle=False)
+        self._encode_brick_passes(compute, wake=wake)
         compute.end()
         self.device.queue.submit([encoder.finish()])
         self._pass_settled = False
 
     def _written(self, lo, hi):
-        if self.sparse:
-            states = self._brick_states()
-            box = tuple(
-                slice(a >> BRICK_SHIFT, (b >> BRICK_SHIFT) + 1) for a, b in zip(lo, hi, strict=True)
-            )
-            states[box] = 1
-            self._set_brick_states(states)
+        if self.sparse:  # on the device: no round trip for a source's region
+            first = [a >> BRICK_SHIFT for a in lo]
+            size = [(b >> BRICK_SHIFT) - f + 1 for b, f in zip(hi, first, strict=True)]
+            box = np.array([*first, *size], dtype=np.uint32)
+            self.device.queue.write_buffer(self._bricks, 4 * (self._brick_count + 2), box)
+            self._submit_brick_passes(wake=int(np.prod(size)))
 
     def _after_pass(self, result: levelling.PassResult) -> None:
         if not self.sparse:
