@@ -98,15 +98,6 @@ def _step_blocks(
         jx += 1
 
 
-@numba.njit(cache=True)
-def _block_rows(grid, words, z, y):
-    """The 4 grid rows of the block row whose lowest cells are ``(z, y, :)``, as cells and
-    as words."""
-    rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
-    row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
-    return rows, row_words
-
-
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
     """Advance the padded ``grid`` (uint8, (nz+2, ny+2, nxp)) by ``n`` steps from ``t0``,
@@ -127,7 +118,8 @@ def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
             jz, jy = r // nby, r % nby
             z, y = 1 - oz + 2 * jz, 1 - oy + 2 * jy
             ky = _mix32(_mix32(key ^ jz) ^ jy)
-            rows, row_words = _block_rows(grid, words, z, y)
+            rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
+            row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
             v = np.empty(8, dtype=np.uint8)
             _step_blocks(
                 rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights, no_marks, nx
@@ -180,7 +172,9 @@ def _run_sparse(
                 if not (near | row_awake[bzb, bya] | row_awake[bzb, byb]):
                     continue
                 ky = _mix32(_mix32(key ^ jz) ^ jy)
-                rows, row_words = _block_rows(grid, words, z0 + 1, y0 + 1)
+                z, y = z0 + 1, y0 + 1  # padded
+                rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
+                row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
                 # runs of bricks along x awake in the block row's brick rows: the blocks with a
                 # cell in them (with ox = 1, blocks straddle bricks: the run takes one more);
                 # where a brick row is all awake, the whole row is one run
