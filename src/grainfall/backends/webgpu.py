@@ -210,13 +210,13 @@ class WgpuBackend(LayeredBackend):
         bits = np.packbits(rules.quiet, bitorder="little") if self.sparse else np.zeros(4, np.uint8)
         bits = np.concatenate([bits, np.zeros(-len(bits) % 4, np.uint8)])
         self._quiet = self.device.create_buffer_with_data(data=bits, usage=usage.STORAGE)
+        self._brick_groups = None  # bind groups of the brick passes, made on first use
         # the last levelling pass found nothing that can move, and no cell changed since
         self._pass_settled = False
 
     def _make_pipeline(self):
         wgpu = self._wgpu
         source = importlib.resources.files(__package__).joinpath("step.wgsl").read_text()
-        self._brick_groups = None
         module = self.device.create_shader_module(code=source)
         storage = wgpu.BufferBindingType
         stage = wgpu.ShaderStage.COMPUTE
@@ -449,16 +449,13 @@ class WgpuBackend(LayeredBackend):
         self._pass_settled = result.settled
 
     def _pass_needed(self) -> bool:
-        if not (self.sparse and self._pass_settled):
+        if not self.sparse:
             return True
+        # whether a step changed a cell since the last look (settle sets it), and clear it
         offset_bytes = 4 * self._brick_count
-        changed = np.frombuffer(
-            self.device.queue.read_buffer(self._bricks, offset_bytes, 4), np.uint32
-        )
-        if changed[0] == 0:
-            return False
+        raw = self.device.queue.read_buffer(self._bricks, offset_bytes, 4)
         self.device.queue.write_buffer(self._bricks, offset_bytes, np.zeros(1, np.uint32))
-        return True
+        return not self._pass_settled or bool(np.frombuffer(raw, np.uint32)[0])
 
     @property
     def activity_bytes(self) -> int:
