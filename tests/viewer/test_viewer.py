@@ -78,6 +78,8 @@ def test_page_connects_and_draws_the_scene_in_its_colours(serve, page, output_di
         assert hue.all(1).sum() > 500, f"no {name} on the canvas"
     text = page.locator("#figures").inner_text()
     assert "24×24×16" in text and "cpu" in text and "sand" in text
+    # the block of sand collapses into a heap and comes to rest: its bricks fall asleep
+    wait_for(page, "document.getElementById('fig-awake').textContent === '0.0%'")
 
 
 def click_canvas_centre(page):

@@ -159,6 +159,7 @@ class Viewer:
         self.paused = self.run is not None
         self.steps_per_second_limit: float | None = None
         self._rate = (0.0, 0.0)  # (steps/s, time of the measure)
+        self._awake = 1.0  # the share of the grid awake (sparse stepping), at the last snapshot
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._pending_steps = 0
@@ -217,6 +218,7 @@ class Viewer:
         """``(version, step, material ids)`` of the grid now."""
         with self._commanding():
             if self.sim is not None:
+                self._awake = self.sim.awake_fraction  # read here, under the lock, for stats
                 return self.version, self.sim.t, self.sim.cells & MATERIAL_MASK
             k = self.frame_index
             return self.version, self.run.steps[k], self.run.frame(k) & MATERIAL_MASK
@@ -232,6 +234,7 @@ class Viewer:
             "counts": counts(cells, self.materials),
             "frame": self.frame_index if self.run else None,
             "limit": self.steps_per_second_limit,
+            "awake": self._awake if self.sim is not None else None,
         }
 
     # --- stepping ---------------------------------------------------------------------------

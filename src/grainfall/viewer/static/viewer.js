@@ -347,6 +347,8 @@ function onStats(stats) {
   $("fig-step").textContent = stats.step;
   $("fig-rate").textContent = stats.steps_per_second.toFixed(0);
   $("fig-updates").textContent = stats.cell_updates_per_second.toExponential(2);
+  // the share of the grid the next step reads (settled regions sleep); none in playback
+  $("fig-awake").textContent = stats.awake === null ? "" : `${(100 * stats.awake).toFixed(1)}%`;
   if (state.info && state.info.mode === "live") $("play").textContent = stats.paused ? "Play" : "Pause";
   const table = $("counts");
   table.textContent = "";
