@@ -169,3 +169,13 @@ def test_the_activity_map_is_under_one_percent_of_the_grid():
     engine = CpuBackend(cells, rules.compile(materials.default()))
     assert engine.activity_bytes <= 0.01 * cells.nbytes
     assert engine.awake_bricks == (64 // BRICK) ** 3  # all awake until they are checked
+
+
+def test_the_shader_tracks_the_same_bricks_as_the_cpu_backend():
+    from importlib.resources import files
+
+    from grainfall.backends.base import BRICK_SHIFT, CALM_STEPS
+
+    source = files("grainfall.backends").joinpath("step.wgsl").read_text()
+    assert f"const BRICK_SHIFT: u32 = {BRICK_SHIFT}u;" in source
+    assert f"const CALM_STEPS: u32 = {CALM_STEPS}u;" in source
