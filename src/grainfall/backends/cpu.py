@@ -216,13 +216,9 @@ def _run_sparse(
                         nx,
                     )
                     bx = end
-                # the bricks of the row's changed blocks: cells z0 .. z0 + 1 (and y)
-                for bz in range(
-                    max(z0, 0) >> BRICK_SHIFT, (min(z0 + 1, nz - 1) >> BRICK_SHIFT) + 1
-                ):
-                    for by in range(
-                        max(y0, 0) >> BRICK_SHIFT, (min(y0 + 1, ny - 1) >> BRICK_SHIFT) + 1
-                    ):
+                # mark the bricks of the row's changed blocks
+                for bz in range(bza, bzb + 1):
+                    for by in range(bya, byb + 1):
                         # write only what is not set yet: the other threads read these lines
                         for bx in range(nbrx):
                             if row_marks[bx] and not marks[bz, by, bx]:
