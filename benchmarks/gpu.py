@@ -122,7 +122,7 @@ def main() -> None:
         cells = scenes.bowl(n) if scene == "bowl" else scenes.random_fill((n, n, n), seed=1)
         names = gpus + (["cpu"] if n in args.cpu_sizes else [])
         for name in names:
-            engine = backends.get(name)(cells, table)
+            engine = backends.get(name)(cells, table, sparse=False)  # every block: the kernel
             copy = COPY[name](engine, 1.0) if name in COPY else None
             steps, elapsed = timed_blocks(engine, cells, args.seconds)
             rate = n**3 * steps / elapsed

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Every GPU measurement in one command, within 8 minutes: the cuda and wgpu backends on the bowl
 # and a random fill at 256^3, 512^3 and 1024^3 (the bowl at 2048^3 where memory allows), each
-# beside a device-to-device copy of the same bytes, and the cpu backend at 256^3.
+# beside a device-to-device copy of the same bytes, and the cpu backend at 256^3; then sparse
+# stepping on wgpu against every block stepped at 128^3 (benchmarks/engine.py).
 #
 #   bash benchmarks/gpu.sh [RESULTS_FILE]        # default: $OUT/gpu.txt, or ./gpu.txt
 #   GPU_BENCH_ARGS="--sizes 64 --large --cpu-sizes 64 --seconds 0.2" bash benchmarks/gpu.sh
@@ -31,5 +32,8 @@ chmod 700 "$XDG_RUNTIME_DIR"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null || true
 
 # shellcheck disable=SC2086
-PYTHONPATH=src${PYTHONPATH:+:$PYTHONPATH} timeout 470 \
+PYTHONPATH=src${PYTHONPATH:+:$PYTHONPATH} timeout 400 \
     python3 benchmarks/gpu.py --out "$results" ${GPU_BENCH_ARGS:-}
+PYTHONPATH=src${PYTHONPATH:+:$PYTHONPATH} timeout 70 \
+    python3 benchmarks/engine.py --sizes --sparse-size 128 --sparse-backends wgpu --repeats 2 \
+    | tee -a "$results" || true
