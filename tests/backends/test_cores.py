@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from grainfall import Simulation, scenes
-from grainfall.backends import cores, cpu
+from grainfall.backends import cores
 from grainfall.errors import InputError
 
 
@@ -54,6 +54,17 @@ def test_the_environment_fixes_the_count(machine, monkeypatch):
         cores.CoreShare()
 
 
+def test_a_limit_caps_the_count(machine):
+    share = cores.CoreShare()
+    share.limit(1)  # as the viewer leaves a core to its frames
+    machine(1.0, ours=1.0, all_busy=1.0)
+    assert share.threads() == 1
+    share.limit(5)
+    assert share.threads() == 1  # until the next measure
+    machine(1.0, ours=1.0, all_busy=1.0)
+    assert share.threads() == 2  # numba's count at most
+
+
 def test_without_proc_stat_every_thread_runs(machine, monkeypatch):
     monkeypatch.setattr(cores, "_busy_and_total_ticks", lambda: None)
     share = cores.CoreShare()
@@ -75,7 +86,7 @@ class _Alternating:
 def test_the_thread_count_never_changes_the_cells(monkeypatch, sparse):
     cells = scenes.builtin("layers", 24).cells()
     reference = Simulation(cells, scenes.builtin("layers", 24).materials, backend="reference")
-    monkeypatch.setattr(cpu, "_core_share", [_Alternating()])
+    monkeypatch.setattr(cores, "_share", [_Alternating()])
     sim = Simulation(cells, reference.materials, backend="cpu", sparse=sparse)
     for _ in range(12):
         sim.step(5)

@@ -63,6 +63,12 @@ class CoreShare:
             return None
         return (time.monotonic(), time.process_time(), *ticks)
 
+    def limit(self, most: int) -> None:
+        """Run at most ``most`` threads (1 .. numba's thread count), to leave cores to other
+        work of this process (the viewer compresses frames beside the stepping)."""
+        self.most = max(1, min(int(most), numba.config.NUMBA_NUM_THREADS))
+        self._threads = min(self._threads, self.most)
+
     def threads(self) -> int:
         """Threads to run now: one per core that others leave free, at least 1."""
         if self._last is None:
@@ -81,3 +87,13 @@ class CoreShare:
         others = max(0.0, busy / _TICKS_PER_SECOND - cpu) / wall  # cores other processes used
         self._threads = max(1, min(self.most, round(cores - others)))
         return self._threads
+
+
+_share: list[CoreShare] = []
+
+
+def share() -> CoreShare:
+    """The process's one :class:`CoreShare`, made on first use."""
+    if not _share:
+        _share.append(CoreShare())
+    return _share[0]

@@ -15,9 +15,8 @@ import numpy as np
 
 from ..core import OFFSETS, SOLID_ID, SYMMETRIES
 from ..rules import Rules
-from . import levelling
+from . import cores, levelling
 from .base import BRICK, BRICK_SHIFT, CALM_STEPS, Backend, brick_counts
-from .cores import CoreShare
 from .levelling import mix32 as _mix32
 
 _OFFSETS = np.array(OFFSETS, dtype=np.int64)
@@ -334,7 +333,7 @@ class CpuBackend(Backend):
         return self._bricks.nbytes if self.sparse else 0
 
     def run_blocks(self, t: int, n: int, seed: int) -> None:
-        numba.set_num_threads(_cores().threads())
+        numba.set_num_threads(cores.share().threads())
         args = (self._grid, self._words, self._shape, t, n, seed, self._rules.table)
         args += (SYMMETRIES, self._weights, _OFFSETS)
         if not self.sparse:
@@ -347,7 +346,7 @@ class CpuBackend(Backend):
     def level(self, t: int, seed: int) -> None:
         if self.sparse and self._pass_settled:
             return
-        numba.set_num_threads(_cores().threads())
+        numba.set_num_threads(cores.share().threads())
         result = levelling.level(self._interior(), self._rules, t, seed)
         if self.sparse:
             self._pass_settled = result.settled
@@ -410,13 +409,3 @@ def _wake_cells(bricks, cells):
         )
         bricks[0, bz, by, bx] = 1
         bricks[1, bz, by, bx] = 0
-
-
-_core_share: list[CoreShare] = []
-
-
-def _cores() -> CoreShare:
-    """The process's one :class:`CoreShare`."""
-    if not _core_share:
-        _core_share.append(CoreShare())
-    return _core_share[0]

@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from ..backends import cores
 from ..core import MATERIAL_MASK, SOLID_ID, VOID_ID
 from ..errors import GrainfallError, InputError
 from ..io import zstd
@@ -248,13 +249,16 @@ class Viewer:
         self._wake.set()
         if self._thread.is_alive():
             self._thread.join()
+            cores.share().limit(self._most_threads)  # what the process had before
 
     def _step_loop(self) -> None:
         import numba
 
         # Leave one core to compressing frames and to the browser: on 2 cores this keeps the
         # page at 30 frames/s and costs the stepping almost nothing (they fight otherwise).
-        numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS - 1))
+        self._most_threads = cores.share().most
+        cores.share().limit(self._most_threads - 1)
+        numba.set_num_threads(cores.share().threads())  # for backends that do not ask
         chunk, done, since = 1, 0, time.perf_counter()
         while not self._stop.is_set():
             if self.paused and not self._pending_steps:
