@@ -11,6 +11,7 @@ from grainfall.validate import Result
 #: can make them worse unnoticed. The others (free fall, repose, silo, hourglass) miss at full
 #: size; the report says why.
 MET = [
+    "segregation",
     "levelling",
     "u-tube",
     "torricelli",
@@ -56,10 +57,15 @@ def test_an_unknown_experiment_is_one_line_naming_the_known_ones(tmp_path, capsy
     assert "warp-drive" in err and "levelling" in err and len(err.splitlines()) == 1
 
 
-def test_at_most_verdicts_are_one_sided():
-    r = Result("x", 0.5, "", 1.0, 0.2, "", at_most=True)
+def test_one_sided_verdicts():
+    r = Result("x", 0.5, "", 1.0, 0.2, "", side="at most")
     assert r.passed and not Result("x", 0.5, "", 1.0, 0.2, "").passed
-    assert not Result("x", 1.3, "", 1.0, 0.2, "", at_most=True).passed
+    assert not Result("x", 1.3, "", 1.0, 0.2, "", side="at most").passed
+    assert Result("x", 1.3, "", 1.0, 0.2, "", side="at least").passed
+    assert not Result("x", 0.7, "", 1.0, 0.2, "", side="at least").passed
+    assert Result("x", 0.7, "", 1.0, 0.2, "", side="at least").bound == ">= 0.8"
+    with pytest.raises(ValueError, match="side must be"):
+        Result("x", 0.7, "", 1.0, 0.2, "", side="sideways")
 
 
 def test_every_experiment_is_listed_with_its_module():

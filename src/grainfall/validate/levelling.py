@@ -73,5 +73,5 @@ def experiment(quick: bool = False, backend: str = "auto") -> Result:
         ),
         plot=plot,
         data={"widths": widths, "steps": steps},
-        at_most=True,
+        side="at most",
     )

@@ -43,11 +43,10 @@ def write_report(
         "|---|---|---|---|---|---|",
     ]
     for r in results:
-        bound = f"<= {_number(r.reference + r.tolerance)}" if r.at_most else f"± {r.tolerance:g}"
         verdict = "meets" if r.passed else "**misses**"
         lines.append(
             f"| [{r.name}](#{r.name}) | {_number(r.value)} {r.unit} | {_number(r.reference)} | "
-            f"{bound} | {verdict} | {r.source} |"
+            f"{r.bound} | {verdict} | {r.source} |"
         )
     for r in results:
         lines += ["", f"## {r.name}", "", f"Measured {_number(r.value)} ({r.unit}); reference "]

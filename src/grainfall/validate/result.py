@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 
 @dataclass
@@ -15,8 +16,9 @@ class Result:
         value: what the model gives.
         unit: of ``value`` and ``reference``.
         reference: what reality (or the model's design) gives.
-        tolerance: ``passed`` is ``abs(value - reference) <= tolerance`` (with ``at_most``:
-            ``value <= reference + tolerance``).
+        tolerance: ``passed`` is ``abs(value - reference) <= tolerance``; with ``side``
+            ``"at most"`` it is ``value <= reference + tolerance``, with ``"at least"``
+            ``value >= reference - tolerance``.
         source: where ``reference`` comes from.
         note: one line where the model cannot match reality, or says how it is measured.
         plot: draws the experiment's data on a matplotlib ``Axes``.
@@ -32,13 +34,28 @@ class Result:
     note: str = ""
     plot: Callable | None = field(default=None, repr=False)
     data: dict = field(default_factory=dict)
-    at_most: bool = False
+    side: Literal["both", "at most", "at least"] = "both"
+
+    def __post_init__(self) -> None:
+        if self.side not in ("both", "at most", "at least"):
+            raise ValueError(f"side must be 'both', 'at most' or 'at least', got {self.side!r}")
 
     @property
     def passed(self) -> bool:
-        if self.at_most:
+        if self.side == "at most":
             return self.value <= self.reference + self.tolerance
+        if self.side == "at least":
+            return self.value >= self.reference - self.tolerance
         return abs(self.value - self.reference) <= self.tolerance
+
+    @property
+    def bound(self) -> str:
+        """The tolerance as the report prints it: ``± t``, ``<= x`` or ``>= x``."""
+        if self.side == "at most":
+            return f"<= {self.reference + self.tolerance:.4g}"
+        if self.side == "at least":
+            return f">= {self.reference - self.tolerance:.4g}"
+        return f"± {self.tolerance:g}"
 
     def to_dict(self) -> dict:
         return {
