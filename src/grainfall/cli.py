@@ -365,7 +365,7 @@ def cmd_scenes(args: argparse.Namespace) -> int:
         args.write.mkdir(parents=True, exist_ok=True)
     for name, factory in scenes.BUILTIN.items():
         scene = scenes.builtin(name, args.size)
-        doc = " ".join((factory.__doc__ or "").split())
+        doc = " ".join((factory.__doc__ or "").split("\n\n")[0].split())  # its first paragraph
         size = "x".join(map(str, scene.size))
         print(f"{name:<10} {size:>12}  {doc}")
         if args.write:

@@ -78,10 +78,47 @@ def layers(n: int = 48) -> Scene:
     return Scene((n, n, n), materials=table, shapes=[mix], name="layers")
 
 
+def silo_of(radius: int, height: int, orifice: float, below: int, fill: int | None = None) -> Scene:
+    """A flat-bottomed cylindrical silo of ``radius`` and ``height`` cells with a round orifice
+    of diameter ``orifice`` in the centre of its floor, which lies ``below`` cells above the
+    bottom of the grid; sand fills it ``fill`` cells deep (all of it by default) and drains
+    out at the bottom layer. The grid is ``2 radius + 4`` cells wide."""
+    n = 2 * radius + 4
+    nz = below + 1 + height + 2
+    c = n / 2
+    fill = height if fill is None else fill
+    return Scene(
+        (n, n, nz),
+        shapes=[
+            Box("solid", lo=(0, 0, 0), hi=(n, n, nz)),
+            Box("void", lo=(0, 0, 0), hi=(n, n, below)),  # the open space under the floor
+            Cylinder("void", base=(c, c, below + 1), radius=radius, height=nz - below - 1),
+            Cylinder("void", base=(c, c, below), radius=orifice / 2, height=1),
+            Box("sand", lo=(0, 0, below + 1), hi=(n, n, below + 1 + fill), only="void"),
+        ],
+        drains=[Flow(Box("void", lo=(0, 0, 0), hi=(n, n, 1)), "sand")],
+        name="silo",
+    )
+
+
+def silo(n: int = 64, orifice: float | None = None) -> Scene:
+    """Sand draining from a flat-bottomed cylindrical silo through a round hole in its floor.
+
+    The hole's diameter is ``orifice`` cells (``n / 10`` by default, at least 2); the silo is
+    ``n / 2`` wide, and what falls out leaves at the bottom of the grid. The validation suite
+    measures its discharge (:mod:`grainfall.validate.silo`).
+    """
+    below = n // 8
+    height = n - below - 3
+    orifice = max(2.0, n / 10) if orifice is None else orifice
+    return silo_of(n // 4, height, orifice, below, fill=round(0.8 * height))
+
+
 BUILTIN: dict[str, Callable[[int], Scene]] = {
     "bowl": bowl,
     "hourglass": hourglass,
     "pile": pile,
     "dam-break": dam_break,
     "layers": layers,
+    "silo": silo,
 }

@@ -14,29 +14,20 @@ from __future__ import annotations
 import numpy as np
 
 from ..materials import default
+from ..scenes.builtin import silo_of
 from ..simulation import Simulation
-from ..sources import Source
 from .result import Result
 
-SOLID, SAND = default().id("solid"), default().id("sand")
+SAND = default().id("sand")
 
 
 def silo(radius: int = 10, height: int = 40, orifice: float = 4.0, below: int = 6):
-    """A silo grid and the drain under it. The floor is at ``z = below``; the sand fills the
-    cylinder above it to ``height``; the orifice is the disc of diameter ``orifice`` at the
+    """A silo grid and the drain under it (the built-in ``silo`` scene's geometry,
+    :func:`grainfall.scenes.builtin.silo_of`). The floor is at ``z = below``; the sand fills
+    the cylinder above it to ``height``; the orifice is the disc of diameter ``orifice`` at the
     centre of the floor. Returns ``(cells, drain, floor z)``."""
-    n = 2 * radius + 4
-    nz = below + 1 + height + 2
-    cells = np.full((nz, n, n), SOLID, np.uint8)
-    c = n / 2
-    y, x = np.mgrid[0:n, 0:n] + 0.5
-    r = np.hypot(x - c, y - c)
-    cells[:below] = 0  # open space under the silo
-    cells[below + 1 :][:, r < radius] = 0
-    cells[below][r < orifice / 2] = 0
-    cells[below + 1 : below + 1 + height][:, r < radius] = SAND
-    drain = Source("drain", SAND, (slice(0, 1), slice(None), slice(None)), np.ones((1, n, n), bool))
-    return cells, drain, below
+    scene = silo_of(radius, height, orifice, below)
+    return scene.cells(), scene.sources()[0], below
 
 
 def discharge(radius=10, height=40, orifice=4.0, window=20, backend="auto", seed=0):
