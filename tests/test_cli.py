@@ -31,6 +31,7 @@ def test_every_builtin_scene_runs_from_the_command_line(tmp_path, capsys, name):
     )
     printed = capsys.readouterr().out
     assert "12 steps in" in printed and "cell updates/s" in printed and "counts:" in printed
+    assert "of the grid awake at the end" in printed
     assert open_run(out).steps == [0, 4, 8, 12]
 
 

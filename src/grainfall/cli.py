@@ -285,7 +285,8 @@ def _summary(done: runs.Recording) -> None:
     cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
     rate = steps / elapsed if elapsed > 0 else float("inf")
     print(
-        f"{steps} steps in {elapsed:.2f} s: {rate:.1f} steps/s, {rate * cells:.3g} cell updates/s"
+        f"{steps} steps in {elapsed:.2f} s: {rate:.1f} steps/s, {rate * cells:.3g} cell updates/s; "
+        f"{sim.awake_fraction:.1%} of the grid awake at the end (settled regions sleep)"
     )
     tally = sim.counts()
     print("counts: " + ", ".join(f"{k} {v:,}" for k, v in tally.items()))
