@@ -67,6 +67,7 @@ def rate_of_steps(
             engine.run_blocks(4, steps, 0)
         else:
             engine.run(4, steps, 0)
+        engine.wait()  # a GPU backend may return with steps queued
         best = min(best, time.perf_counter() - start)
     return cells.size * steps / best
 
@@ -100,7 +101,7 @@ def sparse_against_dense(
                 engine.run_blocks(t + 32, steps, 0)
             else:
                 engine.run(t + 32, steps, 0)
-            engine.get_region((slice(0, 1), slice(0, 1), slice(0, 1)))  # waits for a GPU
+            engine.wait()  # a GPU backend may return with steps queued
             best[sparse] = min(best[sparse], (time.perf_counter() - start) / steps)
             if sparse:
                 awake, map_bytes = engine.awake_fraction, engine.activity_bytes

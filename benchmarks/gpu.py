@@ -29,16 +29,20 @@ def timed_blocks(backend, cells: np.ndarray, seconds: float) -> tuple[int, float
     """``(steps, best seconds)`` of block steps from step 4 of ``cells``."""
     backend.set_cells(cells)
     backend.run_blocks(0, 4, 0)
+    backend.wait()
     start = time.perf_counter()
     backend.run_blocks(4, 4, 0)
+    backend.wait()
     per_step = max((time.perf_counter() - start) / 4, 1e-6)
     steps = int(min(512, max(8, seconds / per_step)))
     best = float("inf")
     for _ in range(2):
         backend.set_cells(cells)
         backend.run_blocks(0, 4, 0)
+        backend.wait()
         start = time.perf_counter()
         backend.run_blocks(4, steps, 0)
+        backend.wait()  # the GPU backends return with steps queued
         best = min(best, time.perf_counter() - start)
     return steps, best
 

@@ -37,6 +37,7 @@ def pass_share(name: str, n: int, warm: int, steps: int, backend: str) -> tuple[
             engine.run(sim.t + 4, steps, sim.seed)
         else:
             engine.run_blocks(sim.t + 4, steps, sim.seed)
+        engine.wait()  # a GPU backend may return with steps queued
         timings.append((time.perf_counter() - start) / steps)
     return timings[0], timings[1]
 

@@ -88,7 +88,8 @@ class Simulation:
             # run to the next step after which a source acts, then apply those that do
             ahead = min(s.every - self.t % s.every for s in self.sources)
             chunk = min(ahead, end - self.t)
-            self._backend.run(self.t, chunk, self.seed)
+            # a source that acts next reads its region, which waits for the steps anyway
+            self._backend.run(self.t, chunk, self.seed, wait=chunk < ahead)
             self.t += chunk
             for source in self.sources:
                 if self.t % source.every == 0:

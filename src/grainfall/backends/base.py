@@ -59,19 +59,26 @@ class Backend(abc.ABC):
         result either way); backends that cannot ignore it.
         """
 
-    def run(self, t: int, n: int, seed: int) -> None:
-        """Advance the grid by steps ``t, t+1, ..., t+n-1``."""
+    def run(self, t: int, n: int, seed: int, wait: bool = True) -> None:
+        """Advance the grid by steps ``t, t+1, ..., t+n-1``; with ``wait``, return when they
+        are done (a GPU backend may otherwise return with them queued: reading cells waits)."""
         if not self.holds_fluid:
             self.run_blocks(t, n, seed)
-            return
-        for first, count, then_level in segments(t, n):
-            self.run_blocks(first, count, seed)
-            if then_level:
-                self.level(first + count - 1, seed)
+        else:
+            for first, count, then_level in segments(t, n):
+                self.run_blocks(first, count, seed)
+                if then_level:
+                    self.level(first + count - 1, seed)
+        if wait:
+            self.wait()
+
+    def wait(self) -> None:  # noqa: B027 - backends that step on the host are always done
+        """Return when every step asked for is done."""
 
     @abc.abstractmethod
     def run_blocks(self, t: int, n: int, seed: int) -> None:
-        """The block steps of steps ``t .. t+n-1``, with no levelling pass among them."""
+        """The block steps of steps ``t .. t+n-1``, with no levelling pass among them (a GPU
+        backend may return before they are done: :meth:`wait`)."""
 
     @abc.abstractmethod
     def level(self, t: int, seed: int) -> None:

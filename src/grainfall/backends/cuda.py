@@ -125,6 +125,9 @@ class CudaBackend(LayeredBackend):
             )  # fmt: skip
         cuda.synchronize()
 
+    def wait(self) -> None:
+        cuda.synchronize()
+
     def _read_layers(self, lo: int, hi: int) -> np.ndarray:
         """Grid layers ``lo .. hi - 1`` (uint8, (k, ny, nx)) from the device."""
         _, ny, nx = self._shape

@@ -6,7 +6,8 @@ GPU adapter.
 
 Cells stay on the device between steps, padded like the cpu backend's grid (a solid layer on
 every side, rows rounded up to 8 cells) and packed 4 to a ``u32``. Many steps are recorded in
-one submission; cells come back only when asked for. A grid larger than one storage binding
+one submission, and a call may return with up to 512 steps queued (``wait`` or any read
+waits for them); cells come back only when asked for. A grid larger than one storage binding
 (``max-storage-buffer-binding-size``, 128 MiB on lavapipe) is cut into slabs of whole layers,
 one buffer each; each slab also holds a copy of the next slab's first layer, which is
 refreshed before a step whose blocks cross the cut and copied back after it.
@@ -187,6 +188,7 @@ class WgpuBackend(LayeredBackend):
         self._pipeline, self._layout = self._make_pipeline()
         self._params = None
         self._params_capacity = 0
+        self._queued = 0  # steps submitted since the last wait
         self._groups = None  # bind groups, made again when the params buffer grows
         self.set_cells(cells)
 
@@ -291,6 +293,11 @@ class WgpuBackend(LayeredBackend):
     def run_blocks(self, t: int, n: int, seed: int) -> None:
         for start in range(t, t + n, _STEPS_PER_SUBMIT):
             self._submit(start, min(t + n, start + _STEPS_PER_SUBMIT), seed)
+            self._queued += min(t + n, start + _STEPS_PER_SUBMIT) - start
+            if self._queued >= _STEPS_PER_SUBMIT:  # never more than this many steps queued
+                self.wait()
+
+    def wait(self) -> None:
         self._sync()
 
     def _submit(self, t0: int, t1: int, seed: int) -> None:
@@ -471,6 +478,7 @@ class WgpuBackend(LayeredBackend):
     def _sync(self) -> None:
         """Wait for submitted work (reading back a few bytes is the reliable way in wgpu-py)."""
         self.device.queue.read_buffer(self._buffers[0], 0, 4)
+        self._queued = 0
 
     # --- cells in and out ------------------------------------------------------------------
 
@@ -494,6 +502,8 @@ class WgpuBackend(LayeredBackend):
 
     def close(self) -> None:
         """Release the grid's buffers (the device stays, shared by the process)."""
+        if self._buffers:
+            self._sync()  # no queued step may still use them
         for buffer in (
             *self._buffers,
             self._table,
