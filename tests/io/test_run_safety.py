@@ -157,9 +157,12 @@ def test_more_user_errors_are_one_line_before_any_work(run_path, tmp_path, capsy
 
 
 def test_ctrl_c_at_any_moment_ends_without_a_traceback(tmp_path):
-    for delay in (0.2, 0.6, 2.0):  # while loading, while compiling, while stepping
+    # while loading, while compiling, while stepping: the sorted layers never settle (their
+    # surfaces keep moving), so 100,000 steps take far longer than 2 s, where a settled bowl
+    # sleeps and finishes them in under a second
+    for delay in (0.2, 0.6, 2.0):
         process = subprocess.Popen(
-            [sys.executable, "-m", "grainfall", "run", "bowl", "--size", "48",
+            [sys.executable, "-m", "grainfall", "run", "layers", "--size", "48",
              "--steps", "100000", "--out", str(tmp_path / f"r{delay}.zarr")],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
