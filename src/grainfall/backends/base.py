@@ -25,6 +25,28 @@ def brick_counts(shape: tuple[int, int, int]) -> tuple[int, int, int]:
     return tuple(-(-int(n) // BRICK) for n in shape)
 
 
+def bricks_of(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The brick of each of ``cells`` (int, ``(k, 3)``, (z, y, x)), as an index into an array
+    of ``brick_counts``."""
+    return tuple(cells.T >> BRICK_SHIFT)
+
+
+def bricks_box(lo: tuple[int, int, int], hi: tuple[int, int, int]) -> tuple[slice, slice, slice]:
+    """The bricks of the cells ``lo .. hi`` (inclusive corners, (z, y, x)), as slices."""
+    return tuple(
+        slice(a >> BRICK_SHIFT, (b >> BRICK_SHIFT) + 1) for a, b in zip(lo, hi, strict=True)
+    )
+
+
+def region_corners(shape, region) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
+    """The inclusive corners ``(lo, hi)`` (z, y, x) of ``region`` (slices with steps of 1) of a
+    grid of ``shape``, or None where it is empty."""
+    spans = [range(int(n))[r] for n, r in zip(shape, region, strict=True)]
+    if not all(len(span) for span in spans):
+        return None
+    return tuple(span.start for span in spans), tuple(span.stop - 1 for span in spans)
+
+
 class BackendUnavailable(GrainfallError, RuntimeError):
     """A backend cannot run on this machine; the message says what is missing and how to fix it."""
 
@@ -178,9 +200,7 @@ class LayeredBackend(Backend):
             layers = self._read_layers(lo, hi).copy()
             layers[local] = values
             self._write_layers(layers, lo)
-            spans = [range(n)[r] for n, r in zip(self._shape, region, strict=True)]
-            if all(len(span) for span in spans):
-                self._written(
-                    tuple(span.start for span in spans), tuple(span.stop - 1 for span in spans)
-                )
+            corners = region_corners(self._shape, region)
+            if corners:
+                self._written(*corners)
         self._note_written(np.asarray(values), whole=False)

@@ -16,7 +16,16 @@ import numpy as np
 from ..core import OFFSETS, SOLID_ID, SYMMETRIES
 from ..rules import Rules
 from . import cores, levelling
-from .base import BRICK, BRICK_SHIFT, CALM_STEPS, Backend, brick_counts
+from .base import (
+    BRICK,
+    BRICK_SHIFT,
+    CALM_STEPS,
+    Backend,
+    brick_counts,
+    bricks_box,
+    bricks_of,
+    region_corners,
+)
 from .levelling import mix32 as _mix32
 
 _OFFSETS = np.array(OFFSETS, dtype=np.int64)
@@ -349,27 +358,18 @@ class CpuBackend(Backend):
         numba.set_num_threads(cores.share().threads())
         result = levelling.level(self._interior(), self._rules, t, seed)
         if self.sparse:
-            self._pass_settled = result.settled
             if result.moved.size:
-                self._wake_cells(result.moved)
+                self._wake(bricks_of(result.moved))
+            self._pass_settled = result.settled
 
     def _interior(self) -> np.ndarray:
         nz, ny, nx = self._shape
         return self._grid[1 : nz + 1, 1 : ny + 1, 1 : nx + 1]
 
-    def _wake(self, lo: tuple[int, int, int], hi: tuple[int, int, int]) -> None:
-        """Wake the bricks of cells ``lo .. hi`` (inclusive, (z, y, x))."""
-        box = tuple(
-            slice(a >> BRICK_SHIFT, (b >> BRICK_SHIFT) + 1) for a, b in zip(lo, hi, strict=True)
-        )
-        self._bricks[0][box] = 1
-        self._bricks[1][box] = 0
-        self._awake = int(np.count_nonzero(self._bricks[0]))
-        self._pass_settled = False
-
-    def _wake_cells(self, cells: np.ndarray) -> None:
-        """Wake the bricks of ``cells`` (int64, ``(k, 3)``, (z, y, x))."""
-        _wake_cells(self._bricks, cells)
+    def _wake(self, bricks) -> None:
+        """Wake ``bricks`` (an index into the brick grid) after their cells were written."""
+        self._bricks[0][bricks] = 1
+        self._bricks[1][bricks] = 0
         self._awake = int(np.count_nonzero(self._bricks[0]))
         self._pass_settled = False
 
@@ -382,7 +382,7 @@ class CpuBackend(Backend):
         self._interior()[...] = cells
         self._note_written(cells, whole=True)
         if self.sparse:
-            self._wake((0, 0, 0), tuple(int(n) - 1 for n in self._shape))
+            self._wake(...)  # every brick
 
     def get_region(self, region):
         return self._interior()[region].copy()
@@ -390,22 +390,6 @@ class CpuBackend(Backend):
     def set_region(self, region, values):
         self._interior()[region] = values
         self._note_written(np.asarray(values), whole=False)
-        if self.sparse:
-            spans = [range(n)[r] for n, r in zip(self._shape, region, strict=True)]
-            if all(len(span) for span in spans):
-                self._wake(
-                    tuple(span.start for span in spans), tuple(span.stop - 1 for span in spans)
-                )
-
-
-@numba.njit(cache=True)
-def _wake_cells(bricks, cells):
-    """Wake (``bricks[0] = 1``, ``bricks[1] = 0``) the bricks of ``cells`` ((k, 3), z y x)."""
-    for k in range(cells.shape[0]):
-        bz, by, bx = (
-            cells[k, 0] >> BRICK_SHIFT,
-            cells[k, 1] >> BRICK_SHIFT,
-            cells[k, 2] >> BRICK_SHIFT,
-        )
-        bricks[0, bz, by, bx] = 1
-        bricks[1, bz, by, bx] = 0
+        corners = region_corners(self._shape, region)
+        if self.sparse and corners:
+            self._wake(bricks_box(*corners))

@@ -23,6 +23,7 @@ from numba import config, cuda
 
 from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
+from . import levelling
 from .base import BackendUnavailable, LayeredBackend
 
 _INSTALL_HINT = (
@@ -36,14 +37,8 @@ def _simulated() -> bool:
     return bool(config.ENABLE_CUDASIM)
 
 
-@cuda.jit(device=True, inline=True)
-def _mix32(x):
-    x ^= x >> 16
-    x = (x * 0x7FEB352D) & 0xFFFFFFFF
-    x ^= x >> 15
-    x = (x * 0x846CA68B) & 0xFFFFFFFF
-    x ^= x >> 16
-    return x
+# the cpu kernels' mix32, compiled for the device from the same Python source
+_mix32 = cuda.jit(device=True, inline=True)(levelling.mix32.py_func)
 
 
 @cuda.jit

@@ -27,7 +27,7 @@ import numpy as np
 from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
 from . import levelling
-from .base import BRICK_SHIFT, BackendUnavailable, LayeredBackend, brick_counts
+from .base import BackendUnavailable, LayeredBackend, brick_counts, bricks_box, bricks_of
 
 _INSTALL_HINT = (
     "install a GPU driver with Vulkan, Metal or DX12 support; on Linux without a GPU, "
@@ -439,8 +439,8 @@ class WgpuBackend(LayeredBackend):
 
     def _written(self, lo, hi):
         if self.sparse:  # on the device: no round trip for a source's region
-            first = [a >> BRICK_SHIFT for a in lo]
-            size = [(b >> BRICK_SHIFT) - f + 1 for b, f in zip(hi, first, strict=True)]
+            bricks = bricks_box(lo, hi)
+            first, size = [s.start for s in bricks], [s.stop - s.start for s in bricks]
             box = np.array([*first, *size], dtype=np.uint32)
             self.device.queue.write_buffer(self._bricks, 4 * (self._brick_count + 2), box)
             self._submit_brick_passes(wake=int(np.prod(size)))
@@ -450,8 +450,7 @@ class WgpuBackend(LayeredBackend):
             return
         if result.moved.size:
             states = self._brick_states()
-            bricks = result.moved >> BRICK_SHIFT
-            states[bricks[:, 0], bricks[:, 1], bricks[:, 2]] = 1
+            states[bricks_of(result.moved)] = 1
             self._set_brick_states(states)
         self._pass_settled = result.settled
 
