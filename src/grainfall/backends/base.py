@@ -47,6 +47,17 @@ def region_corners(shape, region) -> tuple[tuple[int, ...], tuple[int, ...]] | N
     return tuple(span.start for span in spans), tuple(span.stop - 1 for span in spans)
 
 
+def block_layer_origin(z_origin: int) -> int:
+    """The block layer index, in the whole grid, of block layer 0 of a part of it that starts
+    at layer ``z_origin``. Only an even origin keeps the blocks of every offset aligned with
+    the whole grid's."""
+    if isinstance(z_origin, bool) or not isinstance(z_origin, int | np.integer):
+        raise TypeError(f"z_origin must be an integer, got {z_origin!r}")
+    if z_origin < 0 or z_origin % 2:
+        raise ValueError(f"z_origin must be an even layer >= 0, got {z_origin}")
+    return int(z_origin) // 2
+
+
 class BackendUnavailable(GrainfallError, RuntimeError):
     """A backend cannot run on this machine; the message says what is missing and how to fix it."""
 
@@ -74,11 +85,16 @@ class Backend(abc.ABC):
         (also, with ``automatic``, where it should not be chosen by ``backend="auto"``)."""
 
     @abc.abstractmethod
-    def __init__(self, cells: np.ndarray, rules: Rules, *, sparse: bool = True) -> None:
+    def __init__(
+        self, cells: np.ndarray, rules: Rules, *, sparse: bool = True, z_origin: int = 0
+    ) -> None:
         """Take a validated ``uint8`` grid of shape ``(nz, ny, nx)`` and compiled rules.
 
         ``sparse``: skip regions where no block can change, where the backend can (the same
-        result either way); backends that cannot ignore it.
+        result either way); backends that cannot ignore it. ``z_origin`` (even): the grid is
+        the layers from ``z_origin`` up of a larger grid (a process's part of a distributed
+        run), so its blocks draw the hashes of that grid's block layers
+        (:func:`block_layer_origin`).
         """
 
     def run(self, t: int, n: int, seed: int, wait: bool = True) -> None:

@@ -21,6 +21,7 @@ from .base import (
     BRICK_SHIFT,
     CALM_STEPS,
     Backend,
+    block_layer_origin,
     brick_counts,
     bricks_box,
     bricks_of,
@@ -107,7 +108,7 @@ def _step_blocks(
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
+def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights, offsets):
     """Advance the padded ``grid`` (uint8, (nz+2, ny+2, nxp)) by ``n`` steps from ``t0``,
     stepping every block.
 
@@ -125,7 +126,7 @@ def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
         for r in numba.prange(nbz * nby):
             jz, jy = r // nby, r % nby
             z, y = 1 - oz + 2 * jz, 1 - oy + 2 * jy
-            ky = _mix32(_mix32(key ^ jz) ^ jy)
+            ky = _mix32(_mix32(key ^ (jz + jz_origin)) ^ jy)
             rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
             row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
             v = np.empty(8, dtype=np.uint8)
@@ -136,7 +137,20 @@ def _run(grid, words, shape, t0, n, seed, table, symmetries, weights, offsets):
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _run_sparse(
-    grid, words, shape, t0, n, seed, table, symmetries, weights, offsets, quiet, bricks, n_awake
+    grid,
+    words,
+    shape,
+    jz_origin,
+    t0,
+    n,
+    seed,
+    table,
+    symmetries,
+    weights,
+    offsets,
+    quiet,
+    bricks,
+    n_awake,
 ):
     """:func:`_run` that skips sleeping bricks; returns the bricks awake after it, and
     whether any cell changed.
@@ -179,7 +193,7 @@ def _run_sparse(
                 near = row_awake[bza, bya] | row_awake[bza, byb]
                 if not (near | row_awake[bzb, bya] | row_awake[bzb, byb]):
                     continue
-                ky = _mix32(_mix32(key ^ jz) ^ jy)
+                ky = _mix32(_mix32(key ^ (jz + jz_origin)) ^ jy)
                 z, y = z0 + 1, y0 + 1  # padded
                 rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
                 row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
@@ -308,7 +322,10 @@ class CpuBackend(Backend):
     def probe(cls, automatic: bool = False) -> str:
         return f"numba on the CPU ({numba.get_num_threads()} threads)"
 
-    def __init__(self, cells: np.ndarray, rules: Rules, *, sparse: bool = True) -> None:
+    def __init__(
+        self, cells: np.ndarray, rules: Rules, *, sparse: bool = True, z_origin: int = 0
+    ) -> None:
+        self._jz_origin = block_layer_origin(z_origin)
         self._shape = np.array(cells.shape, dtype=np.int64)
         nz, ny, nx = cells.shape
         nxp = (nx + 2 + 7) // 8 * 8
@@ -343,8 +360,8 @@ class CpuBackend(Backend):
 
     def run_blocks(self, t: int, n: int, seed: int) -> None:
         numba.set_num_threads(cores.share().threads())
-        args = (self._grid, self._words, self._shape, t, n, seed, self._rules.table)
-        args += (SYMMETRIES, self._weights, _OFFSETS)
+        args = (self._grid, self._words, self._shape, self._jz_origin, t, n, seed)
+        args += (self._rules.table, SYMMETRIES, self._weights, _OFFSETS)
         if not self.sparse:
             _run(*args)
             return

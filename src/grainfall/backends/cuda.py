@@ -24,7 +24,7 @@ from numba import config, cuda
 from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
 from . import levelling
-from .base import BackendUnavailable, LayeredBackend
+from .base import BackendUnavailable, LayeredBackend, block_layer_origin
 
 _INSTALL_HINT = (
     "the cuda backend needs an NVIDIA GPU with its driver and numba-cuda (pip install numba-cuda)"
@@ -42,7 +42,7 @@ _mix32 = cuda.jit(device=True, inline=True)(levelling.mix32.py_func)
 
 
 @cuda.jit
-def _step(grid, nbz, nby, nbx, oz, oy, ox, key, table, symmetries, weights):
+def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, weights):
     """One step's blocks, one per thread: ``grid`` is the padded grid (uint8, (nz+2, ny+2,
     nx+2)); ``weights[s, p]`` the base-radix weight of physical cell ``p`` under symmetry ``s``."""
     jx, jy, jz = cuda.grid(3)
@@ -57,7 +57,7 @@ def _step(grid, nbz, nby, nbx, oz, oy, ox, key, table, symmetries, weights):
         same = same and v[c] == v[0]
     if same:
         return
-    h = _mix32(_mix32(_mix32(key ^ jz) ^ jy) ^ jx)
+    h = _mix32(_mix32(_mix32(key ^ (jz + jz_origin)) ^ jy) ^ jx)
     s = h & 7
     index = 0
     for p in range(8):
@@ -95,7 +95,10 @@ class CudaBackend(LayeredBackend):
         major, minor = device.compute_capability
         return f"{name} (CUDA, compute capability {major}.{minor})"
 
-    def __init__(self, cells: np.ndarray, rules: Rules, *, sparse: bool = True) -> None:
+    def __init__(
+        self, cells: np.ndarray, rules: Rules, *, sparse: bool = True, z_origin: int = 0
+    ) -> None:
+        self._jz_origin = block_layer_origin(z_origin)
         self.probe()
         self._rules = rules
         nz, ny, nx = cells.shape
@@ -115,7 +118,8 @@ class CudaBackend(LayeredBackend):
             counts = ((nx + ox + 1) // 2, (ny + oy + 1) // 2, (nz + oz + 1) // 2)
             blocks = tuple(-(-c // k) for c, k in zip(counts, threads, strict=True))
             _step[blocks, threads](
-                self._grid, counts[2], counts[1], counts[0], oz, oy, ox, step_key(i, seed),
+                self._grid, counts[2], counts[1], counts[0], self._jz_origin, oz, oy, ox,
+                step_key(i, seed),
                 self._table, self._symmetries, self._weights,
             )  # fmt: skip
         cuda.synchronize()

@@ -62,7 +62,7 @@ from ..core import (
     offset,
 )
 from ..rules import Levelling, Rules
-from .base import Backend
+from .base import Backend, block_layer_origin
 
 _CELLS = np.arange(8)
 _FACES = ndimage.generate_binary_structure(3, 1)  # 6-connectivity
@@ -74,8 +74,11 @@ def step(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
     return level(cells, rules, t, seed) if levels_after(t) else cells
 
 
-def block_step(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
-    """The block step of step ``t`` (no levelling); returns a new array."""
+def block_step(
+    cells: np.ndarray, rules: Rules, t: int, seed: int, jz_origin: int = 0
+) -> np.ndarray:
+    """The block step of step ``t`` (no levelling); returns a new array. ``jz_origin``: the
+    block layer, in a larger grid, of the first block layer here (a part of that grid)."""
     nz, ny, nx = cells.shape
     o = offset(t)
     # Block j along an axis covers cells 2j - o and 2j - o + 1: pad o cells before, and after
@@ -86,7 +89,7 @@ def block_step(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray
     blocks = padded.reshape(bz, 2, by, 2, bx, 2).transpose(0, 2, 4, 1, 3, 5).reshape(-1, 8)
 
     jz, jy, jx = np.meshgrid(np.arange(bz), np.arange(by), np.arange(bx), indexing="ij")
-    h = block_hash(jz.ravel(), jy.ravel(), jx.ravel(), t, seed)
+    h = block_hash(jz.ravel() + jz_origin, jy.ravel(), jx.ravel(), t, seed)
     symmetry = (h & 7).astype(np.int64)
     random_byte = (h >> 8) & 0xFF
 
@@ -194,13 +197,16 @@ class ReferenceBackend(Backend):
     def probe(cls, automatic: bool = False) -> str:
         return "numpy on the CPU (1 thread)"
 
-    def __init__(self, cells: np.ndarray, rules: Rules, *, sparse: bool = True) -> None:
+    def __init__(
+        self, cells: np.ndarray, rules: Rules, *, sparse: bool = True, z_origin: int = 0
+    ) -> None:
+        self._jz_origin = block_layer_origin(z_origin)
         self._rules = rules
         self.set_cells(cells)
 
     def run_blocks(self, t: int, n: int, seed: int) -> None:
         for i in range(t, t + n):
-            self._cells = block_step(self._cells, self._rules, i, seed)
+            self._cells = block_step(self._cells, self._rules, i, seed, self._jz_origin)
 
     def level(self, t: int, seed: int) -> None:
         self._cells = level(self._cells, self._rules, t, seed)

@@ -35,7 +35,7 @@ struct Params {
     words_per_pass: u32,
     stride: u32,
     sparse: u32,       // 1: skip invocations in sleeping bricks, offset by the box of `control`
-    pad: u32,
+    jz_origin: u32,    // block layers below the grid's first (a part of a larger grid)
 }
 
 // Sizes for `settle` and `plan`.
@@ -218,7 +218,7 @@ fn step_word(w: u32, jy: u32, gz: u32) {
         return;
     }
 
-    let key_row = mix32(mix32(P.key ^ jz) ^ jy);
+    let key_row = mix32(mix32(P.key ^ (jz + P.jz_origin)) ^ jy);
     var changed_a = false;
     var changed_b = false;
     for (var k = 0u; k < 2u; k++) {

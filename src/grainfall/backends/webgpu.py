@@ -27,7 +27,14 @@ import numpy as np
 from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
 from . import levelling
-from .base import BackendUnavailable, LayeredBackend, brick_counts, bricks_box, bricks_of
+from .base import (
+    BackendUnavailable,
+    LayeredBackend,
+    block_layer_origin,
+    brick_counts,
+    bricks_box,
+    bricks_of,
+)
 
 _INSTALL_HINT = (
     "install a GPU driver with Vulkan, Metal or DX12 support; on Linux without a GPU, "
@@ -36,7 +43,7 @@ _INSTALL_HINT = (
 #: Fields of the Params struct of step.wgsl, in order (16 u32: 64 bytes).
 _PARAMS = (
     "key", "ox", "oy", "oz", "parity", "jz_first", "nbz", "nby", "x_last", "words_per_row",
-    "rows_per_layer", "layer_first", "words_per_pass", "stride", "sparse", "pad",
+    "rows_per_layer", "layer_first", "words_per_pass", "stride", "sparse", "jz_origin",
 )  # fmt: skip
 _PARAMS_BYTES = 4 * len(_PARAMS)
 _WORKGROUP = 64
@@ -147,11 +154,13 @@ class WgpuBackend(LayeredBackend):
         max_binding: int | None = None,
         *,
         sparse: bool = True,
+        z_origin: int = 0,
     ) -> None:
         """``max_binding`` lowers the bytes per storage buffer (to test slabs on any device).
 
         ``sparse`` holds for a grid that fits one storage binding (one slab).
         """
+        self._jz_origin = block_layer_origin(z_origin)
         wgpu = _wgpu()
         adapter = _adapter()
         limits = adapter.limits
@@ -278,7 +287,7 @@ class WgpuBackend(LayeredBackend):
                     "jz_first": jz_first, "nbz": jz_end - jz_first, "nby": nby, "x_last": nx,
                     "words_per_row": self._words_per_row, "rows_per_layer": self._padded[1],
                     "layer_first": slab.first, "words_per_pass": words_per_pass,
-                    "stride": stride, "sparse": int(self.sparse),
+                    "stride": stride, "sparse": int(self.sparse), "jz_origin": self._jz_origin,
                 }  # fmt: skip
                 params = [fields.get(name, 0) for name in _PARAMS]
                 groups = (-(-words_per_pass // _WORKGROUP), nby, jz_end - jz_first)

@@ -82,7 +82,6 @@ class Scene:
 
     def __post_init__(self) -> None:
         self.size = _check_size(self.size, f"{self.name}: grid.size")
-        _check_fits_in_memory(self.size, self.name)
         self.shapes = [s.bind(self.materials) if isinstance(s, Vox) else s for s in self.shapes]
         self.validate()
 
@@ -102,8 +101,11 @@ class Scene:
                         f"{where}: unknown material {name!r} "
                         f"(this scene's table has: {', '.join(self.materials.names)})"
                     )
-            _, mask = shape.mask(self.grid_shape)
-            if not mask.any():
+            nz, ny, nx = self.grid_shape
+            if not any(
+                shape.mask(self.grid_shape, stretch)[1].any()
+                for stretch in _stretches(0, nz, ny * nx)
+            ):
                 lo, hi = shape.bounds()
                 raise SceneError(
                     f"{where}: the {shape.type} (from {list(lo)} to {list(hi)}) lies outside "
@@ -122,35 +124,59 @@ class Scene:
                     )
                 yield f"{self.name}: {kind}[{i}].shape", f.shape
 
-    def cells(self) -> np.ndarray:
-        """The initial grid: ``uint8``, shape ``(nz, ny, nx)``."""
-        cells = np.zeros(self.grid_shape, dtype=np.uint8)
+    def cells(self, layers: tuple[int, int] | None = None) -> np.ndarray:
+        """The initial grid: ``uint8``, shape ``(nz, ny, nx)``; with ``layers`` ``(lo, hi)``,
+        only grid layers ``lo .. hi - 1`` (``(hi - lo, ny, nx)``), built without the rest, so
+        that each process of a distributed run builds only its own part."""
+        nz, ny, nx = self.grid_shape
+        lo, hi = (0, nz) if layers is None else layers
+        if not 0 <= lo < hi <= nz:
+            raise ValueError(f"layers must lie in 0..{nz} with lo < hi, got {layers}")
+        _check_fits_in_memory((nx, ny, hi - lo), self.name)
+        cells = np.zeros((hi - lo, ny, nx), dtype=np.uint8)
         for shape in self.shapes:
-            region, mask = shape.mask(self.grid_shape)
-            view = cells[region]
-            if shape.only is not None:
-                mask = mask & ((view & MATERIAL_MASK) == self.materials.id(shape.only))
-            if isinstance(shape, Mix):
-                ids = np.array([self.materials.id(m) for m in shape.materials], dtype=np.uint8)
-                view[mask] = ids[shape.choices(int(np.count_nonzero(mask)))]
-            elif isinstance(shape, Array) and not shape.material:
-                values = shape.values(region)
-                if (values & MATERIAL_MASK).max() >= len(self.materials):
-                    raise SceneError(
-                        f"{self.name}: array {shape.path} holds material ids beyond the table "
-                        f"(0..{len(self.materials) - 1})"
-                    )
-                view[mask] = values[mask]
-            else:
-                view[mask] = self.materials.id(shape.material)
+            drawn = 0  # cells of a mix before this stretch of layers, in C order
+            if isinstance(shape, Mix):  # those below the part are only counted
+                for stretch in _stretches(0, lo, ny * nx):
+                    drawn += int(np.count_nonzero(shape.mask(self.grid_shape, stretch)[1]))
+            for a, b in _stretches(lo, hi, ny * nx):
+                region, mask = shape.mask(self.grid_shape, (a, b))
+                if region[0].start >= region[0].stop:
+                    continue
+                count = int(np.count_nonzero(mask)) if isinstance(shape, Mix) else 0
+                view = cells[(slice(region[0].start - lo, region[0].stop - lo), *region[1:])]
+                shape_mask = mask
+                if shape.only is not None:
+                    mask = mask & ((view & MATERIAL_MASK) == self.materials.id(shape.only))
+                if isinstance(shape, Mix):
+                    ids = np.array([self.materials.id(m) for m in shape.materials], np.uint8)
+                    chosen = ids[shape.choices(count, skip=drawn)]
+                    drawn += count
+                    view[mask] = chosen[mask[shape_mask]]
+                elif isinstance(shape, Array) and not shape.material:
+                    values = shape.values(region)
+                    if (values & MATERIAL_MASK).max() >= len(self.materials):
+                        raise SceneError(
+                            f"{self.name}: array {shape.path} holds material ids beyond the "
+                            f"table (0..{len(self.materials) - 1})"
+                        )
+                    view[mask] = values[mask]
+                else:
+                    view[mask] = self.materials.id(shape.material)
         return cells
 
-    def sources(self) -> list[Source]:
-        """The emitters and drains as :class:`~grainfall.sources.Source` objects."""
+    def sources(self, layers: tuple[int, int] | None = None) -> list[Source]:
+        """The emitters and drains as :class:`~grainfall.sources.Source` objects; with
+        ``layers`` ``(lo, hi)``, their parts within grid layers ``lo .. hi - 1``, with regions
+        relative to layer ``lo`` (those with no cell there are left out)."""
+        lo = 0 if layers is None else layers[0]
         out = []
         for action, flows in (("emit", self.emitters), ("drain", self.drains)):
             for flow in flows:
-                region, mask = flow.shape.mask(self.grid_shape)
+                region, mask = flow.shape.mask(self.grid_shape, layers)
+                if layers is not None and not mask.any():
+                    continue
+                region = (slice(region[0].start - lo, region[0].stop - lo), *region[1:])
                 out.append(
                     Source(action, self.materials.id(flow.material), region, mask, flow.every)
                 )
@@ -251,6 +277,17 @@ class Scene:
         except tomllib.TOMLDecodeError as exc:
             raise SceneError(f"{path}: not valid TOML: {exc}") from None
         return cls.from_dict(data, name=str(path), base_dir=path.parent)
+
+
+#: Cells a scene draws at once: shapes' temporaries stay bounded whatever the grid's size.
+_STRETCH_CELLS = 1 << 22
+
+
+def _stretches(lo: int, hi: int, layer_cells: int):
+    """Runs of layers ``(a, b)`` that cover ``lo .. hi - 1``, of about ``_STRETCH_CELLS``."""
+    step = max(1, _STRETCH_CELLS // layer_cells)
+    for a in range(lo, hi, step):
+        yield a, min(hi, a + step)
 
 
 #: Bytes a simulation needs per cell at least: the grid, the backend's padded copy, a frame.

@@ -22,6 +22,17 @@ from ..errors import GrainfallError
 
 Vec = tuple[float, float, float]
 Region = tuple[slice, slice, slice]
+#: Random draws made at once when a mix skips the cells before a part of it.
+_DRAW_BATCH = 1 << 22
+
+
+def _clip_layers(region: Region, layers: tuple[int, int] | None) -> Region:
+    """``region`` cut to grid layers ``lo .. hi - 1`` (unchanged without ``layers``)."""
+    if layers is None:
+        return region
+    z = region[0]
+    start = max(z.start, layers[0])
+    return (slice(start, max(start, min(z.stop, layers[1]))), *region[1:])
 
 
 class SceneError(GrainfallError, ValueError):
@@ -47,12 +58,18 @@ class Shape:
         """Whether cell centres at broadcastable coordinates ``x, y, z`` lie in the shape."""
         raise NotImplementedError
 
-    def mask(self, grid_shape: tuple[int, int, int]) -> tuple[Region, np.ndarray]:
-        """``(region, mask)``: slices ``(z, y, x)`` of the grid and a boolean mask over them."""
+    def mask(
+        self, grid_shape: tuple[int, int, int], layers: tuple[int, int] | None = None
+    ) -> tuple[Region, np.ndarray]:
+        """``(region, mask)``: slices ``(z, y, x)`` of the grid and a boolean mask over them;
+        with ``layers`` ``(lo, hi)``, only over grid layers ``lo .. hi - 1``."""
         lo, hi = self.bounds()
-        region = tuple(
-            slice(max(0, math.floor(lo[a])), min(grid_shape[2 - a], math.ceil(hi[a])))
-            for a in (2, 1, 0)
+        region = _clip_layers(
+            tuple(
+                slice(max(0, math.floor(lo[a])), min(grid_shape[2 - a], math.ceil(hi[a])))
+                for a in (2, 1, 0)
+            ),
+            layers,
         )
         if any(s.start >= s.stop for s in region):
             return region, np.zeros((0, 0, 0), dtype=bool)
@@ -195,6 +212,9 @@ class Funnel(Shape):
 class Mix(Shape):
     """A box filled at random with ``materials`` in proportion to ``weights`` (seeded).
 
+    Every cell of the box draws its material, in C order, whether or not ``only`` lets it be
+    written: a cell's draw depends on the mix alone, so any part of the grid is built alike.
+
     ``material`` is unused by a mix (kept for a uniform shape interface) and names the first.
     """
 
@@ -213,10 +233,20 @@ class Mix(Shape):
     def inside(self, x, y, z):
         return Box(self.material, lo=self.lo, hi=self.hi).inside(x, y, z)
 
-    def choices(self, n: int) -> np.ndarray:
-        """Indices into ``materials`` for ``n`` cells, reproducible from ``seed``."""
+    def choices(self, n: int, skip: int = 0) -> np.ndarray:
+        """Indices into ``materials`` for ``n`` cells after the first ``skip`` of the mix (in
+        C order), reproducible from ``seed``: the draws of
+        ``default_rng(seed).choice(len(materials), size=skip + n, p=weights / sum)``, made
+        a bounded batch at a time so that a part of a huge mix costs only its own memory."""
         p = np.asarray(self.weights, dtype=np.float64)
-        return np.random.default_rng(self.seed).choice(len(self.materials), size=n, p=p / p.sum())
+        cdf = np.cumsum(p / p.sum())
+        cdf /= cdf[-1]
+        rng = np.random.default_rng(self.seed)
+        while skip:
+            batch = min(skip, _DRAW_BATCH)
+            rng.random(batch)
+            skip -= batch
+        return cdf.searchsorted(rng.random(n), side="right")
 
 
 @dataclass(frozen=True)
@@ -252,12 +282,15 @@ class Array(Shape):
         x, y, z = self.origin
         return (x, y, z), (x + nx, y + ny, z + nz)
 
-    def mask(self, grid_shape):
+    def mask(self, grid_shape, layers=None):
         data = self.data
         x, y, z = self.origin
-        region = tuple(
-            slice(max(0, o), min(n, o + d))
-            for o, n, d in zip((z, y, x), grid_shape, data.shape, strict=True)
+        region = _clip_layers(
+            tuple(
+                slice(max(0, o), min(n, o + d))
+                for o, n, d in zip((z, y, x), grid_shape, data.shape, strict=True)
+            ),
+            layers,
         )
         if any(s.start >= s.stop for s in region):
             return region, np.zeros((0, 0, 0), dtype=bool)

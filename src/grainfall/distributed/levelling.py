@@ -1,0 +1,302 @@
+"""The levelling pass of :func:`grainfall.backends.reference.level` on a grid cut into slabs.
+
+Each process holds its own layers. A body of fluid may reach across many of them, and its
+sources and exits are paired in one order over the whole body, so the pass is exact only if
+every process agrees on what the whole grid would say. Per fluid (in the fluid's frame: a gas
+sees the grid upside down):
+
+1. each process labels the bodies within its layers; a label's provisional name is the flat
+   index (C order, whole grid) of its first cell. The layers beside a slab come from its
+   neighbours, and the names of their bodies at the shared face; every process gathers the
+   pairs of names that touch across faces and joins them (the same union on every process).
+   A body's name is then its first cell in C order: the reference's numbering;
+2. which bodies rest is gathered the same way (a short list of names);
+3. every layer belongs to one process, so the count of each body's sources and exits at each
+   height (gathered: a body-by-height table) gives every cell its place in its body's order:
+   the sources above it, then its rank among the cells of its own layer (hash, then C order);
+4. the ``i``-th source and the ``i``-th exit of a body are paired; both processes find the
+   pair from the tables, the exit's process decides whether the move happens (the jet rule
+   needs the cell under the exit), and one all-to-all carries each side's cell to the other.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from ..core import JET_ACCEPT, JET_HEAD, MATERIAL_MASK, SOLID_ID, cell_hash, jet_bits, level_key
+from ..rules import Levelling, Rules
+from .parts import Part
+
+_NONE = np.int64(1) << 62
+_FACES = ndimage.generate_binary_structure(3, 1)
+#: Bits for a height in the keys of :class:`_Order` (grids up to 2**23 layers).
+_Z_BITS = 24
+
+
+def level(owned: np.ndarray, part: Part, parts: list[Part], nz: int, rules: Rules, t: int,
+          seed: int, comm) -> bool:  # fmt: skip
+    """The levelling pass after step ``t`` over this process's ``owned`` layers (``uint8``,
+    ``(hi - lo, ny, nx)``, changed in place); collective over ``comm``. Returns whether it
+    changed a cell here."""
+    key = level_key(t, seed)
+    changed = False
+    for fluid in rules.levelling:
+        if fluid.displaces[SOLID_ID]:
+            raise ValueError("the levelling pass treats the grid's outside as solid")
+        present = bool(np.any((owned & MATERIAL_MASK) == fluid.material))
+        if comm.allreduce(present, op=_mpi().LOR):
+            changed |= _level_fluid(owned, part, parts, nz, fluid, key, comm)
+    return changed
+
+
+def _mpi():
+    from mpi4py import MPI
+
+    return MPI
+
+
+class _Frame:
+    """A process's slab in the frame of one fluid: z up for a liquid, down for a gas."""
+
+    def __init__(self, part: Part, parts: list[Part], nz: int, rises: bool) -> None:
+        self.rises = rises
+        size = len(parts)
+        if rises:
+            self.z0 = nz - part.hi
+            self.below = part.rank + 1 if part.rank + 1 < size else None
+            self.above = part.rank - 1 if part.rank > 0 else None
+            # frame layer z belongs to the process owning grid layer nz - 1 - z
+            self.starts = np.array([nz - p.hi for p in parts[::-1]])
+            self.ranks = np.arange(size)[::-1]
+        else:
+            self.z0 = part.lo
+            self.below = part.rank - 1 if part.rank > 0 else None
+            self.above = part.rank + 1 if part.rank + 1 < size else None
+            self.starts = np.array([p.lo for p in parts])
+            self.ranks = np.arange(size)
+
+    def owner(self, z: np.ndarray) -> np.ndarray:
+        """The process owning frame layers ``z``."""
+        return self.ranks[np.searchsorted(self.starts, z, side="right") - 1]
+
+
+def _swap(comm, frame: _Frame, to_below: np.ndarray, to_above: np.ndarray, fill):
+    """Send a layer to each frame neighbour and get theirs: ``(from_below, from_above)``;
+    ``fill`` where there is no neighbour (the grid's floor or ceiling)."""
+    mpi = _mpi()
+    got = []
+    for send, dest, source in ((to_above, frame.above, frame.below),
+                               (to_below, frame.below, frame.above)):  # fmt: skip
+        recv = np.full_like(send, fill)
+        comm.Sendrecv(
+            np.ascontiguousarray(send), dest=mpi.PROC_NULL if dest is None else dest,
+            recvbuf=recv, source=mpi.PROC_NULL if source is None else source,
+        )  # fmt: skip
+        got.append(recv)
+    return got[0], got[1]
+
+
+def _join(pairs: np.ndarray):
+    """A function naming each provisional name by its body: the smallest name joined to it
+    through ``pairs`` (``(k, 2)`` int64)."""
+    nodes = np.unique(pairs)
+    if not nodes.size:
+        return lambda names: names
+    index = np.searchsorted(nodes, pairs)
+    graph = coo_matrix(
+        (np.ones(len(pairs), dtype=np.int8), (index[:, 0], index[:, 1])),
+        shape=(nodes.size, nodes.size),
+    )
+    _, component = connected_components(graph, directed=False)
+    smallest = np.full(component.max() + 1, _NONE, dtype=np.int64)
+    np.minimum.at(smallest, component, nodes)
+    root = smallest[component]
+
+    def resolve(names: np.ndarray) -> np.ndarray:
+        at = np.minimum(np.searchsorted(nodes, names), nodes.size - 1)
+        return np.where(nodes[at] == names, root[at], names)
+
+    return resolve
+
+
+def _gather(comm, local: np.ndarray) -> np.ndarray:
+    """Every process's ``local`` rows, concatenated in rank order."""
+    return np.concatenate(comm.allgather(local))
+
+
+class _Order:
+    """Where the cells of one kind (sources or exits) stand in their bodies' orders.
+
+    ``table``: rows ``(body, z, count)`` of the whole grid (each row from the one process
+    owning layer ``z``)."""
+
+    def __init__(self, table: np.ndarray, highest_first: bool) -> None:
+        self.sign = -1 if highest_first else 1
+        keys = self._keys(table[:, 0], table[:, 1])
+        order = np.argsort(keys, kind="stable")
+        self.keys, self.z = keys[order], table[order, 1]
+        self.body = table[order, 0]
+        self.prefix = np.r_[0, np.cumsum(table[order, 2])]
+
+    def _keys(self, body: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """One int64 per (body, height) that sorts by body, then height in this order (a
+        body's name is a cell index, below 2**40 for any grid a cluster holds)."""
+        return (body << _Z_BITS) | (self.sign * z + (1 << (_Z_BITS - 1)))
+
+    def base(self, body: np.ndarray) -> np.ndarray:
+        """The place of each of ``body``'s first cell in the whole order."""
+        return self.prefix[np.searchsorted(self.body, body, side="left")]
+
+    def totals(self, body: np.ndarray) -> np.ndarray:
+        """Cells of each of ``body``."""
+        return self.prefix[np.searchsorted(self.body, body, side="right")] - self.base(body)
+
+    def before(self, body: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Cells of ``body`` in the heights before ``z`` (in this order)."""
+        at = np.searchsorted(self.keys, self._keys(body, z), side="left")
+        return self.prefix[at] - self.base(body)
+
+    def height_of(self, body: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """The height of the ``k``-th cell of ``body`` (``k`` below its total)."""
+        entry = np.searchsorted(self.prefix, self.base(body) + k, side="right") - 1
+        return self.z[entry]
+
+
+def _cells_of(mask: np.ndarray, names: np.ndarray, z0: int, key: int, highest_first: bool):
+    """The cells of ``mask`` (frame layers from ``z0``), sorted by body, height, hash, C
+    order: ``(body, z, y, x, hash, rank within its body and height)``."""
+    z, y, x = np.nonzero(mask)
+    z = z + z0
+    body = names[np.nonzero(mask)]
+    h = cell_hash(z, y, x, key).astype(np.int64)
+    order = np.lexsort((h, -z if highest_first else z, body))  # C order breaks ties: stable
+    body, z, y, x, h = body[order], z[order], y[order], x[order], h[order]
+    if body.size:
+        group = np.r_[True, (np.diff(body) != 0) | (np.diff(z) != 0)]
+        within = np.arange(body.size) - np.maximum.accumulate(
+            np.where(group, np.arange(body.size), 0)
+        )
+    else:
+        within = body
+    return body, z, y, x, h, within
+
+
+def _table(body: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Rows ``(body, z, count)`` of sorted cells."""
+    if not body.size:
+        return np.empty((0, 3), dtype=np.int64)
+    rows, counts = np.unique(np.stack([body, z], axis=1), axis=0, return_counts=True)
+    return np.concatenate([rows, counts[:, None]], axis=1).astype(np.int64)
+
+
+def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bool:
+    frame = _Frame(part, parts, nz, fluid.rises)
+    view = owned[::-1] if fluid.rises else owned
+    _, ny, nx = view.shape
+    layer = ny * nx
+    below_layer, above_layer = _swap(comm, frame, view[0], view[-1], SOLID_ID)
+    material = view & MATERIAL_MASK
+    body = material == fluid.material
+    open_ = fluid.displaces[material]
+    open_below = fluid.displaces[below_layer & MATERIAL_MASK]
+    open_above = fluid.displaces[above_layer & MATERIAL_MASK]
+    body_below = (below_layer & MATERIAL_MASK) == fluid.material
+
+    # 1. bodies: local labels, named by their first cell, joined across the faces
+    labels, _ = ndimage.label(body, _FACES)
+    flat = np.flatnonzero(body)
+    _, first = np.unique(labels.ravel()[flat], return_index=True)
+    provisional = np.r_[_NONE, frame.z0 * layer + flat[first]].astype(np.int64)
+    names = provisional[labels]
+    from_below, from_above = _swap(comm, frame, names[0], names[-1], _NONE)
+    touching = body[0] & (from_below != _NONE)
+    pairs = np.unique(np.stack([names[0][touching], from_below[touching]], axis=1), axis=0)
+    resolve = _join(_gather(comm, pairs.reshape(-1, 2)))
+    names = resolve(names)
+    from_below, from_above = resolve(from_below), resolve(from_above)
+
+    # 2. which bodies rest (on the floor, or on what is neither the fluid nor displaced)
+    under = np.concatenate([(body_below | open_below)[None], (body | open_)[:-1]])
+    resting_here = np.unique(names[body & ~under])
+    resting = np.unique(_gather(comm, resting_here))
+
+    def rests(n):
+        at = np.minimum(np.searchsorted(resting, n), max(resting.size - 1, 0))
+        return (resting[at] == n) if resting.size else np.zeros(n.shape, dtype=bool)
+
+    # sources: resting cells under a displaceable cell; exits: displaceable cells whose
+    # lowest-numbered neighbouring body rests
+    over = np.concatenate([open_[1:], open_above[None]])
+    sources = body & over & rests(names)
+    nearest = np.full(view.shape, _NONE, dtype=np.int64)
+    np.minimum(nearest[1:], names[:-1], out=nearest[1:])
+    np.minimum(nearest[:-1], names[1:], out=nearest[:-1])
+    np.minimum(nearest[0], from_below, out=nearest[0])
+    np.minimum(nearest[-1], from_above, out=nearest[-1])
+    np.minimum(nearest[:, 1:], names[:, :-1], out=nearest[:, 1:])
+    np.minimum(nearest[:, :-1], names[:, 1:], out=nearest[:, :-1])
+    np.minimum(nearest[:, :, 1:], names[:, :, :-1], out=nearest[:, :, 1:])
+    np.minimum(nearest[:, :, :-1], names[:, :, 1:], out=nearest[:, :, :-1])
+    exits = open_ & rests(nearest)
+
+    # 3. each cell's place in its body's order
+    s_body, s_z, s_y, s_x, _, s_within = _cells_of(sources, names, frame.z0, key, True)
+    e_body, e_z, e_y, e_x, e_h, e_within = _cells_of(exits, nearest, frame.z0, key, False)
+    src = _Order(_gather(comm, _table(s_body, s_z)), highest_first=True)
+    ext = _Order(_gather(comm, _table(e_body, e_z)), highest_first=False)
+    s_k = src.before(s_body, s_z) + s_within
+    e_k = ext.before(e_body, e_z) + e_within
+
+    # 4. pairs: the k-th source and the k-th exit of a body, while the source lies higher
+    s_pair = s_k < ext.totals(s_body)
+    s_body, s_z, s_y, s_x, s_k = s_body[s_pair], s_z[s_pair], s_y[s_pair], s_x[s_pair], s_k[s_pair]
+    partner_z = ext.height_of(s_body, s_k)
+    s_move = s_z > partner_z
+    e_pair = e_k < src.totals(e_body)
+    e_body, e_z, e_y, e_x, e_h, e_k = (
+        a[e_pair] for a in (e_body, e_z, e_y, e_x, e_h, e_k)
+    )  # fmt: skip
+    source_z = src.height_of(e_body, e_k)
+    e_move = source_z > e_z
+    # the exit's process decides: an open exit (over a displaceable cell) takes a jet only
+    # when its hash passes the threshold of the drop
+    li = e_z - frame.z0
+    under_exit = np.where(li > 0, open_[np.maximum(li - 1, 0), e_y, e_x], open_below[e_y, e_x])
+    drop = np.minimum(source_z - e_z, JET_HEAD)
+    pushed = jet_bits(e_h.astype(np.uint32)) < JET_ACCEPT[np.maximum(drop, 0)]
+    approved = e_move & (~under_exit | pushed)
+
+    size = comm.Get_size()
+    s_sel = np.flatnonzero(s_move)
+    s_peer = frame.owner(partner_z[s_sel])
+    e_sel = np.flatnonzero(e_move)
+    e_peer = frame.owner(source_z[e_sel])
+    outgoing, s_groups, e_groups = [], [], []
+    for peer in range(size):
+        s_mine = s_sel[s_peer == peer]
+        s_mine = s_mine[np.lexsort((s_k[s_mine], s_body[s_mine]))]
+        e_mine = e_sel[e_peer == peer]
+        e_mine = e_mine[np.lexsort((e_k[e_mine], e_body[e_mine]))]
+        s_values = view[s_z[s_mine] - frame.z0, s_y[s_mine], s_x[s_mine]]
+        e_values = view[e_z[e_mine] - frame.z0, e_y[e_mine], e_x[e_mine]]
+        outgoing.append((s_values, e_values, approved[e_mine]))
+        s_groups.append(s_mine)
+        e_groups.append(e_mine)
+    incoming = comm.alltoall(outgoing)
+    changed = False
+    for peer in range(size):
+        # from the peer: its sources' cells for my exits, its exits' cells and verdicts for
+        # my sources, each in the (body, k) order both sides sorted by
+        their_sources, their_exits, their_verdicts = incoming[peer]
+        s_mine, e_mine = s_groups[peer], e_groups[peer]
+        take = their_verdicts.astype(bool)
+        at = s_mine[take]
+        view[s_z[at] - frame.z0, s_y[at], s_x[at]] = their_exits[take]
+        keep = approved[e_mine]
+        at = e_mine[keep]
+        view[e_z[at] - frame.z0, e_y[at], e_x[at]] = their_sources[keep]
+        changed |= bool(take.any() or keep.any())
+    return changed
