@@ -19,11 +19,12 @@ import argparse
 import io
 import signal
 import sys
+import traceback
 from pathlib import Path
 
 import numpy as np
 
-from . import __version__, backends, scenes
+from . import __version__, backends, distributed, scenes
 from .errors import GrainfallError, InputError
 from .files import write_atomic
 from .io import runs
@@ -46,11 +47,29 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except GrainfallError as exc:
         print(f"grainfall: error: {exc}", file=sys.stderr)
+        _end_every_process(2)
         return 2
     except MemoryError:
         print("grainfall: error: not enough memory for this grid (try a smaller --size)",
               file=sys.stderr)  # fmt: skip
+        _end_every_process(2)
         return 2
+    except BaseException:
+        if "mpi4py.MPI" in sys.modules:
+            traceback.print_exc()
+            _end_every_process(1)
+        raise
+
+
+def _end_every_process(code: int) -> None:
+    """In a distributed run, end every process with this one: the others would otherwise
+    wait for it forever."""
+    if "mpi4py.MPI" in sys.modules:
+        from mpi4py import MPI
+
+        if MPI.Is_initialized() and MPI.COMM_WORLD.Get_size() > 1:
+            sys.stderr.flush()
+            MPI.COMM_WORLD.Abort(code)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -230,6 +249,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     for name in ("steps", "every", "size"):
         _positive(name, getattr(args, name))
     check_picture_options(args)
+    # under an MPI launcher (mpirun, srun) every process runs its own slab of the grid
+    comm = distributed.world() if distributed.launched() else None
+    root = comm is None or comm.Get_rank() == 0
+    say = print if root else _quiet
     stop: list[int] = []
     previous = {
         s: signal.signal(s, lambda *_: stop.append(1)) for s in (signal.SIGINT, signal.SIGTERM)
@@ -248,10 +271,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             if run.steps and -len(run) <= k < len(run):
                 start = run.steps[k]
                 total = args.steps or run.attrs["steps"]
-                print(f"resuming {run.path} at step {start} of {total}")
+                say(f"resuming {run.path} at step {start} of {total}{_on(comm)}")
             done = runs.resume(
                 args.resume, args.steps, args.backend, from_frame=args.from_frame,
-                stop=lambda: bool(stop),
+                stop=lambda: bool(stop), comm=comm,
             )  # fmt: skip
         else:
             if args.from_frame is not None:
@@ -260,18 +283,20 @@ def cmd_run(args: argparse.Namespace) -> int:
             backend = backends.resolve(args.backend).name
             total, every = args.steps or DEFAULT_STEPS, args.every or DEFAULT_EVERY
             nx, ny, nz = scene.size
-            print(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {backend}")
+            say(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {backend}{_on(comm)}")
             done = runs.record(
                 scene, args.out or fresh_run_path(scene.name), total, every, backend=backend,
                 seed=args.seed or 0, overwrite=args.overwrite, stop=lambda: bool(stop),
+                comm=comm,
             )  # fmt: skip
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-    _summary(done)
-    write_pictures(args, done.path)
+    _summary(done, say)
+    if root:
+        write_pictures(args, done.path)
     if done.interrupted:
-        print(
+        say(
             f"stopped at step {done.sim.t}; continue with: grainfall run --resume {done.path}",
             file=sys.stderr,
         )
@@ -279,21 +304,29 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _summary(done: runs.Recording) -> None:
+def _quiet(*args, **kwargs) -> None:
+    """What a process of a distributed run other than rank 0 prints: nothing."""
+
+
+def _on(comm) -> str:
+    return "" if comm is None else f", {comm.Get_size()} processes"
+
+
+def _summary(done: runs.Recording, say=print) -> None:
     sim, elapsed = done.sim, done.seconds
     steps = sim.t - done.first_step
     cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
     rate = steps / elapsed if elapsed > 0 else float("inf")
-    print(
+    say(
         f"{steps} steps in {elapsed:.2f} s: {rate:.1f} steps/s, {rate * cells:.3g} cell updates/s; "
         f"{sim.awake_fraction:.1%} of the grid awake at the end (settled regions sleep)"
     )
     tally = sim.counts()
-    print("counts: " + ", ".join(f"{k} {v:,}" for k, v in tally.items()))
+    say("counts: " + ", ".join(f"{k} {v:,}" for k, v in tally.items()))
     fed = {k: v for k, v in sim.source_totals.items() if v}
     if fed:
-        print("emitters and drains: " + ", ".join(f"{k} {v:+,}" for k, v in fed.items()))
-    print(f"saved {len(open_run(done.path))} frames to {done.path}")
+        say("emitters and drains: " + ", ".join(f"{k} {v:+,}" for k, v in fed.items()))
+    say(f"saved {len(open_run(done.path))} frames to {done.path}")
 
 
 def cmd_render(args: argparse.Namespace) -> int:

@@ -4,11 +4,14 @@ Layout of ``RUN.zarr`` (readable with plain zarr)::
 
     RUN.zarr/                  group; attributes["grainfall"]: format, package version,
                                material table, scene, seed, backend, every, steps (target)
-    RUN.zarr/frames            uint8 array (frame, z, y, x), chunks (1, nz, ny, nx);
-                               attributes: "steps" (the step of each frame),
+    RUN.zarr/frames            uint8 array (frame, z, y, x), chunks (1, c, ny, nx): the
+                               whole grid (c = nz) for a run of one process, slabs of
+                               c = 8 layers for a distributed run (each process writes its
+                               own); attributes: "steps" (the step of each frame),
                                "source_totals" (cells each material gained from emitters
                                minus those drains took, up to that frame) and "checksums"
-                               (the CRC-32 of each frame's chunk file, frames/K.0.0.0)
+                               (per frame, the CRC-32 of its chunk file frames/K.0.0.0, or
+                               the list of those of its chunk files frames/K.J.0.0)
 
 Frames are appended while the run goes: the chunk is written, then the array's metadata with
 the new shape and the frame's step, which commits the frame (an atomic write; frames that
@@ -72,15 +75,18 @@ class Run:
         attrs: the ``grainfall`` attributes of the group (see the module docstring).
         steps: the step of each complete frame.
         source_totals: per complete frame, material name -> net cells from emitters/drains.
-        checksums: per complete frame, the CRC-32 of its chunk file (None in runs written
-            before grainfall kept them).
+        checksums: per complete frame, the CRC-32 of its chunk file, or a list of them
+            where a frame is stored in several (None in runs written before grainfall kept
+            them).
     """
 
     path: Path
     attrs: dict[str, Any]
     steps: list[int]
     source_totals: list[dict[str, int]]
-    checksums: list[int] | None
+    checksums: list[int | list[int]] | None
+    #: Layers per chunk file of a frame (``nz``: one file a frame).
+    chunk_layers: int = 0
 
     @property
     def materials(self) -> MaterialTable:
@@ -97,26 +103,47 @@ class Run:
     def frame(self, k: int) -> np.ndarray:
         """Frame ``k`` (negative counts from the end): ``uint8``, ``(nz, ny, nx)``; a missing
         or damaged frame raises :class:`RunError` naming it."""
+        return self.layers(k, 0, self.shape[0])
+
+    def layers(self, k: int, lo: int, hi: int) -> np.ndarray:
+        """Layers ``lo .. hi - 1`` of frame ``k``: ``uint8``, ``(hi - lo, ny, nx)``; only the
+        chunk files that hold them are read (a process of a distributed run reads its own)."""
         n = len(self.steps)
         if isinstance(k, bool) or not isinstance(k, int | np.integer) or not -n <= k < n:
             raise RunError(f"{self.path}: frame {k} is out of range (the run has {n} frames)")
         k = int(k) % n
-        chunk = self.path / "frames" / f"{k}.0.0.0"
+        nz, ny, nx = self.shape
+        depth = self.chunk_layers or nz
+        count = -(-nz // depth)
+        expected = None if self.checksums is None else self.checksums[k]
+        if isinstance(expected, int):
+            expected = [expected]
+        parts = []
+        for j in range(lo // depth, -(-hi // depth)):
+            name = f"{k}.0.0.0" if count == 1 else f"{k}.{j}.0.0"
+            layers = min(nz, (j + 1) * depth) - j * depth
+            parts.append(self._chunk(k, self.path / "frames" / name, expected and expected[j],
+                                     layers * ny * nx))  # fmt: skip
+        cells = np.concatenate(parts).reshape(-1, ny, nx)
+        start = lo // depth * depth
+        return cells[lo - start : hi - start].copy()
+
+    def _chunk(self, k: int, chunk: Path, checksum: int | None, size: int) -> np.ndarray:
         try:
             data = chunk.read_bytes()
         except FileNotFoundError:
             raise RunError(f"{self.path}: frame {k} is missing (no file {chunk})") from None
         except OSError as exc:
             raise RunError(f"{self.path}: frame {k} cannot be read: {exc.strerror}") from None
-        if self.checksums is not None and zlib.crc32(data) != self.checksums[k]:
+        if checksum is not None and zlib.crc32(data) != checksum:
             raise RunError(f"{self.path}: frame {k} is damaged (its checksum does not match)")
         try:
             raw = _decoder().decode(data)
         except Exception:  # numcodecs raises plain RuntimeErrors for corrupt input
             raise RunError(f"{self.path}: frame {k} is damaged (it does not decompress)") from None
-        if len(raw) != int(np.prod(self.shape)):
+        if len(raw) != size:
             raise RunError(f"{self.path}: frame {k} is damaged (it holds {len(raw)} bytes)")
-        return np.frombuffer(raw, dtype=np.uint8).reshape(self.shape).copy()
+        return np.frombuffer(raw, dtype=np.uint8)
 
     def check(self) -> list[tuple[int, str]]:
         """``(frame, what is wrong)`` for every missing or damaged frame."""
@@ -164,7 +191,8 @@ def open_run(path: str | Path) -> Run:
         raise RunError(f"{path}: run format {attrs.get('format')!r}, expected {FORMAT}")
     if frames.shape[0] != len(steps) or (checksums is not None and len(checksums) != len(steps)):
         raise RunError(f"{path}: {len(steps)} frame steps recorded but {frames.shape[0]} frames")
-    return Run(path, attrs, steps, totals, None if checksums is None else list(checksums))
+    checksums = None if checksums is None else list(checksums)
+    return Run(path, attrs, steps, totals, checksums, int(frames.chunks[1]))
 
 
 def update_attrs(path: str | Path, **changes: Any) -> None:
@@ -186,7 +214,12 @@ class RunWriter:
     """
 
     def __init__(
-        self, path: Path, steps: list[int], totals: list[dict], checksums: list[int] | None
+        self,
+        path: Path,
+        steps: list[int],
+        totals: list[dict],
+        checksums: list | None,
+        background: bool = True,
     ) -> None:
         self.path = path
         self._meta_path = path / "frames" / "zarr.json"
@@ -201,6 +234,8 @@ class RunWriter:
         ):
             raise RunError(f"{path}: frames are not stored the way grainfall writes them")
         self._encoder = zstd.Encoder()
+        self.chunk_layers = int(self._meta["chunk_grid"]["configuration"]["chunk_shape"][1])
+        self._single = self.chunk_layers >= self._meta["shape"][1]  # one file a frame
         self._steps = list(steps)
         self._totals = list(totals)
         # a run written before frames had checksums stays without them as it grows
@@ -208,7 +243,8 @@ class RunWriter:
         self._queue: queue.Queue = queue.Queue(maxsize=2)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._work, name="grainfall-run-writer", daemon=True)
-        self._thread.start()
+        if background:
+            self._thread.start()
 
     @classmethod
     def create(
@@ -228,6 +264,21 @@ class RunWriter:
         With ``overwrite``, an existing run at ``path`` is replaced only once the new one has
         committed its first frame (it is built in a hidden folder beside it until then)."""
         path = Path(path)
+        build, replacing = cls._prepare(path, shape, attrs, materials, overwrite, 0)
+        writer = cls(build, [], [], [])
+        if first is not None:
+            t, cells, totals = first
+            writer._write_chunks(int(t), writer._encode(cells, 0), dict(totals))
+            writer._commit()
+        if replacing:
+            cls._replace(path, build)
+            writer._move_to(path)
+        return writer
+
+    @classmethod
+    def _prepare(cls, path: Path, shape, attrs, materials, overwrite: bool, chunk_layers: int):
+        """Create the store where the new run is built: ``(folder, replacing)``, a hidden
+        folder beside ``path`` when it replaces a run there."""
         replacing = path.exists()
         if replacing:
             if not overwrite:
@@ -237,24 +288,21 @@ class RunWriter:
         try:
             if replacing and build.exists():
                 shutil.rmtree(build)
-            cls._create_store(build, shape, attrs, materials)
+            cls._create_store(build, shape, attrs, materials, chunk_layers)
         except OSError as exc:
             raise RunError(f"{path}: cannot create the run: {exc.strerror or exc}") from None
-        writer = cls(build, [], [], [])
-        if first is not None:
-            t, cells, totals = first
-            writer._write_chunk(int(t), writer._encoder.encode(cells), dict(totals))
-            writer._commit()
-        if replacing:
-            old = path.with_name(f".{path.name}.old-{os.getpid()}")
-            os.replace(path, old)
-            os.replace(build, path)
-            writer._move_to(path)
-            shutil.rmtree(old, ignore_errors=True)
-        return writer
+        return build, replacing
 
     @staticmethod
-    def _create_store(path: Path, shape, attrs, materials) -> None:
+    def _replace(path: Path, build: Path) -> None:
+        """Put the new run ``build`` (with its first frame) in place of the one at ``path``."""
+        old = path.with_name(f".{path.name}.old-{os.getpid()}")
+        os.replace(path, old)
+        os.replace(build, path)
+        shutil.rmtree(old, ignore_errors=True)
+
+    @staticmethod
+    def _create_store(path: Path, shape, attrs, materials, chunk_layers: int = 0) -> None:
         zarr = _zarr()
         group = zarr.open_group(str(path), mode="w-")
         table = default() if materials is None else materials
@@ -267,13 +315,13 @@ class RunWriter:
         group.create_array(
             "frames",
             shape=(0, *shape),
-            chunks=(1, *shape),
+            chunks=(1, min(chunk_layers or shape[0], shape[0]), *shape[1:]),
             dtype="uint8",
             compressors=zarr.codecs.ZstdCodec(level=1),
             fill_value=0,
             dimension_names=("frame", "z", "y", "x"),
             attributes={"steps": [], "source_totals": [], "checksums": []},
-            # chunk K is the file frames/K.0.0.0: one file a frame, no folder to create
+            # chunk (K, J) is the file frames/K.J.0.0: no folders to create
             chunk_key_encoding={"name": "v2", "separator": "."},
         )
 
@@ -312,7 +360,16 @@ class RunWriter:
         """Compress frame ``cells`` of step ``t`` and queue it for writing."""
         self._raise_if_failed()
         totals = {k: v for k, v in source_totals.items() if v}
-        self._queue.put((int(t), self._encoder.encode(cells), totals))
+        self._queue.put((int(t), self._encode(cells, 0), totals))
+
+    def _encode(self, cells: np.ndarray, lo: int) -> dict[int, bytes]:
+        """The chunk files of ``cells``, grid layers from ``lo`` (a multiple of the chunk
+        depth): chunk index -> compressed bytes."""
+        depth = self.chunk_layers
+        return {
+            (lo + a) // depth: self._encoder.encode(np.ascontiguousarray(cells[a : a + depth]))
+            for a in range(0, len(cells), depth)
+        }
 
     def _work(self) -> None:
         """Write chunks as they come; commit them at most every ``COMMIT_SECONDS``."""
@@ -325,7 +382,7 @@ class RunWriter:
                 item = None  # time to commit what was written
             try:
                 if item is not None and item is not _SENTINEL and self._error is None:
-                    self._write_chunk(*item)
+                    self._write_chunks(*item)
                     pending = True
                 due = time.monotonic() - last_commit >= COMMIT_SECONDS
                 if pending and (item is None or item is _SENTINEL or due) and self._error is None:
@@ -336,14 +393,22 @@ class RunWriter:
             if item is _SENTINEL:
                 return
 
-    def _write_chunk(self, t: int, chunk: bytes, totals: dict[str, int]) -> None:
-        # Written in place: until a commit counts it, chunk k is not part of the array, so a
-        # half-written one is never read (and is overwritten on resume).
-        (self.path / "frames" / f"{len(self._steps)}.0.0.0").write_bytes(chunk)
+    def _write_chunks(self, t: int, chunks: dict[int, bytes], totals: dict[str, int]) -> None:
+        """Write the next frame's ``chunks`` (chunk index -> bytes) and note its step."""
         self._steps.append(t)
         self._totals.append(totals)
+        checksums = self._write_files(len(self._steps) - 1, chunks)
         if self._checksums is not None:
-            self._checksums.append(zlib.crc32(chunk))
+            self._checksums.append(checksums[0] if self._single else checksums)
+
+    def _write_files(self, k: int, chunks: dict[int, bytes]) -> list[int]:
+        """Write frame ``k``'s ``chunks``; their CRC-32s in chunk order."""
+        # Written in place: until a commit counts it, frame k is not part of the array, so a
+        # half-written one is never read (and is overwritten on resume).
+        for j, chunk in chunks.items():
+            name = f"{k}.0.0.0" if self._single else f"{k}.{j}.0.0"
+            (self.path / "frames" / name).write_bytes(chunk)
+        return [zlib.crc32(chunks[j]) for j in sorted(chunks)]
 
     def _commit(self) -> None:
         """Make the chunks written so far part of the array: one atomic metadata write."""
@@ -381,6 +446,75 @@ class RunWriter:
         self.close()
 
 
+def _on_root(comm, work: Callable[[], Any]) -> Any:
+    """``work()`` on rank 0, its result (or its error, raised) on every process."""
+    result = error = None
+    if comm.Get_rank() == 0:
+        try:
+            result = work()
+        except GrainfallError as exc:
+            error = exc
+    result, error = comm.bcast((result, error), root=0)
+    if error is not None:
+        raise error
+    return result
+
+
+class PartWriter(RunWriter):
+    """Appends frames to a run from every process of a distributed run at once (collective
+    calls): each writes the chunk files of its own layers, then rank 0, with every checksum
+    gathered, commits the frame. A job killed at any moment keeps every committed frame."""
+
+    def __init__(self, path, steps, totals, checksums, comm=None, lo: int = 0) -> None:
+        super().__init__(path, steps, totals, checksums, background=False)
+        self.comm, self.lo = comm, lo
+        if lo % self.chunk_layers:
+            raise RunError(f"{path}: layer {lo} does not start a chunk of the run's frames")
+
+    @classmethod
+    def create(cls, path, shape, attrs, *, materials=None, overwrite=False, first=None,
+               comm=None, lo: int = 0, chunk_layers: int = 0) -> PartWriter:  # fmt: skip
+        """:meth:`RunWriter.create` by every process, ``first`` being this process's part of
+        the first frame, its layers from ``lo``, in chunks of ``chunk_layers``."""
+        path = Path(path)
+        build, replacing = _on_root(
+            comm, lambda: cls._prepare(path, shape, attrs, materials, overwrite, chunk_layers)
+        )
+        writer = cls(build, [], [], [], comm, lo)
+        writer.append(*first)
+        if replacing:
+            _on_root(comm, lambda: cls._replace(path, build))
+            writer._move_to(path)
+        return writer
+
+    def append(self, t: int, cells: np.ndarray, source_totals: dict[str, int]) -> None:
+        """Write this process's layers ``cells`` of the frame of step ``t`` and commit it
+        (``source_totals``: the whole run's, as every process has them)."""
+        k = len(self._steps)
+        try:
+            mine = self._write_files(k, self._encode(cells, self.lo))
+            failure = None
+        except OSError as exc:
+            mine, failure = [], f"{exc.strerror or exc}"
+        gathered = self.comm.gather((mine, failure), root=0)
+        self._steps.append(int(t))
+        self._totals.append({name: v for name, v in source_totals.items() if v})
+
+        def commit():
+            failures = [f for _, f in gathered if f]
+            if failures:
+                raise RunError(f"{self.path}: writing frame {k} failed: {failures[0]}")
+            checksums = [c for part, _ in gathered for c in part]
+            if self._checksums is not None:
+                self._checksums.append(checksums[0] if self._single else checksums)
+            self._commit()
+
+        _on_root(self.comm, commit)
+
+    def close(self) -> None:
+        """Nothing is queued: every frame is committed when :meth:`append` returns."""
+
+
 @dataclass
 class Recording:
     """What :func:`record` or :func:`resume` did.
@@ -411,6 +545,7 @@ def record(
     overwrite: bool = False,
     progress: bool = True,
     stop: Callable[[], bool] | None = None,
+    comm=None,
 ) -> Recording:
     """Run ``source`` (a :class:`~grainfall.scenes.Scene`, or a
     :class:`~grainfall.Simulation` without sources) to step ``steps``, saving a frame every
@@ -419,11 +554,18 @@ def record(
     ``overwrite`` replaces an existing run at ``out``, which is kept until the new one has
     committed its first frame. ``stop`` is asked after every saved stretch of steps (Ctrl-C
     handling, say); when it answers true the current step is saved and recording ends.
+    With an MPI communicator ``comm`` (every process calls this alike), a scene runs as a
+    :class:`~grainfall.distributed.DistributedSimulation` and each process writes its layers.
     """
     from ..scenes import Scene
     from ..simulation import Simulation
 
-    if isinstance(source, Scene):
+    if isinstance(source, Scene) and comm is not None:
+        from ..distributed import DistributedSimulation
+
+        sim = DistributedSimulation.from_scene(source, backend=backend, seed=seed, comm=comm)
+        scene, name, scene_dir = source.to_dict(), source.name, source.base_dir
+    elif isinstance(source, Scene):
         sim = source.simulation(backend=backend, seed=seed)
         scene, name, scene_dir = source.to_dict(), source.name, source.base_dir
     elif isinstance(source, Simulation):
@@ -447,10 +589,19 @@ def record(
         "every": every,
         "steps": steps,
     }
-    writer = RunWriter.create(
-        out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
-        first=(sim.t, sim.cells, sim.source_totals),
-    )  # fmt: skip
+    if comm is None:
+        writer = RunWriter.create(
+            out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
+            first=(sim.t, sim.cells, sim.source_totals),
+        )  # fmt: skip
+    else:
+        from ..distributed import UNIT
+
+        writer = PartWriter.create(
+            out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
+            first=(sim.t, sim.local_cells(), sim.source_totals), comm=comm, lo=sim.part.lo,
+            chunk_layers=UNIT,
+        )  # fmt: skip
     return _record_steps(sim, writer, steps, every, progress, stop)
 
 
@@ -462,32 +613,23 @@ def resume(
     from_frame: int | None = None,
     progress: bool = True,
     stop: Callable[[], bool] | None = None,
+    comm=None,
 ) -> Recording:
     """Continue the run at ``path`` bit for bit from its last frame (or from ``from_frame``,
     dropping the frames after it) to its target step, or to ``steps`` (which becomes the new
     target; it must lie beyond the frame resumed from). The seed, the schedule of frames and
     the emitters are the run's own; file paths of emitters resolve against the folder of the
-    scene the run was made from."""
-    from ..scenes import Scene
+    scene the run was made from. With an MPI communicator ``comm``, every process resumes
+    its own layers (on any number of processes, whatever the run was made with, as far as
+    the run's chunks of layers allow)."""
     from ..simulation import Simulation
 
-    run = open_run(path)
-    k = -1 if from_frame is None else from_frame
-    resumed = run.steps[k] if run.steps and -len(run) <= k < len(run) else 0
-    total = run.attrs["steps"] if steps is None else steps
-    _check_schedule(total, run.attrs["every"])
-    if total < resumed:
-        raise InputError(
-            f"{run.path}: the frame resumed from is at step {resumed}, beyond --steps {total}"
-        )
+    if comm is not None:
+        return _resume_distributed(path, steps, backend, from_frame, progress, stop, comm)
+    total = _target(open_run(path), steps, from_frame)
     writer, run = RunWriter.resume(path, from_frame)
     try:
-        # the scene without its shapes (the frame holds the grid): its table and sources
-        scene = {k: v for k, v in (run.attrs.get("scene") or {}).items() if k != "shapes"}
-        scene.setdefault("grid", {"size": list(run.shape[::-1])})
-        flows = Scene.from_dict(
-            scene, name=str(run.path), base_dir=Path(run.attrs.get("scene_dir", "."))
-        )
+        flows = _flows(run)
         sim = Simulation(
             run.frame(-1), run.materials, backend=backend, seed=run.attrs["seed"],
             t=run.steps[-1], sources=flows.sources(),
@@ -498,6 +640,57 @@ def resume(
     sim.source_totals.update(run.source_totals[-1])
     if total != run.attrs["steps"]:
         update_attrs(run.path, steps=total)
+    return _record_steps(sim, writer, total, run.attrs["every"], progress, stop)
+
+
+def _target(run: Run, steps: int | None, from_frame: int | None) -> int:
+    """The step a resumed run goes to; checked against the frame it resumes from."""
+    k = -1 if from_frame is None else from_frame
+    resumed = run.steps[k] if run.steps and -len(run) <= k < len(run) else 0
+    total = run.attrs["steps"] if steps is None else steps
+    _check_schedule(total, run.attrs["every"])
+    if total < resumed:
+        raise InputError(
+            f"{run.path}: the frame resumed from is at step {resumed}, beyond --steps {total}"
+        )
+    return total
+
+
+def _flows(run: Run):
+    """The run's scene without its shapes (the frame holds the grid): its table, emitters
+    and drains."""
+    from ..scenes import Scene
+
+    scene = {k: v for k, v in (run.attrs.get("scene") or {}).items() if k != "shapes"}
+    scene.setdefault("grid", {"size": list(run.shape[::-1])})
+    return Scene.from_dict(
+        scene, name=str(run.path), base_dir=Path(run.attrs.get("scene_dir", "."))
+    )
+
+
+def _resume_distributed(path, steps, backend, from_frame, progress, stop, comm) -> Recording:
+    """:func:`resume` on every process of ``comm``: rank 0 checks the run and drops the
+    frames after the one resumed from; each process then reads its own layers of it."""
+    from ..distributed import DistributedSimulation
+
+    def check():
+        run = open_run(path)
+        total = _target(run, steps, from_frame)
+        RunWriter.resume(path, from_frame)[0].close()
+        if total != run.attrs["steps"]:
+            update_attrs(run.path, steps=total)
+        return total
+
+    total = _on_root(comm, check)
+    run = open_run(path)
+    flows = _flows(run)
+    sim = DistributedSimulation(
+        run.shape, lambda lo, hi: run.layers(-1, lo, hi), run.materials, backend=backend,
+        seed=run.attrs["seed"], t=run.steps[-1], sources=lambda lo, hi: flows.sources((lo, hi)),
+        comm=comm, unit=run.chunk_layers,
+    )  # fmt: skip
+    sim.source_totals = run.source_totals[-1]
+    writer = PartWriter(run.path, run.steps, run.source_totals, run.checksums, comm, sim.part.lo)
     return _record_steps(sim, writer, total, run.attrs["every"], progress, stop)
 
 
@@ -524,7 +717,8 @@ def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop
         Simulation(np.zeros((2, 2, 2), np.uint8), sim.materials, backend=sim.backend_name).step(1)
         first, start, stopped = sim.t, time.perf_counter(), False
         cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
-        disable = None if progress else True
+        comm = getattr(writer, "comm", None)
+        disable = None if progress and (comm is None or comm.Get_rank() == 0) else True
         with tqdm(
             total=total, initial=sim.t, unit="step", dynamic_ncols=True, disable=disable
         ) as bar:
@@ -536,8 +730,11 @@ def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop
                 if rate:
                     bar.set_postfix_str(f"{rate * cells:.3g} cell updates/s", refresh=False)
                 stopped = bool(stop and stop())
+                if comm is not None:  # every process stops at the same step
+                    stopped = any(comm.allgather(stopped))
                 if sim.t % every == 0 or sim.t == total or stopped:
-                    writer.append(sim.t, sim.cells, sim.source_totals)
+                    frame = sim.cells if comm is None else sim.local_cells()
+                    writer.append(sim.t, frame, sim.source_totals)
         seconds = time.perf_counter() - start
     finally:
         writer.close()

@@ -101,16 +101,27 @@ class Scene:
                         f"{where}: unknown material {name!r} "
                         f"(this scene's table has: {', '.join(self.materials.names)})"
                     )
-            nz, ny, nx = self.grid_shape
-            if not any(
-                shape.mask(self.grid_shape, stretch)[1].any()
-                for stretch in _stretches(0, nz, ny * nx)
-            ):
+            if not self._covers(shape):
                 lo, hi = shape.bounds()
                 raise SceneError(
                     f"{where}: the {shape.type} (from {list(lo)} to {list(hi)}) lies outside "
                     f"the {'x'.join(map(str, self.size))} grid"
                 )
+
+    def _covers(self, shape: Shape) -> bool:
+        """Whether ``shape`` holds a cell of the grid: its cells are looked at where the
+        grid is small enough to build here, its bounds only where it is not (a grid for
+        many processes)."""
+        region, _ = shape.mask(self.grid_shape, (0, 0))  # its rows and columns, no layer
+        if any(r.start >= r.stop for r in region[1:]):
+            return False
+        nz, ny, nx = self.grid_shape
+        if nz * ny * nx > _CHECKED_CELLS:
+            lo, hi = shape.bounds()
+            return hi[2] > 0 and lo[2] < nz
+        return any(
+            shape.mask(self.grid_shape, stretch)[1].any() for stretch in _stretches(0, nz, ny * nx)
+        )
 
     def _all_shapes(self):
         for i, s in enumerate(self.shapes):
@@ -279,6 +290,8 @@ class Scene:
         return cls.from_dict(data, name=str(path), base_dir=path.parent)
 
 
+#: Grids up to this many cells have every shape checked cell by cell for a cell inside.
+_CHECKED_CELLS = 1 << 28
 #: Cells a scene draws at once: shapes' temporaries stay bounded whatever the grid's size.
 _STRETCH_CELLS = 1 << 22
 

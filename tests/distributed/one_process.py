@@ -1,0 +1,58 @@
+"""Run by the tests under ``mpirun``: a distributed run against one process's, cell for cell.
+
+``mpirun -n R python one_process.py SCENE SIZE STEPS BACKEND SEED`` exits 1 (rank 0 says
+where) when the grid, the counts or the emitters' totals differ from a single process's run
+of the same scene on the cpu backend (itself equal to the reference: the backend suite).
+"""
+
+import sys
+
+import numpy as np
+from mpi4py import MPI
+
+from grainfall import scenes
+from grainfall.distributed import DistributedSimulation
+from grainfall.scenes import Box, Flow, Scene
+
+
+def flows(n: int) -> Scene:
+    """Water poured and sand drained through columns that reach across every slab."""
+    nx, ny, nz = n, n // 2 + 3, n
+    return Scene(
+        (nx, ny, nz),
+        shapes=[
+            Box("sand", lo=(0, 0, 0), hi=(nx / 2, ny, nz / 2)),
+            Box("gas", lo=(nx / 2, 0, 0), hi=(nx, ny / 2, nz / 3)),
+        ],
+        emitters=[Flow(Box("water", lo=(nx - 3, 0, 2), hi=(nx, 3, nz - 2)), "water", every=3)],
+        drains=[Flow(Box("sand", lo=(0, ny - 2, 0), hi=(2, ny, nz)), "sand", every=5)],
+        name="flows",
+    )
+
+
+def main() -> int:
+    name, size, steps, backend, seed = sys.argv[1:6]
+    size, steps, seed = int(size), int(steps), int(seed)
+    scene = flows(size) if name == "flows" else scenes.builtin(name, size)
+    comm = MPI.COMM_WORLD
+    sim = DistributedSimulation.from_scene(scene, backend=backend, seed=seed, comm=comm)
+    sim.step(steps // 2)
+    sim.step(steps - steps // 2)
+    cells, tally, totals = sim.cells, sim.counts(), sim.source_totals
+    if comm.Get_rank() != 0:
+        return 0
+    one = scene.simulation(backend="cpu", seed=seed)
+    one.step(steps)
+    expected = one.cells
+    where = np.argwhere(cells != expected)
+    if where.size or tally != one.counts() or totals != one.source_totals:
+        print(f"{name} on {comm.Get_size()} processes differs from one process: "
+              f"{len(where)} cells, first at (z, y, x) {where[:3].tolist()}; counts {tally} "
+              f"against {one.counts()}; totals {totals} against {one.source_totals}")  # fmt: skip
+        return 1
+    print(f"{name}: equal after {steps} steps on {comm.Get_size()} processes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

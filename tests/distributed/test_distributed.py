@@ -1,0 +1,150 @@
+"""Distributed runs on real processes under Open MPI's mpirun, against one process's run."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from grainfall import scenes
+from grainfall.distributed import HALO, UNIT, launched, plan
+from grainfall.errors import InputError
+from grainfall.io.runs import open_run
+
+HERE = Path(__file__).parent
+MPIRUN = shutil.which("mpirun")
+
+
+def mpi_env() -> dict[str, str]:
+    env = dict(os.environ)
+    # the tests run as root in CI containers; more processes than cores are fine here
+    env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1", PYTHONUNBUFFERED="1")  # fmt: skip
+    return env
+
+
+def mpirun(n: int, *command: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    assert MPIRUN, "Open MPI's mpirun is missing: apt-get install openmpi-bin libopenmpi-dev"
+    return subprocess.run(
+        [MPIRUN, "-n", str(n), "--oversubscribe", *command], env=mpi_env(), capture_output=True,
+        text=True, timeout=timeout,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "processes, scene, size, steps, backend, seed",
+    [
+        (2, "layers", 24, 200, "cpu", 3),  # liquids, oil and a rising gas: the levelling pass
+        (3, "layers", 37, 120, "cpu", 11),  # an odd size: slabs of 16, 16 and 5 layers
+        (3, "dam-break", 64, 160, "cpu", 0),  # one body of water across every slab
+        (4, "flows", 35, 150, "cpu", 7),  # emitters and drains through every slab
+        (4, "hourglass", 33, 120, "cpu", 1),
+        (2, "layers", 24, 60, "wgpu", 5),
+        (3, "pile", 24, 24, "reference", 2),
+    ],
+)
+def test_a_distributed_run_equals_one_process(processes, scene, size, steps, backend, seed):
+    done = mpirun(processes, sys.executable, str(HERE / "one_process.py"), scene, str(size),
+                  str(steps), backend, str(seed))  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert f"equal after {steps} steps on {processes} processes" in done.stdout
+
+
+def grainfall(*args: str) -> list[str]:
+    return [sys.executable, "-m", "grainfall", *args]
+
+
+def test_mpirun_grainfall_run_writes_the_run_of_one_process_and_resumes_on_another_count(
+    tmp_path,
+):
+    alone, apart = tmp_path / "alone.zarr", tmp_path / "apart.zarr"
+    common = ["--steps", "40", "--every", "20", "--backend", "cpu"]
+    subprocess.run(grainfall("run", "layers", "--size", "24", *common, "--out", str(alone)),
+                   check=True, capture_output=True)  # fmt: skip
+    done = mpirun(3, *grainfall("run", "layers", "--size", "24", *common, "--out", str(apart)))
+    assert done.returncode == 0, done.stderr
+    assert "3 processes" in done.stdout and done.stdout.count("saved 3 frames") == 1
+    # plain zarr reads it: chunks of UNIT layers, each process wrote its own
+    frames = zarr.open_group(str(apart), mode="r")["frames"]
+    assert frames.shape == (3, 24, 24, 24) and frames.chunks == (1, UNIT, 24, 24)
+    assert np.array_equal(frames[-1], open_run(alone).frame(-1))
+    # resumed on 2 processes (made on 3), and the other one on one
+    resume = ["--steps", "100", "--backend", "cpu"]
+    done = mpirun(2, *grainfall("run", "--resume", str(apart), *resume))
+    assert done.returncode == 0, done.stderr
+    subprocess.run(grainfall("run", "--resume", str(alone), *resume), check=True,
+                   capture_output=True)  # fmt: skip
+    a, b = open_run(apart), open_run(alone)
+    assert a.steps == b.steps == [0, 20, 40, 60, 80, 100]
+    assert all(np.array_equal(a.frame(k), b.frame(k)) for k in range(len(a)))
+    assert a.check() == []
+
+
+def test_a_killed_distributed_run_keeps_every_committed_frame(tmp_path):
+    out = tmp_path / "bowl.zarr"
+    job = subprocess.Popen(
+        [MPIRUN, "-n", "2", "--oversubscribe",
+         *grainfall("run", "bowl", "--size", "32", "--steps", "100000", "--every", "8",
+                    "--backend", "cpu", "--out", str(out))],
+        env=mpi_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if (out / "frames" / "zarr.json").exists() and len(open_run(out)) >= 4:
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the run saved no 4 frames in 2 minutes")
+    finally:
+        os.killpg(job.pid, signal.SIGKILL)
+        job.wait()
+    run = open_run(out)
+    assert len(run) >= 4 and run.check() == []
+    sim = scenes.builtin("bowl", 32).simulation(backend="cpu")
+    sim.step(run.steps[-1])
+    assert np.array_equal(run.frame(-1), sim.cells)
+
+
+def test_errors_under_mpirun_are_one_line_and_end_every_process(tmp_path):
+    done = mpirun(3, *grainfall("run", "pile", "--size", "8", "--steps", "4", "--out",
+                                str(tmp_path / "p.zarr")), timeout=120)  # fmt: skip
+    assert done.returncode != 0
+    assert "grainfall: error: a grid of 8 layers splits into at most 1 slab" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_slabs_are_whole_units_as_even_as_they_come():
+    parts = plan(37, 3)
+    assert [(p.lo, p.hi) for p in parts] == [(0, 16), (16, 32), (32, 37)]
+    # halos reach HALO layers into the neighbours, or to the grid's floor and ceiling
+    assert [(p.below, p.above) for p in parts] == [(0, HALO), (HALO, 5), (HALO, 0)]
+    assert all(p.first % 2 == 0 for p in parts)
+    assert [(p.lo, p.hi) for p in plan(64, 3)] == [(0, 24), (24, 48), (48, 64)]
+    with pytest.raises(InputError, match="at most 2 slab"):
+        plan(16, 3)
+    with pytest.raises(InputError, match="must be even"):
+        plan(30, 2, unit=5)
+
+
+def test_no_launcher_means_no_mpi(monkeypatch):
+    for name in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS",
+                 "SLURM_STEP_ID"):  # fmt: skip
+        monkeypatch.delenv(name, raising=False)
+    assert not launched()
+    monkeypatch.setenv("OMPI_COMM_WORLD_SIZE", "1")
+    assert not launched()  # mpirun -n 1: a plain run
+    monkeypatch.setenv("OMPI_COMM_WORLD_SIZE", "4")
+    assert launched()
+    code = "import sys, grainfall.cli, grainfall.distributed; print('mpi4py' in sys.modules)"
+    clean = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMI"))}
+    shown = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True,
+                           text=True, check=True)  # fmt: skip
+    assert shown.stdout.strip() == "False"
