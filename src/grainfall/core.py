@@ -189,6 +189,21 @@ def unpack_permutation(packed: int) -> list[int]:
     return [(packed >> (3 * c)) & 7 for c in range(8)]
 
 
+#: Cells counted at once by :func:`material_counts` (its temporaries stay this small).
+_COUNTED_CELLS = 1 << 22
+
+
+def material_counts(cells: np.ndarray) -> np.ndarray:
+    """Cells of each material id in ``cells`` (``uint8``, any shape): int64, ``(8,)``;
+    counted a stretch at a time, so that a huge grid needs no copy of itself."""
+    flat = cells.reshape(-1)
+    tally = np.zeros(MAX_MATERIALS, dtype=np.int64)
+    for start in range(0, flat.size, _COUNTED_CELLS):
+        chunk = flat[start : start + _COUNTED_CELLS] & MATERIAL_MASK
+        tally += np.bincount(chunk, minlength=MAX_MATERIALS)
+    return tally
+
+
 def check_grid(cells: object, n_materials: int, what: str = "cells") -> np.ndarray:
     """Validate a grid and return it as a C-contiguous ``uint8`` array of shape ``(nz, ny, nx)``.
 
@@ -205,7 +220,7 @@ def check_grid(cells: object, n_materials: int, what: str = "cells") -> np.ndarr
         raise ValueError(
             f"{what} must be at least 2 cells along every axis, got shape {cells.shape}"
         )
-    present = np.bincount((cells & MATERIAL_MASK).ravel(), minlength=MAX_MATERIALS)
+    present = material_counts(cells)
     beyond = np.nonzero(present[n_materials:])[0]
     if beyond.size:
         bad = int(beyond[0]) + n_materials

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import backends, rules
-from .core import MATERIAL_MASK, check_grid
+from .core import MATERIAL_MASK, check_grid, material_counts
 from .errors import InputError
 from .materials import MaterialTable, default
 from .sources import Source
@@ -159,7 +159,7 @@ class Simulation:
 
 def counts(cells: np.ndarray, materials: MaterialTable) -> dict[str, int]:
     """Cells of each material of ``materials`` in ``cells``, by name."""
-    tally = np.bincount((cells & MATERIAL_MASK).ravel(), minlength=len(materials))
+    tally = material_counts(cells)
     return {m.name: int(tally[i]) for i, m in enumerate(materials)}
 
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from grainfall import materials, scenes
-from grainfall.scenes import Box, Flow, Scene, SceneError, Sphere
+from grainfall.scenes import Box, Flow, Mix, Scene, SceneError, Sphere
 
 BUILTIN = list(scenes.BUILTIN)
 
@@ -130,3 +130,34 @@ def test_a_missing_file_is_named(tmp_path):
 def test_unknown_builtin_lists_the_builtins():
     with pytest.raises(SceneError, match=r"unknown scene 'castle'.*hourglass"):
         scenes.builtin("castle")
+
+
+@pytest.mark.parametrize("name", BUILTIN)
+def test_any_stretch_of_layers_is_built_alone_as_the_whole_grid_has_it(name, examples):
+    file = examples / f"{name}.toml"
+    for scene in [scenes.builtin(name, 40)] + ([Scene.load(file)] if file.exists() else []):
+        whole = scene.cells()
+        nz = whole.shape[0]
+        for lo, hi in ((0, nz // 3), (nz // 3, nz - 3), (nz - 5, nz), (3, 4)):
+            assert np.array_equal(scene.cells((lo, hi)), whole[lo:hi]), (scene.name, lo, hi)
+            assert footprint(scene.sources((lo, hi)), (hi - lo, *whole.shape[1:])) == footprint(
+                scene.sources(), whole.shape, (lo, hi)
+            )
+
+
+def footprint(sources, shape, layers=None) -> dict:
+    """The cells each (action, material, every) acts on, as bytes of a mask of ``shape``."""
+    out = {}
+    for source in sources:
+        mask = out.setdefault((source.action, source.material, source.every), np.zeros(shape, bool))
+        mask[source.region] |= source.mask
+    return {k: (v if layers is None else v[slice(*layers)]).tobytes() for k, v in out.items()
+            if v.any() and (layers is None or v[slice(*layers)].any())}  # fmt: skip
+
+
+def test_a_mix_draws_each_cell_alone_of_other_shapes():
+    mix = Mix("sand", lo=(0, 0, 0), hi=(4, 4, 4), materials=("sand", "water"), weights=(1, 3),
+              seed=4)  # fmt: skip
+    drawn = np.random.default_rng(4).choice(2, size=5000, p=[0.25, 0.75])
+    assert np.array_equal(mix.choices(5000), drawn)
+    assert np.array_equal(mix.choices(4000, skip=1000), drawn[1000:])

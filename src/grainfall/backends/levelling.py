@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from ..core import JET_ACCEPT, MATERIAL_MASK, level_key
+from ..core import JET_ACCEPT, level_key, material_counts
 from ..rules import Rules
 
 _NONE = np.int64(1) << 62
@@ -394,5 +394,5 @@ def has_fluid(cells: np.ndarray, rules: Rules) -> bool:
     """Whether ``cells`` hold a material that the levelling pass moves."""
     if not rules.levelling:
         return False
-    present = np.bincount((cells & MATERIAL_MASK).ravel(), minlength=8)
+    present = material_counts(cells)
     return bool(any(present[f.material] for f in rules.levelling))

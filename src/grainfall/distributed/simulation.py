@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -95,10 +96,14 @@ class DistributedSimulation:
         self._every = tuple(sorted(set().union(*comm.allgather({s.every for s in self.sources}))))
         self._totals = np.zeros(len(self.materials), dtype=np.int64)
         self._fluid = self._any(self._backend.holds_fluid)
-        #: Bytes sent to neighbours in halo exchanges so far, by this process.
+        #: Bytes this process sent to its neighbours in halo exchanges so far.
         self.halo_bytes = 0
         #: Halo exchanges so far.
         self.exchanges = 0
+        #: Seconds this process spent in halo exchanges (waiting for its neighbours
+        #: included) and in levelling passes so far.
+        self.halo_seconds = 0.0
+        self.level_seconds = 0.0
 
     @classmethod
     def from_scene(cls, scene, **kwargs) -> DistributedSimulation:
@@ -130,13 +135,17 @@ class DistributedSimulation:
             self._backend.wait()
             self.t += stretch
             if self._fluid and levels_after(self.t - 1):
+                start = time.perf_counter()
                 self._level(self.t - 1)
+                self.level_seconds += time.perf_counter() - start
             for source in self.sources:
                 if self.t % source.every == 0:
                     self._apply(source)
             if any(self.t % every == 0 for every in self._every):  # an emitter may add fluid
                 self._fluid = self._any(self._backend.holds_fluid)
+            start = time.perf_counter()
             self._exchange()
+            self.halo_seconds += time.perf_counter() - start
 
     def _level(self, t: int) -> None:
         owned = self._backend.get_region(self._owned_region)
