@@ -38,7 +38,7 @@ def worker(args) -> None:
     from mpi4py import MPI
 
     from grainfall import materials
-    from grainfall.distributed import DistributedSimulation
+    from grainfall.distributed import HALO, DistributedSimulation
     from grainfall.scenes import Mix, Scene
 
     comm = MPI.COMM_WORLD
@@ -52,6 +52,9 @@ def worker(args) -> None:
     nz = layers * size
     mix = Mix(names[0], lo=(0, 0, 0), hi=(side, side, nz), materials=names, weights=weights, seed=1)
     scene = Scene((side, side, nz), materials=materials.default(), shapes=[mix], name=args.fill)
+    # the kernels compile (or load) on a small grid first: their memory is not the grid's
+    small = Scene((16, 16, 16 * size), materials=scene.materials, shapes=[mix], name="small")
+    DistributedSimulation.from_scene(small, backend=args.backend, comm=comm).step(16)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     sim = DistributedSimulation.from_scene(scene, backend=args.backend, comm=comm)
     sim.step(args.warm)
@@ -69,10 +72,51 @@ def worker(args) -> None:
         "halo_bytes": (sim.halo_bytes - bytes0) / args.steps,
         "peak_bytes_per_cell": (peak - before) / owned,
     }
+    # the exchange alone, every process starting together (no waiting for a slower one)
+    exchanges = 20
+    comm.Barrier()
+    start = time.perf_counter()
+    for _ in range(exchanges):
+        sim._exchange()
+    mine["exchange_s"] = (time.perf_counter() - start) / exchanges
+    pings = _pingpong(comm, side * side * HALO) if size > 1 else []
+    # the host work of an exchange: read the layers sent, and compare those received with
+    # what is there (twice each: up and down)
+    sent = sim.local_cells()[:HALO]
+    start = time.perf_counter()
+    for _ in range(exchanges):
+        for _ in range(2):
+            (sent.copy() != sent.copy()).any()
+    mine["copies_s"] = (time.perf_counter() - start) / exchanges
+    if size == 1:  # the same run as a plain Simulation of one process
+        plain = scene.simulation(backend=args.backend)
+        plain.step(args.warm)
+        start = time.perf_counter()
+        plain.step(args.steps)
+        mine["plain_step_s"] = (time.perf_counter() - start) / args.steps
     every = comm.gather(mine, root=0)
     if comm.Get_rank() == 0:
-        worst = {k: max(m[k] for m in every) for k in mine}
-        print(json.dumps({"step_s": seconds / args.steps, "cells": owned, **worst}))
+        worst = {k: max(m.get(k, 0) for m in every) for k in mine}
+        result = {"step_s": seconds / args.steps, "cells": owned, **worst, "pingpong": pings}
+        print(json.dumps(result))
+
+
+def _pingpong(comm, largest: int) -> list[tuple[int, float]]:
+    """Seconds per message of each size between ranks 0 and 1 (half a round trip)."""
+    out = []
+    for size in (2**10, 2**14, 2**18, largest):
+        buffer = np.zeros(size, dtype=np.uint8)
+        comm.Barrier()
+        start = time.perf_counter()
+        for _ in range(10):
+            if comm.Get_rank() == 0:
+                comm.Send(buffer, dest=1)
+                comm.Recv(buffer, source=1)
+            elif comm.Get_rank() == 1:
+                comm.Recv(buffer, source=0)
+                comm.Send(buffer, dest=0)
+        out.append((size, (time.perf_counter() - start) / 20))
+    return out
 
 
 def launch(args, processes: int, fill: str) -> dict:
@@ -84,15 +128,16 @@ def launch(args, processes: int, fill: str) -> dict:
     ]  # fmt: skip
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     done = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    result = [line[line.index("{") :] for line in done.stdout.splitlines() if "{" in line]
+    return json.loads(result[-1])
 
 
-def exchange_model(layer_bytes: float, steps_per_exchange: int, latency: float,
-                   bandwidth: float) -> float:  # fmt: skip
-    """Seconds per step of the halo exchange: two messages of ``HALO`` layers each way."""
+def exchange_seconds(layer_bytes: float, neighbours: int, latency: float, bandwidth: float):
+    """Seconds of one halo exchange: ``HALO`` layers to and from each neighbour (up, then
+    down: two rounds whatever the count)."""
     from grainfall.distributed import HALO
 
-    return 2 * (latency + HALO * layer_bytes / bandwidth) / steps_per_exchange
+    return 2 * (latency + HALO * layer_bytes / bandwidth) * (1 if neighbours else 0)
 
 
 def main() -> None:
@@ -105,10 +150,12 @@ def main() -> None:
     parser.add_argument("--warm", type=int, default=14, help="untimed steps first (14)")
     parser.add_argument("--backend", default="cpu", help="backend of every process (cpu)")
     parser.add_argument(
-        "--rate",
+        "--rates",
         type=float,
-        default=2e10,
-        help="cell updates/s of one cluster device for the model (2e10)",
+        nargs="+",
+        default=[1e9, 2e10],
+        help="cell updates/s of one process in the model: a CPU node "
+        "(about this machine's cpu backend) and a GPU (1e9 2e10)",
     )
     parser.add_argument(
         "--bandwidth",
@@ -125,59 +172,64 @@ def main() -> None:
     from grainfall.distributed import HALO
 
     print(f"weak scaling: {args.layers} layers of {args.side}^2 cells per process, "
-          f"{args.backend} backend, {os.cpu_count()} cores; {args.steps} steps timed")  # fmt: skip
-    print("fill   R  step ms  halo ms  halo %  level ms  halo KiB/step  efficiency  peak B/cell")
+          f"{args.backend} backend, {os.cpu_count()} cores; {args.steps} steps timed; the "
+          "slowest process's figures")  # fmt: skip
+    print("fill   R  step ms  exchanges ms (%)  levelling ms  halo KiB/step  efficiency  "
+          "of ideal  peak MiB  B/cell")  # fmt: skip
     measured = {}
     for fill in ("sand", "mixed"):
         for processes in (1, 2, 4):
             m = launch(args, processes, fill)
             measured[fill, processes] = m
             base = measured[fill, 1]["step_s"]
-            print(f"{fill:6} {processes}  {m['step_s'] * 1e3:7.2f}  {m['halo_s'] * 1e3:7.3f}  "
-                  f"{100 * m['halo_s'] / m['step_s']:6.2f}  {m['level_s'] * 1e3:8.2f}  "
+            peak = m["peak_bytes_per_cell"] * m["cells"]
+            print(f"{fill:6} {processes}  {m['step_s'] * 1e3:7.2f}  {m['halo_s'] * 1e3:8.3f} "
+                  f"({100 * m['halo_s'] / m['step_s']:4.1f})  {m['level_s'] * 1e3:12.2f}  "
                   f"{m['halo_bytes'] / 1024:13.0f}  {base / m['step_s']:10.2f}  "
-                  f"{m['peak_bytes_per_cell']:11.2f}")  # fmt: skip
-    # fit latency and bandwidth of this machine from the exchanges at R = 2 and 4
-    layer = args.side**2
-    points = [(measured[f, r]["halo_bytes"], measured[f, r]["halo_s"],
-               7 if f == "sand" else 4) for f in ("sand", "mixed") for r in (2, 4)]  # fmt: skip
-    a = np.array([[2 / k, b] for b, _, k in points])
-    seconds = np.array([s for _, s, _ in points])
-    (latency, per_byte), *_ = np.linalg.lstsq(a, seconds, rcond=None)
-    latency = max(latency, 0.0)
-    bandwidth = 1 / per_byte if per_byte > 0 else float("inf")
+                  f"{base / m['step_s'] * processes:8.2f}  "
+                  f"{peak / 2**20:8.1f}  {m['peak_bytes_per_cell']:6.2f}")  # fmt: skip
+            if processes == 1:
+                print(f"{fill:6} 1  {m['plain_step_s'] * 1e3:7.2f}  (a plain Simulation of "
+                      "the same grid)")  # fmt: skip
     print(
-        f"\nfit on this machine: latency {latency * 1e6:.1f} us, bandwidth "
-        f"{bandwidth / 1e9:.2f} GB/s (shared memory, with waiting for the slowest process)"
+        "efficiency: the step time at R = 1 over that at R; of ideal: over 1/R, the best "
+        "when R = 1 already uses every core (each of R processes gets 1/R of them)"
     )
-    print("fill   R  measured halo %  model halo %")
+    pings = measured["sand", 2]["pingpong"]
+    a = np.array([[1.0, size] for size, _ in pings])
+    (latency, per_byte), *_ = np.linalg.lstsq(a, np.array([t for _, t in pings]), rcond=None)
+    latency, bandwidth = max(latency, 0.0), 1 / per_byte
+    print(
+        f"\nmessages between two processes here: latency {latency * 1e6:.1f} us, bandwidth "
+        f"{bandwidth / 1e9:.2f} GB/s (shared memory)"
+    )
+    print("the exchange alone (every process starting together), per exchange:")
+    print("fill   R  measured ms  model ms (messages + host copies, measured apart)")
     for (fill, processes), m in measured.items():
-        if processes == 1:
-            continue
-        k = 7 if fill == "sand" else 4
-        model = exchange_model(layer, k, latency, bandwidth)
-        print(f"{fill:6} {processes}  {100 * m['halo_s'] / m['step_s']:15.2f}  "
-              f"{100 * model / m['step_s']:12.2f}")  # fmt: skip
+        if processes > 1:
+            model = exchange_seconds(args.side**2, 2, latency, bandwidth) + m["copies_s"]
+            print(f"{fill:6} {processes}  {m['exchange_s'] * 1e3:11.3f}  {model * 1e3:8.3f}")
+    print(f"(R = 4 runs 4 processes on {os.cpu_count()} cores: its exchanges wait for time slices)")
 
-    print(
-        f"\nmodel for a cluster: devices at {args.rate:.3g} cell updates/s, network "
-        f"{args.bandwidth / 1e9:g} GB/s and {args.latency * 1e6:g} us; cubic grids in slabs"
-    )
-    print("cells/process  processes  grid side  layers/process  exchange %  halo stepping %")
+    print(f"\nmodel for a cluster: network {args.bandwidth / 1e9:g} GB/s and "
+          f"{args.latency * 1e6:g} us; cubic grids in slabs; an exchange every {HALO - 1} "
+          "steps (every 4 with fluids: x 7/4)")  # fmt: skip
+    print("cells/process  processes  grid side  layers/process  "
+          + "  ".join(f"exchange % at {rate:.0e}/s" for rate in args.rates)
+          + "  halo stepping %")  # fmt: skip
     for per_side in (512, 1024):
         cells = per_side**3
         for processes in (64, 128, 256, 512, 1024):
             side = round((cells * processes) ** (1 / 3))
             layers = side / processes
-            step = cells / args.rate
-            exchange = exchange_model(side**2, 7, args.latency, args.bandwidth)
+            exchange = exchange_seconds(side**2, 2, args.latency, args.bandwidth) / (HALO - 1)
+            shares = [100 * exchange / (cells / rate + exchange) for rate in args.rates]
             # halo layers are stepped too (where awake): 2 * HALO layers beside the owned ones
             redundant = min(2 * HALO, side - layers) / layers
-            fits = "" if layers >= 8 else "  (under 8 layers: slabs cannot be cut this thin)"
-            print(
-                f"{per_side:9}^3  {processes:9}  {side:9}  {layers:14.1f}  "
-                f"{100 * exchange / (step + exchange):10.2f}  {100 * redundant:15.0f}{fits}"
-            )
+            fits = "" if layers >= 8 else "  (under 8 layers: slabs cannot be this thin)"
+            print(f"{per_side:9}^3  {processes:9}  {side:9}  {layers:14.1f}  "
+                  + "  ".join(f"{share:22.2f}" for share in shares)
+                  + f"  {100 * redundant:15.0f}{fits}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -185,11 +185,25 @@ def _cells_of(mask: np.ndarray, names: np.ndarray, z0: int, key: int, highest_fi
 
 
 def _table(body: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Rows ``(body, z, count)`` of sorted cells."""
+    """Rows ``(body, z, count)`` of cells sorted by body and height."""
     if not body.size:
         return np.empty((0, 3), dtype=np.int64)
-    rows, counts = np.unique(np.stack([body, z], axis=1), axis=0, return_counts=True)
-    return np.concatenate([rows, counts[:, None]], axis=1).astype(np.int64)
+    starts = np.flatnonzero(np.r_[True, (np.diff(body) != 0) | (np.diff(z) != 0)])
+    counts = np.diff(np.r_[starts, body.size])
+    return np.stack([body[starts], z[starts], counts], axis=1).astype(np.int64)
+
+
+def _first_cells(labels: np.ndarray, body: np.ndarray, count: int) -> np.ndarray:
+    """The flat index (C order) of the first cell of each label ``1 .. count``.
+
+    ``ndimage.label`` numbers labels in the order their first cells come in C order, so a
+    label's first cell is where the running maximum of the labels met grows."""
+    flat = np.flatnonzero(body)
+    met = labels.ravel()[flat]
+    grows = np.r_[True, met[1:] > np.maximum.accumulate(met)[:-1]] if met.size else met > 0
+    if not np.array_equal(met[grows], np.arange(1, count + 1)):  # not that order after all
+        return flat[np.unique(met, return_index=True)[1]]
+    return flat[grows]
 
 
 def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bool:
@@ -206,22 +220,22 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
     body_below = (below_layer & MATERIAL_MASK) == fluid.material
 
     # 1. bodies: local labels, named by their first cell, joined across the faces
-    labels, _ = ndimage.label(body, _FACES)
-    flat = np.flatnonzero(body)
-    _, first = np.unique(labels.ravel()[flat], return_index=True)
-    provisional = np.r_[_NONE, frame.z0 * layer + flat[first]].astype(np.int64)
-    names = provisional[labels]
-    from_below, from_above = _swap(comm, frame, names[0], names[-1], _NONE)
+    labels, count = ndimage.label(body, _FACES)
+    provisional = np.r_[_NONE, frame.z0 * layer + _first_cells(labels, body, count)]
+    bottom = provisional[labels[0]]
+    from_below, from_above = _swap(comm, frame, bottom, provisional[labels[-1]], _NONE)
     touching = body[0] & (from_below != _NONE)
-    pairs = np.unique(np.stack([names[0][touching], from_below[touching]], axis=1), axis=0)
+    pairs = np.unique(np.stack([bottom[touching], from_below[touching]], axis=1), axis=0)
     resolve = _join(_gather(comm, pairs.reshape(-1, 2)))
-    names = resolve(names)
+    body_names = resolve(provisional)  # per label: its body's name (NONE for label 0)
+    names = body_names[labels]
     from_below, from_above = resolve(from_below), resolve(from_above)
 
     # 2. which bodies rest (on the floor, or on what is neither the fluid nor displaced)
     under = np.concatenate([(body_below | open_below)[None], (body | open_)[:-1]])
-    resting_here = np.unique(names[body & ~under])
-    resting = np.unique(_gather(comm, resting_here))
+    label_rests = np.zeros(count + 1, dtype=bool)
+    label_rests[labels[body & ~under]] = True
+    resting = np.unique(_gather(comm, np.unique(body_names[label_rests])))
 
     def rests(n):
         at = np.minimum(np.searchsorted(resting, n), max(resting.size - 1, 0))
@@ -230,7 +244,7 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
     # sources: resting cells under a displaceable cell; exits: displaceable cells whose
     # lowest-numbered neighbouring body rests
     over = np.concatenate([open_[1:], open_above[None]])
-    sources = body & over & rests(names)
+    sources = body & over & rests(body_names)[labels]
     nearest = np.full(view.shape, _NONE, dtype=np.int64)
     np.minimum(nearest[1:], names[:-1], out=nearest[1:])
     np.minimum(nearest[:-1], names[1:], out=nearest[:-1])
@@ -240,7 +254,8 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
     np.minimum(nearest[:, :-1], names[:, 1:], out=nearest[:, :-1])
     np.minimum(nearest[:, :, 1:], names[:, :, :-1], out=nearest[:, :, 1:])
     np.minimum(nearest[:, :, :-1], names[:, :, 1:], out=nearest[:, :, :-1])
-    exits = open_ & rests(nearest)
+    exits = open_ & (nearest != _NONE)
+    exits[exits] = rests(nearest[exits])
 
     # 3. each cell's place in its body's order
     s_body, s_z, s_y, s_x, _, s_within = _cells_of(sources, names, frame.z0, key, True)
