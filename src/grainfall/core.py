@@ -189,8 +189,17 @@ def unpack_permutation(packed: int) -> list[int]:
     return [(packed >> (3 * c)) & 7 for c in range(8)]
 
 
-#: Cells counted at once by :func:`material_counts` (its temporaries stay this small).
-_COUNTED_CELLS = 1 << 22
+#: Cells that work done a stretch of layers at a time (:func:`stretches`) takes at once:
+#: its temporaries stay this small whatever the grid's size.
+STRETCH_CELLS = 1 << 20
+
+
+def stretches(lo: int, hi: int, layer_cells: int):
+    """Runs of layers ``(a, b)`` that cover layers ``lo .. hi - 1``, about
+    :data:`STRETCH_CELLS` cells each (at least one layer) for layers of ``layer_cells``."""
+    step = max(1, STRETCH_CELLS // max(1, layer_cells))
+    for a in range(lo, hi, step):
+        yield a, min(hi, a + step)
 
 
 def material_counts(cells: np.ndarray) -> np.ndarray:
@@ -198,9 +207,8 @@ def material_counts(cells: np.ndarray) -> np.ndarray:
     counted a stretch at a time, so that a huge grid needs no copy of itself."""
     flat = cells.reshape(-1)
     tally = np.zeros(MAX_MATERIALS, dtype=np.int64)
-    for start in range(0, flat.size, _COUNTED_CELLS):
-        chunk = flat[start : start + _COUNTED_CELLS] & MATERIAL_MASK
-        tally += np.bincount(chunk, minlength=MAX_MATERIALS)
+    for a, b in stretches(0, flat.size, 1):
+        tally += np.bincount(flat[a:b] & MATERIAL_MASK, minlength=MAX_MATERIALS)
     return tally
 
 

@@ -1,8 +1,10 @@
 """Run by the tests under ``mpirun``: a distributed run against one process's, cell for cell.
 
-``mpirun -n R python one_process.py SCENE SIZE STEPS BACKEND SEED`` exits 1 (rank 0 says
-where) when the grid, the counts or the emitters' totals differ from a single process's run
+``mpirun -n R python one_process.py SCENE SIZE STEPS BACKEND SEED [STRETCH]`` exits 1 (rank 0
+says where) when the grid, the counts or the emitters' totals differ from a single process's run
 of the same scene on the cpu backend (itself equal to the reference: the backend suite).
+``STRETCH`` lowers the cells that scenes and the levelling pass handle at once
+(``grainfall.core.STRETCH_CELLS``), so that small grids go through many stretches too.
 """
 
 import sys
@@ -10,7 +12,7 @@ import sys
 import numpy as np
 from mpi4py import MPI
 
-from grainfall import scenes
+from grainfall import core, scenes
 from grainfall.distributed import DistributedSimulation
 from grainfall.scenes import Box, Flow, Scene
 
@@ -33,6 +35,8 @@ def flows(n: int) -> Scene:
 def main() -> int:
     name, size, steps, backend, seed = sys.argv[1:6]
     size, steps, seed = int(size), int(steps), int(seed)
+    if len(sys.argv) > 6:
+        core.STRETCH_CELLS = int(sys.argv[6])
     scene = flows(size) if name == "flows" else scenes.builtin(name, size)
     comm = MPI.COMM_WORLD
     sim = DistributedSimulation.from_scene(scene, backend=backend, seed=seed, comm=comm)

@@ -38,20 +38,23 @@ def mpirun(n: int, *command: str, timeout: float = 300) -> subprocess.CompletedP
 
 
 @pytest.mark.parametrize(
-    "processes, scene, size, steps, backend, seed",
+    "processes, scene, size, steps, backend, seed, stretch",
     [
-        (2, "layers", 24, 200, "cpu", 3),  # liquids, oil and a rising gas: the levelling pass
-        (3, "layers", 37, 120, "cpu", 11),  # an odd size: slabs of 16, 16 and 5 layers
-        (3, "dam-break", 64, 160, "cpu", 0),  # one body of water across every slab
-        (4, "flows", 35, 150, "cpu", 7),  # emitters and drains through every slab
-        (4, "hourglass", 33, 120, "cpu", 1),
-        (2, "layers", 24, 60, "wgpu", 5),
-        (3, "pile", 24, 24, "reference", 2),
+        (2, "layers", 24, 200, "cpu", 3, 0),  # liquids, oil and a rising gas: levelling
+        (3, "layers", 37, 120, "cpu", 11, 0),  # an odd size: slabs of 16, 16 and 5 layers
+        (3, "dam-break", 64, 160, "cpu", 0, 0),  # one body of water across every slab
+        (2, "dam-break", 48, 120, "cpu", 4, 1000),  # and across stretches of 1 or 2 layers
+        (3, "layers", 29, 80, "cpu", 6, 1700),
+        (4, "flows", 35, 150, "cpu", 7, 0),  # emitters and drains through every slab
+        (4, "hourglass", 33, 120, "cpu", 1, 0),
+        (2, "layers", 24, 60, "wgpu", 5, 0),
+        (3, "pile", 24, 24, "reference", 2, 0),
     ],
 )
-def test_a_distributed_run_equals_one_process(processes, scene, size, steps, backend, seed):
+def test_a_distributed_run_equals_one_process(processes, scene, size, steps, backend, seed,
+                                              stretch):  # fmt: skip
     done = mpirun(processes, sys.executable, str(HERE / "one_process.py"), scene, str(size),
-                  str(steps), backend, str(seed))  # fmt: skip
+                  str(steps), backend, str(seed), *([str(stretch)] if stretch else []))  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     assert f"equal after {steps} steps on {processes} processes" in done.stdout
 

@@ -72,12 +72,34 @@ def _private_runtime_dir() -> None:
         os.environ["XDG_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="grainfall-runtime-")
 
 
+#: The GPU this process asked for by number (:func:`use_gpu`), or None for the preferred one.
+_GPU_INDEX: int | None = None
+
+
+def use_gpu(index: int) -> None:
+    """Run this process's wgpu backends on GPU ``index``, modulo the number of GPUs, in the
+    order the driver lists them (call it before the first wgpu backend is made: they share
+    one device). A process of a distributed run takes the GPU of its rank on its machine;
+    where no GPU is listed (a software adapter), the preferred adapter stays."""
+    global _GPU_INDEX
+    _GPU_INDEX = int(index)
+    _adapter.cache_clear()  # probing may have picked the preferred one already
+
+
 @functools.cache
 def _adapter():
     """The preferred adapter, or raise :class:`BackendUnavailable` saying what is missing."""
     wgpu = _wgpu()
     _private_runtime_dir()
     try:
+        if _GPU_INDEX is not None:
+            gpus = [
+                a for a in wgpu.gpu.enumerate_adapters_sync()
+                if a.info["adapter_type"] in ("DiscreteGPU", "IntegratedGPU")
+                and a.info["backend_type"] != "OpenGL"
+            ]  # fmt: skip
+            if gpus:
+                return gpus[_GPU_INDEX % len(gpus)]
         adapter = wgpu.gpu.request_adapter_sync(power_preference="high-performance")
     except Exception as exc:  # wgpu raises plain RuntimeErrors when no driver loads
         reason = " ".join(str(exc).split())

@@ -26,7 +26,16 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from ..core import JET_ACCEPT, JET_HEAD, MATERIAL_MASK, SOLID_ID, cell_hash, jet_bits, level_key
+from ..core import (
+    JET_ACCEPT,
+    JET_HEAD,
+    MATERIAL_MASK,
+    SOLID_ID,
+    cell_hash,
+    jet_bits,
+    level_key,
+    stretches,
+)
 from ..rules import Levelling, Rules
 from .parts import Part
 
@@ -165,23 +174,19 @@ class _Order:
         return self.z[entry]
 
 
-def _cells_of(mask: np.ndarray, names: np.ndarray, z0: int, key: int, highest_first: bool):
-    """The cells of ``mask`` (frame layers from ``z0``), sorted by body, height, hash, C
-    order: ``(body, z, y, x, hash, rank within its body and height)``."""
-    z, y, x = np.nonzero(mask)
-    z = z + z0
-    body = names[np.nonzero(mask)]
+def _ordered(body, z, y, x, key: int, highest_first: bool):
+    """Cells ``(body, z, y, x)`` sorted by body, height, hash, C order (they come in C
+    order): ``(order, hash, rank within its body and height)``."""
     h = cell_hash(z, y, x, key).astype(np.int64)
     order = np.lexsort((h, -z if highest_first else z, body))  # C order breaks ties: stable
-    body, z, y, x, h = body[order], z[order], y[order], x[order], h[order]
+    body, z = body[order], z[order]
     if body.size:
-        group = np.r_[True, (np.diff(body) != 0) | (np.diff(z) != 0)]
-        within = np.arange(body.size) - np.maximum.accumulate(
-            np.where(group, np.arange(body.size), 0)
-        )
+        index = np.arange(body.size)
+        starts = np.r_[True, (np.diff(body) != 0) | (np.diff(z) != 0)]
+        within = index - np.maximum.accumulate(np.where(starts, index, 0))
     else:
         within = body
-    return body, z, y, x, h, within
+    return order, h[order], within
 
 
 def _table(body: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -209,57 +214,91 @@ def _first_cells(labels: np.ndarray, body: np.ndarray, count: int) -> np.ndarray
 def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bool:
     frame = _Frame(part, parts, nz, fluid.rises)
     view = owned[::-1] if fluid.rises else owned
-    _, ny, nx = view.shape
+    m, ny, nx = view.shape
     layer = ny * nx
     below_layer, above_layer = _swap(comm, frame, view[0], view[-1], SOLID_ID)
-    material = view & MATERIAL_MASK
-    body = material == fluid.material
-    open_ = fluid.displaces[material]
-    open_below = fluid.displaces[below_layer & MATERIAL_MASK]
-    open_above = fluid.displaces[above_layer & MATERIAL_MASK]
-    body_below = (below_layer & MATERIAL_MASK) == fluid.material
+    spans = list(stretches(0, m, layer))
 
-    # 1. bodies: local labels, named by their first cell, joined across the faces
-    labels, count = ndimage.label(body, _FACES)
-    provisional = np.r_[_NONE, frame.z0 * layer + _first_cells(labels, body, count)]
-    bottom = provisional[labels[0]]
-    from_below, from_above = _swap(comm, frame, bottom, provisional[labels[-1]], _NONE)
-    touching = body[0] & (from_below != _NONE)
-    pairs = np.unique(np.stack([bottom[touching], from_below[touching]], axis=1), axis=0)
-    resolve = _join(_gather(comm, pairs.reshape(-1, 2)))
-    body_names = resolve(provisional)  # per label: its body's name (NONE for label 0)
-    names = body_names[labels]
+    def around(a: int, b: int):
+        """Materials of layers ``a .. b - 1`` and of the layers just under and over them."""
+        under = view[a - 1] if a > 0 else below_layer
+        over = view[b] if b < m else above_layer
+        return view[a:b] & MATERIAL_MASK, under & MATERIAL_MASK, over & MATERIAL_MASK
+
+    def labelled(material):
+        body = material == fluid.material
+        labels, count = ndimage.label(body, _FACES)
+        return body, labels, count
+
+    # 1. bodies, a stretch of layers at a time: labels named by their first cell, joined
+    # across the faces between stretches and between slabs; which of them rest (on the
+    # floor, or on what is neither the fluid nor displaced)
+    provisional, faces, pairs, resting_names = [], [], [], []
+    for a, b in spans:
+        material, under, _ = around(a, b)
+        body, labels, count = labelled(material)
+        names = np.r_[_NONE, (frame.z0 + a) * layer + _first_cells(labels, body, count)]
+        bottom, top = names[labels[0]], names[labels[-1]]
+        if faces:  # touching the stretch below
+            touching = (bottom != _NONE) & (faces[-1][1] != _NONE)
+            pairs.append(np.stack([bottom[touching], faces[-1][1][touching]], axis=1))
+        support = np.concatenate([under[None], material[:-1]])
+        rests = body & ~((support == fluid.material) | fluid.displaces[support])
+        label_rests = np.zeros(count + 1, dtype=bool)
+        label_rests[labels[rests]] = True
+        resting_names.append(names[label_rests])
+        provisional.append(names)
+        faces.append((bottom, top))
+    from_below, from_above = _swap(comm, frame, faces[0][0], faces[-1][1], _NONE)
+    touching = (faces[0][0] != _NONE) & (from_below != _NONE)
+    pairs.append(np.stack([faces[0][0][touching], from_below[touching]], axis=1))
+    resolve = _join(_gather(comm, np.unique(np.concatenate(pairs), axis=0)))
+    resting = np.unique(_gather(comm, np.unique(resolve(np.concatenate(resting_names)))))
     from_below, from_above = resolve(from_below), resolve(from_above)
-
-    # 2. which bodies rest (on the floor, or on what is neither the fluid nor displaced)
-    under = np.concatenate([(body_below | open_below)[None], (body | open_)[:-1]])
-    label_rests = np.zeros(count + 1, dtype=bool)
-    label_rests[labels[body & ~under]] = True
-    resting = np.unique(_gather(comm, np.unique(body_names[label_rests])))
 
     def rests(n):
         at = np.minimum(np.searchsorted(resting, n), max(resting.size - 1, 0))
         return (resting[at] == n) if resting.size else np.zeros(n.shape, dtype=bool)
 
-    # sources: resting cells under a displaceable cell; exits: displaceable cells whose
-    # lowest-numbered neighbouring body rests
-    over = np.concatenate([open_[1:], open_above[None]])
-    sources = body & over & rests(body_names)[labels]
-    nearest = np.full(view.shape, _NONE, dtype=np.int64)
-    np.minimum(nearest[1:], names[:-1], out=nearest[1:])
-    np.minimum(nearest[:-1], names[1:], out=nearest[:-1])
-    np.minimum(nearest[0], from_below, out=nearest[0])
-    np.minimum(nearest[-1], from_above, out=nearest[-1])
-    np.minimum(nearest[:, 1:], names[:, :-1], out=nearest[:, 1:])
-    np.minimum(nearest[:, :-1], names[:, 1:], out=nearest[:, :-1])
-    np.minimum(nearest[:, :, 1:], names[:, :, :-1], out=nearest[:, :, 1:])
-    np.minimum(nearest[:, :, :-1], names[:, :, 1:], out=nearest[:, :, :-1])
-    exits = open_ & (nearest != _NONE)
-    exits[exits] = rests(nearest[exits])
+    # 2. sources (resting cells under a displaceable cell) and exits (displaceable cells
+    # whose lowest-numbered neighbouring body rests), a stretch at a time, in C order
+    sources, exits = [], []
+    for i, (a, b) in enumerate(spans):
+        material, under, over = around(a, b)
+        body, labels, _ = labelled(material)
+        body_names = resolve(provisional[i])
+        names = body_names[labels]
+        open_ = fluid.displaces[material]
+        above = np.concatenate([open_[1:], fluid.displaces[over][None]])
+        found = np.nonzero(body & above & rests(body_names)[labels])
+        sources.append((names[found], found[0] + a, found[1], found[2]))
+        below_names = resolve(faces[i - 1][1]) if i > 0 else from_below
+        above_names = resolve(faces[i + 1][0]) if i + 1 < len(spans) else from_above
+        nearest = np.full(names.shape, _NONE, dtype=np.int64)
+        np.minimum(nearest[1:], names[:-1], out=nearest[1:])
+        np.minimum(nearest[:-1], names[1:], out=nearest[:-1])
+        np.minimum(nearest[0], below_names, out=nearest[0])
+        np.minimum(nearest[-1], above_names, out=nearest[-1])
+        np.minimum(nearest[:, 1:], names[:, :-1], out=nearest[:, 1:])
+        np.minimum(nearest[:, :-1], names[:, 1:], out=nearest[:, :-1])
+        np.minimum(nearest[:, :, 1:], names[:, :, :-1], out=nearest[:, :, 1:])
+        np.minimum(nearest[:, :, :-1], names[:, :, 1:], out=nearest[:, :, :-1])
+        candidate = open_ & (nearest != _NONE)
+        candidate[candidate] = rests(nearest[candidate])
+        found = np.nonzero(candidate)
+        # an open exit lies over a displaceable cell (the jet rule)
+        support = np.concatenate([under[None], material[:-1]])
+        over_open = fluid.displaces[support][found]
+        exits.append((nearest[found], found[0] + a, found[1], found[2], over_open))
+    s_body, s_z, s_y, s_x = (np.concatenate(c) for c in zip(*sources, strict=True))
+    e_body, e_z, e_y, e_x, e_open = (np.concatenate(c) for c in zip(*exits, strict=True))
+    s_z, e_z = s_z + frame.z0, e_z + frame.z0
 
     # 3. each cell's place in its body's order
-    s_body, s_z, s_y, s_x, _, s_within = _cells_of(sources, names, frame.z0, key, True)
-    e_body, e_z, e_y, e_x, e_h, e_within = _cells_of(exits, nearest, frame.z0, key, False)
+    order, _, s_within = _ordered(s_body, s_z, s_y, s_x, key, True)
+    s_body, s_z, s_y, s_x = s_body[order], s_z[order], s_y[order], s_x[order]
+    order, e_h, e_within = _ordered(e_body, e_z, e_y, e_x, key, False)
+    e_body, e_z, e_y, e_x, e_open = (a[order] for a in (e_body, e_z, e_y, e_x, e_open))
     src = _Order(_gather(comm, _table(s_body, s_z)), highest_first=True)
     ext = _Order(_gather(comm, _table(e_body, e_z)), highest_first=False)
     s_k = src.before(s_body, s_z) + s_within
@@ -271,18 +310,16 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
     partner_z = ext.height_of(s_body, s_k)
     s_move = s_z > partner_z
     e_pair = e_k < src.totals(e_body)
-    e_body, e_z, e_y, e_x, e_h, e_k = (
-        a[e_pair] for a in (e_body, e_z, e_y, e_x, e_h, e_k)
+    e_body, e_z, e_y, e_x, e_h, e_k, e_open = (
+        a[e_pair] for a in (e_body, e_z, e_y, e_x, e_h, e_k, e_open)
     )  # fmt: skip
     source_z = src.height_of(e_body, e_k)
     e_move = source_z > e_z
     # the exit's process decides: an open exit (over a displaceable cell) takes a jet only
     # when its hash passes the threshold of the drop
-    li = e_z - frame.z0
-    under_exit = np.where(li > 0, open_[np.maximum(li - 1, 0), e_y, e_x], open_below[e_y, e_x])
     drop = np.minimum(source_z - e_z, JET_HEAD)
     pushed = jet_bits(e_h.astype(np.uint32)) < JET_ACCEPT[np.maximum(drop, 0)]
-    approved = e_move & (~under_exit | pushed)
+    approved = e_move & (~e_open | pushed)
 
     size = comm.Get_size()
     s_sel = np.flatnonzero(s_move)

@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .. import backends, rules
-from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after
+from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after, stretches
 from ..errors import InputError
 from ..materials import MaterialTable, default
 from ..simulation import _check_count, counts
@@ -196,20 +196,20 @@ class DistributedSimulation:
         )
 
     def _write_changed(self, region, values: np.ndarray) -> None:
-        """Write ``values`` over ``region`` (layers held), only the box where they differ
-        from what is there: writing wakes settled bricks."""
-        if not values.size:
-            return
-        differ = values != self._backend.get_region(region)
-        if not differ.any():
-            return
-        box = tuple(
-            slice(int(np.argmax(a)), a.size - int(np.argmax(a[::-1])))
-            for a in (differ.any(axis=(1, 2)), differ.any(axis=(0, 2)), differ.any(axis=(0, 1)))
-        )
+        """Write ``values`` over ``region`` (layers held), a stretch of layers at a time and
+        only the box where they differ from what is there: writing wakes settled bricks."""
         z0 = region[0].start
-        held = (slice(z0 + box[0].start, z0 + box[0].stop), box[1], box[2])
-        self._backend.set_region(held, np.ascontiguousarray(values[box]))
+        for a, b in stretches(0, len(values), values[0].size if len(values) else 1):
+            here = (slice(z0 + a, z0 + b), *region[1:])
+            differ = values[a:b] != self._backend.get_region(here)
+            if not differ.any():
+                continue
+            box = tuple(
+                slice(int(np.argmax(f)), f.size - int(np.argmax(f[::-1])))
+                for f in (differ.any(axis=(1, 2)), differ.any(axis=(0, 2)), differ.any(axis=(0, 1)))
+            )
+            held = (slice(z0 + a + box[0].start, z0 + a + box[0].stop), box[1], box[2])
+            self._backend.set_region(held, np.ascontiguousarray(values[a:b][box]))
 
     # --- the grid --------------------------------------------------------------------------
 
@@ -319,10 +319,16 @@ def _held(source: Source, below: int) -> Source:
 
 def _pick_device(backend: str, comm) -> None:
     """Give each process on a machine its own GPU: the local rank's, round robin."""
-    if backend != "cuda":
+    if backend not in ("cuda", "wgpu"):
         return
     from mpi4py import MPI
-    from numba import cuda
 
     local = comm.Split_type(MPI.COMM_TYPE_SHARED).Get_rank()
+    if backend == "wgpu":
+        from ..backends import webgpu
+
+        webgpu.use_gpu(local)
+        return
+    from numba import cuda
+
     cuda.select_device(local % len(cuda.gpus))

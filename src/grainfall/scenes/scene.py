@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core import MATERIAL_MASK
+from ..core import MATERIAL_MASK, stretches
 from ..files import write_atomic
 from ..materials import MaterialTable, default
 from ..simulation import Simulation
@@ -120,7 +120,7 @@ class Scene:
             lo, hi = shape.bounds()
             return hi[2] > 0 and lo[2] < nz
         return any(
-            shape.mask(self.grid_shape, stretch)[1].any() for stretch in _stretches(0, nz, ny * nx)
+            shape.mask(self.grid_shape, stretch)[1].any() for stretch in stretches(0, nz, ny * nx)
         )
 
     def _all_shapes(self):
@@ -148,9 +148,9 @@ class Scene:
         for shape in self.shapes:
             drawn = 0  # cells of a mix before this stretch of layers, in C order
             if isinstance(shape, Mix):  # those below the part are only counted
-                for stretch in _stretches(0, lo, ny * nx):
+                for stretch in stretches(0, lo, ny * nx):
                     drawn += int(np.count_nonzero(shape.mask(self.grid_shape, stretch)[1]))
-            for a, b in _stretches(lo, hi, ny * nx):
+            for a, b in stretches(lo, hi, ny * nx):
                 region, mask = shape.mask(self.grid_shape, (a, b))
                 if region[0].start >= region[0].stop:
                     continue
@@ -292,17 +292,6 @@ class Scene:
 
 #: Grids up to this many cells have every shape checked cell by cell for a cell inside.
 _CHECKED_CELLS = 1 << 28
-#: Cells a scene draws at once: shapes' temporaries stay bounded whatever the grid's size.
-_STRETCH_CELLS = 1 << 22
-
-
-def _stretches(lo: int, hi: int, layer_cells: int):
-    """Runs of layers ``(a, b)`` that cover ``lo .. hi - 1``, of about ``_STRETCH_CELLS``."""
-    step = max(1, _STRETCH_CELLS // layer_cells)
-    for a in range(lo, hi, step):
-        yield a, min(hi, a + step)
-
-
 #: Bytes a simulation needs per cell at least: the grid, the backend's padded copy, a frame.
 BYTES_PER_CELL = 3
 
