@@ -31,10 +31,14 @@ def mpi_env() -> dict[str, str]:
 
 def mpirun(n: int, *command: str, timeout: float = 300) -> subprocess.CompletedProcess:
     assert MPIRUN, "Open MPI's mpirun is missing: apt-get install openmpi-bin libopenmpi-dev"
-    return subprocess.run(
+    done = subprocess.run(
         [MPIRUN, "-n", str(n), "--oversubscribe", *command], env=mpi_env(), capture_output=True,
         text=True, timeout=timeout,
     )  # fmt: skip
+    # mpirun gives its processes a terminal, and colorama (through numba) resets its colours
+    # on it at exit: not the program's output
+    done.stdout = done.stdout.replace("\x1b[0m", "")
+    return done
 
 
 @pytest.mark.parametrize(
@@ -151,3 +155,15 @@ def test_no_launcher_means_no_mpi(monkeypatch):
     shown = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True,
                            text=True, check=True)  # fmt: skip
     assert shown.stdout.strip() == "False"
+
+
+def test_the_example_runs_on_two_processes():
+    done = mpirun(2, sys.executable, str(HERE.parent.parent / "examples" / "distributed.py"))
+    assert done.returncode == 0, done.stderr
+    water = scenes.builtin("dam-break", 128).simulation(backend="cpu").counts()["water"]
+    assert f"step 200: {water:,} water cells in all" in done.stdout
+    last = {}  # each process's last line: its layers and the water in them
+    for line in done.stdout.splitlines():
+        if "of them here" in line:
+            last[line.split(":")[0]] = int(line.split(", ")[1].split(" of")[0].replace(",", ""))
+    assert len(last) == 2 and sum(last.values()) == water

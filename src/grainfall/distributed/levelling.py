@@ -34,6 +34,7 @@ from ..core import (
     cell_hash,
     jet_bits,
     level_key,
+    material_counts,
     stretches,
 )
 from ..rules import Levelling, Rules
@@ -55,7 +56,7 @@ def level(owned: np.ndarray, part: Part, parts: list[Part], nz: int, rules: Rule
     for fluid in rules.levelling:
         if fluid.displaces[SOLID_ID]:
             raise ValueError("the levelling pass treats the grid's outside as solid")
-        present = bool(np.any((owned & MATERIAL_MASK) == fluid.material))
+        present = bool(material_counts(owned)[fluid.material])
         if comm.allreduce(present, op=_mpi().LOR):
             changed |= _level_fluid(owned, part, parts, nz, fluid, key, comm)
     return changed
@@ -232,26 +233,30 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
 
     # 1. bodies, a stretch of layers at a time: labels named by their first cell, joined
     # across the faces between stretches and between slabs; which of them rest (on the
-    # floor, or on what is neither the fluid nor displaced)
-    provisional, faces, pairs, resting_names = [], [], [], []
+    # floor, or on what is neither the fluid nor displaced). Only the names of each label
+    # and the slab's two faces are kept: each stretch is labelled again in step 2.
+    provisional, pairs, resting_names = [], [], []
+    slab_bottom = previous_top = None
     for a, b in spans:
         material, under, _ = around(a, b)
         body, labels, count = labelled(material)
         names = np.r_[_NONE, (frame.z0 + a) * layer + _first_cells(labels, body, count)]
-        bottom, top = names[labels[0]], names[labels[-1]]
-        if faces:  # touching the stretch below
-            touching = (bottom != _NONE) & (faces[-1][1] != _NONE)
-            pairs.append(np.stack([bottom[touching], faces[-1][1][touching]], axis=1))
+        bottom = names[labels[0]]
+        if previous_top is None:
+            slab_bottom = bottom
+        else:  # touching the stretch below
+            touching = (bottom != _NONE) & (previous_top != _NONE)
+            pairs.append(np.stack([bottom[touching], previous_top[touching]], axis=1))
+        previous_top = names[labels[-1]]
         support = np.concatenate([under[None], material[:-1]])
         rests = body & ~((support == fluid.material) | fluid.displaces[support])
         label_rests = np.zeros(count + 1, dtype=bool)
         label_rests[labels[rests]] = True
         resting_names.append(names[label_rests])
         provisional.append(names)
-        faces.append((bottom, top))
-    from_below, from_above = _swap(comm, frame, faces[0][0], faces[-1][1], _NONE)
-    touching = (faces[0][0] != _NONE) & (from_below != _NONE)
-    pairs.append(np.stack([faces[0][0][touching], from_below[touching]], axis=1))
+    from_below, from_above = _swap(comm, frame, slab_bottom, previous_top, _NONE)
+    touching = (slab_bottom != _NONE) & (from_below != _NONE)
+    pairs.append(np.stack([slab_bottom[touching], from_below[touching]], axis=1))
     resolve = _join(_gather(comm, np.unique(np.concatenate(pairs), axis=0)))
     resting = np.unique(_gather(comm, np.unique(resolve(np.concatenate(resting_names)))))
     from_below, from_above = resolve(from_below), resolve(from_above)
@@ -260,20 +265,26 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
         at = np.minimum(np.searchsorted(resting, n), max(resting.size - 1, 0))
         return (resting[at] == n) if resting.size else np.zeros(n.shape, dtype=bool)
 
-    # 2. sources (resting cells under a displaceable cell) and exits (displaceable cells
-    # whose lowest-numbered neighbouring body rests), a stretch at a time, in C order
-    sources, exits = [], []
-    for i, (a, b) in enumerate(spans):
-        material, under, over = around(a, b)
+    def named(i: int):
+        """Stretch ``i``: materials around it, body mask, labels and cell names."""
+        material, under, over = around(*spans[i])
         body, labels, _ = labelled(material)
         body_names = resolve(provisional[i])
-        names = body_names[labels]
+        return material, under, over, body, labels, body_names, body_names[labels]
+
+    # 2. sources (resting cells under a displaceable cell) and exits (displaceable cells
+    # whose lowest-numbered neighbouring body rests), a stretch at a time, in C order; the
+    # next stretch is labelled one ahead, for the names over this one's top layer
+    sources, exits = [], []
+    below_names, ahead = from_below, named(0)
+    for i, (a, _) in enumerate(spans):
+        material, under, over, body, labels, body_names, names = ahead
+        ahead = named(i + 1) if i + 1 < len(spans) else None
+        above_names = ahead[-1][0] if ahead else from_above
         open_ = fluid.displaces[material]
         above = np.concatenate([open_[1:], fluid.displaces[over][None]])
         found = np.nonzero(body & above & rests(body_names)[labels])
         sources.append((names[found], found[0] + a, found[1], found[2]))
-        below_names = resolve(faces[i - 1][1]) if i > 0 else from_below
-        above_names = resolve(faces[i + 1][0]) if i + 1 < len(spans) else from_above
         nearest = np.full(names.shape, _NONE, dtype=np.int64)
         np.minimum(nearest[1:], names[:-1], out=nearest[1:])
         np.minimum(nearest[:-1], names[1:], out=nearest[:-1])
@@ -290,6 +301,7 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
         support = np.concatenate([under[None], material[:-1]])
         over_open = fluid.displaces[support][found]
         exits.append((nearest[found], found[0] + a, found[1], found[2], over_open))
+        below_names = names[-1]
     s_body, s_z, s_y, s_x = (np.concatenate(c) for c in zip(*sources, strict=True))
     e_body, e_z, e_y, e_x, e_open = (np.concatenate(c) for c in zip(*exits, strict=True))
     s_z, e_z = s_z + frame.z0, e_z + frame.z0
