@@ -17,7 +17,8 @@ evaluated for a cluster at 512^3 and 1024^3 cells per process, cubic grids cut i
 with ``--bandwidth`` and ``--latency`` of its network and ``--rate`` of its devices.
 
     python benchmarks/mpi.py
-    python benchmarks/mpi.py --side 256 --layers 64 --rate 2e10 --bandwidth 25e9
+    python benchmarks/mpi.py --side 256 --layers 64 --rates 2e10 --bandwidth 25e9
+    python benchmarks/mpi.py --memory bowl 640 dam-break 768    # peak bytes per cell
 """
 
 from __future__ import annotations
@@ -101,6 +102,28 @@ def worker(args) -> None:
         print(json.dumps(result))
 
 
+def memory_worker(args) -> None:
+    """Peak memory of each process beyond its start-up (kernels compiled on a small grid),
+    per cell of its own part, for a built-in scene built and stepped 40 steps."""
+    from mpi4py import MPI
+
+    from grainfall import scenes
+    from grainfall.distributed import DistributedSimulation
+
+    comm = MPI.COMM_WORLD
+    name, size = args.memory_worker[0], int(args.memory_worker[1])
+    DistributedSimulation.from_scene(scenes.builtin(name, 32), backend=args.backend).step(16)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    sim = DistributedSimulation.from_scene(scenes.builtin(name, size), backend=args.backend)
+    built = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    sim.step(40)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    owned = (sim.part.hi - sim.part.lo) * sim.shape[1] * sim.shape[2]
+    every = comm.gather(((built - before) / owned, (peak - before) / owned, owned), root=0)
+    if comm.Get_rank() == 0:
+        print(json.dumps(every))
+
+
 def _pingpong(comm, largest: int) -> list[tuple[int, float]]:
     """Seconds per message of each size between ranks 0 and 1 (half a round trip)."""
     out = []
@@ -128,8 +151,25 @@ def launch(args, processes: int, fill: str) -> dict:
     ]  # fmt: skip
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     done = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
-    result = [line[line.index("{") :] for line in done.stdout.splitlines() if "{" in line]
-    return json.loads(result[-1])
+    return json.loads([line for line in _output(done) if line.startswith("{")][-1])
+
+
+def _output(done: subprocess.CompletedProcess) -> list[str]:
+    """Lines of what mpirun's processes printed: mpirun gives them a terminal, and colorama
+    (through numba) resets its colours on it at exit, which is not their output."""
+    return done.stdout.replace("\x1b[0m", "").splitlines()
+
+
+def memory(args) -> None:
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    print("scene  size  process  cells of its part  B/cell built  B/cell after 40 steps")
+    for name, size in zip(args.memory[::2], args.memory[1::2], strict=True):
+        command = [shutil.which("mpirun") or "mpirun", "-n", "2", sys.executable, __file__,
+                   "--memory-worker", name, size, "--backend", args.backend]  # fmt: skip
+        done = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
+        result = [line for line in _output(done) if line.startswith("[")]
+        for rank, (built, stepped, cells) in enumerate(json.loads(result[-1])):
+            print(f"{name:9} {size:>5}  {rank:7}  {cells:17,}  {built:12.2f}  {stepped:21.2f}")
 
 
 def exchange_seconds(layer_bytes: float, neighbours: int, latency: float, bandwidth: float):
@@ -165,9 +205,23 @@ def main() -> None:
     )
     parser.add_argument("--latency", type=float, default=2e-6,
                         help="network latency in s for the model (2e-6)")  # fmt: skip
+    parser.add_argument(
+        "--memory",
+        nargs="+",
+        metavar="SCENE SIZE",
+        help="instead: peak memory per cell of each of 2 processes for "
+        "built-in scenes at sizes (say: bowl 640 dam-break 768)",
+    )
+    parser.add_argument("--memory-worker", nargs=2, help=argparse.SUPPRESS)  # fmt: skip
     args = parser.parse_args()
     if args.worker:
         worker(args)
+        return
+    if args.memory_worker:
+        memory_worker(args)
+        return
+    if args.memory:
+        memory(args)
         return
     from grainfall.distributed import HALO
 
