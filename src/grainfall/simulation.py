@@ -55,11 +55,8 @@ class Simulation:
                 f"materials must be a MaterialTable, got {type(self.materials).__name__}"
             )
         cells = check_grid(cells, len(self.materials))
-        if not isinstance(seed, int | np.integer) or isinstance(seed, bool):
-            raise TypeError(f"seed must be an integer, got {seed!r}")
-        if not 0 <= seed < 2**32:
-            raise InputError(f"seed must be in 0..2**32-1 (the hash takes 32 bits), got {seed}")
-        _check_count("t", t)
+        check_seed(seed)
+        check_count("t", t)
         self.seed = int(seed)
         self.t = int(t)
         self.rules = rules.compile(self.materials)
@@ -76,7 +73,7 @@ class Simulation:
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps (``n >= 0``)."""
-        _check_count("n", n)
+        check_count("n", n)
         n = int(n)
         if not self.sources:
             if n:
@@ -163,7 +160,16 @@ def counts(cells: np.ndarray, materials: MaterialTable) -> dict[str, int]:
     return {m.name: int(tally[i]) for i, m in enumerate(materials)}
 
 
-def _check_count(name: str, value: object) -> None:
+def check_seed(seed: object) -> None:
+    """Raise unless ``seed`` is an integer in ``0 .. 2**32 - 1`` (the hash takes 32 bits)."""
+    if not isinstance(seed, int | np.integer) or isinstance(seed, bool):
+        raise TypeError(f"seed must be an integer, got {seed!r}")
+    if not 0 <= seed < 2**32:
+        raise InputError(f"seed must be in 0..2**32-1 (the hash takes 32 bits), got {seed}")
+
+
+def check_count(name: str, value: object) -> None:
+    """Raise unless ``value`` (a step counter or a number of steps) is an integer >= 0."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
         raise TypeError(f"{name} must be an integer, got {value!r}")
     if value < 0:

@@ -9,9 +9,8 @@ import numpy as np
 
 from .. import backends, rules
 from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after, stretches
-from ..errors import InputError
 from ..materials import MaterialTable, default
-from ..simulation import _check_count, counts
+from ..simulation import check_count, check_seed, counts
 from ..sources import Source
 from . import levelling
 from .parts import HALO, UNIT, Part, plan
@@ -41,9 +40,13 @@ class DistributedSimulation:
         comm: an ``mpi4py`` communicator (``MPI.COMM_WORLD`` if None).
         unit: slabs are whole multiples of this many layers (the zarr chunk depth of a run).
 
-    >>> from grainfall import scenes                                      # doctest: +SKIP
-    >>> sim = DistributedSimulation.from_scene(scenes.bowl(64), backend="cpu")
-    >>> sim.step(100)                                                     # doctest: +SKIP
+    Under ``mpirun -n 4 python script.py``, with ``script.py``::
+
+        from grainfall import scenes
+        from grainfall.distributed import DistributedSimulation
+
+        sim = DistributedSimulation.from_scene(scenes.builtin("bowl", 64), backend="cpu")
+        sim.step(100)
     """
 
     def __init__(
@@ -65,9 +68,8 @@ class DistributedSimulation:
             comm = MPI.COMM_WORLD
         self.comm = comm
         self.materials = default() if materials is None else materials
-        if not 0 <= seed < 2**32:
-            raise InputError(f"seed must be in 0..2**32-1 (the hash takes 32 bits), got {seed}")
-        _check_count("t", t)
+        check_seed(seed)
+        check_count("t", t)
         self.seed, self.t = int(seed), int(t)
         self.shape: tuple[int, int, int] = tuple(int(n) for n in shape)
         self.parts: list[Part] = plan(self.shape[0], comm.Get_size(), unit)
@@ -121,7 +123,7 @@ class DistributedSimulation:
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps (collective)."""
-        _check_count("n", n)
+        check_count("n", n)
         end = self.t + int(n)
         while self.t < end:
             # a stretch of steps between two exchanges: at most HALO - 1 (the layer beside
