@@ -1,6 +1,7 @@
 """Distributed runs on real processes under Open MPI's mpirun, against one process's run."""
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -91,6 +92,11 @@ def test_mpirun_grainfall_run_writes_the_run_of_one_process_and_resumes_on_anoth
     assert a.steps == b.steps == [0, 20, 40, 60, 80, 100]
     assert all(np.array_equal(a.frame(k), b.frame(k)) for k in range(len(a)))
     assert a.check() == []
+    # a damaged chunk file is a damaged frame; the layers of the other chunks still read
+    chunk = apart / "frames" / "2.1.0.0"
+    chunk.write_bytes(chunk.read_bytes()[:-3] + b"xyz")
+    assert open_run(apart).check() == [(2, "damaged (its checksum does not match)")]
+    assert np.array_equal(open_run(apart).layers(2, 16, 24), b.frame(2)[16:24])
 
 
 def test_a_killed_distributed_run_keeps_every_committed_frame(tmp_path):
@@ -162,8 +168,7 @@ def test_the_example_runs_on_two_processes():
     assert done.returncode == 0, done.stderr
     water = scenes.builtin("dam-break", 128).simulation(backend="cpu").counts()["water"]
     assert f"step 200: {water:,} water cells in all" in done.stdout
-    last = {}  # each process's last line: its layers and the water in them
-    for line in done.stdout.splitlines():
-        if "of them here" in line:
-            last[line.split(":")[0]] = int(line.split(", ")[1].split(" of")[0].replace(",", ""))
-    assert len(last) == 2 and sum(last.values()) == water
+    # each process's last report of the water in its layers (the processes' lines may
+    # interleave: each print's text arrives whole, its newline apart)
+    last = dict(re.findall(r"process (\d): layers \S+, ([\d,]+) of them here", done.stdout))
+    assert len(last) == 2 and sum(int(v.replace(",", "")) for v in last.values()) == water
