@@ -132,6 +132,13 @@ def test_errors_under_mpirun_are_one_line_and_end_every_process(tmp_path):
     assert done.returncode != 0
     assert "grainfall: error: a grid of 8 layers splits into at most 1 slab" in done.stderr
     assert "Traceback" not in done.stderr
+    alone = tmp_path / "alone.zarr"
+    subprocess.run(grainfall("run", "pile", "--size", "16", "--steps", "4", "--out", str(alone)),
+                   check=True, capture_output=True)  # fmt: skip
+    done = mpirun(2, *grainfall("run", "--resume", str(alone), "--steps", "8"), timeout=120)
+    assert done.returncode != 0 and "Traceback" not in done.stderr
+    assert "stored in 1 chunk(s) of 16 layers" in done.stderr
+    assert open_run(alone).steps == [0, 4]  # untouched
 
 
 def test_slabs_are_whole_units_as_even_as_they_come():

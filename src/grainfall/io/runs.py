@@ -681,6 +681,14 @@ def _resume_distributed(path, steps, backend, from_frame, progress, stop, comm) 
             update_attrs(run.path, steps=total)
         return total
 
+    run = open_run(path)
+    chunks = -(-run.shape[0] // run.chunk_layers)
+    if comm.Get_size() > chunks:
+        raise RunError(
+            f"{run.path}: its frames are stored in {chunks} chunk(s) of {run.chunk_layers} "
+            f"layers (a run made by one process has one), so it resumes on at most {chunks} "
+            f"process(es), not {comm.Get_size()}"
+        )
     total = _on_root(comm, check)
     run = open_run(path)
     flows = _flows(run)
