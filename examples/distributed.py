@@ -1,6 +1,9 @@
-"""A dam break shared by several processes: ``mpirun -n 4 python examples/distributed.py``.
+"""A dam break shared by several processes::
 
-Every process runs this same script. Each builds and steps only its own slab of layers, and
+    mpirun -n 4 python -m mpi4py examples/distributed.py
+
+Every process runs this same script (``-m mpi4py`` ends every process when one fails, where
+the others would wait for it forever). Each builds and steps only its own slab of layers, and
 the result is the one a single process would give, bit for bit (run it with ``-n 1`` to see).
 """
 

@@ -58,7 +58,8 @@ def mpirun(n: int, *command: str, timeout: float = 300) -> subprocess.CompletedP
 )
 def test_a_distributed_run_equals_one_process(processes, scene, size, steps, backend, seed,
                                               stretch):  # fmt: skip
-    done = mpirun(processes, sys.executable, str(HERE / "one_process.py"), scene, str(size),
+    done = mpirun(processes, sys.executable, "-m", "mpi4py", str(HERE / "one_process.py"), scene,
+                  str(size),
                   str(steps), backend, str(seed), *([str(stretch)] if stretch else []))  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     assert f"equal after {steps} steps on {processes} processes" in done.stdout
@@ -171,7 +172,8 @@ def test_no_launcher_means_no_mpi(monkeypatch):
 
 
 def test_the_example_runs_on_two_processes():
-    done = mpirun(2, sys.executable, str(HERE.parent.parent / "examples" / "distributed.py"))
+    example = HERE.parent.parent / "examples" / "distributed.py"
+    done = mpirun(2, sys.executable, "-m", "mpi4py", str(example))
     assert done.returncode == 0, done.stderr
     water = scenes.builtin("dam-break", 128).simulation(backend="cpu").counts()["water"]
     assert f"step 200: {water:,} water cells in all" in done.stdout

@@ -53,11 +53,11 @@ def level(owned: np.ndarray, part: Part, parts: list[Part], nz: int, rules: Rule
     changed a cell here."""
     key = level_key(t, seed)
     changed = False
+    present = comm.allreduce(material_counts(owned)) > 0  # a pass keeps every count
     for fluid in rules.levelling:
         if fluid.displaces[SOLID_ID]:
             raise ValueError("the levelling pass treats the grid's outside as solid")
-        present = bool(material_counts(owned)[fluid.material])
-        if comm.allreduce(present, op=_mpi().LOR):
+        if present[fluid.material]:
             changed |= _level_fluid(owned, part, parts, nz, fluid, key, comm)
     return changed
 

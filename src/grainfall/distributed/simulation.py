@@ -40,7 +40,8 @@ class DistributedSimulation:
         comm: an ``mpi4py`` communicator (``MPI.COMM_WORLD`` if None).
         unit: slabs are whole multiples of this many layers (the zarr chunk depth of a run).
 
-    Under ``mpirun -n 4 python script.py``, with ``script.py``::
+    Under ``mpirun -n 4 python -m mpi4py script.py`` (which ends every process when one
+    fails), with ``script.py``::
 
         from grainfall import scenes
         from grainfall.distributed import DistributedSimulation
