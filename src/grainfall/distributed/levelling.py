@@ -21,6 +21,9 @@ sees the grid upside down):
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numpy as np
 from scipy import ndimage
 from scipy.sparse import coo_matrix
@@ -46,20 +49,36 @@ _FACES = ndimage.generate_binary_structure(3, 1)
 _Z_BITS = 24
 
 
-def level(owned: np.ndarray, part: Part, parts: list[Part], nz: int, rules: Rules, t: int,
-          seed: int, comm) -> bool:  # fmt: skip
-    """The levelling pass after step ``t`` over this process's ``owned`` layers (``uint8``,
-    ``(hi - lo, ny, nx)``, changed in place); collective over ``comm``. Returns whether it
-    changed a cell here."""
+@dataclass(frozen=True)
+class Slab:
+    """A process's owned layers as the pass reads and writes them, a stretch at a time (never
+    all at once: the grid stays in its backend).
+
+    Attributes:
+        layers: how many layers it owns.
+        read: ``read(lo, hi)``: a copy of its owned layers ``lo .. hi - 1`` (``uint8``,
+            ``(hi - lo, ny, nx)``, counted from its first owned layer).
+        write: ``write(z, y, x, values)``: set those cells (same counting) to ``values``.
+    """
+
+    layers: int
+    read: Callable[[int, int], np.ndarray]
+    write: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+
+
+def level(slab: Slab, part: Part, parts: list[Part], nz: int, rules: Rules, t: int, seed: int,
+          comm) -> None:  # fmt: skip
+    """The levelling pass after step ``t`` over this process's owned layers; collective over
+    ``comm``."""
     key = level_key(t, seed)
-    changed = False
-    present = comm.allreduce(material_counts(owned)) > 0  # a pass keeps every count
+    _, ny, nx = slab.read(0, 1).shape
+    tally = sum(material_counts(slab.read(a, b)) for a, b in stretches(0, slab.layers, ny * nx))
+    present = comm.allreduce(tally) > 0  # a pass keeps every count
     for fluid in rules.levelling:
         if fluid.displaces[SOLID_ID]:
             raise ValueError("the levelling pass treats the grid's outside as solid")
         if present[fluid.material]:
-            changed |= _level_fluid(owned, part, parts, nz, fluid, key, comm)
-    return changed
+            _level_fluid(slab, part, parts, nz, fluid, key, comm)
 
 
 def _mpi():
@@ -130,6 +149,11 @@ def _join(pairs: np.ndarray):
         return np.where(nodes[at] == names, root[at], names)
 
     return resolve
+
+
+def _pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The distinct pairs ``(a[i], b[i])`` of names that touch across a face: ``(k, 2)``."""
+    return np.unique(np.stack([a, b], axis=1), axis=0)
 
 
 def _gather(comm, local: np.ndarray) -> np.ndarray:
@@ -212,19 +236,40 @@ def _first_cells(labels: np.ndarray, body: np.ndarray, count: int) -> np.ndarray
     return flat[grows]
 
 
-def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bool:
+def _level_fluid(slab: Slab, part, parts, nz, fluid: Levelling, key: int, comm) -> None:
     frame = _Frame(part, parts, nz, fluid.rises)
-    view = owned[::-1] if fluid.rises else owned
-    m, ny, nx = view.shape
+    m = slab.layers
+
+    def read(a: int, b: int) -> np.ndarray:
+        """Frame layers ``a .. b - 1`` of the slab (a gas sees them upside down)."""
+        return slab.read(m - b, m - a)[::-1] if fluid.rises else slab.read(a, b)
+
+    def physical(z: np.ndarray) -> np.ndarray:
+        """The slab's layers of frame layers ``z`` (counted from the slab's first)."""
+        return m - 1 - z if fluid.rises else z
+
+    first, last = read(0, 1)[0], read(m - 1, m)[0]
+    _, ny, nx = first[None].shape
     layer = ny * nx
-    below_layer, above_layer = _swap(comm, frame, view[0], view[-1], SOLID_ID)
+    below_layer, above_layer = _swap(comm, frame, first, last, SOLID_ID)
     spans = list(stretches(0, m, layer))
 
     def around(a: int, b: int):
         """Materials of layers ``a .. b - 1`` and of the layers just under and over them."""
-        under = view[a - 1] if a > 0 else below_layer
-        over = view[b] if b < m else above_layer
-        return view[a:b] & MATERIAL_MASK, under & MATERIAL_MASK, over & MATERIAL_MASK
+        cells = read(max(a - 1, 0), min(b + 1, m))
+        under = cells[0] if a > 0 else below_layer
+        over = cells[-1] if b < m else above_layer
+        mid = cells[(1 if a > 0 else 0) : len(cells) - (1 if b < m else 0)]
+        return mid & MATERIAL_MASK, under & MATERIAL_MASK, over & MATERIAL_MASK
+
+    def values_at(z: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """The cells at frame layers ``z`` (of the slab), rows ``y``, columns ``x``."""
+        out = np.empty(z.size, dtype=np.uint8)
+        for a, b in spans:
+            here = np.flatnonzero((z >= a) & (z < b))
+            if here.size:
+                out[here] = read(a, b)[z[here] - a, y[here], x[here]]
+        return out
 
     def labelled(material):
         body = material == fluid.material
@@ -246,7 +291,7 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
             slab_bottom = bottom
         else:  # touching the stretch below
             touching = (bottom != _NONE) & (previous_top != _NONE)
-            pairs.append(np.stack([bottom[touching], previous_top[touching]], axis=1))
+            pairs.append(_pairs(bottom[touching], previous_top[touching]))
         previous_top = names[labels[-1]]
         support = np.concatenate([under[None], material[:-1]])
         rests = body & ~((support == fluid.material) | fluid.displaces[support])
@@ -256,7 +301,7 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
         provisional.append(names)
     from_below, from_above = _swap(comm, frame, slab_bottom, previous_top, _NONE)
     touching = (slab_bottom != _NONE) & (from_below != _NONE)
-    pairs.append(np.stack([slab_bottom[touching], from_below[touching]], axis=1))
+    pairs.append(_pairs(slab_bottom[touching], from_below[touching]))
     resolve = _join(_gather(comm, np.unique(np.concatenate(pairs), axis=0)))
     resting = np.unique(_gather(comm, np.unique(resolve(np.concatenate(resting_names)))))
     from_below, from_above = resolve(from_below), resolve(from_above)
@@ -344,13 +389,13 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
         s_mine = s_mine[np.lexsort((s_k[s_mine], s_body[s_mine]))]
         e_mine = e_sel[e_peer == peer]
         e_mine = e_mine[np.lexsort((e_k[e_mine], e_body[e_mine]))]
-        s_values = view[s_z[s_mine] - frame.z0, s_y[s_mine], s_x[s_mine]]
-        e_values = view[e_z[e_mine] - frame.z0, e_y[e_mine], e_x[e_mine]]
+        s_values = values_at(s_z[s_mine] - frame.z0, s_y[s_mine], s_x[s_mine])
+        e_values = values_at(e_z[e_mine] - frame.z0, e_y[e_mine], e_x[e_mine])
         outgoing.append((s_values, e_values, approved[e_mine]))
         s_groups.append(s_mine)
         e_groups.append(e_mine)
     incoming = comm.alltoall(outgoing)
-    changed = False
+    moves = []  # (frame layer, y, x, new cell) of the cells written here
     for peer in range(size):
         # from the peer: its sources' cells for my exits, its exits' cells and verdicts for
         # my sources, each in the (body, k) order both sides sorted by
@@ -358,9 +403,10 @@ def _level_fluid(owned, part, parts, nz, fluid: Levelling, key: int, comm) -> bo
         s_mine, e_mine = s_groups[peer], e_groups[peer]
         take = their_verdicts.astype(bool)
         at = s_mine[take]
-        view[s_z[at] - frame.z0, s_y[at], s_x[at]] = their_exits[take]
+        moves.append((s_z[at], s_y[at], s_x[at], their_exits[take]))
         keep = approved[e_mine]
         at = e_mine[keep]
-        view[e_z[at] - frame.z0, e_y[at], e_x[at]] = their_sources[keep]
-        changed |= bool(take.any() or keep.any())
-    return changed
+        moves.append((e_z[at], e_y[at], e_x[at], their_sources[keep]))
+    z, y, x, values = (np.concatenate(c) for c in zip(*moves, strict=True))
+    if z.size:
+        slab.write(physical(z - frame.z0), y, x, values.astype(np.uint8))

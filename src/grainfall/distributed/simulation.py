@@ -151,10 +151,24 @@ class DistributedSimulation:
             self.halo_seconds += time.perf_counter() - start
 
     def _level(self, t: int) -> None:
-        owned = self._backend.get_region(self._owned_region)
-        if levelling.level(owned, self.part, self.parts, self.shape[0], self.rules, t,
-                           self.seed, self.comm):  # fmt: skip
-            self._write_changed(self._owned_region, owned)
+        own = self.part.owned
+        everything = (slice(None), slice(None))
+
+        def read(lo: int, hi: int) -> np.ndarray:
+            return self._backend.get_region((slice(own.start + lo, own.start + hi), *everything))
+
+        def write(z: np.ndarray, y: np.ndarray, x: np.ndarray, values: np.ndarray) -> None:
+            layer = self.shape[1] * self.shape[2]
+            for a, b in stretches(int(z.min()), int(z.max()) + 1, layer):
+                here = np.flatnonzero((z >= a) & (z < b))
+                if here.size:
+                    block = read(a, b)
+                    block[z[here] - a, y[here], x[here]] = values[here]
+                    self._write_changed((slice(own.start + a, own.start + b), *everything), block)
+
+        slab = levelling.Slab(own.stop - own.start, read, write)
+        levelling.level(slab, self.part, self.parts, self.shape[0], self.rules, t, self.seed,
+                        self.comm)  # fmt: skip
 
     def _apply(self, source: Source) -> None:
         block = self._backend.get_region(source.region)
