@@ -191,7 +191,7 @@ def unpack_permutation(packed: int) -> list[int]:
 
 #: Cells that work done a stretch of layers at a time (:func:`stretches`) takes at once:
 #: its temporaries stay this small whatever the grid's size.
-STRETCH_CELLS = 1 << 20
+STRETCH_CELLS = 1 << 19
 
 
 def stretches(lo: int, hi: int, layer_cells: int):
