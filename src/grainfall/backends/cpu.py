@@ -112,9 +112,10 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
     """Advance the padded ``grid`` (uint8, (nz+2, ny+2, nxp)) by ``n`` steps from ``t0``,
     stepping every block.
 
-    ``words`` is the same memory viewed as int64 rows (int64, not uint64: numba turns
-    mixed int64/uint64 arithmetic into floats); ``weights[s, p]`` is the base-radix
-    weight of physical cell ``p`` under symmetry ``s``.
+    ``jz_origin``: the block layer, in the whole grid, of block layer 0 here (a part of a
+    distributed run). ``words`` is the same memory viewed as int64 rows (int64, not uint64:
+    numba turns mixed int64/uint64 arithmetic into floats); ``weights[s, p]`` is the
+    base-radix weight of physical cell ``p`` under symmetry ``s``.
     """
     nz, ny, nx = shape[0], shape[1], shape[2]
     no_marks = np.empty(0, dtype=np.uint8)

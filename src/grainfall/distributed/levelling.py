@@ -5,10 +5,12 @@ sources and exits are paired in one order over the whole body, so the pass is ex
 every process agrees on what the whole grid would say. Per fluid (in the fluid's frame: a gas
 sees the grid upside down):
 
-1. each process labels the bodies within its layers; a label's provisional name is the flat
-   index (C order, whole grid) of its first cell. The layers beside a slab come from its
-   neighbours, and the names of their bodies at the shared face; every process gathers the
-   pairs of names that touch across faces and joins them (the same union on every process).
+1. each process labels the bodies within its layers, a stretch of layers at a time
+   (:func:`grainfall.core.stretches`); a label's provisional name is the flat index (C order,
+   whole grid) of its first cell. The layers beside a slab come from its neighbours, and the
+   names of their bodies at the shared face; every process gathers the pairs of names that
+   touch across faces between stretches and slabs and joins them (the same union on every
+   process).
    A body's name is then its first cell in C order: the reference's numbering;
 2. which bodies rest is gathered the same way (a short list of names);
 3. every layer belongs to one process, so the count of each body's sources and exits at each
@@ -91,7 +93,6 @@ class _Frame:
     """A process's slab in the frame of one fluid: z up for a liquid, down for a gas."""
 
     def __init__(self, part: Part, parts: list[Part], nz: int, rises: bool) -> None:
-        self.rises = rises
         size = len(parts)
         if rises:
             self.z0 = nz - part.hi
@@ -249,8 +250,7 @@ def _level_fluid(slab: Slab, part, parts, nz, fluid: Levelling, key: int, comm) 
         return m - 1 - z if fluid.rises else z
 
     first, last = read(0, 1)[0], read(m - 1, m)[0]
-    _, ny, nx = first[None].shape
-    layer = ny * nx
+    layer = first.size
     below_layer, above_layer = _swap(comm, frame, first, last, SOLID_ID)
     spans = list(stretches(0, m, layer))
 

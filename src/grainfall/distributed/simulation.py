@@ -101,8 +101,6 @@ class DistributedSimulation:
         self._fluid = self._any(self._backend.holds_fluid)
         #: Bytes this process sent to its neighbours in halo exchanges so far.
         self.halo_bytes = 0
-        #: Halo exchanges so far.
-        self.exchanges = 0
         #: Seconds this process spent in halo exchanges (waiting for its neighbours
         #: included) and in levelling passes so far.
         self.halo_seconds = 0.0
@@ -158,13 +156,17 @@ class DistributedSimulation:
             return self._backend.get_region((slice(own.start + lo, own.start + hi), *everything))
 
         def write(z: np.ndarray, y: np.ndarray, x: np.ndarray, values: np.ndarray) -> None:
-            layer = self.shape[1] * self.shape[2]
-            for a, b in stretches(int(z.min()), int(z.max()) + 1, layer):
+            # a stretch of layers at a time, the box of the cells that moved in it
+            for a, b in stretches(int(z.min()), int(z.max()) + 1, self.shape[1] * self.shape[2]):
                 here = np.flatnonzero((z >= a) & (z < b))
-                if here.size:
-                    block = read(a, b)
-                    block[z[here] - a, y[here], x[here]] = values[here]
-                    self._write_changed((slice(own.start + a, own.start + b), *everything), block)
+                if not here.size:
+                    continue
+                zs, ys, xs = z[here], y[here], x[here]
+                box = tuple(slice(int(c.min()), int(c.max()) + 1) for c in (zs, ys, xs))
+                region = (slice(own.start + box[0].start, own.start + box[0].stop), *box[1:])
+                block = self._backend.get_region(region)
+                block[zs - box[0].start, ys - box[1].start, xs - box[2].start] = values[here]
+                self._backend.set_region(region, block)
 
         slab = levelling.Slab(own.stop - own.start, read, write)
         levelling.level(slab, self.part, self.parts, self.shape[0], self.rules, t, self.seed,
@@ -206,7 +208,6 @@ class DistributedSimulation:
             source=rank + 1 if above else null,
         )  # fmt: skip
         self.halo_bytes += top.nbytes + bottom.nbytes
-        self.exchanges += 1
         self._write_changed((slice(0, own.start), slice(None), slice(None)), halo_below)
         self._write_changed(
             (slice(own.stop, own.stop + part.above), slice(None), slice(None)), halo_above

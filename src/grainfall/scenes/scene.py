@@ -148,6 +148,7 @@ class Scene:
         for shape in self.shapes:
             drawn = 0  # cells of a mix before this stretch of layers, in C order
             if isinstance(shape, Mix):  # those below the part are only counted
+                ids = np.array([self.materials.id(m) for m in shape.materials], np.uint8)
                 for stretch in stretches(0, lo, ny * nx):
                     drawn += int(np.count_nonzero(shape.mask(self.grid_shape, stretch)[1]))
             for a, b in stretches(lo, hi, ny * nx):
@@ -160,7 +161,6 @@ class Scene:
                 if shape.only is not None:
                     mask = mask & ((view & MATERIAL_MASK) == self.materials.id(shape.only))
                 if isinstance(shape, Mix):
-                    ids = np.array([self.materials.id(m) for m in shape.materials], np.uint8)
                     chosen = ids[shape.choices(count, skip=drawn)]
                     drawn += count
                     view[mask] = chosen[mask[shape_mask]]
