@@ -67,11 +67,11 @@ def main() -> None:
             time.sleep(1.0)
             frames0, steps0, start = (
                 page.evaluate("grainfall.framesReceived"),
-                server.viewer.sim.t,
+                server.viewer.source.sim.t,
                 time.perf_counter(),
             )
             time.sleep(args.seconds)
-            frames1, steps1 = page.evaluate("grainfall.framesReceived"), server.viewer.sim.t
+            frames1, steps1 = page.evaluate("grainfall.framesReceived"), server.viewer.source.sim.t
             elapsed = time.perf_counter() - start
             draw = page.locator("#fig-draw").inner_text()
             # in a thread of its own: playwright's sync API holds this thread's event loop

@@ -124,6 +124,16 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--port", type=int, default=8765, help="port (8765; 0 picks a free one)")
     view.set_defaults(func=cmd_view)
 
+    web = sub.add_parser(
+        "web", help="a static site that steps a scene in the browser, or plays back a run"
+    )
+    web.add_argument("scene", help="a built-in scene, a .toml file, or a saved run")
+    web.add_argument("--size", type=int, help="size of a built-in scene")
+    web.add_argument("--seed", type=int, default=0, help="random seed, 0 .. 2**32-1 (0)")
+    web.add_argument("--out", type=Path, required=True, help="the site's folder")
+    web.add_argument("--overwrite", action="store_true", help="replace a site written before")
+    web.set_defaults(func=cmd_web)
+
     sc = sub.add_parser("scenes", help="list the built-in scenes")
     sc.add_argument(
         "--write", type=Path, metavar="DIR", help="also write each one as DIR/NAME.toml"
@@ -390,6 +400,34 @@ def cmd_view(args: argparse.Namespace) -> int:
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: listening on {args.host}: anyone who can reach it can use the viewer")
     serve(source, backend=args.backend, host=args.host, port=args.port, seed=args.seed)
+    return 0
+
+
+def cmd_web(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .simulation import check_seed
+    from .viewer import bundle
+
+    _positive("size", args.size)
+    check_seed(args.seed)
+    path = Path(args.scene)
+    if path.is_dir():
+        if args.size is not None:
+            raise InputError("--size applies to scenes, not to saved runs")
+        run = open_run(path)
+        with tqdm(total=len(run), unit="frame", desc="web", disable=None) as bar:
+            files = bundle.run_files(run, progress=lambda k: bar.update(1))
+            out = bundle.write_site(args.out, files, "run", overwrite=args.overwrite)
+        what = f"playback of {path} ({len(run)} frames)"
+    else:
+        scene = resolve_scene(args.scene, args.size)
+        files = bundle.scene_files(scene, args.seed)
+        out = bundle.write_site(args.out, files, "scene", overwrite=args.overwrite)
+        what = f"{scene.name} {'x'.join(map(str, scene.grid_shape[::-1]))}, stepped on the page"
+    size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    print(f"wrote {out}: {what}, {size / 1e6:.1f} MB; serve it with any static host, e.g.")
+    print(f"  python -m http.server -d {out} 8000   (then open http://localhost:8000/)")
     return 0
 
 

@@ -1,4 +1,7 @@
+import os
+
 import pytest
+from pages import ARGS, CHROMIUM
 
 from grainfall.viewer.server import Viewer, ViewerServer
 
@@ -17,3 +20,26 @@ def serve():
     yield start
     for server in servers:
         server.stop_thread()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Debian's headless Chromium (skips where it is not installed)."""
+    playwright_api = pytest.importorskip("playwright.sync_api")
+    if not os.path.exists(CHROMIUM):
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser):
+    """A fresh page; the test fails if a script on it raised."""
+    page = browser.new_page(viewport={"width": 900, "height": 600})
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    yield page
+    page.close()
+    assert not errors, errors

@@ -57,9 +57,9 @@ def test_the_brush_pours_into_void_only_and_erases_everything():
 def test_reset_and_step_commands(viewer):
     viewer.handle({"type": "pause"})
     viewer.handle({"type": "step", "n": 3})
-    assert viewer._pending_steps == 3
-    before = viewer.sim
+    assert viewer.source._pending_steps == 3
+    before = viewer.source.sim
     viewer.handle({"type": "reset"})
-    assert viewer.sim is not before and viewer.sim.t == 0
+    assert viewer.source.sim is not before and viewer.source.sim.t == 0
     with pytest.raises(BadMessage, match="seek is for saved runs"):
         viewer.handle({"type": "seek", "frame": 0})

@@ -73,7 +73,7 @@ async def paint_during_a_step_flood(url, viewer):
                 session.ws_connect(ws_url(url)) as painter:  # fmt: skip
             await flood.send_str(json.dumps({"type": "pause"}))
             await asyncio.sleep(0.2)
-            start = viewer.sim.t
+            start = viewer.source.sim.t
             for _ in range(100):  # a million steps asked for, within the rate limit
                 await flood.send_str(json.dumps({"type": "step", "n": 10_000}))
             await asyncio.sleep(0.2)

@@ -1,4 +1,5 @@
-"""The viewer in Debian's headless Chromium: the page's own buttons, keys and mouse."""
+"""The viewer in Debian's headless Chromium, streaming from the server: the page's own
+buttons, keys and mouse."""
 
 import asyncio
 import json
@@ -7,6 +8,7 @@ import urllib.request
 
 import numpy as np
 import pytest
+from pages import click_canvas_centre, wait_for
 
 from grainfall import Simulation, scenes
 from grainfall.core import MATERIAL_MASK
@@ -14,11 +16,6 @@ from grainfall.io.runs import RunWriter, open_run
 from grainfall.scenes import Box, Scene
 from grainfall.viewer.server import MAX_MESSAGE, brush_region
 
-playwright_api = pytest.importorskip("playwright.sync_api")
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--no-first-run"]  # fmt: skip
 SAND = 4
 
 
@@ -33,34 +30,8 @@ def small_scene():
     )
 
 
-@pytest.fixture(scope="module")
-def browser():
-    import os
-
-    if not os.path.exists(CHROMIUM):
-        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
-    with playwright_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
-        yield browser
-        browser.close()
-
-
-@pytest.fixture
-def page(browser):
-    page = browser.new_page(viewport={"width": 900, "height": 600})
-    errors = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    yield page
-    page.close()
-    assert not errors, errors
-
-
-def wait_for(page, expression, timeout=30.0):
-    page.wait_for_function(expression, timeout=timeout * 1000)
-
-
 def open_viewer(page, url):
-    page.goto(url)
+    page.goto(url + "?mode=stream")
     wait_for(page, "grainfall.connected && grainfall.framesDrawn > 0 && grainfall.stats")
 
 
@@ -82,27 +53,22 @@ def test_page_connects_and_draws_the_scene_in_its_colours(serve, page, output_di
     wait_for(page, "document.getElementById('fig-awake').textContent === '0.0%'")
 
 
-def click_canvas_centre(page):
-    box = page.locator("#view").bounding_box()
-    page.mouse.click(box["x"] + box["width"] * 0.55, box["y"] + box["height"] * 0.6)
-
-
 def test_pause_step_paint_erase_and_reset(serve, page):
     viewer, url = serve(small_scene())
     open_viewer(page, url)
     page.click("#play")  # pause
     wait_for(page, "grainfall.stats.paused === true")
-    t = viewer.sim.t
+    t = viewer.source.sim.t
     time.sleep(0.5)
-    assert viewer.sim.t == t, "pause did not stop the step counter"
+    assert viewer.source.sim.t == t, "pause did not stop the step counter"
     page.click("#step")
     deadline = time.time() + 10
-    while viewer.sim.t != t + 1 and time.time() < deadline:
+    while viewer.source.sim.t != t + 1 and time.time() < deadline:
         time.sleep(0.02)
-    assert viewer.sim.t == t + 1
+    assert viewer.source.sim.t == t + 1
 
-    before = viewer.sim.cells
-    sand_before = viewer.sim.counts()["sand"]
+    before = viewer.source.sim.cells
+    sand_before = viewer.source.sim.counts()["sand"]
     page.click(".swatch[data-material='4']")  # sand, which selects the pour tool
     page.keyboard.press("]")  # brush 3
     click_canvas_centre(page)
@@ -111,24 +77,24 @@ def test_pause_step_paint_erase_and_reset(serve, page):
     region, mask = brush_region(before.shape, tuple(painted["center"]), painted["radius"])
     expected = int(np.count_nonzero(mask & ((before[region] & MATERIAL_MASK) == 0)))
     assert painted["radius"] == 3 and painted["changed"] == expected > 0
-    assert viewer.sim.counts()["sand"] == sand_before + expected
+    assert viewer.source.sim.counts()["sand"] == sand_before + expected
 
     page.keyboard.press("e")  # erase
     click_canvas_centre(page)
     wait_for(page, "grainfall.lastPainted.tool === 'erase'")
     erased = page.evaluate("grainfall.lastPainted")["changed"]
-    assert erased > 0 and viewer.sim.counts()["sand"] < sand_before + expected
+    assert erased > 0 and viewer.source.sim.counts()["sand"] < sand_before + expected
 
     page.keyboard.press("r")  # reset
     deadline = time.time() + 10
-    while viewer.sim.t != 0 and time.time() < deadline:
+    while viewer.source.sim.t != 0 and time.time() < deadline:
         time.sleep(0.02)
-    assert np.array_equal(viewer.sim.cells, small_scene().cells())
+    assert np.array_equal(viewer.source.sim.cells, small_scene().cells())
     page.keyboard.press(" ")  # play again
     deadline = time.time() + 10
-    while viewer.sim.t < 5 and time.time() < deadline:
+    while viewer.source.sim.t < 5 and time.time() < deadline:
         time.sleep(0.02)
-    assert viewer.sim.t >= 5
+    assert viewer.source.sim.t >= 5
 
 
 def test_a_saved_run_plays_back_frame_by_frame(serve, page, tmp_path):
@@ -208,15 +174,16 @@ def test_malformed_and_oversized_messages_close_only_their_connection(serve):
         "x" * (MAX_MESSAGE + 10),
         flood,
     ]  # fmt: skip
-    t = viewer.sim.t
+    t = viewer.source.sim.t
     codes = run_in_own_loop(asyncio.wait_for(_probe(url, payloads), 60))
     assert codes[:-2] == [1008] * 6 and codes[-2] == 1009 and codes[-1] == 1008
-    assert viewer.sim.t > t and not viewer.paused  # the simulation went on
+    assert viewer.source.sim.t > t and not viewer.source.paused  # the simulation went on
 
 
 def test_only_the_package_files_are_served(serve):
     _, url = serve(small_scene())
-    assert urllib.request.urlopen(url + "viewer.js").status == 200
+    for name in ("main.js", "step.wgsl", "raycast.frag", "manifest.json", "scene.json"):
+        assert urllib.request.urlopen(url + name).status == 200
     for path in ("../pyproject.toml", "static/index.html", "etc/passwd", "%2e%2e/README.md"):
         with pytest.raises(urllib.error.HTTPError) as info:
             urllib.request.urlopen(url + path)

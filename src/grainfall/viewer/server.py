@@ -1,20 +1,29 @@
-"""The viewer's server: steps a simulation (or plays a saved run) and streams it to pages.
+"""The viewer's server: serves the page, and steps a simulation (or plays a saved run) for
+pages that stream it.
 
-One aiohttp application serves the package's own static files (``/``, ``/viewer.js``,
-``/viewer.css``; nothing else) and a WebSocket at ``/ws``. A stepping thread advances the
-simulation at full speed (or at a chosen rate) under a lock; a broadcast task sends each
-client the newest grid at most ``fps`` times a second, so drawing never waits for stepping.
+One aiohttp application serves the package's page (``/`` and the files of
+:func:`grainfall.viewer.bundle.page_files`: HTML, CSS, ES modules, GLSL, ``step.wgsl``;
+nothing else), ``/manifest.json``, a live scene's bundle (``/scene.json``, ``/cells.bin.gz``,
+``/table.bin.gz``: a page with WebGPU steps the scene itself from them, and the server does
+nothing more for it) and a WebSocket at ``/ws`` for pages that stream.
+
+A viewer's *source* is a :class:`LiveSource` (a scene the server steps, from the first
+streaming page on, in a thread under a lock) or a :class:`PlaybackSource` (a saved run); each
+has its own commands. A broadcast task offers each streaming client the newest grid at most
+``fps`` times a second, so drawing never waits for stepping.
 
 Messages to the page:
 
 * text, JSON: ``{"type": "info", ...}`` once (mode, grid, materials, backend, frames),
   ``{"type": "stats", ...}`` a few times a second (step, steps/s, counts, paused),
   ``{"type": "painted", ...}`` after a brush stroke (with the step it was applied at);
-* binary: a frame, a 32-byte little-endian header -- ``b"GF01"``, u32 sequence number,
-  u64 step, u32 nx, ny, nz, u32 frame index (playback) -- then the grid's material ids
-  (``uint8``, C order ``(nz, ny, nx)``) as one zstd frame of RLE and raw blocks
+* binary: a frame, a 32-byte little-endian header -- magic, u32 sequence number, u64 step,
+  u32 nx, ny, nz, u32 frame index (playback) -- then, for magic ``b"GF01"``, the grid's
+  material ids (``uint8``, C order ``(nz, ny, nx)``) as one zstd frame of RLE and raw blocks
   (:mod:`grainfall.io.zstd`: ~1 ms for 2 MiB where zlib takes ~9, and simple enough that the
-  page decodes it itself).
+  page decodes it itself); for ``b"GFD1"`` (a delta, sent where it is smaller), u32 ``lo``,
+  ``hi`` and the XOR of layers ``lo .. hi - 1`` with the frame that client received last,
+  encoded the same way (nothing more where ``lo == hi``: no cell changed).
 
 Messages from the page are JSON text only, at most :data:`MAX_MESSAGE` bytes and
 :data:`MAX_RATE` a second, each with a known ``type`` and fields of the right type and range.
@@ -31,13 +40,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import importlib.resources
 import json
 import logging
 import struct
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -49,6 +58,7 @@ from ..io import zstd
 from ..io.runs import Run, RunError
 from ..scenes import Scene
 from ..simulation import counts
+from . import bundle
 
 log = logging.getLogger("grainfall.viewer")
 
@@ -56,8 +66,9 @@ MAX_MESSAGE = 1024
 MAX_RATE = 120.0  # messages per second a client may send (a burst of as many is allowed)
 MAX_PENDING_STEPS = 10_000  # requested steps not yet run; more requests are not queued
 MAX_BRUSH = 32
-STATIC = {"/": ("index.html", "text/html"), "/viewer.js": ("viewer.js", "text/javascript"),
-          "/viewer.css": ("viewer.css", "text/css")}  # fmt: skip
+CONTENT_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css",
+                 ".json": "application/json", ".wgsl": "text/wgsl", ".vert": "text/plain",
+                 ".frag": "text/plain", ".gz": "application/octet-stream"}  # fmt: skip
 TOOLS = ("pour", "erase", "solid")
 _REQUIRED = object()
 
@@ -96,13 +107,15 @@ def paint(block: np.ndarray, mask: np.ndarray, tool: str, material: int) -> int:
 class _Client:
     """One connection: its rate limit, and the one task that writes to it, which sends every
     reply in order but holds only the newest frame and stats, so a slow reader never holds up
-    the broadcast (or other clients)."""
+    the broadcast (or other clients). Frames are encoded here, against the frame this client
+    last received (a delta where that is smaller)."""
 
     ws: Any
     sent_version: int = -1  # the grid version of the newest frame handed to the sender
     tokens: float = MAX_RATE
     last: float = field(default_factory=time.monotonic)
-    frame: bytes | None = None
+    frame: tuple | None = None  # (sequence, step, frame index, cells) not sent yet
+    base: np.ndarray | None = None  # the cells of the last frame sent
     text: str | None = None
     replies: list[str] = field(default_factory=list)
     ready: asyncio.Event = field(default_factory=asyncio.Event)
@@ -112,16 +125,19 @@ class _Client:
         self.replies.append(text)
         self.ready.set()
 
-    def offer(self, data: bytes | str, version: int | None) -> None:
-        """Hand ``data`` to the sender, replacing what it has not sent yet."""
-        if isinstance(data, bytes):
-            self.frame, self.sent_version = data, version
-        else:
-            self.text = data
+    def offer_frame(self, frame: tuple, version: int) -> None:
+        """Hand the sender a frame, replacing one it has not sent yet."""
+        self.frame, self.sent_version = frame, version
+        self.ready.set()
+
+    def offer_text(self, text: str) -> None:
+        """Hand the sender stats, replacing those it has not sent yet."""
+        self.text = text
         self.ready.set()
 
     async def pump(self) -> None:
-        """Send what :meth:`offer` leaves, newest only, until the connection ends."""
+        """Send what the offers leave, newest only, until the connection ends."""
+        loop = asyncio.get_running_loop()
         try:
             while not self.ws.closed:
                 await self.ready.wait()
@@ -133,9 +149,14 @@ class _Client:
                 if text is not None:
                     await self.ws.send_str(text)
                 if frame is not None:
-                    await self.ws.send_bytes(frame)
+                    data = await loop.run_in_executor(None, encode_update, *frame, self.base)
+                    await self.ws.send_bytes(data)
+                    self.base = frame[3]
         except (ConnectionError, RuntimeError) as exc:
             log.info("viewer: dropping a client: %s", exc)
+        except Exception:  # a fault of ours: say so, and close rather than go silent
+            log.exception("viewer: the sender of a client failed")
+            await self.ws.close(code=1011)
 
     def allow(self) -> bool:
         now = time.monotonic()
@@ -145,46 +166,53 @@ class _Client:
         return self.tokens >= 0.0
 
 
-class Viewer:
-    """Holds what the page shows: a live simulation of a scene, or a saved run."""
+class LiveSource:
+    """A scene that the server steps: a stepping thread advances the simulation at full speed
+    (or at a chosen rate) under a lock, and commands take the lock between its stretches."""
 
-    def __init__(
-        self, source: Scene | Run, backend: str = "auto", seed: int = 0, fps: float = 30.0
-    ) -> None:
-        self.scene = source if isinstance(source, Scene) else None
-        self.run = source if isinstance(source, Run) else None
-        self.backend, self.seed, self.fps = backend, seed, fps
+    mode = "live"
+
+    def __init__(self, scene: Scene, backend: str = "auto", seed: int = 0) -> None:
+        self.scene, self.backend, self.seed = scene, backend, seed
+        self.sim = scene.simulation(backend=backend, seed=seed)
+        self.materials = scene.materials
+        self.shape = self.sim.shape
         self.lock = threading.Lock()
         self.version = 0  # bumped whenever the grid changes
-        self.frame_index = 0
-        self.paused = self.run is not None
+        self.paused = False
         self.steps_per_second_limit: float | None = None
-        self._rate = (0.0, 0.0)  # (steps/s, time of the measure)
+        self.rate = 0.0  # steps per second, measured by the stepping thread
         self._awake = 1.0  # the share of the grid awake (sparse stepping), at the last snapshot
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._pending_steps = 0
         self._waiting = 0  # commands waiting for the lock; the stepping thread yields to them
         self._count_lock = threading.Lock()
-        if self.scene is not None:
-            self.sim = self.scene.simulation(backend=backend, seed=seed)
-            self.materials = self.scene.materials
-            self.shape = self.sim.shape
-        else:
-            self.sim = None
-            self.materials = self.run.materials
-            self.shape = self.run.shape
-            damaged = [k for k, _ in self.run.check()]
-            intact = sorted(set(range(len(self.run))) - set(damaged))
-            if not intact:
-                raise InputError(f"{self.run.path}: no frame of the run reads back intact")
-            if damaged:
-                log.warning("viewer: %s: frames %s are missing or damaged; the viewer refuses "
-                            "them", self.run.path, ", ".join(map(str, damaged)))  # fmt: skip
-            self.frame_index = intact[0]
         self._thread = threading.Thread(
             target=self._step_loop, name="grainfall-stepper", daemon=True
         )
+        self._bundle_lock = threading.Lock()
+        self._bundle: dict[str, bytes] | None = None
+
+    def schema(self) -> dict:
+        nz, ny, nx = self.shape
+        return {
+            "pause": {}, "play": {}, "reset": {},
+            "step": {"n": (int, 1, MAX_PENDING_STEPS, 1)},
+            "step_to": {"t": (int, 0, 2**62, _REQUIRED)},
+            "speed": {"steps_per_second": (float, MIN_SPEED, 1e7, None)},  # None: no limit
+            "paint": {"x": (int, 0, nx - 1, _REQUIRED), "y": (int, 0, ny - 1, _REQUIRED),
+                      "z": (int, 0, nz - 1, _REQUIRED), "radius": (int, 0, MAX_BRUSH, _REQUIRED),
+                      "material": (int, 0, len(self.materials) - 1, _REQUIRED),
+                      "tool": (TOOLS, None, None, _REQUIRED)},
+        }  # fmt: skip
+
+    def bundle(self) -> dict[str, bytes]:
+        """The scene's bundle, for pages that step it themselves (made on first request)."""
+        with self._bundle_lock:
+            if self._bundle is None:
+                self._bundle = bundle.scene_files(self.scene, self.seed)
+            return self._bundle
 
     @contextlib.contextmanager
     def _commanding(self):
@@ -197,52 +225,31 @@ class Viewer:
                 self._waiting -= 1
             yield
 
-    # --- what the page sees -----------------------------------------------------------------
-
     def info(self) -> dict:
-        nz, ny, nx = self.shape
-        return {
-            "type": "info",
-            "mode": "live" if self.sim else "playback",
-            "grid": [nx, ny, nz],
-            "backend": self.sim.backend_name if self.sim else self.run.attrs.get("backend"),
-            "materials": [
-                {"id": i, "name": m.name, "kind": m.kind.value, "color": list(m.color)}
-                for i, m in enumerate(self.materials)
-            ],
-            "frames": len(self.run) if self.run else None,
-            "steps": self.run.steps if self.run else None,
-            "max_brush": MAX_BRUSH,
-        }
+        return {"backend": self.sim.backend_name, "frames": None, "steps": None}
 
-    def snapshot(self) -> tuple[int, int, np.ndarray]:
-        """``(version, step, material ids)`` of the grid now."""
+    def snapshot(self) -> tuple[int, int, int, np.ndarray]:
+        """``(version, step, frame index, material ids)`` of the grid now."""
         with self._commanding():
-            if self.sim is not None:
-                self._awake = self.sim.awake_fraction  # read here, under the lock, for stats
-                return self.version, self.sim.t, self.sim.cells & MATERIAL_MASK
-            k = self.frame_index
-            return self.version, self.run.steps[k], self.run.frame(k) & MATERIAL_MASK
+            self._awake = self.sim.awake_fraction  # read here, under the lock, for stats
+            return self.version, self.sim.t, 0, self.sim.cells & MATERIAL_MASK
 
-    def stats(self, cells: np.ndarray, step: int) -> dict:
-        rate = self._rate[0] if not self.paused else 0.0
+    def stats(self) -> dict:
         return {
-            "type": "stats",
-            "step": step,
             "paused": self.paused,
-            "steps_per_second": rate,
-            "cell_updates_per_second": rate * cells.size,
-            "counts": counts(cells, self.materials),
-            "frame": self.frame_index if self.run else None,
+            "steps_per_second": self.rate if not self.paused else 0.0,
+            "frame": None,
             "limit": self.steps_per_second_limit,
-            "awake": self._awake if self.sim is not None else None,
+            "awake": self._awake,
         }
 
     # --- stepping ---------------------------------------------------------------------------
 
     def start(self) -> None:
-        if self.sim is not None:
-            self._thread.start()
+        """Start stepping (once; a page that steps the scene itself never asks)."""
+        with self._count_lock:
+            if self._thread.ident is None and not self._stop.is_set():
+                self._thread.start()
 
     def stop(self) -> None:
         self._stop.set()
@@ -250,6 +257,7 @@ class Viewer:
         if self._thread.is_alive():
             self._thread.join()
             cores.share().limit(self._most_threads)  # what the process had before
+        self.sim.close()
 
     def _step_loop(self) -> None:
         import numba
@@ -262,7 +270,7 @@ class Viewer:
         chunk, done, since = 1, 0, time.perf_counter()
         while not self._stop.is_set():
             if self.paused and not self._pending_steps:
-                self._rate = (0.0, time.perf_counter())
+                self.rate = 0.0
                 self._wake.wait(0.1)
                 self._wake.clear()
                 done, since = 0, time.perf_counter()
@@ -287,7 +295,7 @@ class Viewer:
                 done += n
                 now = time.perf_counter()
                 if now - since > 0.5:
-                    self._rate = (done / (now - since), now)
+                    self.rate = done / (now - since)
                     done, since = 0, now
                 limit = self.steps_per_second_limit
                 if limit:
@@ -305,31 +313,25 @@ class Viewer:
             self.paused = False
             self._wake.set()
         elif kind == "step":
-            self._require_live(kind)
             self._pending_steps = min(MAX_PENDING_STEPS, self._pending_steps + message["n"])
             self._wake.set()
-        elif kind == "reset":
-            self._require_live(kind)
+        elif kind == "step_to":
             with self._commanding():
-                old = self.sim
-                self.sim = self.scene.simulation(backend=self.backend, seed=self.seed)
-                old.close()
-                self.version += 1
+                self.paused = True
+                if message["t"] < self.sim.t:
+                    self._reset()
+                ahead = message["t"] - self.sim.t
+                if ahead > MAX_PENDING_STEPS:
+                    raise BadMessage(f"step_to.t: at most {MAX_PENDING_STEPS} steps ahead")
+                self._pending_steps = ahead
+                self.version += 1  # the page waits for a frame of that step, even this one
+            self._wake.set()
+        elif kind == "reset":
+            with self._commanding():
+                self._reset()
         elif kind == "speed":
             self.steps_per_second_limit = message["steps_per_second"]
-        elif kind == "seek":
-            if self.run is None:
-                raise BadMessage("seek is for saved runs")
-            try:
-                self.run.frame(message["frame"])
-            except RunError as exc:  # a damaged frame: say so, and keep showing the last one
-                log.warning("viewer: %s", exc)
-                return {"type": "error", "message": str(exc)}
-            with self._commanding():
-                self.frame_index = message["frame"]
-                self.version += 1
         elif kind == "paint":
-            self._require_live(kind)
             centre = (message["x"], message["y"], message["z"])
             with self._commanding():
                 region, mask = brush_region(self.shape, centre, message["radius"])
@@ -343,8 +345,134 @@ class Viewer:
                     "center": list(centre), "radius": message["radius"], "step": step}  # fmt: skip
         return None
 
-    def _require_live(self, kind: str) -> None:
-        if self.sim is None:
+    def _reset(self) -> None:
+        old = self.sim
+        self.sim = self.scene.simulation(backend=self.backend, seed=self.seed)
+        old.close()
+        self._pending_steps = 0
+        self.version += 1
+
+
+class PlaybackSource:
+    """A saved run, shown a frame at a time; the page asks for each frame (``seek``)."""
+
+    mode = "playback"
+
+    def __init__(self, run: Run) -> None:
+        self.run = run
+        self.materials = run.materials
+        self.shape = run.shape
+        self.lock = threading.Lock()
+        self.version = 0
+        self.paused = True
+        damaged = [k for k, _ in run.check()]
+        intact = sorted(set(range(len(run))) - set(damaged))
+        if not intact:
+            raise InputError(f"{run.path}: no frame of the run reads back intact")
+        if damaged:
+            log.warning("viewer: %s: frames %s are missing or damaged; the viewer refuses "
+                        "them", run.path, ", ".join(map(str, damaged)))  # fmt: skip
+        self.frame_index = intact[0]
+
+    def schema(self) -> dict:
+        return {"pause": {}, "play": {}, "seek": {"frame": (int, 0, len(self.run) - 1, _REQUIRED)}}
+
+    def info(self) -> dict:
+        return {"backend": self.run.attrs.get("backend"), "frames": len(self.run),
+                "steps": self.run.steps}  # fmt: skip
+
+    def snapshot(self) -> tuple[int, int, int, np.ndarray]:
+        with self.lock:
+            k = self.frame_index
+            return self.version, self.run.steps[k], k, self.run.frame(k) & MATERIAL_MASK
+
+    def stats(self) -> dict:
+        return {"paused": True, "steps_per_second": 0.0, "frame": self.frame_index,
+                "limit": None, "awake": None}  # fmt: skip
+
+    def start(self) -> None:
+        """Nothing to start: frames are read when asked for."""
+
+    def stop(self) -> None:
+        """Nothing to stop."""
+
+    def handle(self, message: dict) -> dict | None:
+        if message["type"] == "seek":
+            try:
+                self.run.frame(message["frame"])
+            except RunError as exc:  # a damaged frame: say so, and keep showing the last one
+                log.warning("viewer: %s", exc)
+                return {"type": "error", "message": str(exc)}
+            with self.lock:
+                self.frame_index = message["frame"]
+                self.version += 1
+        return None
+
+
+#: Commands only one kind of source takes, and what the other kind says of them.
+_LIVE_ONLY = {"step", "step_to", "reset", "speed", "paint"}
+_PLAYBACK_ONLY = {"seek"}
+
+
+class Viewer:
+    """What the page shows: a source (a live scene or a saved run), its commands and frames.
+
+    Args:
+        source: a :class:`~grainfall.scenes.Scene` to step, or a saved
+            :class:`~grainfall.io.runs.Run` to play back.
+        backend, seed: for a scene's simulation.
+        fps: the most frames a second sent to each streaming page.
+    """
+
+    def __init__(
+        self, source: Scene | Run, backend: str = "auto", seed: int = 0, fps: float = 30.0
+    ) -> None:
+        live = isinstance(source, Scene)
+        self.source = LiveSource(source, backend, seed) if live else PlaybackSource(source)
+        self.fps = fps
+        self.materials = self.source.materials
+        self.shape = self.source.shape
+
+    @property
+    def version(self) -> int:
+        return self.source.version
+
+    def info(self) -> dict:
+        nz, ny, nx = self.shape
+        return {
+            "type": "info",
+            "mode": self.source.mode,
+            "grid": [nx, ny, nz],
+            "materials": bundle.materials_json(self.materials),
+            "max_brush": MAX_BRUSH,
+            **self.source.info(),
+        }
+
+    def snapshot(self) -> tuple[int, int, int, np.ndarray]:
+        """``(version, step, frame index, material ids)`` of what the page shows now."""
+        return self.source.snapshot()
+
+    def stats(self, cells: np.ndarray, step: int) -> dict:
+        stats = {"type": "stats", "step": step, **self.source.stats()}
+        stats["cell_updates_per_second"] = stats["steps_per_second"] * cells.size
+        stats["counts"] = counts(cells, self.materials)
+        return stats
+
+    def start(self) -> None:
+        self.source.start()
+
+    def stop(self) -> None:
+        self.source.stop()
+
+    def handle(self, message: dict) -> dict | None:
+        """Apply a validated command; returns a reply for the sender, if any."""
+        self._refuse_other_modes(message["type"])
+        return self.source.handle(message)
+
+    def _refuse_other_modes(self, kind: str) -> None:
+        if self.source.mode == "live" and kind in _PLAYBACK_ONLY:
+            raise BadMessage(f"{kind} is for saved runs")
+        if self.source.mode == "playback" and kind in _LIVE_ONLY:
             raise BadMessage(f"{kind} needs a live simulation, this is a saved run")
 
     def validate(self, text: object) -> dict:
@@ -360,19 +488,10 @@ class Viewer:
         if not isinstance(message, dict):
             raise BadMessage("not a JSON object")
         kind = message.get("type")
-        nz, ny, nx = self.shape
-        last_frame = len(self.run) - 1 if self.run else 0
         # field -> (int | float | a tuple of choices, lowest, highest, default or _REQUIRED)
-        schema = {
-            "pause": {}, "play": {}, "reset": {},
-            "step": {"n": (int, 1, 10_000, 1)},
-            "speed": {"steps_per_second": (float, MIN_SPEED, 1e7, None)},  # None: no limit
-            "seek": {"frame": (int, 0, last_frame, _REQUIRED)},
-            "paint": {"x": (int, 0, nx - 1, _REQUIRED), "y": (int, 0, ny - 1, _REQUIRED),
-                      "z": (int, 0, nz - 1, _REQUIRED), "radius": (int, 0, MAX_BRUSH, _REQUIRED),
-                      "material": (int, 0, len(self.materials) - 1, _REQUIRED),
-                      "tool": (TOOLS, None, None, _REQUIRED)},
-        }  # fmt: skip
+        schema = self.source.schema()
+        if isinstance(kind, str) and kind not in schema:
+            self._refuse_other_modes(kind)
         if not isinstance(kind, str) or kind not in schema:
             raise BadMessage(f"unknown message type {kind!r}"[:120])
         fields = schema[kind]
@@ -401,10 +520,43 @@ MIN_SPEED = 0.1
 
 
 def encode_frame(sequence: int, step: int, frame: int, cells: np.ndarray) -> bytes:
-    """A binary frame message (see the module docstring)."""
-    nz, ny, nx = cells.shape
-    header = b"GF01" + struct.pack("<IQIIII", sequence, step, nx, ny, nz, frame)
-    return header + zstd.encode(np.ascontiguousarray(cells, dtype=np.uint8))
+    """A full frame message (see the module docstring)."""
+    return _header(b"GF01", sequence, step, frame, cells.shape) + zstd.encode(
+        np.ascontiguousarray(cells, dtype=np.uint8)
+    )
+
+
+def encode_update(
+    sequence: int, step: int, frame: int, cells: np.ndarray, base: np.ndarray | None
+) -> bytes:
+    """The smaller of a full frame of ``cells`` and a delta from ``base`` (the frame the
+    client holds; None or another shape: a full frame)."""
+    if base is None or base.shape != cells.shape:
+        return encode_frame(sequence, step, frame, cells)
+    changed = np.flatnonzero(_changed_layers(base, cells))
+    lo, hi = (int(changed[0]), int(changed[-1]) + 1) if changed.size else (0, 0)
+    delta = _header(b"GFD1", sequence, step, frame, cells.shape) + struct.pack("<II", lo, hi)
+    if hi > lo:  # else the grid is as the client has it: the delta is the header alone
+        delta += zstd.encode(np.bitwise_xor(base[lo:hi], cells[lo:hi]))
+    if len(delta) < cells.size // 4:  # a full frame is rarely smaller than this: skip it
+        return delta
+    full = encode_frame(sequence, step, frame, cells)
+    return delta if len(delta) < len(full) else full
+
+
+def _changed_layers(base: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Which layers of ``cells`` differ from ``base`` (bool, ``(nz,)``), compared a word at a
+    time."""
+    nz = cells.shape[0]
+    base, cells = base.reshape(nz, -1), cells.reshape(nz, -1)
+    if cells.shape[1] % 8 == 0:
+        base, cells = base.view(np.uint64), cells.view(np.uint64)
+    return (base != cells).any(axis=1)
+
+
+def _header(magic: bytes, sequence: int, step: int, frame: int, shape) -> bytes:
+    nz, ny, nx = shape
+    return magic + struct.pack("<IQIIII", sequence, step, nx, ny, nz, frame)
 
 
 async def _no_content(request):
@@ -425,8 +577,16 @@ class ViewerServer:
         from aiohttp import web
 
         app = web.Application(middlewares=[self._same_origin_only()])
-        for route, (name, content_type) in STATIC.items():
-            app.router.add_get(route, self._static(name, content_type))
+        files = bundle.page_files()
+        app.router.add_get("/", self._file(files["index.html"], "index.html"))
+        for name, body in files.items():
+            app.router.add_get(f"/{name}", self._file(body, name))
+        has_scene = self.viewer.source.mode == "live"
+        manifest = bundle.manifest("server", "scene" if has_scene else None)
+        app.router.add_get("/manifest.json", self._file(manifest, "manifest.json"))
+        if has_scene:
+            for name in ("scene.json", "cells.bin.gz", "table.bin.gz"):
+                app.router.add_get(f"/{name}", self._bundle_file(name))
         app.router.add_get("/ws", self._websocket)
         app.router.add_get("/favicon.ico", _no_content)
         return app
@@ -460,13 +620,26 @@ class ViewerServer:
             return True
         return name.strip("[]") in {"127.0.0.1", "localhost", "::1", self.host.strip("[]")}
 
-    def _static(self, name: str, content_type: str):
+    def _file(self, body: bytes, name: str):
         from aiohttp import web
 
-        body = importlib.resources.files(__package__).joinpath("static", name).read_bytes()
+        content_type = CONTENT_TYPES[Path(name).suffix]
 
         async def handler(request):
             return web.Response(body=body, content_type=content_type,
+                                headers={"Cache-Control": "no-store"})  # fmt: skip
+
+        return handler
+
+    def _bundle_file(self, name: str):
+        """A file of the live scene's bundle, made on the first request for any of them."""
+        from aiohttp import web
+
+        async def handler(request):
+            files = await asyncio.get_running_loop().run_in_executor(
+                None, self.viewer.source.bundle
+            )
+            return web.Response(body=files[name], content_type=CONTENT_TYPES[Path(name).suffix],
                                 headers={"Cache-Control": "no-store"})  # fmt: skip
 
         return handler
@@ -475,7 +648,6 @@ class ViewerServer:
         """Start serving; returns the page's address."""
         from aiohttp import web
 
-        self.viewer.start()
         self._runner = web.AppRunner(self.app(), handle_signals=False, access_log=None)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
@@ -532,8 +704,10 @@ class ViewerServer:
         await ws.prepare(request)
         client = _Client(ws)
         self.clients.add(client)
+        self.viewer.start()  # a streaming page: the server steps from now on
         peer = request.remote
-        sender = asyncio.get_running_loop().create_task(client.pump())
+        loop = asyncio.get_running_loop()
+        sender = loop.create_task(client.pump())
         try:
             client.reply(json.dumps(self.viewer.info()))
             async for msg in ws:
@@ -544,7 +718,8 @@ class ViewerServer:
                     if not client.allow():
                         raise BadMessage(f"more than {MAX_RATE:.0f} messages a second")
                     command = self.viewer.validate(msg.data)
-                    reply = self.viewer.handle(command)
+                    # off the event loop: a command may wait for the stepping thread's lock
+                    reply = await loop.run_in_executor(None, self.viewer.handle, command)
                 except BadMessage as exc:
                     log.warning("viewer: closing %s: %s", peer, exc)
                     await ws.close(code=1008, message=str(exc)[:120].encode())
@@ -575,19 +750,17 @@ class ViewerServer:
                 now = time.monotonic()
                 if not stale and now - last_stats <= 0.25:
                     continue
-                version, step, cells = await loop.run_in_executor(None, self.viewer.snapshot)
+                version, step, frame, cells = await loop.run_in_executor(None, self.viewer.snapshot)
                 if stale:
                     sequence += 1
-                    frame = await loop.run_in_executor(
-                        None, encode_frame, sequence, step, self.viewer.frame_index, cells
-                    )
                     for client in stale:
-                        client.offer(frame, version)
+                        client.offer_frame((sequence, step, frame, cells), version)
                 if now - last_stats > 0.25:
                     last_stats = now
-                    text = json.dumps(self.viewer.stats(cells, step))
+                    stats = await loop.run_in_executor(None, self.viewer.stats, cells, step)
+                    text = json.dumps(stats)
                     for client in list(self.clients):
-                        client.offer(text, None)
+                        client.offer_text(text)
             except Exception:  # never let one bad round stop the frames of every client
                 log.exception("viewer: a broadcast round failed")
 

@@ -1,0 +1,194 @@
+"""What the page needs to step a scene itself, or to play a saved run without a server.
+
+A *scene bundle* is everything that determines a run, in files the page reads with ``fetch``:
+
+* ``scene.json``: the grid's size, seed, first step, materials, the levelling rules, the
+  sources (each mask packed to bits, little-endian bit order, base64), and the constants of the
+  data contract that the page's stepping repeats (partition offsets, hash salts, the jet's
+  acceptance table, the symmetries and base-radix weights that ``step.wgsl`` reads);
+* ``cells.bin.gz``: the grid, ``uint8`` in C order ``(nz, ny, nx)``, tags included, gzip;
+* ``table.bin.gz``: the compiled transition table, little-endian ``uint32``, gzip.
+
+A *run bundle* is ``run.json`` (size, materials, the step of each frame) and
+``frames/K.bin.gz`` (frame ``K``'s material ids, ``uint8``, ``(nz, ny, nx)``, gzip).
+
+The viewer's server serves a scene bundle beside its page (``manifest.json`` says which);
+:func:`write_site` writes the page and a bundle to a folder that any static host serves.
+"""
+
+from __future__ import annotations
+
+import base64
+import gzip
+import importlib.resources
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from .. import core, rules
+from ..core import MATERIAL_MASK
+from ..errors import InputError
+from ..io.runs import Run
+from ..materials import MaterialTable
+from ..scenes import Scene
+
+#: Bumped when a bundle's files change meaning; the page refuses other versions.
+BUNDLE_FORMAT = 1
+#: gzip level of bundle files: level 6 makes a 256^3 grid in well under a second.
+_GZIP_LEVEL = 6
+
+
+def contract() -> dict:
+    """The constants of ``docs/design.md``'s data contract that the page repeats."""
+    return {
+        "offsets": [list(o) for o in core.OFFSETS],
+        "golden": core._GOLDEN,
+        "level_salt": core._LEVEL_SALT,
+        "level_every": core.LEVEL_EVERY,
+        "jet_head": core.JET_HEAD,
+        "jet_accept": [int(a) for a in core.JET_ACCEPT],
+    }
+
+
+def materials_json(materials: MaterialTable) -> list[dict]:
+    """The materials as the page lists them: id, name, kind and RGBA colour (0-255)."""
+    return [
+        {"id": i, "name": m.name, "kind": m.kind.value, "color": list(m.color)}
+        for i, m in enumerate(materials)
+    ]
+
+
+def scene_files(scene: Scene, seed: int = 0) -> dict[str, bytes]:
+    """The files of ``scene``'s bundle (module docstring), by name."""
+    cells = scene.cells()
+    compiled = rules.compile(scene.materials)
+    nz, ny, nx = cells.shape
+    consts = np.concatenate([core.SYMMETRIES.ravel(), compiled.weights.ravel()])
+    description = {
+        "format": BUNDLE_FORMAT,
+        "kind": "scene",
+        "name": scene.name,
+        "grid": [nx, ny, nz],
+        "seed": int(seed),
+        "t": 0,
+        "materials": materials_json(scene.materials),
+        "radix": compiled.radix,
+        "consts": [int(c) for c in consts],
+        "levelling": [
+            {
+                "material": f.material,
+                "rises": bool(f.rises),
+                "displaces": [bool(d) for d in f.displaces],
+            }
+            for f in compiled.levelling
+        ],
+        "sources": [_source_json(s) for s in scene.sources()],
+        "contract": contract(),
+    }
+    return {
+        "scene.json": json.dumps(description).encode(),
+        "cells.bin.gz": _gzip(cells),
+        "table.bin.gz": _gzip(compiled.table.astype("<u4")),
+    }
+
+
+def _source_json(source) -> dict:
+    region = [[s.start, s.stop] for s in source.region]
+    bits = np.packbits(np.ascontiguousarray(source.mask, dtype=bool).ravel(), bitorder="little")
+    return {
+        "action": source.action,
+        "material": int(source.material),
+        "every": int(source.every),
+        "region": region,
+        "mask": base64.b64encode(bits.tobytes()).decode(),
+    }
+
+
+def run_files(
+    run: Run, progress: Callable[[int], None] | None = None
+) -> Iterator[tuple[str, bytes]]:
+    """``(name, bytes)`` of ``run``'s bundle, ``run.json`` last (the frames a reader needs
+    before it); ``progress(k)`` after each frame. A damaged frame raises :class:`InputError`."""
+    nz, ny, nx = run.shape
+    damaged = run.check()
+    if damaged:
+        k, reason = damaged[0]
+        raise InputError(f"{run.path}: frame {k} is damaged ({reason}); repair or trim the run")
+    for k in range(len(run)):
+        yield f"frames/{k}.bin.gz", _gzip(run.frame(k) & MATERIAL_MASK)
+        if progress:
+            progress(k)
+    description = {
+        "format": BUNDLE_FORMAT,
+        "kind": "run",
+        "name": Path(run.path).name,
+        "grid": [nx, ny, nz],
+        "materials": materials_json(run.materials),
+        "steps": [int(s) for s in run.steps],
+        "backend": run.attrs.get("backend"),
+    }
+    yield "run.json", json.dumps(description).encode()
+
+
+def _gzip(array: np.ndarray) -> bytes:
+    return gzip.compress(np.ascontiguousarray(array).tobytes(), _GZIP_LEVEL, mtime=0)
+
+
+def page_files() -> dict[str, bytes]:
+    """The page (HTML, CSS, ES modules, GLSL) and ``step.wgsl``, by name."""
+    static = importlib.resources.files(__package__).joinpath("static")
+    files = {entry.name: entry.read_bytes() for entry in static.iterdir() if entry.is_file()}
+    backends = importlib.resources.files("grainfall.backends")
+    files["step.wgsl"] = backends.joinpath("step.wgsl").read_bytes()
+    return files
+
+
+def manifest(host: str, bundle: str | None) -> bytes:
+    """``manifest.json``: who serves the page (``"server"`` or ``"static"``) and which bundle
+    (``"scene"``, ``"run"`` or None) lies beside it."""
+    return json.dumps({"format": BUNDLE_FORMAT, "host": host, "bundle": bundle}).encode()
+
+
+def write_site(
+    out: str | Path,
+    bundle: Iterator[tuple[str, bytes]] | dict[str, bytes],
+    kind: str,
+    overwrite: bool = False,
+) -> Path:
+    """Write the page, ``bundle``'s files (of ``kind`` ``"scene"`` or ``"run"``) and the
+    manifest to the folder ``out``, built beside it and renamed into place, so a failure
+    leaves any folder there as it was. ``overwrite`` replaces an existing folder (only one
+    that a previous call wrote: it holds ``manifest.json``)."""
+    out = Path(out)
+    if out.exists():
+        if not overwrite:
+            raise InputError(f"{out} exists; pass --overwrite to replace it")
+        if not (out / "manifest.json").is_file():
+            raise InputError(f"{out} exists and is not a grainfall site (no manifest.json)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    build = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))
+    try:
+        items = bundle.items() if isinstance(bundle, dict) else bundle
+        for name, data in [*page_files().items(), *items]:
+            path = build / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+        (build / "manifest.json").write_bytes(manifest("static", kind))
+        os.chmod(build, 0o755)  # mkdtemp makes it private; a static host must read it
+        if out.exists():
+            old = out.with_name(f".{out.name}-old")
+            shutil.rmtree(old, ignore_errors=True)
+            out.rename(old)
+            build.rename(out)
+            shutil.rmtree(old)
+        else:
+            build.rename(out)
+    except BaseException:
+        shutil.rmtree(build, ignore_errors=True)
+        raise
+    return out

@@ -1,0 +1,98 @@
+// Draws the grid with WebGL2: raycast.frag casts a ray per pixel through a 3D texture of the
+// cells' material ids. The resolution adapts to keep a frame under about 24 ms.
+
+export async function loadShaders() {
+  const [vertex, fragment] = await Promise.all(["raycast.vert", "raycast.frag"].map(async (name) => {
+    const response = await fetch(name);
+    if (!response.ok) throw new Error(`${name}: HTTP ${response.status}`);
+    return response.text();
+  }));
+  return { vertex, fragment };
+}
+
+const UNIFORMS = ["u_cells", "u_dims", "u_palette", "u_eye", "u_forward", "u_right", "u_up", "u_light",
+  "u_tan_half", "u_resolution"];
+const LIGHT = [0.55 / 1.0403, -0.35 / 1.0403, 0.76 / 1.0403];
+
+export class Renderer {
+  constructor(canvas, shaders) {
+    this.canvas = canvas;
+    const gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false });
+    if (!gl) throw new Error("this browser has no WebGL2");
+    this.gl = gl;
+    this.scale = 1.0; // render resolution relative to the canvas' CSS size
+    this.palette = new Float32Array(32);
+    this.dims = null;
+    this.lastMs = 0;
+    const compile = (type, source) => {
+      const shader = gl.createShader(type);
+      gl.shaderSource(shader, source);
+      gl.compileShader(shader);
+      if (!gl.getShaderParameter(shader, gl.COMPILE_STATUS)) throw new Error(gl.getShaderInfoLog(shader));
+      return shader;
+    };
+    this.program = gl.createProgram();
+    gl.attachShader(this.program, compile(gl.VERTEX_SHADER, shaders.vertex));
+    gl.attachShader(this.program, compile(gl.FRAGMENT_SHADER, shaders.fragment));
+    gl.linkProgram(this.program);
+    if (!gl.getProgramParameter(this.program, gl.LINK_STATUS)) throw new Error(gl.getProgramInfoLog(this.program));
+    this.uniforms = Object.fromEntries(UNIFORMS.map((name) => [name, gl.getUniformLocation(this.program, name)]));
+    this.texture = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_3D, this.texture);
+    for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_3D, p, gl.NEAREST);
+    gl.bindVertexArray(gl.createVertexArray());
+  }
+
+  setMaterials(materials) {
+    this.palette.fill(0);
+    for (const m of materials) {
+      const [r, g, b, a] = m.color;
+      this.palette.set([r / 255, g / 255, b / 255, m.id === 0 ? 0 : a / 255], 4 * m.id);
+    }
+  }
+
+  // cells: Uint8Array (nz, ny, nx) of material ids; layers [lo, hi) alone changed when given.
+  setCells(cells, dims, layers = null) {
+    const gl = this.gl;
+    const [nx, ny, nz] = dims;
+    gl.bindTexture(gl.TEXTURE_3D, this.texture);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    const same = this.dims && this.dims.every((d, i) => d === dims[i]);
+    if (same && layers) {
+      const [lo, hi] = layers;
+      gl.texSubImage3D(gl.TEXTURE_3D, 0, 0, 0, lo, nx, ny, hi - lo, gl.RED_INTEGER, gl.UNSIGNED_BYTE,
+        cells.subarray(lo * nx * ny, hi * nx * ny));
+    } else {
+      gl.texImage3D(gl.TEXTURE_3D, 0, gl.R8UI, nx, ny, nz, 0, gl.RED_INTEGER, gl.UNSIGNED_BYTE, cells);
+      this.dims = [...dims];
+    }
+  }
+
+  // frame: the camera's {eye, forward, right, up, tanHalf} (camera.js).
+  draw(frame) {
+    if (!this.dims) return;
+    const gl = this.gl, u = this.uniforms, canvas = this.canvas;
+    const start = performance.now();
+    const w = Math.max(1, Math.round(canvas.clientWidth * devicePixelRatio * this.scale));
+    const h = Math.max(1, Math.round(canvas.clientHeight * devicePixelRatio * this.scale));
+    if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+    gl.viewport(0, 0, w, h);
+    gl.useProgram(this.program);
+    gl.uniform1i(u.u_cells, 0);
+    gl.uniform3i(u.u_dims, ...this.dims);
+    gl.uniform4fv(u.u_palette, this.palette);
+    gl.uniform3fv(u.u_eye, frame.eye);
+    gl.uniform3fv(u.u_forward, frame.forward);
+    gl.uniform3fv(u.u_right, frame.right);
+    gl.uniform3fv(u.u_up, frame.up);
+    gl.uniform3fv(u.u_light, LIGHT);
+    gl.uniform1f(u.u_tan_half, frame.tanHalf);
+    gl.uniform2f(u.u_resolution, w, h);
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
+    gl.finish();
+    const ms = performance.now() - start;
+    if (ms > 24 && this.scale > 0.2) this.scale = Math.max(0.2, this.scale * 0.8);
+    else if (ms < 8 && this.scale < 1.0) this.scale = Math.min(1.0, this.scale * 1.1);
+    this.lastMs = ms;
+  }
+}

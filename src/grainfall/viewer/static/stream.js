@@ -1,0 +1,99 @@
+// Streaming mode: the server steps (or plays a saved run) and sends frames over a WebSocket;
+// the page sends commands back (grainfall/viewer/server.py documents the messages).
+import { decodeZstd } from "./zstd.js";
+
+const HEADER = 32;
+
+export class StreamSource {
+  constructor(handlers) {
+    this.mode = "stream";
+    this.handlers = handlers; // onInfo, onFrame, onStats, onPainted, onStatus
+    this.info = null;
+    this.cells = null;
+    this.dims = null;
+    this.t = 0;
+    this.paused = false;
+    this.waiters = []; // [step, resolve] of stepTo calls
+    this.framesReceived = 0;
+  }
+
+  start() {
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const base = location.pathname.replace(/[^/]*$/, "");
+    const socket = new WebSocket(`${scheme}://${location.host}${base}ws`);
+    this.socket = socket;
+    socket.binaryType = "arraybuffer";
+    socket.onopen = () => { this.connected = true; this.handlers.onStatus("connected (streaming from the server)"); };
+    socket.onclose = (e) => {
+      this.connected = false;
+      this.closed = { code: e.code, reason: e.reason };
+      this.handlers.onStatus(`disconnected${e.reason ? ": " + e.reason : ""} — reload to reconnect`);
+    };
+    socket.onmessage = (e) => {
+      if (typeof e.data !== "string") { this.onFrame(e.data); return; }
+      const message = JSON.parse(e.data);
+      if (message.type === "info") { this.info = message; this.handlers.onInfo(message); }
+      else if (message.type === "stats") { this.paused = message.paused; this.handlers.onStats({ ...message, t: this.t }); }
+      else if (message.type === "painted") this.handlers.onPainted(message);
+    };
+  }
+
+  // A full frame (GF01) replaces the grid; a delta (GFD1) carries u32 lo, hi after the header
+  // and the XOR of layers lo .. hi - 1 with the frame before it.
+  onFrame(buffer) {
+    const header = new DataView(buffer, 0, HEADER);
+    const magic = String.fromCharCode(...new Uint8Array(buffer, 0, 4));
+    const step = Number(header.getBigUint64(8, true));
+    const dims = [header.getUint32(16, true), header.getUint32(20, true), header.getUint32(24, true)];
+    const frame = header.getUint32(28, true);
+    const size = dims[0] * dims[1] * dims[2];
+    let layers = null;
+    if (magic === "GF01") {
+      const cells = decodeZstd(new Uint8Array(buffer, HEADER));
+      if (cells.length !== size) return;
+      this.cells = cells;
+    } else if (magic === "GFD1" && this.cells && this.cells.length === size) {
+      const extra = new DataView(buffer, HEADER, 8);
+      layers = [extra.getUint32(0, true), extra.getUint32(4, true)];
+      const xor = layers[1] > layers[0] ? decodeZstd(new Uint8Array(buffer, HEADER + 8)) : new Uint8Array(0);
+      const offset = layers[0] * dims[0] * dims[1];
+      if (xor.length !== (layers[1] - layers[0]) * dims[0] * dims[1]) return;
+      const cells = this.cells;
+      for (let i = 0; i < xor.length; i++) cells[offset + i] ^= xor[i];
+    } else {
+      return;
+    }
+    this.dims = dims;
+    this.t = step;
+    this.framesReceived += 1;
+    this.handlers.onFrame({ cells: this.cells, dims, step, frame, layers });
+    this.waiters = this.waiters.filter(([t, resolve]) => (t === step ? (resolve(), false) : true));
+  }
+
+  send(message) {
+    if (this.socket && this.socket.readyState === WebSocket.OPEN) this.socket.send(JSON.stringify(message));
+  }
+
+  play() { this.paused = false; this.send({ type: "play" }); }
+  pause() { this.paused = true; this.send({ type: "pause" }); }
+  step(n = 1) { this.send({ type: "step", n }); }
+  reset() { this.send({ type: "reset" }); }
+  speed(stepsPerSecond) { this.send({ type: "speed", steps_per_second: stepsPerSecond }); }
+  paint(stroke) { this.send({ type: "paint", ...stroke }); }
+  seek(frame) { this.send({ type: "seek", frame }); }
+
+  // Pause and bring the server's grid to step t (from a reset where it is past t); resolves
+  // once a frame of step t has arrived.
+  stepTo(t) {
+    if (this.info.mode !== "live") return Promise.reject(new Error("stepTo needs a live simulation"));
+    this.paused = true;
+    const done = new Promise((resolve) => this.waiters.push([t, resolve]));
+    this.send({ type: "step_to", t });
+    return done;
+  }
+
+  // The material ids of the newest frame (the stream carries no tags).
+  async readCells() {
+    return this.cells.slice();
+  }
+}

@@ -1,0 +1,179 @@
+"""The page steps scenes itself with WebGPU (Debian's headless Chromium on its software
+adapter): bit for bit the reference backend, after steps and after painting, from the viewer's
+server and from a static site that `grainfall web` wrote; and a saved run played from files."""
+
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from pages import click_canvas_centre, wait_for
+
+from grainfall import Simulation, scenes
+from grainfall.cli import main
+from grainfall.core import MATERIAL_MASK
+from grainfall.io.runs import open_run
+from grainfall.viewer.server import brush_region, paint
+
+NO_WEBGPU = "Object.defineProperty(navigator, 'gpu', { value: undefined })"
+
+
+def open_page(page, url, mode="webgpu"):
+    page.goto(url)
+    wait_for(page, "grainfall.error || (grainfall.stats && grainfall.framesDrawn > 0)", 60)
+    assert page.evaluate("grainfall.error") is None
+    assert page.evaluate("grainfall.mode") == mode
+    assert page.locator("#fig-mode").inner_text() == mode
+
+
+def page_cells(page, t):
+    """The page's grid at step ``t`` (it pauses and steps there)."""
+    page.evaluate(f"grainfall.stepTo({t})")
+    assert page.evaluate("grainfall.stats.t") == t
+    data = page.evaluate("grainfall.readCells().then((c) => Array.from(c))")
+    return np.array(data, dtype=np.uint8)
+
+
+def reference(scene, steps, seed=0):
+    sim = Simulation(scene.cells(), scene.materials, "reference", seed, sources=scene.sources())
+    sim.step(steps)
+    return sim
+
+
+@pytest.mark.parametrize(
+    "name, size",
+    [("dam-break", 32), ("layers", 16), ("pile", 16), ("silo", 24), ("hourglass", 16)],
+)
+def test_the_page_steps_every_kind_of_scene_as_the_reference_does(serve, page, name, size):
+    # water and gas levelling, three fluids, an emitter, a drain, a funnel of sand
+    scene = scenes.builtin(name, size)
+    viewer, url = serve(scene)
+    open_page(page, url)
+    assert np.array_equal(page_cells(page, 300), reference(scene, 300).cells.ravel())
+    assert viewer.source.sim.t == 0, "the server stepped although the page does"
+
+
+def test_painting_on_the_page_and_stepping_on_equal_the_reference(serve, page):
+    scene = scenes.builtin("dam-break", 32)
+    _, url = serve(scene)
+    open_page(page, url)
+    page_cells(page, 60)  # paused at step 60
+    page.click(".swatch[data-material='4']")  # sand: the pour tool
+    page.keyboard.press("]")
+    click_canvas_centre(page)
+    wait_for(page, "grainfall.lastPainted && grainfall.lastPainted.tool === 'pour'")
+    stroke = page.evaluate("grainfall.lastPainted")
+    assert stroke["step"] == 60 and stroke["changed"] > 0
+
+    sim = reference(scene, 60)
+    region, mask = brush_region(sim.shape, tuple(stroke["center"]), stroke["radius"])
+    block = sim.get_region(region)
+    assert paint(block, mask, "pour", 4) == stroke["changed"]
+    sim.set_region(region, block)
+    sim.step(200)
+    assert np.array_equal(page_cells(page, 260), sim.cells.ravel())
+    # a reset goes back to the scene; stepping from there repeats the run exactly
+    assert np.array_equal(page_cells(page, 100), reference(scene, 100).cells.ravel())
+
+
+def test_pause_and_play_act_on_the_page_at_once(serve, page):
+    _, url = serve(scenes.builtin("pile", 16))
+    open_page(page, url)
+    wait_for(page, "grainfall.stats.t > 20")
+    page.keyboard.press(" ")  # pause
+    wait_for(page, "grainfall.stats.paused === true")
+    t = page.evaluate("grainfall.stats.t")
+    time.sleep(0.5)
+    assert page.evaluate("grainfall.stats.t") == t
+    page.click("#step")
+    wait_for(page, f"grainfall.stats.t === {t + 1}")
+    page.keyboard.press(" ")
+    wait_for(page, f"grainfall.stats.t > {t + 10}")
+
+
+def test_without_webgpu_the_servers_page_streams(serve, page):
+    page.add_init_script(NO_WEBGPU)
+    _, url = serve(scenes.builtin("pile", 16))
+    open_page(page, url, mode="stream")
+    assert "streaming" in page.locator("#status").inner_text()
+    wait_for(page, "grainfall.stats.step > 0")
+
+
+@pytest.fixture
+def static_host():
+    """``host(folder)`` serves a folder with Python's own static file server: the URL."""
+    processes = []
+
+    def host(folder):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        command = [sys.executable, "-m", "http.server", str(port), "-b", "127.0.0.1", "-d"]
+        process = subprocess.Popen([*command, str(folder)], stderr=subprocess.DEVNULL)
+        processes.append(process)
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                return f"http://127.0.0.1:{port}/"
+            except OSError:
+                time.sleep(0.1)
+        raise RuntimeError("the static file server did not start")
+
+    yield host
+    for process in processes:
+        process.terminate()
+        process.wait(10)
+
+
+def test_a_static_site_steps_the_scene_without_python(static_host, page, tmp_path, capsys):
+    site = tmp_path / "site"
+    assert main(["web", "layers", "--size", "16", "--seed", "7", "--out", str(site)]) == 0
+    assert "python -m http.server" in capsys.readouterr().out
+    open_page(page, static_host(site))
+    expected = reference(scenes.builtin("layers", 16), 200, seed=7).cells.ravel()
+    assert np.array_equal(page_cells(page, 200), expected)
+
+
+def test_a_static_site_says_what_is_missing_without_webgpu(static_host, browser, tmp_path):
+    site = tmp_path / "site"
+    main(["web", "pile", "--size", "16", "--out", str(site)])
+    page = browser.new_page()
+    page.add_init_script(NO_WEBGPU)
+    page.goto(static_host(site))
+    wait_for(page, "grainfall.error !== null")
+    assert "no WebGPU" in page.locator("#status").inner_text()
+    page.close()
+
+
+def test_a_static_site_plays_back_a_saved_run(static_host, page, tmp_path):
+    out = tmp_path / "run.zarr"
+    main(["run", "hourglass", "--size", "16", "--steps", "40", "--every", "8", "--out", str(out)])
+    site = tmp_path / "site"
+    main(["web", str(out), "--out", str(site)])
+    run = open_run(out)
+    open_page(page, static_host(site), mode="playback")
+    assert page.locator("#timeline").is_visible() and not page.locator("#tools").is_visible()
+    page.click("#play")
+    wait_for(page, f"grainfall.frameIndex === {len(run) - 1}")
+    assert page.evaluate("grainfall.frameHistory") == list(range(len(run)))
+    shown = np.array(page.evaluate("grainfall.readCells().then((c) => Array.from(c))"), np.uint8)
+    assert np.array_equal(shown, (run.frame(len(run) - 1) & MATERIAL_MASK).ravel())
+    page.evaluate("grainfall.stepTo(16)")
+    assert page.evaluate("grainfall.frameIndex") == 2
+
+
+def test_writing_a_site_over_another_folder_is_refused(tmp_path, capsys):
+    keep = tmp_path / "notes"
+    keep.mkdir()
+    (keep / "mine.txt").write_text("keep me")
+    assert main(["web", "pile", "--size", "16", "--out", str(keep), "--overwrite"]) == 2
+    assert "not a grainfall site" in capsys.readouterr().err
+    assert (keep / "mine.txt").read_text() == "keep me"
+    site = tmp_path / "site"
+    main(["web", "pile", "--size", "16", "--out", str(site)])
+    assert main(["web", "pile", "--size", "16", "--out", str(site)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert main(["web", "pile", "--size", "16", "--out", str(site), "--overwrite"]) == 0
