@@ -273,7 +273,7 @@ def test_view_serves_the_page_and_stops_on_ctrl_c(tmp_path):
     address = line.split("grainfall viewer: ")[1].split()[0]
     assert address.startswith("http://127.0.0.1:")
     page = urllib.request.urlopen(address).read().decode()
-    assert "<canvas" in page and "viewer.js" in page
+    assert "<canvas" in page and "main.js" in page
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0 and "viewer stopped" in out
@@ -309,3 +309,23 @@ def test_probing_the_backends_is_silent_without_a_runtime_dir():
         env=env, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 0 and done.stderr == "", done.stderr
+
+
+def test_web_writes_a_site_and_refuses_bad_input(tmp_path, capsys):
+    import gzip
+    import json
+
+    assert main(["web", "pile", "--size", "16", "--seed", "3", "--out", str(tmp_path / "s")]) == 0
+    site = tmp_path / "s"
+    assert json.loads((site / "manifest.json").read_text())["bundle"] == "scene"
+    scene = json.loads((site / "scene.json").read_text())
+    assert scene["grid"] == [16, 16, 16] and scene["seed"] == 3 and len(scene["sources"]) == 1
+    cells = np.frombuffer(gzip.decompress((site / "cells.bin.gz").read_bytes()), np.uint8)
+    assert np.array_equal(cells, scenes.builtin("pile", 16).cells().ravel())
+    assert (site / "step.wgsl").read_text().startswith("// One step of the block automaton")
+    capsys.readouterr()
+    assert main(["web", "pile", "--seed", "-1", "--out", str(tmp_path / "t")]) == 2
+    assert "seed must be in 0..2**32-1" in capsys.readouterr().err
+    assert main(["web", str(tmp_path), "--size", "8", "--out", str(tmp_path / "u")]) == 2
+    assert "--size applies to scenes" in capsys.readouterr().err
+    assert not (tmp_path / "t").exists() and not (tmp_path / "u").exists()

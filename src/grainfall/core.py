@@ -208,7 +208,9 @@ def material_counts(cells: np.ndarray) -> np.ndarray:
     flat = cells.reshape(-1)
     tally = np.zeros(MAX_MATERIALS, dtype=np.int64)
     for a, b in stretches(0, flat.size, 1):
-        tally += np.bincount(flat[a:b] & MATERIAL_MASK, minlength=MAX_MATERIALS)
+        ids = flat[a:b] & MATERIAL_MASK
+        # a comparison per id beats bincount, which first widens every cell to 8 bytes
+        tally += [np.count_nonzero(ids == k) for k in range(MAX_MATERIALS)]
     return tally
 
 

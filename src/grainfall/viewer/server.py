@@ -21,9 +21,10 @@ Messages to the page:
   u32 nx, ny, nz, u32 frame index (playback) -- then, for magic ``b"GF01"``, the grid's
   material ids (``uint8``, C order ``(nz, ny, nx)``) as one zstd frame of RLE and raw blocks
   (:mod:`grainfall.io.zstd`: ~1 ms for 2 MiB where zlib takes ~9, and simple enough that the
-  page decodes it itself); for ``b"GFD1"`` (a delta, sent where it is smaller), u32 ``lo``,
-  ``hi`` and the XOR of layers ``lo .. hi - 1`` with the frame that client received last,
-  encoded the same way (nothing more where ``lo == hi``: no cell changed).
+  page decodes it itself); for ``b"GFD1"`` (a delta, sent where it is smaller), u32 ``k``,
+  ``k`` runs of changed layers as u32 ``lo, hi``, and the XOR of those layers with the frame
+  that client received last, run after run, encoded the same way (nothing where ``k == 0``:
+  no cell changed).
 
 Messages from the page are JSON text only, at most :data:`MAX_MESSAGE` bytes and
 :data:`MAX_RATE` a second, each with a known ``type`` and fields of the right type and range.
@@ -136,27 +137,36 @@ class _Client:
         self.ready.set()
 
     async def pump(self) -> None:
-        """Send what the offers leave, newest only, until the connection ends."""
+        """Send what the offers leave, newest only, until the connection ends; replies go
+        out even while a frame is being encoded."""
         loop = asyncio.get_running_loop()
         try:
             while not self.ws.closed:
                 await self.ready.wait()
                 self.ready.clear()
-                replies, self.replies = self.replies, []
-                for reply in replies:
-                    await self.ws.send_str(reply)
+                await self._send_replies()
                 text, frame, self.text, self.frame = self.text, self.frame, None, None
                 if text is not None:
                     await self.ws.send_str(text)
                 if frame is not None:
-                    data = await loop.run_in_executor(None, encode_update, *frame, self.base)
-                    await self.ws.send_bytes(data)
+                    encoding = loop.run_in_executor(None, encode_update, *frame, self.base)
+                    while not encoding.done():
+                        offered = asyncio.ensure_future(self.ready.wait())
+                        await asyncio.wait({encoding, offered}, return_when="FIRST_COMPLETED")
+                        offered.cancel()
+                        await self._send_replies()
+                    await self.ws.send_bytes(encoding.result())
                     self.base = frame[3]
         except (ConnectionError, RuntimeError) as exc:
             log.info("viewer: dropping a client: %s", exc)
         except Exception:  # a fault of ours: say so, and close rather than go silent
             log.exception("viewer: the sender of a client failed")
             await self.ws.close(code=1011)
+
+    async def _send_replies(self) -> None:
+        replies, self.replies = self.replies, []
+        for reply in replies:
+            await self.ws.send_str(reply)
 
     def allow(self) -> bool:
         now = time.monotonic()
@@ -188,6 +198,10 @@ class LiveSource:
         self._pending_steps = 0
         self._waiting = 0  # commands waiting for the lock; the stepping thread yields to them
         self._count_lock = threading.Lock()
+        self._wanted = threading.Event()  # the broadcast waits for a snapshot
+        self._fresh = threading.Event()  # the stepping thread took it: self._latest
+        self._latest: tuple[int, int, int, np.ndarray] | None = None
+        self._handed = -1  # the version of the snapshot last handed out
         self._thread = threading.Thread(
             target=self._step_loop, name="grainfall-stepper", daemon=True
         )
@@ -229,10 +243,32 @@ class LiveSource:
         return {"backend": self.sim.backend_name, "frames": None, "steps": None}
 
     def snapshot(self) -> tuple[int, int, int, np.ndarray]:
-        """``(version, step, frame index, material ids)`` of the grid now."""
+        """``(version, step, frame index, material ids)`` of the grid now. While it steps, the
+        stepping thread takes it at the end of a stretch (a stretch of a large grid lasts a
+        whole step: waiting for the lock would cost up to that again), and at once the next
+        one, so a caller that asks again soon gets a newer grid without waiting."""
+        while self._stepping():
+            with self._count_lock:
+                latest = self._latest
+                self._wanted.set()
+                if latest is not None and latest[0] != self._handed:
+                    self._handed = latest[0]
+                    return latest
+                self._fresh.clear()
+            self._fresh.wait(0.05)
         with self._commanding():
-            self._awake = self.sim.awake_fraction  # read here, under the lock, for stats
-            return self.version, self.sim.t, 0, self.sim.cells & MATERIAL_MASK
+            self._wanted.clear()
+            self._latest = self._take_snapshot()
+            self._handed = self.version
+            return self._latest
+
+    def _stepping(self) -> bool:
+        return self._thread.is_alive() and (not self.paused or self._pending_steps > 0)
+
+    def _take_snapshot(self) -> tuple[int, int, int, np.ndarray]:
+        """The snapshot, under the lock."""
+        self._awake = self.sim.awake_fraction  # read here, under the lock, for stats
+        return self.version, self.sim.t, 0, self.sim.cells & MATERIAL_MASK
 
     def stats(self) -> dict:
         return {
@@ -275,6 +311,8 @@ class LiveSource:
                 self._wake.clear()
                 done, since = 0, time.perf_counter()
                 continue
+            while self._waiting and not self._stop.is_set():
+                time.sleep(0.001)  # a command waits for the lock: it goes first
             start = time.perf_counter()
             with self.lock:
                 # paused, requested steps go in the same short stretches: a flood of step
@@ -286,11 +324,14 @@ class LiveSource:
                     n, self._pending_steps = chunk, 0
                 self.sim.step(n)
                 self.version += 1
+                if self._wanted.is_set():
+                    with self._count_lock:
+                        self._wanted.clear()
+                        self._latest = self._take_snapshot()
+                        self._fresh.set()
             elapsed = time.perf_counter() - start
             # hold the lock ~10 ms at a time, so painting and frames never wait long
             chunk = max(1, min(4096, int(chunk * 0.010 / max(elapsed, 1e-6))))
-            if self._waiting:
-                time.sleep(0.001)  # a command waits for the lock: let it have it first
             if not self.paused:
                 done += n
                 now = time.perf_counter()
@@ -533,25 +574,37 @@ def encode_update(
     client holds; None or another shape: a full frame)."""
     if base is None or base.shape != cells.shape:
         return encode_frame(sequence, step, frame, cells)
-    changed = np.flatnonzero(_changed_layers(base, cells))
-    lo, hi = (int(changed[0]), int(changed[-1]) + 1) if changed.size else (0, 0)
-    delta = _header(b"GFD1", sequence, step, frame, cells.shape) + struct.pack("<II", lo, hi)
-    if hi > lo:  # else the grid is as the client has it: the delta is the header alone
-        delta += zstd.encode(np.bitwise_xor(base[lo:hi], cells[lo:hi]))
+    runs = _changed_runs(base, cells)
+    delta = _header(b"GFD1", sequence, step, frame, cells.shape)
+    delta += struct.pack(f"<I{2 * len(runs)}I", len(runs), *(z for run in runs for z in run))
+    if runs:  # else the grid is as the client has it: the delta is the header alone
+        xor = np.concatenate([np.bitwise_xor(base[lo:hi], cells[lo:hi]) for lo, hi in runs])
+        delta += zstd.encode(xor)
     if len(delta) < cells.size // 4:  # a full frame is rarely smaller than this: skip it
         return delta
     full = encode_frame(sequence, step, frame, cells)
     return delta if len(delta) < len(full) else full
 
 
-def _changed_layers(base: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """Which layers of ``cells`` differ from ``base`` (bool, ``(nz,)``), compared a word at a
-    time."""
+#: Runs of changed layers closer than this are sent as one (fewer, longer texture uploads).
+_RUN_GAP = 4
+
+
+def _changed_runs(base: np.ndarray, cells: np.ndarray) -> list[tuple[int, int]]:
+    """The runs ``(lo, hi)`` of layers in which ``cells`` differ from ``base``, compared a word
+    at a time; runs less than :data:`_RUN_GAP` layers apart are joined."""
     nz = cells.shape[0]
     base, cells = base.reshape(nz, -1), cells.reshape(nz, -1)
     if cells.shape[1] % 8 == 0:
         base, cells = base.view(np.uint64), cells.view(np.uint64)
-    return (base != cells).any(axis=1)
+    changed = np.flatnonzero((base != cells).any(axis=1))
+    runs: list[tuple[int, int]] = []
+    for z in changed.tolist():
+        if runs and z - runs[-1][1] < _RUN_GAP:
+            runs[-1] = (runs[-1][0], z + 1)
+        else:
+            runs.append((z, z + 1))
+    return runs
 
 
 def _header(magic: bytes, sequence: int, step: int, frame: int, shape) -> bytes:

@@ -5,7 +5,7 @@ import { brushRegion, paint } from "./brush.js";
 import { PageSimulation } from "./simulation.js";
 import { gunzip } from "./zstd.js";
 
-const FRAME_MS = 1000 / 30; // how often the grid is read back to be drawn
+const FRAME_MS = 1000 / 30; // how often the grid is read back to be drawn, at most
 const STATS_MS = 250;
 const CHUNK_MS = 12; // stepping between looks at the queue of commands
 const BUNDLE_FORMAT = 1;
@@ -46,6 +46,7 @@ export class LocalSource {
     this.queue = []; // commands that run between stretches of steps
     this.cells = null;
     this.shownStep = 0;
+    this.showMs = 0; // how long reading the grid back and handing it over took
     this.rate = 0;
     this.chunk = 1;
     this.wake = null;
@@ -74,10 +75,12 @@ export class LocalSource {
         try { resolve(await work()); } catch (error) { reject(error); }
       }
       const now = performance.now();
-      if (now - lastFrame >= FRAME_MS || this.stale) {
+      // reading the grid back costs much on a software adapter: at most a third of the time
+      if (now - lastFrame >= Math.max(FRAME_MS, 3 * this.showMs) || this.stale) {
         lastFrame = now;
         this.stale = false;
         await this.show();
+        this.showMs = performance.now() - now;
       }
       if (now - lastStats >= STATS_MS) {
         if (now - since > 500) { this.rate = this.paused ? 0 : (1000 * done) / (now - since); done = 0; since = now; }
@@ -112,7 +115,7 @@ export class LocalSource {
   async show() {
     this.cells = await this.sim.readCells();
     this.shownStep = this.sim.t;
-    this.handlers.onFrame({ cells: this.cells, dims: this.sim.dims, step: this.sim.t, frame: 0, layers: null });
+    this.handlers.onFrame({ cells: this.cells, dims: this.sim.dims, step: this.sim.t, frame: 0, runs: null });
   }
 
   stats() {

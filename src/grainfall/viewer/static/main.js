@@ -41,14 +41,14 @@ const handlers = {
     renderer.setMaterials(info.materials);
     showInfo(info);
   },
-  onFrame({ cells, dims, step, frame, layers }) {
+  onFrame({ cells, dims, step, frame, runs }) {
     state.cells = cells;
     state.dims = dims;
     state.step = step;
     state.frameIndex = frame;
     state.framesReceived += 1;
     if (state.frameHistory.at(-1) !== frame) state.frameHistory.push(frame);
-    renderer.setCells(cells, dims, layers);
+    renderer.setCells(cells, dims, runs);
     dirty = true;
     if (state.info && state.info.mode === "playback") {
       $("frame").value = frame;

@@ -34,7 +34,7 @@ export class FilePlayback {
     this.cells = cells;
     this.frameIndex = frame;
     const step = this.run.steps[frame];
-    this.handlers.onFrame({ cells, dims: this.run.grid, step, frame, layers: null });
+    this.handlers.onFrame({ cells, dims: this.run.grid, step, frame, runs: null });
     this.handlers.onStats(this.stats(step));
   }
 

@@ -24,6 +24,7 @@ export class Renderer {
     this.palette = new Float32Array(32);
     this.dims = null;
     this.lastMs = 0;
+    this.pixel = new Uint8Array(4);
     const compile = (type, source) => {
       const shader = gl.createShader(type);
       gl.shaderSource(shader, source);
@@ -51,17 +52,19 @@ export class Renderer {
     }
   }
 
-  // cells: Uint8Array (nz, ny, nx) of material ids; layers [lo, hi) alone changed when given.
-  setCells(cells, dims, layers = null) {
+  // cells: Uint8Array (nz, ny, nx) of material ids; only the runs of layers [lo, hi) changed
+  // since the last call, when given.
+  setCells(cells, dims, runs = null) {
     const gl = this.gl;
     const [nx, ny, nz] = dims;
     gl.bindTexture(gl.TEXTURE_3D, this.texture);
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
     const same = this.dims && this.dims.every((d, i) => d === dims[i]);
-    if (same && layers) {
-      const [lo, hi] = layers;
-      gl.texSubImage3D(gl.TEXTURE_3D, 0, 0, 0, lo, nx, ny, hi - lo, gl.RED_INTEGER, gl.UNSIGNED_BYTE,
-        cells.subarray(lo * nx * ny, hi * nx * ny));
+    if (same && runs) {
+      for (const [lo, hi] of runs) {
+        gl.texSubImage3D(gl.TEXTURE_3D, 0, 0, 0, lo, nx, ny, hi - lo, gl.RED_INTEGER, gl.UNSIGNED_BYTE,
+          cells.subarray(lo * nx * ny, hi * nx * ny));
+      }
     } else {
       gl.texImage3D(gl.TEXTURE_3D, 0, gl.R8UI, nx, ny, nz, 0, gl.RED_INTEGER, gl.UNSIGNED_BYTE, cells);
       this.dims = [...dims];
@@ -89,7 +92,8 @@ export class Renderer {
     gl.uniform1f(u.u_tan_half, frame.tanHalf);
     gl.uniform2f(u.u_resolution, w, h);
     gl.drawArrays(gl.TRIANGLES, 0, 3);
-    gl.finish();
+    // reading a pixel waits for the drawing (gl.finish need not): the time is the real cost
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, this.pixel);
     const ms = performance.now() - start;
     if (ms > 24 && this.scale > 0.2) this.scale = Math.max(0.2, this.scale * 0.8);
     else if (ms < 8 && this.scale < 1.0) this.scale = Math.min(1.0, this.scale * 1.1);

@@ -38,35 +38,38 @@ export class StreamSource {
     };
   }
 
-  // A full frame (GF01) replaces the grid; a delta (GFD1) carries u32 lo, hi after the header
-  // and the XOR of layers lo .. hi - 1 with the frame before it.
+  // A full frame (GF01) replaces the grid; a delta (GFD1) carries, after the header, u32 k,
+  // k runs of layers as u32 lo, hi, and the XOR of those layers with the frame before it.
   onFrame(buffer) {
-    const header = new DataView(buffer, 0, HEADER);
+    const header = new DataView(buffer);
     const magic = String.fromCharCode(...new Uint8Array(buffer, 0, 4));
     const step = Number(header.getBigUint64(8, true));
     const dims = [header.getUint32(16, true), header.getUint32(20, true), header.getUint32(24, true)];
     const frame = header.getUint32(28, true);
-    const size = dims[0] * dims[1] * dims[2];
-    let layers = null;
+    const layer = dims[0] * dims[1];
+    let runs = null;
     if (magic === "GF01") {
       const cells = decodeZstd(new Uint8Array(buffer, HEADER));
-      if (cells.length !== size) return;
+      if (cells.length !== layer * dims[2]) return;
       this.cells = cells;
-    } else if (magic === "GFD1" && this.cells && this.cells.length === size) {
-      const extra = new DataView(buffer, HEADER, 8);
-      layers = [extra.getUint32(0, true), extra.getUint32(4, true)];
-      const xor = layers[1] > layers[0] ? decodeZstd(new Uint8Array(buffer, HEADER + 8)) : new Uint8Array(0);
-      const offset = layers[0] * dims[0] * dims[1];
-      if (xor.length !== (layers[1] - layers[0]) * dims[0] * dims[1]) return;
-      const cells = this.cells;
-      for (let i = 0; i < xor.length; i++) cells[offset + i] ^= xor[i];
+    } else if (magic === "GFD1" && this.cells && this.cells.length === layer * dims[2]) {
+      const k = header.getUint32(HEADER, true);
+      runs = [];
+      for (let i = 0; i < k; i++) runs.push([header.getUint32(HEADER + 4 + 8 * i, true), header.getUint32(HEADER + 8 + 8 * i, true)]);
+      const xor = k ? decodeZstd(new Uint8Array(buffer, HEADER + 4 + 8 * k)) : new Uint8Array(0);
+      if (xor.length !== runs.reduce((n, [lo, hi]) => n + (hi - lo) * layer, 0)) return;
+      let at = 0;
+      for (const [lo, hi] of runs) {
+        xorInto(this.cells, lo * layer, xor.subarray(at, at + (hi - lo) * layer));
+        at += (hi - lo) * layer;
+      }
     } else {
       return;
     }
     this.dims = dims;
     this.t = step;
     this.framesReceived += 1;
-    this.handlers.onFrame({ cells: this.cells, dims, step, frame, layers });
+    this.handlers.onFrame({ cells: this.cells, dims, step, frame, runs });
     this.waiters = this.waiters.filter(([t, resolve]) => (t === step ? (resolve(), false) : true));
   }
 
@@ -96,4 +99,17 @@ export class StreamSource {
   async readCells() {
     return this.cells.slice();
   }
+}
+
+// cells[offset + i] ^= xor[i], four bytes at a time where the offset allows.
+function xorInto(cells, offset, xor) {
+  let i = 0;
+  if (offset % 4 === 0 && xor.byteOffset % 4 === 0) {
+    const words = xor.length >> 2;
+    const target = new Uint32Array(cells.buffer, cells.byteOffset + offset, words);
+    const source = new Uint32Array(xor.buffer, xor.byteOffset, words);
+    for (let w = 0; w < words; w++) target[w] ^= source[w];
+    i = words << 2;
+  }
+  for (; i < xor.length; i++) cells[offset + i] ^= xor[i];
 }
