@@ -188,3 +188,13 @@ def test_only_the_package_files_are_served(serve):
         with pytest.raises(urllib.error.HTTPError) as info:
             urllib.request.urlopen(url + path)
         assert info.value.code == 404
+
+
+def test_the_streamed_grid_equals_the_servers_after_many_deltas(serve, page):
+    viewer, url = serve(scenes.builtin("layers", 24))  # a random mix sorting itself
+    open_viewer(page, url)
+    wait_for(page, "grainfall.source.deltasReceived > 10")
+    page.evaluate("grainfall.stepTo(300)")
+    assert page.evaluate("grainfall.stats.t") == 300 and viewer.source.sim.t == 300
+    shown = np.array(page.evaluate("grainfall.readCells().then((c) => Array.from(c))"), np.uint8)
+    assert np.array_equal(shown, (viewer.source.sim.cells & MATERIAL_MASK).ravel())

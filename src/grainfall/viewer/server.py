@@ -40,12 +40,14 @@ so a client that reads slowly (or never) gets fewer frames and delays nobody els
 from __future__ import annotations
 
 import asyncio
-import contextlib
+import concurrent.futures
 import json
 import logging
+import queue
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -112,6 +114,7 @@ class _Client:
     last received (a delta where that is smaller)."""
 
     ws: Any
+    encoder: concurrent.futures.Executor  # where frames are encoded
     sent_version: int = -1  # the grid version of the newest frame handed to the sender
     tokens: float = MAX_RATE
     last: float = field(default_factory=time.monotonic)
@@ -149,7 +152,7 @@ class _Client:
                 if text is not None:
                     await self.ws.send_str(text)
                 if frame is not None:
-                    encoding = loop.run_in_executor(None, encode_update, *frame, self.base)
+                    encoding = loop.run_in_executor(self.encoder, encode_update, *frame, self.base)
                     while not encoding.done():
                         offered = asyncio.ensure_future(self.ready.wait())
                         await asyncio.wait({encoding, offered}, return_when="FIRST_COMPLETED")
@@ -178,7 +181,9 @@ class _Client:
 
 class LiveSource:
     """A scene that the server steps: a stepping thread advances the simulation at full speed
-    (or at a chosen rate) under a lock, and commands take the lock between its stretches."""
+    (or at a chosen rate) in stretches of about 10 ms (at least a step), and runs the commands
+    that change the grid (paint, reset, step_to) between two stretches, so none waits longer
+    than the stretch in progress. Snapshots for the frames are taken by the same thread."""
 
     mode = "live"
 
@@ -196,8 +201,8 @@ class LiveSource:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._pending_steps = 0
-        self._waiting = 0  # commands waiting for the lock; the stepping thread yields to them
-        self._count_lock = threading.Lock()
+        self._commands: queue.SimpleQueue = queue.SimpleQueue()  # (work, future) to run
+        self._snapshot_lock = threading.Lock()
         self._wanted = threading.Event()  # the broadcast waits for a snapshot
         self._fresh = threading.Event()  # the stepping thread took it: self._latest
         self._latest: tuple[int, int, int, np.ndarray] | None = None
@@ -228,16 +233,27 @@ class LiveSource:
                 self._bundle = bundle.scene_files(self.scene, self.seed)
             return self._bundle
 
-    @contextlib.contextmanager
-    def _commanding(self):
-        """The lock, for anyone but the stepping thread, which lets such a waiter go first
-        (a plain lock would let it take the lock straight back after each stretch)."""
-        with self._count_lock:
-            self._waiting += 1
-        with self.lock:
-            with self._count_lock:
-                self._waiting -= 1
-            yield
+    def _command(self, work: Callable[[], Any]) -> Any:
+        """``work()``'s result, run where the grid is: on the stepping thread, between two of
+        its stretches (at once when it idles), or here under the lock while no thread steps.
+        A command never waits for more than the stretch in progress."""
+        if not self._thread.is_alive():
+            with self.lock:
+                return work()
+        done: concurrent.futures.Future = concurrent.futures.Future()
+        self._commands.put((work, done))
+        self._wake.set()
+        return done.result()
+
+    def _run_commands(self) -> None:
+        """Run the commands waiting (on the stepping thread)."""
+        while not self._commands.empty():
+            work, done = self._commands.get()
+            try:
+                with self.lock:
+                    done.set_result(work())
+            except BaseException as exc:
+                done.set_exception(exc)
 
     def info(self) -> dict:
         return {"backend": self.sim.backend_name, "frames": None, "steps": None}
@@ -248,7 +264,7 @@ class LiveSource:
         whole step: waiting for the lock would cost up to that again), and at once the next
         one, so a caller that asks again soon gets a newer grid without waiting."""
         while self._stepping():
-            with self._count_lock:
+            with self._snapshot_lock:
                 latest = self._latest
                 self._wanted.set()
                 if latest is not None and latest[0] != self._handed:
@@ -256,7 +272,7 @@ class LiveSource:
                     return latest
                 self._fresh.clear()
             self._fresh.wait(0.05)
-        with self._commanding():
+        with self.lock:
             self._wanted.clear()
             self._latest = self._take_snapshot()
             self._handed = self.version
@@ -268,7 +284,9 @@ class LiveSource:
     def _take_snapshot(self) -> tuple[int, int, int, np.ndarray]:
         """The snapshot, under the lock."""
         self._awake = self.sim.awake_fraction  # read here, under the lock, for stats
-        return self.version, self.sim.t, 0, self.sim.cells & MATERIAL_MASK
+        ids = self.sim.cells  # a fresh copy: clear its tags in place
+        ids &= MATERIAL_MASK
+        return self.version, self.sim.t, 0, ids
 
     def stats(self) -> dict:
         return {
@@ -283,7 +301,7 @@ class LiveSource:
 
     def start(self) -> None:
         """Start stepping (once; a page that steps the scene itself never asks)."""
-        with self._count_lock:
+        with self._snapshot_lock:
             if self._thread.ident is None and not self._stop.is_set():
                 self._thread.start()
 
@@ -293,6 +311,8 @@ class LiveSource:
         if self._thread.is_alive():
             self._thread.join()
             cores.share().limit(self._most_threads)  # what the process had before
+        while not self._commands.empty():  # commands that came as it stopped
+            self._commands.get()[1].set_exception(BadMessage("the viewer is stopping"))
         self.sim.close()
 
     def _step_loop(self) -> None:
@@ -305,14 +325,13 @@ class LiveSource:
         numba.set_num_threads(cores.share().threads())  # for backends that do not ask
         chunk, done, since = 1, 0, time.perf_counter()
         while not self._stop.is_set():
+            self._run_commands()
             if self.paused and not self._pending_steps:
                 self.rate = 0.0
                 self._wake.wait(0.1)
                 self._wake.clear()
                 done, since = 0, time.perf_counter()
                 continue
-            while self._waiting and not self._stop.is_set():
-                time.sleep(0.001)  # a command waits for the lock: it goes first
             start = time.perf_counter()
             with self.lock:
                 # paused, requested steps go in the same short stretches: a flood of step
@@ -325,7 +344,7 @@ class LiveSource:
                 self.sim.step(n)
                 self.version += 1
                 if self._wanted.is_set():
-                    with self._count_lock:
+                    with self._snapshot_lock:
                         self._wanted.clear()
                         self._latest = self._take_snapshot()
                         self._fresh.set()
@@ -357,34 +376,40 @@ class LiveSource:
             self._pending_steps = min(MAX_PENDING_STEPS, self._pending_steps + message["n"])
             self._wake.set()
         elif kind == "step_to":
-            with self._commanding():
-                self.paused = True
-                if message["t"] < self.sim.t:
-                    self._reset()
-                ahead = message["t"] - self.sim.t
-                if ahead > MAX_PENDING_STEPS:
-                    raise BadMessage(f"step_to.t: at most {MAX_PENDING_STEPS} steps ahead")
-                self._pending_steps = ahead
-                self.version += 1  # the page waits for a frame of that step, even this one
+            self._command(lambda: self._step_to(message["t"]))
             self._wake.set()
         elif kind == "reset":
-            with self._commanding():
-                self._reset()
+            self._command(self._reset)
         elif kind == "speed":
             self.steps_per_second_limit = message["steps_per_second"]
         elif kind == "paint":
             centre = (message["x"], message["y"], message["z"])
-            with self._commanding():
-                region, mask = brush_region(self.shape, centre, message["radius"])
-                block = self.sim.get_region(region)
-                changed = paint(block, mask, message["tool"], message["material"])
-                if changed:
-                    self.sim.set_region(region, block)
-                    self.version += 1
-                step = self.sim.t
+            changed, step = self._command(
+                lambda: self._paint(centre, message["radius"], message["tool"], message["material"])
+            )
             return {"type": "painted", "tool": message["tool"], "changed": changed,
                     "center": list(centre), "radius": message["radius"], "step": step}  # fmt: skip
         return None
+
+    def _step_to(self, t: int) -> None:
+        self.paused = True
+        if t < self.sim.t:
+            self._reset()
+        ahead = t - self.sim.t
+        if ahead > MAX_PENDING_STEPS:
+            raise BadMessage(f"step_to.t: at most {MAX_PENDING_STEPS} steps ahead")
+        self._pending_steps = ahead
+        self.version += 1  # the page waits for a frame of that step, even this one
+
+    def _paint(self, centre, radius: int, tool: str, material: int) -> tuple[int, int]:
+        """``(cells changed, step)`` of a brush stroke."""
+        region, mask = brush_region(self.shape, centre, radius)
+        block = self.sim.get_region(region)
+        changed = paint(block, mask, tool, material)
+        if changed:
+            self.sim.set_region(region, block)
+            self.version += 1
+        return changed, self.sim.t
 
     def _reset(self) -> None:
         old = self.sim
@@ -473,6 +498,7 @@ class Viewer:
         self.fps = fps
         self.materials = self.source.materials
         self.shape = self.source.shape
+        self._counts: tuple[float, dict[str, int]] | None = None  # (when, counts)
 
     @property
     def version(self) -> int:
@@ -494,9 +520,15 @@ class Viewer:
         return self.source.snapshot()
 
     def stats(self, cells: np.ndarray, step: int) -> dict:
+        """The stats message for a snapshot; the counts are counted again at most once a
+        second (a whole pass over the grid, which the stepping would feel at 256^3)."""
         stats = {"type": "stats", "step": step, **self.source.stats()}
         stats["cell_updates_per_second"] = stats["steps_per_second"] * cells.size
-        stats["counts"] = counts(cells, self.materials)
+        now = time.monotonic()
+        # paused (a saved run too), a paint or a seek shows in the counts at once
+        if self._counts is None or now - self._counts[0] >= COUNTS_EVERY or self.source.paused:
+            self._counts = (now, counts(cells, self.materials))
+        stats["counts"] = self._counts[1]
         return stats
 
     def start(self) -> None:
@@ -556,6 +588,9 @@ class Viewer:
         return message
 
 
+#: Seconds between two counts of a running grid's materials for the stats.
+COUNTS_EVERY = 1.0
+
 #: The slowest speed limit a client may ask for, in steps per second: one step every 10 s.
 MIN_SPEED = 0.1
 
@@ -580,12 +615,14 @@ def encode_update(
     if runs:  # else the grid is as the client has it: the delta is the header alone
         xor = np.concatenate([np.bitwise_xor(base[lo:hi], cells[lo:hi]) for lo, hi in runs])
         delta += zstd.encode(xor)
-    if len(delta) < cells.size // 4:  # a full frame is rarely smaller than this: skip it
+    if len(delta) <= _SMALL_DELTA:
         return delta
     full = encode_frame(sequence, step, frame, cells)
     return delta if len(delta) < len(full) else full
 
 
+#: A delta this small (bytes) is sent without encoding the full frame to compare.
+_SMALL_DELTA = 1024
 #: Runs of changed layers closer than this are sent as one (fewer, longer texture uploads).
 _RUN_GAP = 4
 
@@ -612,6 +649,12 @@ def _header(magic: bytes, sequence: int, step: int, frame: int, shape) -> bytes:
     return magic + struct.pack("<IQIIII", sequence, step, nx, ny, nz, frame)
 
 
+def _one_numba_thread() -> None:
+    import numba
+
+    numba.set_num_threads(1)
+
+
 async def _no_content(request):
     from aiohttp import web
 
@@ -625,6 +668,11 @@ class ViewerServer:
         self.viewer, self.host, self.port = viewer, host, port
         self.clients: set[_Client] = set()
         self._runner = None
+        # one thread, and one numba thread in it: the stepping thread leaves one core to
+        # frames and the browser, and a second encoding thread would spin against it
+        self._encoder = concurrent.futures.ThreadPoolExecutor(
+            1, "grainfall-encode", initializer=_one_numba_thread
+        )
 
     def app(self):
         from aiohttp import web
@@ -723,11 +771,10 @@ class ViewerServer:
             await client.ws.close()
         await self._runner.cleanup()
         self.viewer.stop()
+        self._encoder.shutdown(wait=True)
 
     def start_in_thread(self) -> str:
         """Serve from a background thread (for notebooks and tests); returns the address."""
-        import concurrent.futures
-
         self._loop = asyncio.new_event_loop()
         started: concurrent.futures.Future = concurrent.futures.Future()
 
@@ -755,7 +802,7 @@ class ViewerServer:
 
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=30)
         await ws.prepare(request)
-        client = _Client(ws)
+        client = _Client(ws, self._encoder)
         self.clients.add(client)
         self.viewer.start()  # a streaming page: the server steps from now on
         peer = request.remote

@@ -47,6 +47,7 @@ const handlers = {
     state.step = step;
     state.frameIndex = frame;
     state.framesReceived += 1;
+    if (state.stats) state.stats.t = step; // stats.t is the step shown
     if (state.frameHistory.at(-1) !== frame) state.frameHistory.push(frame);
     renderer.setCells(cells, dims, runs);
     dirty = true;
@@ -57,7 +58,7 @@ const handlers = {
     }
   },
   onStats(stats) {
-    state.stats = stats;
+    state.stats = { ...stats, t: state.step };
     state.counts = stats.counts;
     if (state.info && state.info.mode === "live") state.paused = stats.paused;
     showStats(stats);
@@ -120,8 +121,15 @@ function draw() {
   $("fig-draw").textContent = `${renderer.lastMs.toFixed(1)} ms at ${Math.round(renderer.scale * 100)} %`;
 }
 
-function loop() {
-  if (dirty) { dirty = false; draw(); }
+// Draw when something changed, leaving the page at least half its time where drawing is
+// slow (a software renderer: the frames keep arriving and the stepping keeps its share).
+let lastDraw = -Infinity;
+function loop(now) {
+  if (dirty && now - lastDraw >= 2 * renderer.lastMs) {
+    dirty = false;
+    lastDraw = now;
+    draw();
+  }
   requestAnimationFrame(loop);
 }
 

@@ -23,6 +23,8 @@ export class Renderer {
     this.scale = 1.0; // render resolution relative to the canvas' CSS size
     this.palette = new Float32Array(32);
     this.dims = null;
+    this.cells = null;
+    this.pending = null; // "all", or the runs of layers changed since the last upload
     this.lastMs = 0;
     this.pixel = new Uint8Array(4);
     const compile = (type, source) => {
@@ -53,22 +55,34 @@ export class Renderer {
   }
 
   // cells: Uint8Array (nz, ny, nx) of material ids; only the runs of layers [lo, hi) changed
-  // since the last call, when given.
+  // since the last call, when given. The texture takes them at the next draw, so frames that
+  // arrive faster than the page draws cost no upload.
   setCells(cells, dims, runs = null) {
+    const same = this.dims && this.dims.every((d, i) => d === dims[i]);
+    if (!same || !runs || this.pending === "all") {
+      this.pending = "all";
+    } else {
+      this.pending = this.pending || [];
+      this.pending.push(...runs);
+    }
+    this.cells = cells;
+    this.dims = [...dims];
+  }
+
+  upload() {
     const gl = this.gl;
-    const [nx, ny, nz] = dims;
+    const [nx, ny, nz] = this.dims;
     gl.bindTexture(gl.TEXTURE_3D, this.texture);
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
-    const same = this.dims && this.dims.every((d, i) => d === dims[i]);
-    if (same && runs) {
-      for (const [lo, hi] of runs) {
-        gl.texSubImage3D(gl.TEXTURE_3D, 0, 0, 0, lo, nx, ny, hi - lo, gl.RED_INTEGER, gl.UNSIGNED_BYTE,
-          cells.subarray(lo * nx * ny, hi * nx * ny));
-      }
+    if (this.pending === "all") {
+      gl.texImage3D(gl.TEXTURE_3D, 0, gl.R8UI, nx, ny, nz, 0, gl.RED_INTEGER, gl.UNSIGNED_BYTE, this.cells);
     } else {
-      gl.texImage3D(gl.TEXTURE_3D, 0, gl.R8UI, nx, ny, nz, 0, gl.RED_INTEGER, gl.UNSIGNED_BYTE, cells);
-      this.dims = [...dims];
+      for (const [lo, hi] of mergeRuns(this.pending)) {
+        gl.texSubImage3D(gl.TEXTURE_3D, 0, 0, 0, lo, nx, ny, hi - lo, gl.RED_INTEGER, gl.UNSIGNED_BYTE,
+          this.cells.subarray(lo * nx * ny, hi * nx * ny));
+      }
     }
+    this.pending = null;
   }
 
   // frame: the camera's {eye, forward, right, up, tanHalf} (camera.js).
@@ -79,6 +93,7 @@ export class Renderer {
     const w = Math.max(1, Math.round(canvas.clientWidth * devicePixelRatio * this.scale));
     const h = Math.max(1, Math.round(canvas.clientHeight * devicePixelRatio * this.scale));
     if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+    if (this.pending) this.upload();
     gl.viewport(0, 0, w, h);
     gl.useProgram(this.program);
     gl.uniform1i(u.u_cells, 0);
@@ -99,4 +114,15 @@ export class Renderer {
     else if (ms < 8 && this.scale < 1.0) this.scale = Math.min(1.0, this.scale * 1.1);
     this.lastMs = ms;
   }
+}
+
+// Runs of layers [lo, hi) sorted and joined where they overlap or touch.
+function mergeRuns(runs) {
+  const sorted = [...runs].sort((a, b) => a[0] - b[0]);
+  const out = [];
+  for (const [lo, hi] of sorted) {
+    if (out.length && lo <= out.at(-1)[1]) out.at(-1)[1] = Math.max(out.at(-1)[1], hi);
+    else out.push([lo, hi]);
+  }
+  return out;
 }

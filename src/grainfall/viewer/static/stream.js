@@ -15,6 +15,7 @@ export class StreamSource {
     this.paused = false;
     this.waiters = []; // [step, resolve] of stepTo calls
     this.framesReceived = 0;
+    this.deltasReceived = 0;
   }
 
   start() {
@@ -33,7 +34,7 @@ export class StreamSource {
       if (typeof e.data !== "string") { this.onFrame(e.data); return; }
       const message = JSON.parse(e.data);
       if (message.type === "info") { this.info = message; this.handlers.onInfo(message); }
-      else if (message.type === "stats") { this.paused = message.paused; this.handlers.onStats({ ...message, t: this.t }); }
+      else if (message.type === "stats") { this.paused = message.paused; this.handlers.onStats(message); }
       else if (message.type === "painted") this.handlers.onPainted(message);
     };
   }
@@ -58,6 +59,7 @@ export class StreamSource {
       for (let i = 0; i < k; i++) runs.push([header.getUint32(HEADER + 4 + 8 * i, true), header.getUint32(HEADER + 8 + 8 * i, true)]);
       const xor = k ? decodeZstd(new Uint8Array(buffer, HEADER + 4 + 8 * k)) : new Uint8Array(0);
       if (xor.length !== runs.reduce((n, [lo, hi]) => n + (hi - lo) * layer, 0)) return;
+      this.deltasReceived += 1;
       let at = 0;
       for (const [lo, hi] of runs) {
         xorInto(this.cells, lo * layer, xor.subarray(at, at + (hi - lo) * layer));
