@@ -177,3 +177,15 @@ def test_writing_a_site_over_another_folder_is_refused(tmp_path, capsys):
     assert main(["web", "pile", "--size", "16", "--out", str(site)]) == 2
     assert "--overwrite" in capsys.readouterr().err
     assert main(["web", "pile", "--size", "16", "--out", str(site), "--overwrite"]) == 0
+
+
+def test_the_speed_limit_holds_the_pages_stepping(serve, page):
+    _, url = serve(scenes.builtin("dam-break", 16))
+    open_page(page, url)
+    page.select_option("#speed", "20")
+    wait_for(page, "grainfall.source.limit === 20")
+    time.sleep(0.5)  # the stretch under way when the limit came has ended
+    t0 = page.evaluate("grainfall.source.sim.t")
+    time.sleep(2.0)
+    steps = page.evaluate("grainfall.source.sim.t") - t0
+    assert 0 < steps <= 2.0 * 20 + 10, steps  # at most the limit, and a stretch beyond it
