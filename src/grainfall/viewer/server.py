@@ -155,8 +155,10 @@ class _Client:
                     encoding = loop.run_in_executor(self.encoder, encode_update, *frame, self.base)
                     while not encoding.done():
                         offered = asyncio.ensure_future(self.ready.wait())
-                        await asyncio.wait({encoding, offered}, return_when="FIRST_COMPLETED")
-                        offered.cancel()
+                        try:
+                            await asyncio.wait({encoding, offered}, return_when="FIRST_COMPLETED")
+                        finally:
+                            offered.cancel()
                         await self._send_replies()
                     await self.ws.send_bytes(encoding.result())
                     self.base = frame[3]
