@@ -122,6 +122,11 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--seed", type=int, default=0)
     view.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
     view.add_argument("--port", type=int, default=8765, help="port (8765; 0 picks a free one)")
+    view.add_argument(
+        "--out",
+        type=Path,
+        help="the run that the page's Save button adds frames to (SCENE-view.zarr)",
+    )
     view.set_defaults(func=cmd_view)
 
     web = sub.add_parser(
@@ -397,9 +402,17 @@ def cmd_view(args: argparse.Namespace) -> int:
         source = open_run(path)  # the viewer names its damaged frames, if any
     else:
         source = resolve_scene(args.scene, args.size)
+    save_to = None
+    if isinstance(source, scenes.Scene):
+        save_to = args.out or Path(f"{source.name}-view.zarr")
+        if not save_to.parent.is_dir():
+            raise InputError(f"--out: the folder {save_to.parent} does not exist")
+    elif args.out is not None:
+        raise InputError("--out applies to scenes, not to saved runs")
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: listening on {args.host}: anyone who can reach it can use the viewer")
-    serve(source, backend=args.backend, host=args.host, port=args.port, seed=args.seed)
+    serve(source, backend=args.backend, host=args.host, port=args.port, seed=args.seed,
+          save_to=save_to)  # fmt: skip
     return 0
 
 

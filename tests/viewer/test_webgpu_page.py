@@ -15,7 +15,7 @@ from grainfall import Simulation, scenes
 from grainfall.cli import main
 from grainfall.core import MATERIAL_MASK
 from grainfall.io.runs import open_run
-from grainfall.viewer.server import brush_region, paint
+from grainfall.viewer.server import Viewer, ViewerServer, brush_region, paint
 
 NO_WEBGPU = "Object.defineProperty(navigator, 'gpu', { value: undefined })"
 
@@ -189,3 +189,96 @@ def test_the_speed_limit_holds_the_pages_stepping(serve, page):
     time.sleep(2.0)
     steps = page.evaluate("grainfall.source.sim.t") - t0
     assert 0 < steps <= 2.0 * 20 + 10, steps  # at most the limit, and a stretch beyond it
+
+
+SMALL_GPU = """Object.defineProperty(GPUSupportedLimits.prototype, "maxStorageBufferBindingSize",
+  { get: () => 1024 })"""
+
+
+def test_a_grid_too_large_for_the_gpu_is_streamed_and_the_page_says_why(serve, page):
+    page.add_init_script(SMALL_GPU)  # a GPU whose storage buffers hold 1 KiB
+    _, url = serve(scenes.builtin("pile", 16))
+    open_page(page, url, mode="stream")
+    status = page.locator("#status").inner_text()
+    assert "cannot step the scene here" in status and "binding limit of 1024" in status
+
+
+@pytest.fixture
+def saving_server(tmp_path):
+    """A viewer of the pile (an emitter) whose pages save to ``tmp_path / "page.zarr"``."""
+    server = ViewerServer(
+        Viewer(scenes.builtin("pile", 16), backend="cpu", save_to=tmp_path / "page.zarr"),
+        "127.0.0.1",
+        0,
+    )
+    url = server.start_in_thread()
+    yield server, url, tmp_path / "page.zarr"
+    if server._thread.is_alive():
+        server.stop_thread()
+
+
+def test_the_page_saves_its_grid_to_the_servers_run_and_it_resumes(saving_server, page):
+    server, url, path = saving_server
+    open_page(page, url)
+    page_cells(page, 100)
+    page.click("#save")
+    wait_for(page, "grainfall.lastSaved && grainfall.lastSaved.step === 100")
+    page_cells(page, 150)
+    page.keyboard.press("s")
+    wait_for(page, "grainfall.lastSaved.step === 150")
+    page_cells(page, 120)  # back past the last save: refused, and the run stays as it was
+    page.click("#save")
+    wait_for(page, "grainfall.lastSaved.type === 'error'")
+    assert "not after step 150" in page.locator("#saved").inner_text()
+    server.stop_thread()  # commits the run
+
+    run = open_run(path)
+    assert run.steps == [100, 150] and run.attrs["seed"] == 0
+    scene = scenes.builtin("pile", 16)
+    for k, t in enumerate(run.steps):
+        sim = reference(scene, t)
+        assert np.array_equal(run.frame(k), sim.cells)
+        saved = {n: v for n, v in run.source_totals[k].items() if v}
+        assert saved == {n: v for n, v in sim.source_totals.items() if v}
+    assert main(["run", "--resume", str(path), "--steps", "200"]) == 0  # bit for bit
+    assert np.array_equal(open_run(path).frame(-1), reference(scene, 200).cells)
+
+
+def test_a_streaming_page_saves_the_servers_grid(saving_server, page):
+    server, url, path = saving_server
+    page.goto(url + "?mode=stream")
+    wait_for(page, "grainfall.stats && grainfall.framesDrawn > 0")
+    page.evaluate("grainfall.stepTo(80)")
+    page.click("#save")
+    wait_for(page, "grainfall.lastSaved && grainfall.lastSaved.step === 80")
+    server.stop_thread()
+    assert np.array_equal(open_run(path).frame(0), reference(scenes.builtin("pile", 16), 80).cells)
+
+
+def test_bad_saves_are_refused_with_a_reason(saving_server):
+    import gzip
+    import urllib.request
+
+    _, url, path = saving_server
+    size = 16**3
+
+    def post(body, step="5", totals="{}", origin=None):
+        headers = {"X-Grainfall-Step": step, "X-Grainfall-Totals": totals}
+        if origin:
+            headers["Origin"] = origin
+        request = urllib.request.Request(url + "save", data=body, headers=headers)
+        try:
+            return urllib.request.urlopen(request).status, ""
+        except urllib.error.HTTPError as exc:
+            return exc.code, exc.read().decode()
+
+    good = gzip.compress(scenes.builtin("pile", 16).cells().tobytes())
+    assert post(b"plain bytes") == (400, "the body is not gzip")
+    assert post(gzip.compress(b"\0" * 10))[0] == 400
+    assert post(gzip.compress(b"\0" * (size * 50)))[1].startswith("the body holds 4097+")
+    assert post(gzip.compress(b"\7" * size))[1].startswith("the saved grid holds material id 7")
+    assert "X-Grainfall-Step" in post(good, step="-1")[1]
+    assert "X-Grainfall-Totals" in post(good, totals='{"unobtainium": 3}')[1]
+    assert post(good, origin="http://evil.example")[0] == 403
+    assert not path.exists()
+    assert post(good)[0] == 200 and post(good)[0] == 409  # the same step again

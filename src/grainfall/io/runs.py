@@ -578,17 +578,7 @@ def record(
     else:
         raise InputError(f"record takes a Scene or a Simulation, got {type(source).__name__}")
     _check_schedule(steps, every)
-    attrs = {
-        "version": _version(),
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "scene_name": name,
-        "scene": scene,
-        "scene_dir": str(Path(scene_dir).resolve()),
-        "seed": sim.seed,
-        "backend": sim.backend_name,
-        "every": every,
-        "steps": steps,
-    }
+    attrs = run_attrs(name, scene, scene_dir, sim.seed, sim.backend_name, every, steps)
     if comm is None:
         writer = RunWriter.create(
             out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
@@ -603,6 +593,26 @@ def record(
             chunk_layers=UNIT,
         )  # fmt: skip
     return _record_steps(sim, writer, steps, every, progress, stop)
+
+
+def run_attrs(
+    name: str, scene: dict | None, scene_dir: str | Path, seed: int, backend: str, every: int,
+    steps: int,
+) -> dict[str, Any]:  # fmt: skip
+    """The ``grainfall`` attributes of a new run: what made it (the scene as a dict, where
+    its files are, the seed, the backend) and its schedule (a frame every ``every`` steps up
+    to ``steps``), which :func:`resume` follows."""
+    return {
+        "version": _version(),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "scene_name": name,
+        "scene": scene,
+        "scene_dir": str(Path(scene_dir).resolve()),
+        "seed": seed,
+        "backend": backend,
+        "every": every,
+        "steps": steps,
+    }
 
 
 def resume(

@@ -148,10 +148,12 @@ def page_files() -> dict[str, bytes]:
     return files
 
 
-def manifest(host: str, bundle: str | None) -> bytes:
-    """``manifest.json``: who serves the page (``"server"`` or ``"static"``) and which bundle
-    (``"scene"``, ``"run"`` or None) lies beside it."""
-    return json.dumps({"format": BUNDLE_FORMAT, "host": host, "bundle": bundle}).encode()
+def manifest(host: str, bundle: str | None, saves: bool = False) -> bytes:
+    """``manifest.json``: who serves the page (``"server"`` or ``"static"``), which bundle
+    (``"scene"``, ``"run"`` or None) lies beside it, and whether the server saves frames."""
+    return json.dumps(
+        {"format": BUNDLE_FORMAT, "host": host, "bundle": bundle, "saves": saves}
+    ).encode()
 
 
 def write_site(

@@ -47,6 +47,7 @@ import queue
 import struct
 import threading
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,10 +56,10 @@ from typing import Any
 import numpy as np
 
 from ..backends import cores
-from ..core import MATERIAL_MASK, SOLID_ID, VOID_ID
+from ..core import MATERIAL_MASK, SOLID_ID, VOID_ID, check_grid
 from ..errors import GrainfallError, InputError
 from ..io import zstd
-from ..io.runs import Run, RunError
+from ..io.runs import Run, RunError, RunWriter, run_attrs, update_attrs
 from ..scenes import Scene
 from ..simulation import counts
 from . import bundle
@@ -78,6 +79,10 @@ _REQUIRED = object()
 
 class BadMessage(GrainfallError, ValueError):
     """A client message that closes its connection; the text is the logged reason."""
+
+
+class SaveRefused(GrainfallError, ValueError):
+    """A save that cannot be made; the page is told why, and the connection stays."""
 
 
 def brush_region(shape: tuple[int, int, int], centre: tuple[int, int, int], radius: int):
@@ -189,8 +194,15 @@ class LiveSource:
 
     mode = "live"
 
-    def __init__(self, scene: Scene, backend: str = "auto", seed: int = 0) -> None:
+    def __init__(
+        self, scene: Scene, backend: str = "auto", seed: int = 0, save_to: Path | None = None
+    ) -> None:
         self.scene, self.backend, self.seed = scene, backend, seed
+        self.save_to = save_to
+        self._writer: RunWriter | None = None
+        self._saved = 0  # frames saved to save_to
+        self._last_saved = -1  # the step of the last of them
+        self._save_lock = threading.Lock()
         self.sim = scene.simulation(backend=backend, seed=seed)
         self.materials = scene.materials
         self.shape = self.sim.shape
@@ -218,7 +230,7 @@ class LiveSource:
     def schema(self) -> dict:
         nz, ny, nx = self.shape
         return {
-            "pause": {}, "play": {}, "reset": {},
+            "pause": {}, "play": {}, "reset": {}, "save": {},
             "step": {"n": (int, 1, MAX_PENDING_STEPS, 1)},
             "step_to": {"t": (int, 0, 2**62, _REQUIRED)},
             "speed": {"steps_per_second": (float, MIN_SPEED, 1e7, None)},  # None: no limit
@@ -316,6 +328,7 @@ class LiveSource:
         while not self._commands.empty():  # commands that came as it stopped
             self._commands.get()[1].set_exception(BadMessage("the viewer is stopping"))
         self.sim.close()
+        self._close_run()
 
     def _step_loop(self) -> None:
         import numba
@@ -384,6 +397,9 @@ class LiveSource:
             self._command(self._reset)
         elif kind == "speed":
             self.steps_per_second_limit = message["steps_per_second"]
+        elif kind == "save":
+            grid = self._command(lambda: (self.sim.t, self.sim.cells, dict(self.sim.source_totals)))
+            return self.save(*grid)
         elif kind == "paint":
             centre = (message["x"], message["y"], message["z"])
             changed, step = self._command(
@@ -412,6 +428,39 @@ class LiveSource:
             self.sim.set_region(region, block)
             self.version += 1
         return changed, self.sim.t
+
+    def save(self, t: int, cells: np.ndarray, totals: dict[str, int]) -> dict:
+        """Append the grid of step ``t`` (``uint8``, the scene's shape, tags included) and the
+        source totals to the run at :attr:`save_to`, made at the first save; the reply for
+        the page. A step must come after the last saved one (a run goes forward)."""
+        if self.save_to is None:
+            return {"type": "error", "message": "this viewer saves nothing (start it with --out)"}
+        with self._save_lock:
+            if self._writer is None:
+                if self.save_to.exists():
+                    raise SaveRefused(f"{self.save_to} exists: start the viewer with another --out")
+                attrs = run_attrs(self.scene.name, self.scene.to_dict(), self.scene.base_dir,
+                                  self.seed, "viewer", SAVE_EVERY, t)  # fmt: skip
+                self._writer = RunWriter.create(
+                    self.save_to, self.shape, attrs, materials=self.materials,
+                    first=(t, cells, totals),
+                )  # fmt: skip
+            else:
+                last = self._last_saved
+                if t <= last:
+                    raise SaveRefused(f"step {t} is not after step {last}, saved last: a run "
+                                      "goes forward (reset, then step past it)")  # fmt: skip
+                self._writer.append(t, cells, totals)
+            self._last_saved, self._saved = t, self._saved + 1
+            return {"type": "saved", "step": t, "frame": self._saved - 1,
+                    "path": str(self.save_to)}  # fmt: skip
+
+    def _close_run(self) -> None:
+        """Commit the frames saved, and make the last one the run's target step."""
+        if self._writer is not None:
+            self._writer.close()
+            update_attrs(self.save_to, steps=self._last_saved)
+            self._writer = None
 
     def _reset(self) -> None:
         old = self.sim
@@ -478,7 +527,7 @@ class PlaybackSource:
 
 
 #: Commands only one kind of source takes, and what the other kind says of them.
-_LIVE_ONLY = {"step", "step_to", "reset", "speed", "paint"}
+_LIVE_ONLY = {"step", "step_to", "reset", "speed", "paint", "save"}
 _PLAYBACK_ONLY = {"seek"}
 
 
@@ -490,13 +539,22 @@ class Viewer:
             :class:`~grainfall.io.runs.Run` to play back.
         backend, seed: for a scene's simulation.
         fps: the most frames a second sent to each streaming page.
+        save_to: where pages save a live scene's frames, as a run (made at the first save);
+            None: the page cannot save.
     """
 
     def __init__(
-        self, source: Scene | Run, backend: str = "auto", seed: int = 0, fps: float = 30.0
+        self,
+        source: Scene | Run,
+        backend: str = "auto",
+        seed: int = 0,
+        fps: float = 30.0,
+        save_to: str | Path | None = None,
     ) -> None:
-        live = isinstance(source, Scene)
-        self.source = LiveSource(source, backend, seed) if live else PlaybackSource(source)
+        if isinstance(source, Scene):
+            self.source = LiveSource(source, backend, seed, Path(save_to) if save_to else None)
+        else:
+            self.source = PlaybackSource(source)
         self.fps = fps
         self.materials = self.source.materials
         self.shape = self.source.shape
@@ -590,6 +648,9 @@ class Viewer:
         return message
 
 
+#: The schedule of a run saved from the page, which ``grainfall run --resume`` follows.
+SAVE_EVERY = 25
+
 #: Seconds between two counts of a running grid's materials for the stats.
 COUNTS_EVERY = 1.0
 
@@ -651,6 +712,37 @@ def _header(magic: bytes, sequence: int, step: int, frame: int, shape) -> bytes:
     return magic + struct.pack("<IQIIII", sequence, step, nx, ny, nz, frame)
 
 
+def _save_headers(headers, materials) -> tuple[int, dict[str, int]]:
+    """The step and source totals of a save request, or ValueError naming what is wrong."""
+    step = headers.get("X-Grainfall-Step", "")
+    if not step.isdigit() or len(step) > 19:
+        raise ValueError(f"X-Grainfall-Step: expected a step >= 0, got {step[:40]!r}")
+    try:
+        totals = json.loads(headers.get("X-Grainfall-Totals", "{}"))
+    except ValueError:
+        raise ValueError("X-Grainfall-Totals: not JSON") from None
+    names = set(materials.names)
+    if not isinstance(totals, dict) or not all(
+        k in names and isinstance(v, int) and not isinstance(v, bool) for k, v in totals.items()
+    ):
+        raise ValueError("X-Grainfall-Totals: expected counts (integers) by material name")
+    return int(step), totals
+
+
+def _grid_from_gzip(body: bytes, shape: tuple[int, int, int], materials) -> np.ndarray:
+    """The grid in a gzipped body, inflated no further than the grid's size."""
+    size = int(np.prod(shape))
+    inflate = zlib.decompressobj(wbits=31)
+    try:
+        raw = inflate.decompress(body, size + 1)
+    except zlib.error:
+        raise ValueError("the body is not gzip") from None
+    if len(raw) != size or inflate.unconsumed_tail or not inflate.eof:
+        raise ValueError(f"the body holds {len(raw)}+ bytes, not the grid's {size}")
+    cells = np.frombuffer(raw, np.uint8).reshape(shape)
+    return check_grid(cells.copy(), len(materials), "the saved grid")
+
+
 def _one_numba_thread() -> None:
     import numba
 
@@ -679,17 +771,24 @@ class ViewerServer:
     def app(self):
         from aiohttp import web
 
-        app = web.Application(middlewares=[self._same_origin_only()])
+        nz, ny, nx = self.viewer.shape
+        # a saved grid comes gzipped: at most a little more than the grid itself
+        app = web.Application(
+            middlewares=[self._same_origin_only()], client_max_size=nz * ny * nx + 2**20
+        )
         files = bundle.page_files()
         app.router.add_get("/", self._file(files["index.html"], "index.html"))
         for name, body in files.items():
             app.router.add_get(f"/{name}", self._file(body, name))
         has_scene = self.viewer.source.mode == "live"
-        manifest = bundle.manifest("server", "scene" if has_scene else None)
+        saves = has_scene and self.viewer.source.save_to is not None
+        manifest = bundle.manifest("server", "scene" if has_scene else None, saves=saves)
         app.router.add_get("/manifest.json", self._file(manifest, "manifest.json"))
         if has_scene:
             for name in ("scene.json", "cells.bin.gz", "table.bin.gz"):
                 app.router.add_get(f"/{name}", self._bundle_file(name))
+        if saves:
+            app.router.add_post("/save", self._save)
         app.router.add_get("/ws", self._websocket)
         app.router.add_get("/favicon.ico", _no_content)
         return app
@@ -746,6 +845,26 @@ class ViewerServer:
                                 headers={"Cache-Control": "no-store"})  # fmt: skip
 
         return handler
+
+    async def _save(self, request):
+        """A page that steps the scene itself saves its grid: the body is the grid (``uint8``,
+        C order ``(nz, ny, nx)``, tags included), gzipped; headers ``X-Grainfall-Step`` and
+        ``X-Grainfall-Totals`` (JSON: the sources' totals by material name). A bad request
+        gets 400 and a one-line reason, a save that cannot be made 409."""
+        from aiohttp import web
+
+        try:
+            t, totals = _save_headers(request.headers, self.viewer.materials)
+            cells = _grid_from_gzip(await request.read(), self.viewer.shape, self.viewer.materials)
+        except ValueError as exc:
+            log.warning("viewer: refused a save: %s", exc)
+            return web.Response(status=400, text=str(exc))
+        loop = asyncio.get_running_loop()
+        try:
+            reply = await loop.run_in_executor(None, self.viewer.source.save, t, cells, totals)
+        except SaveRefused as exc:
+            return web.Response(status=409, text=str(exc))
+        return web.json_response(reply)
 
     async def start(self) -> str:
         """Start serving; returns the page's address."""
@@ -820,8 +939,11 @@ class ViewerServer:
                     if not client.allow():
                         raise BadMessage(f"more than {MAX_RATE:.0f} messages a second")
                     command = self.viewer.validate(msg.data)
-                    # off the event loop: a command may wait for the stepping thread's lock
-                    reply = await loop.run_in_executor(None, self.viewer.handle, command)
+                    # off the event loop: a command waits for the stretch of steps under way
+                    try:
+                        reply = await loop.run_in_executor(None, self.viewer.handle, command)
+                    except SaveRefused as exc:
+                        reply = {"type": "error", "message": str(exc)}
                 except BadMessage as exc:
                     log.warning("viewer: closing %s: %s", peer, exc)
                     await ws.close(code=1008, message=str(exc)[:120].encode())
@@ -868,9 +990,9 @@ class ViewerServer:
 
 
 def serve(source: Scene | Run, backend: str = "auto", host: str = "127.0.0.1",
-          port: int = 8765, seed: int = 0) -> None:  # fmt: skip
-    """Serve until Ctrl-C, printing the address."""
-    viewer = Viewer(source, backend=backend, seed=seed)
+          port: int = 8765, seed: int = 0, save_to: Path | None = None) -> None:  # fmt: skip
+    """Serve until Ctrl-C, printing the address; pages save a scene's frames to ``save_to``."""
+    viewer = Viewer(source, backend=backend, seed=seed, save_to=save_to)
     server = ViewerServer(viewer, host, port)
 
     async def main():

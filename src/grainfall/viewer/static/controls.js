@@ -69,6 +69,7 @@ export function wireControls({ state, canvas, strokeAt, nextFrame, requestDraw, 
   $("step").addEventListener("click", () => source().step(1));
   $("reset").addEventListener("click", () => source().reset());
   $("shot").addEventListener("click", screenshot);
+  $("save").addEventListener("click", () => source().save());
   $("speed").addEventListener("change", (e) => source().speed(e.target.value ? Number(e.target.value) : null));
   $("frame").addEventListener("input", (e) => source().seek(Number(e.target.value)));
   $("brush").addEventListener("input", (e) => setBrush(Number(e.target.value)));
@@ -106,6 +107,7 @@ export function wireControls({ state, canvas, strokeAt, nextFrame, requestDraw, 
     else if (k === "n" || k === "N") source().step(1);
     else if (k === "r" || k === "R") source().reset();
     else if (k === "c" || k === "C") screenshot();
+    else if ((k === "s" || k === "S") && !$("save").hidden) source().save();
     else if (k === "o" || k === "O") selectTool("orbit");
     else if (k === "p" || k === "P") selectTool("pour");
     else if (k === "e" || k === "E") selectTool("erase");

@@ -56,7 +56,10 @@ export class LocalSource {
     this.handlers.onInfo(this.info);
     this.handlers.onStatus("stepping on this page with WebGPU");
     this.connected = true;
-    this.loop();
+    this.loop().catch((error) => { // the GPU device lost, say: stop and say why
+      this.connected = false;
+      this.handlers.onError(new Error(`stepping stopped: ${error.message || error}`));
+    });
   }
 
   // Run a command between stretches of steps, so it sees the grid at one step.
@@ -147,6 +150,19 @@ export class LocalSource {
       const message = { type: "painted", tool: stroke.tool, changed, center: [stroke.x, stroke.y, stroke.z],
         radius: stroke.radius, step: this.sim.t };
       this.handlers.onPainted(message);
+      return message;
+    });
+  }
+
+  // Send the grid and the sources' totals to the server, which adds them to its run.
+  save() {
+    return this.command(async () => {
+      const cells = await this.sim.readCells();
+      const body = await new Response(new Blob([cells]).stream().pipeThrough(new CompressionStream("gzip"))).arrayBuffer();
+      const response = await fetch("save", { method: "POST", body,
+        headers: { "X-Grainfall-Step": String(this.sim.t), "X-Grainfall-Totals": JSON.stringify(this.sim.sourceTotals) } });
+      const message = response.ok ? await response.json() : { type: "error", message: await response.text() };
+      this.handlers.onSaved(message);
       return message;
     });
   }

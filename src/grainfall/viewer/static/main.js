@@ -1,6 +1,7 @@
 // The grainfall page: picks where the grid comes from (a source), draws it, and wires the
 // controls. Sources share one interface (start, play, pause, step, reset, speed, paint, seek,
-// stepTo, readCells; they report through onInfo, onFrame, onStats, onPainted, onStatus):
+// save, stepTo, readCells; they report through onInfo, onFrame, onStats, onPainted, onSaved,
+// onStatus, onError):
 //   webgpu    the page steps a scene bundle itself (local.js), where the browser has WebGPU;
 //   stream    a grainfall server steps and sends frames over a WebSocket (stream.js);
 //   playback  a saved run from files (playback.js), or streamed by a server.
@@ -23,7 +24,7 @@ const state = {
   mode: null, info: null, dims: [0, 0, 0], cells: null, step: 0, frameIndex: 0,
   camera: new Camera(), tool: "orbit", material: 4, brush: 2, paused: false, playing: false,
   counts: {}, framesReceived: 0, framesDrawn: 0, connected: false, lastPainted: null,
-  closed: null, stats: null, frameHistory: [], framesPerSecond: 0, error: null,
+  closed: null, stats: null, frameHistory: [], framesPerSecond: 0, error: null, fallback: null, lastSaved: null,
   pause: () => { state.paused = true; state.source.pause(); },
   play: () => { state.paused = false; state.source.play(); },
   stepTo: (t) => state.source.stepTo(t),
@@ -63,6 +64,11 @@ const handlers = {
     if (state.info && state.info.mode === "live") state.paused = stats.paused;
     showStats(stats);
   },
+  onSaved(message) {
+    state.lastSaved = message;
+    $("saved").textContent = message.type === "saved"
+      ? `saved step ${message.step} as frame ${message.frame} of ${message.path}` : `not saved: ${message.message}`;
+  },
   onPainted(message) {
     state.lastPainted = message;
     $("painted").textContent = `last stroke: ${message.changed} cells (${message.tool})`;
@@ -70,7 +76,11 @@ const handlers = {
   onStatus(text) {
     state.connected = state.source.connected;
     state.closed = state.source.closed || null;
-    $("status").textContent = text;
+    $("status").textContent = state.fallback ? `${text}: ${state.fallback}` : text;
+  },
+  onError(error) {
+    state.error = String(error.message || error);
+    $("status").textContent = state.error;
   },
 };
 
@@ -155,18 +165,24 @@ function strokeAt(event) {
 
 let controls = null;
 
-async function chooseSource() {
-  const response = await fetch("manifest.json");
-  const manifest = response.ok ? await response.json() : { host: "server", bundle: null };
+async function chooseSource(manifest) {
   const wanted = new URLSearchParams(location.search).get("mode");
   if (manifest.bundle === "run") return new FilePlayback(handlers);
   if (manifest.bundle === "scene" && wanted !== "stream") {
     const gpu = await requestDevice();
-    if (gpu) return new LocalSource(handlers, gpu, await loadScene());
-    if (manifest.host !== "server") {
-      throw new Error("this browser has no WebGPU, which this page needs to step the scene; "
-        + "open it in a browser with WebGPU (Chrome, Edge, Safari 18+), or run it with `grainfall view`");
+    let why = "this browser has no WebGPU";
+    if (gpu) {
+      try {
+        return new LocalSource(handlers, gpu, await loadScene());
+      } catch (error) { // the grid is larger than this GPU takes, say: stream it if a server can
+        why = `this page cannot step the scene here (${error.message})`;
+      }
     }
+    if (manifest.host !== "server") {
+      throw new Error(`${why}, which this page needs to step the scene; open it in a browser with `
+        + "WebGPU (recent Chrome or Edge, among others), or run it with `grainfall view`");
+    }
+    state.fallback = why;
   }
   return new StreamSource(handlers);
 }
@@ -174,15 +190,17 @@ async function chooseSource() {
 async function main() {
   try {
     renderer = new Renderer(canvas, await loadShaders());
-    const source = await chooseSource();
+    const response = await fetch("manifest.json");
+    const manifest = response.ok ? await response.json() : { host: "server", bundle: null, saves: false };
+    const source = await chooseSource(manifest);
+    $("save").hidden = !manifest.saves;
     state.source = source;
     state.mode = source.mode;
     controls = wireControls({ state, canvas, strokeAt, nextFrame, requestDraw: () => { dirty = true; }, draw });
     await source.start();
     requestAnimationFrame(loop);
   } catch (error) {
-    state.error = String(error.message || error);
-    $("status").textContent = state.error;
+    handlers.onError(error);
     throw error;
   }
 }

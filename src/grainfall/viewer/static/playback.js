@@ -52,6 +52,7 @@ export class FilePlayback {
   reset() {}
   speed() {}
   paint() {}
+  save() {}
 
   stepTo(t) {
     const frame = this.run.steps.indexOf(t);

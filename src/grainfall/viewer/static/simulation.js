@@ -23,6 +23,8 @@ export class PageSimulation {
 
   reset() {
     this.t = this.scene.t;
+    // net cells each material gained (emitters) or lost (drains), as Simulation.source_totals
+    this.sourceTotals = Object.fromEntries(this.scene.materials.map((m) => [m.name, 0]));
     this.grid.setCells(this.initial);
     this.holdsFluid = this.hasFluid(this.initial);
   }
@@ -72,6 +74,7 @@ export class PageSimulation {
       return n;
     });
     if (changed && source.action === "emit") this.holdsFluid ||= this.fluids.has(source.material);
+    this.sourceTotals[this.scene.materials[source.material].name] += source.action === "emit" ? changed : -changed;
   }
 
   // Read the cells of region [[z0, z1], [y0, y1], [x0, x1]] (a Uint8Array in C order), let

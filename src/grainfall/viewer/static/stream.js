@@ -36,6 +36,7 @@ export class StreamSource {
       if (message.type === "info") { this.info = message; this.handlers.onInfo(message); }
       else if (message.type === "stats") { this.paused = message.paused; this.handlers.onStats(message); }
       else if (message.type === "painted") this.handlers.onPainted(message);
+      else if (message.type === "saved" || message.type === "error") this.handlers.onSaved(message);
     };
   }
 
@@ -86,6 +87,7 @@ export class StreamSource {
   speed(stepsPerSecond) { this.send({ type: "speed", steps_per_second: stepsPerSecond }); }
   paint(stroke) { this.send({ type: "paint", ...stroke }); }
   seek(frame) { this.send({ type: "seek", frame }); }
+  save() { this.send({ type: "save" }); } // the server saves its own grid
 
   // Pause and bring the server's grid to step t (from a reset where it is past t); resolves
   // once a frame of step t has arrived.
