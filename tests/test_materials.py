@@ -81,3 +81,31 @@ def test_from_dict_names_the_bad_entry():
         MaterialTable.from_dict(
             {"materials": [materials.VOID.to_dict(), {"name": "solid", "kind": "solid"}]}
         )
+
+
+def test_an_angle_of_repose_is_for_granular_materials_within_its_range():
+    clay = Material("clay", "granular", 1800.0, repose=55)
+    assert clay.repose == 55 and clay.to_dict()["repose"] == 55
+    assert "repose" not in materials.SAND.to_dict()  # without one: as before
+    table = materials.default().with_material(clay)
+    assert MaterialTable.from_dict(table.to_dict())["clay"].repose == 55
+    with pytest.raises(ValueError, match="repose is for granular materials, not liquid"):
+        Material("syrup", "liquid", 1300.0, repose=40)
+    with pytest.raises(ValueError, match=r"repose must be an angle in degrees in 20\.\.70"):
+        Material("cliff", "granular", 1800.0, repose=85)
+    with pytest.raises(ValueError, match="repose must be"):
+        Material("cliff", "granular", 1800.0, repose="steep")
+
+
+def test_the_example_scene_pours_two_angles_side_by_side():
+    from pathlib import Path
+
+    from grainfall.scenes import Scene
+
+    scene = Scene.load(Path(__file__).parents[1] / "examples" / "scenes" / "repose.toml")
+    assert scene.materials["dry sand"].repose == 30 and scene.materials["clay"].repose == 55
+    sim = scene.simulation(backend="cpu")
+    sim.step(120)
+    counts = sim.counts()
+    assert counts["dry sand"] == sim.source_totals["dry sand"] > 0
+    assert counts["clay"] == sim.source_totals["clay"] > 0

@@ -43,6 +43,19 @@ def test_sand_column_forms_a_round_heap_at_the_designed_angle(backend):
     assert 30.0 <= angle <= 45.0
 
 
+@pytest.mark.parametrize("angle", [30.0, 45.0, 60.0])
+def test_a_material_with_an_angle_of_repose_heaps_at_it_and_round(backend, angle):
+    """Material(repose=...): a collapsed column stands within 3 degrees of the angle asked
+    for, with the same radius along the axes and the diagonals (within 10%)."""
+    from grainfall.validate.angles import material_table
+    from grainfall.validate.repose import collapse, flank_angles, radii
+
+    height = collapse(material_table(angle), "grains", 40, backend, width=8)
+    assert abs(flank_angles(height)["all"] - angle) <= 3.0
+    radius = radii(height)
+    assert abs(radius["axes"] / radius["diagonals"] - 1) <= 0.1
+
+
 def test_water_levels_out(backend):
     n = 14
     cells = np.zeros((16, n, n), np.uint8)

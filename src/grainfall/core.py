@@ -60,8 +60,16 @@ JET_HEAD = 32
 #: bits of the exit's hash (:func:`jet_bits`) are below this; shape ``(JET_HEAD + 1,)``, int64.
 JET_ACCEPT = np.array([round(65536 * (d / JET_HEAD) ** 0.5) for d in range(JET_HEAD + 1)])
 
+#: The sliding pass (angles of repose): the 8 horizontal directions ``(dy, dx)`` a grain
+#: may slide in, axes first, and how many columns along each it looks (and slides at most).
+SLIDE_DIRECTIONS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+SLIDE_REACH = 8
+#: Cells of roughness a slope may show within the reach before it counts as too steep.
+SLIDE_SLACK = 1.0
+
 _GOLDEN = 0x9E3779B9
 _LEVEL_SALT = 0x6A09E667
+_SLIDE_SALT = 0xBB67AE85
 _U32 = 0xFFFFFFFF
 
 
@@ -133,6 +141,11 @@ def segments(t: int, n: int) -> list[tuple[int, int, bool]]:
 def level_key(t: int, seed: int) -> int:
     """The key of the levelling pass after step ``t``: a uint32 as int."""
     return mix32(step_key(t, seed) ^ _LEVEL_SALT)
+
+
+def slide_key(t: int, seed: int) -> int:
+    """The key of the sliding pass after step ``t``: a uint32 as int."""
+    return mix32(step_key(t, seed) ^ _SLIDE_SALT)
 
 
 def cell_hash(z, y, x, key: int):

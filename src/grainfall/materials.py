@@ -43,6 +43,11 @@ class Material:
         color: display colour, ``(r, g, b, a)`` with each in 0..255 (``a`` 255 is opaque).
         mobility: probability, in (0, 1], that a possible sideways move (toppling, spreading)
             of this material happens in a step. Falling is always certain.
+        repose: for a granular material, its angle of repose in degrees
+            (:data:`REPOSE_RANGE`): it then does not topple in the block rules, and the
+            sliding pass (:mod:`grainfall.backends.sliding`) lets its heaps stand at that
+            angle. None: the lattice's own slopes (45 degrees along the axes, 35.3 along the
+            diagonals), as before.
     """
 
     name: str
@@ -50,6 +55,7 @@ class Material:
     density: float
     color: tuple[int, int, int, int] = (128, 128, 128, 255)
     mobility: float = 1.0
+    repose: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -78,6 +84,18 @@ class Material:
             raise ValueError(
                 f"material {self.name!r}: mobility must be in (0, 1], got {self.mobility!r}"
             )
+        if self.repose is not None:
+            lo, hi = REPOSE_RANGE
+            if self.kind is not Kind.GRANULAR:
+                raise ValueError(
+                    f"material {self.name!r}: repose is for granular materials, "
+                    f"not {self.kind.value}"
+                )
+            if not _is_real(self.repose) or not lo <= self.repose <= hi:
+                raise ValueError(
+                    f"material {self.name!r}: repose must be an angle in degrees in "
+                    f"{lo:g}..{hi:g}, got {self.repose!r}"
+                )
 
     def to_dict(self) -> dict:
         return {
@@ -86,7 +104,13 @@ class Material:
             "density": self.density,
             "color": list(self.color),
             "mobility": self.mobility,
+            **({"repose": self.repose} if self.repose is not None else {}),
         }
+
+
+#: The angles of repose, in degrees, that a material may ask for: the sliding pass holds
+#: heaps within 3 degrees of these (its reach sets the finest slope it resolves).
+REPOSE_RANGE = (20.0, 70.0)
 
 
 def _is_real(value: object) -> bool:
@@ -181,7 +205,7 @@ class MaterialTable:
         for i, entry in enumerate(entries):
             if not isinstance(entry, Mapping):
                 raise ValueError(f"materials[{i}] must be a table of fields, got {entry!r}")
-            unknown = set(entry) - {"name", "kind", "density", "color", "mobility"}
+            unknown = set(entry) - {"name", "kind", "density", "color", "mobility", "repose"}
             if unknown:
                 raise ValueError(f"materials[{i}]: unknown field(s) {', '.join(sorted(unknown))}")
             missing = {"name", "kind", "density"} - set(entry)

@@ -32,7 +32,9 @@ The rules, applied to a block in the orientation chosen by its random symmetry:
 
 Beyond the table, :attr:`Rules.levelling` lists the liquids and gases in the order the
 levelling pass treats them (see :mod:`grainfall.backends.reference`), each with the fluids it
-displaces.
+displaces, and :attr:`Rules.sliding` the granular materials with an angle of repose
+(``Material.repose``): those never topple in the table (they fall and sink only), and the
+sliding pass (:mod:`grainfall.backends.sliding`) moves them instead.
 
 Solid cells are fixed points of every entry; the compiler checks it. Compiling runs in
 parallel (numba) and the result is cached on disk, keyed by the physical fields of the table
@@ -44,6 +46,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 from dataclasses import dataclass
 from functools import cached_property
@@ -52,7 +55,16 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from .core import IDENTITY, INVERSE_SYMMETRIES, MAX_MATERIALS, PERM_MASK, THRESHOLD_SHIFT
+from .core import (
+    IDENTITY,
+    INVERSE_SYMMETRIES,
+    MAX_MATERIALS,
+    PERM_MASK,
+    SLIDE_DIRECTIONS,
+    SLIDE_REACH,
+    SLIDE_SLACK,
+    THRESHOLD_SHIFT,
+)
 from .files import write_atomic
 from .materials import Kind, MaterialTable
 
@@ -63,6 +75,7 @@ _SOURCE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
 
 _KIND_CODE = {Kind.VOID: 0, Kind.SOLID: 1, Kind.GRANULAR: 2, Kind.LIQUID: 3, Kind.GAS: 4}
 _VOID, _SOLID, _GRANULAR, _LIQUID, _GAS = 0, 1, 2, 3, 4
+_STACKING = 5  # a granular material with an angle of repose: it falls and sinks, never topples
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,6 +95,25 @@ class Levelling:
 
 
 @dataclass(frozen=True, eq=False)
+class Sliding:
+    """How the sliding pass treats one granular material with an angle of repose.
+
+    Attributes:
+        material: its id.
+        enters: ``bool`` array of shape ``(8,)``: ``enters[i]`` when a grain of it may move into
+            a cell of material ``i`` (void, and liquids and gases lighter than it).
+        limits: ``int64`` array of shape ``(8, SLIDE_REACH)``: a grain is unstable toward
+            direction ``d`` (:data:`grainfall.core.SLIDE_DIRECTIONS`) when the ``k``-th column
+            along it is open more than ``limits[d, k - 1]`` cells down from the grain's height
+            (:mod:`grainfall.backends.sliding`).
+    """
+
+    material: int
+    enters: np.ndarray
+    limits: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class Rules:
     """A compiled transition table.
 
@@ -91,6 +123,8 @@ class Rules:
         table: ``uint32`` array of ``k**8`` entries (see the module docstring).
         key: hex digest identifying the physics of ``materials`` and the compiler version.
         levelling: the fluids of the levelling pass, in the order it treats them (by id).
+        sliding: the granular materials with an angle of repose, which the sliding pass
+            moves after the levelling pass (by id).
     """
 
     materials: MaterialTable
@@ -98,6 +132,7 @@ class Rules:
     table: np.ndarray
     key: str
     levelling: tuple[Levelling, ...] = ()
+    sliding: tuple[Sliding, ...] = ()
 
     def index(self, block_materials) -> int:
         """Index of a block state given its 8 material ids in cell order."""
@@ -134,7 +169,7 @@ def cache_dir() -> Path:
 
 def rules_key(materials: MaterialTable, radix: int) -> str:
     """Digest of what the table depends on: kinds, densities, mobilities, radix, compiler."""
-    physics = [(m.kind.value, float(m.density), float(m.mobility)) for m in materials]
+    physics = [(m.kind.value, float(m.density), float(m.mobility), m.repose) for m in materials]
     blob = json.dumps(
         {"v": COMPILER_VERSION, "src": _SOURCE_DIGEST, "radix": radix, "materials": physics}
     )
@@ -165,7 +200,7 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
         table = compile_table(materials, radix)
         if cache:
             _save_cached(path, table)
-    rules = Rules(materials, radix, table, key, levelling_of(materials))
+    rules = Rules(materials, radix, table, key, levelling_of(materials), sliding_of(materials))
     if cache:
         _memory_cache[key] = rules
     return rules
@@ -180,7 +215,7 @@ def compile_table(materials: MaterialTable, radix: int) -> np.ndarray:
     order = sorted(range(len(materials)), key=lambda i: materials[i].density)
     for rank, i in enumerate(order):
         m = materials[i]
-        kind[i] = _KIND_CODE[m.kind]
+        kind[i] = _STACKING if m.repose is not None else _KIND_CODE[m.kind]
         heaviness[i] = rank
         reject[i] = min(255, round((1.0 - m.mobility) * 256))
     table = np.empty(radix**8, dtype=np.uint32)
@@ -202,6 +237,31 @@ def levelling_of(materials: MaterialTable) -> tuple[Levelling, ...]:
             if other.kind in fluid and j != i:
                 displaces[j] = other.density > m.density if rises else other.density < m.density
         out.append(Levelling(i, rises, displaces))
+    return tuple(out)
+
+
+def sliding_of(materials: MaterialTable) -> tuple[Sliding, ...]:
+    """The granular materials of ``materials`` with an angle of repose, by id: what each
+    enters, and its instability limits per direction and distance (the sliding pass's
+    specification, :mod:`grainfall.backends.sliding`)."""
+    out = []
+    for i, m in enumerate(materials):
+        if m.repose is None:
+            continue
+        enters = np.zeros(MAX_MATERIALS, dtype=np.bool_)
+        for j, other in enumerate(materials):
+            fluid = other.kind in (Kind.VOID, Kind.LIQUID, Kind.GAS)
+            enters[j] = fluid and other.density < m.density
+        slope = math.tan(math.radians(m.repose))
+        limits = np.empty((len(SLIDE_DIRECTIONS), SLIDE_REACH), dtype=np.int64)
+        for d, (dy, dx) in enumerate(SLIDE_DIRECTIONS):
+            for k in range(1, SLIDE_REACH + 1):
+                rise = k * math.hypot(dy, dx) * slope
+                # the angle itself at the full reach, to the nearest cell; a cell of roughness
+                # allowed at shorter range, where a lattice slope is a staircase
+                slack = 0.5 if k == SLIDE_REACH else SLIDE_SLACK
+                limits[d, k - 1] = math.floor(rise + slack)
+        out.append(Sliding(i, enters, limits))
     return tuple(out)
 
 

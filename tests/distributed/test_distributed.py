@@ -19,6 +19,7 @@ from grainfall.errors import InputError
 from grainfall.io.runs import open_run
 
 HERE = Path(__file__).parent
+EXAMPLES = HERE.parents[1] / "examples" / "scenes"
 MPIRUN = shutil.which("mpirun")
 
 
@@ -140,6 +141,14 @@ def test_errors_under_mpirun_are_one_line_and_end_every_process(tmp_path):
     assert done.returncode != 0 and "Traceback" not in done.stderr
     assert "stored in 1 chunk(s) of 16 layers" in done.stderr
     assert open_run(alone).steps == [0, 4]  # untouched
+
+
+def test_an_angle_of_repose_is_refused_in_a_distributed_run_in_one_line(tmp_path):
+    done = mpirun(2, *grainfall("run", str(EXAMPLES / "repose.toml"), "--steps", "4", "--out",
+                                str(tmp_path / "r.zarr")), timeout=120)  # fmt: skip
+    assert done.returncode != 0 and "Traceback" not in done.stderr
+    assert "dry sand, clay have an angle of repose" in done.stderr
+    assert "run on one process" in done.stderr
 
 
 def test_slabs_are_whole_units_as_even_as_they_come():

@@ -6,6 +6,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from grainfall.core import MATERIAL_MASK
 from grainfall.io.runs import open_run
 from grainfall.viewer.server import Viewer, ViewerServer, brush_region, paint
 
+EXAMPLES = Path(__file__).parents[2] / "examples" / "scenes"
 NO_WEBGPU = "Object.defineProperty(navigator, 'gpu', { value: undefined })"
 
 
@@ -282,3 +284,14 @@ def test_bad_saves_are_refused_with_a_reason(saving_server):
     assert post(good, origin="http://evil.example")[0] == 403
     assert not path.exists()
     assert post(good)[0] == 200 and post(good)[0] == 409  # the same step again
+
+
+def test_a_scene_with_an_angle_of_repose_is_streamed(serve, page, tmp_path, capsys):
+    from grainfall.scenes import Scene
+
+    scene = Scene.load(EXAMPLES / "repose.toml")
+    _, url = serve(scene)  # the page does not slide grains yet: the server steps
+    open_page(page, url, mode="stream")
+    assert main(["web", str(EXAMPLES / "repose.toml"), "--out", str(tmp_path / "s")]) == 2
+    assert "angle of repose, which the page does not step yet" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()

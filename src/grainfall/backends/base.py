@@ -11,7 +11,7 @@ from ..core import segments
 from ..errors import GrainfallError
 from ..rules import Rules
 from . import levelling
-from .levelling import has_fluid
+from .levelling import has_pass_materials
 
 #: Sparse stepping (cpu, wgpu) tracks the grid in bricks of ``BRICK**3`` cells.
 BRICK_SHIFT = 3
@@ -71,12 +71,13 @@ class Backend(abc.ABC):
     subclasses implement both, and :meth:`run` calls them in order.
 
     Every write goes through :meth:`set_cells` or :meth:`set_region`, which call
-    :meth:`_note_written`; steps conserve every count, so :attr:`holds_fluid` stays exact and
-    the pass, a no-op without liquids and gases, is skipped then.
+    :meth:`_note_written`; steps conserve every count, so :attr:`holds_pass_materials` stays
+    exact, and the passes, no-ops without liquids, gases and grains with an angle of repose,
+    are skipped then.
     """
 
     name: ClassVar[str]
-    holds_fluid: bool = False
+    holds_pass_materials: bool = False
 
     @classmethod
     @abc.abstractmethod
@@ -100,7 +101,7 @@ class Backend(abc.ABC):
     def run(self, t: int, n: int, seed: int, wait: bool = True) -> None:
         """Advance the grid by steps ``t, t+1, ..., t+n-1``; with ``wait``, return when they
         are done (a GPU backend may otherwise return with them queued: reading cells waits)."""
-        if not self.holds_fluid:
+        if not self.holds_pass_materials:
             self.run_blocks(t, n, seed)
         else:
             for first, count, then_level in segments(t, n):
@@ -123,10 +124,10 @@ class Backend(abc.ABC):
         """The levelling pass after step ``t``."""
 
     def _note_written(self, values: np.ndarray, whole: bool) -> None:
-        """Keep :attr:`holds_fluid` true to the grid after ``values`` were written to it
+        """Keep :attr:`holds_pass_materials` true to the grid after ``values`` were written to it
         (``whole``: they are the whole grid)."""
-        fluid = has_fluid(values, self._rules)
-        self.holds_fluid = fluid if whole else self.holds_fluid or fluid
+        fluid = has_pass_materials(values, self._rules)
+        self.holds_pass_materials = fluid if whole else self.holds_pass_materials or fluid
 
     @abc.abstractmethod
     def get_cells(self) -> np.ndarray:

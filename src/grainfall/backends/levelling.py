@@ -21,6 +21,7 @@ import numpy as np
 
 from ..core import JET_ACCEPT, level_key, material_counts
 from ..rules import Rules
+from . import sliding
 
 _NONE = np.int64(1) << 62
 
@@ -361,8 +362,9 @@ class PassResult:
 
     Attributes:
         moved: ``(k, 3)`` int64 ``(z, y, x)`` of the cells it swapped (each move is 2 cells).
-        settled: no body of any fluid had a source above an exit, so the pass moved nothing
-            and moves nothing, whatever its key, until some cell changes.
+        settled: no body of any fluid had a source above an exit and no grain slid, so the
+            passes moved nothing and move nothing, whatever their keys, until some cell
+            changes.
     """
 
     moved: np.ndarray
@@ -370,7 +372,8 @@ class PassResult:
 
 
 def level(view: np.ndarray, rules: Rules, t: int, seed: int) -> PassResult:
-    """The levelling pass after step ``t`` on ``view`` (uint8, (nz, ny, nx)), in place.
+    """The levelling pass after step ``t`` on ``view`` (uint8, (nz, ny, nx)), in place, and
+    the sliding pass after it (:mod:`grainfall.backends.sliding`).
 
     ``view`` may be a strided view (such as a padded grid's interior).
     """
@@ -386,13 +389,16 @@ def level(view: np.ndarray, rules: Rules, t: int, seed: int) -> PassResult:
         settled &= not live
         z, y, x = np.unravel_index(flat, (nz, ny, nx))
         moved.append(np.stack([nz - 1 - z if fluid.rises else z, y, x], axis=1))
-    cells = np.concatenate(moved) if moved else np.empty((0, 3), dtype=np.int64)
+    slid = sliding.slide(view, rules, t, seed)  # then the grains with an angle of repose
+    settled &= not slid.size
+    cells = np.concatenate([*moved, slid])
     return PassResult(cells.astype(np.int64, copy=False), settled)
 
 
-def has_fluid(cells: np.ndarray, rules: Rules) -> bool:
-    """Whether ``cells`` hold a material that the levelling pass moves."""
-    if not rules.levelling:
+def has_pass_materials(cells: np.ndarray, rules: Rules) -> bool:
+    """Whether ``cells`` hold a material that the levelling or the sliding pass moves."""
+    movers = [f.material for f in rules.levelling] + [s.material for s in rules.sliding]
+    if not movers:
         return False
     present = material_counts(cells)
-    return bool(any(present[f.material] for f in rules.levelling))
+    return bool(any(present[m] for m in movers))

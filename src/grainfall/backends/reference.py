@@ -2,7 +2,8 @@
 every other backend must equal it bit for bit.
 
 Step ``t`` is the block step of :func:`block_step`, then, when ``levels_after(t)`` (one step
-in ``LEVEL_EVERY``), the levelling pass of :func:`level`.
+in ``LEVEL_EVERY``), the levelling pass of :func:`level` and the sliding pass of
+:mod:`grainfall.backends.sliding` (granular materials with an angle of repose).
 
 The block step, for the blocks of partition offset ``offset(t)``:
 
@@ -62,6 +63,7 @@ from ..core import (
     offset,
 )
 from ..rules import Levelling, Rules
+from . import sliding
 from .base import Backend, block_layer_origin
 
 _CELLS = np.arange(8)
@@ -113,6 +115,7 @@ def level(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
     key = level_key(t, seed)
     for fluid in rules.levelling:
         level_fluid(out[::-1] if fluid.rises else out, fluid, key)
+    sliding.slide(out, rules, t, seed)  # the one implementation: see its module
     return out
 
 

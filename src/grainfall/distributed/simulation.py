@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import backends, rules
 from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after, stretches
+from ..errors import InputError
 from ..materials import MaterialTable, default
 from ..simulation import check_count, check_seed, counts
 from ..sources import Source
@@ -76,6 +77,12 @@ class DistributedSimulation:
         self.parts: list[Part] = plan(self.shape[0], comm.Get_size(), unit)
         self.part: Part = self.parts[comm.Get_rank()]
         self.rules = rules.compile(self.materials)
+        if self.rules.sliding:
+            names = ", ".join(self.materials[s.material].name for s in self.rules.sliding)
+            raise InputError(
+                f"material(s) {names} have an angle of repose, which distributed runs do not "
+                "support yet (the sliding pass reads columns across slabs): run on one process"
+            )
         first, end = self.part.held
         cells = check_grid(build(first, end), len(self.materials), what="the built layers")
         if cells.shape != (end - first, *self.shape[1:]):
@@ -98,7 +105,7 @@ class DistributedSimulation:
         # every process stops at every source's steps, so that all exchange at the same steps
         self._every = tuple(sorted(set().union(*comm.allgather({s.every for s in self.sources}))))
         self._totals = np.zeros(len(self.materials), dtype=np.int64)
-        self._fluid = self._any(self._backend.holds_fluid)
+        self._fluid = self._any(self._backend.holds_pass_materials)
         #: Bytes this process sent to its neighbours in halo exchanges so far.
         self.halo_bytes = 0
         #: Seconds this process spent in halo exchanges (waiting for its neighbours
@@ -143,7 +150,7 @@ class DistributedSimulation:
                 if self.t % source.every == 0:
                     self._apply(source)
             if any(self.t % every == 0 for every in self._every):  # an emitter may add fluid
-                self._fluid = self._any(self._backend.holds_fluid)
+                self._fluid = self._any(self._backend.holds_pass_materials)
             start = time.perf_counter()
             self._exchange()
             self.halo_seconds += time.perf_counter() - start
@@ -271,7 +278,7 @@ class DistributedSimulation:
         if lo < hi:
             local = (slice(lo - first, hi - first), *region[1:])
             self._backend.set_region(local, values[lo - zs.start : hi - zs.start])
-        self._fluid = self._any(self._backend.holds_fluid)
+        self._fluid = self._any(self._backend.holds_pass_materials)
 
     def counts(self) -> dict[str, int]:
         """Cells of each material of the whole grid, by name (collective)."""

@@ -50,12 +50,15 @@ def flank_angles(height: np.ndarray) -> dict[str, float]:
     }
 
 
-def collapse(table: MaterialTable, material: str, n: int = 40, backend="auto", seed=1):
-    """Heightmap of a ``4 x 4`` column ``n`` high released in the middle of an ``n x n`` floor."""
+def collapse(
+    table: MaterialTable, material: str, n: int = 40, backend="auto", seed=1, width: int = 4
+):
+    """Heightmap of a ``width x width`` column ``n`` high released in the middle of an
+    ``n x n`` floor."""
     m = table.id(material)
     cells = np.zeros((n + 4, n, n), np.uint8)
-    c = n // 2
-    cells[:n, c - 2 : c + 2, c - 2 : c + 2] = m
+    lo = n // 2 - width // 2
+    cells[:n, lo : lo + width, lo : lo + width] = m
     sim = Simulation(cells, materials=table, backend=backend, seed=seed)
     sim.step(40 * n)
     return heightmap(sim.cells, m)
@@ -74,6 +77,23 @@ def pour(table: MaterialTable, material: str, n: int = 40, cells_poured: int = 6
     sim.sources = ()
     sim.step(4 * n)
     return heightmap(sim.cells, m)
+
+
+def radii(height: np.ndarray) -> dict[str, float]:
+    """The heap's radius (cells) along the lattice axes and along its diagonals: the 98th
+    percentile of the distance from the heap's centre of its columns within 15 degrees of
+    those directions (a stray grain at the toe does not count)."""
+    ny, nx = height.shape
+    cy, cx = np.average(np.indices(height.shape), axis=(1, 2), weights=height)
+    yy, xx = np.meshgrid(np.arange(ny) - cy, np.arange(nx) - cx, indexing="ij")
+    r = np.hypot(yy, xx)
+    direction = np.degrees(np.arctan2(yy, xx)) % 90
+    covered = height > 0
+    sectors = {
+        "axes": covered & ((direction < 15) | (direction > 75)),
+        "diagonals": covered & (np.abs(direction - 45) < 15),
+    }
+    return {k: float(np.percentile(r[m], 98)) if m.any() else 0.0 for k, m in sectors.items()}
 
 
 def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:

@@ -12,6 +12,7 @@ from .result import Result
 EXPERIMENTS: dict[str, str] = {
     "free-fall": "free_fall",
     "repose": "repose",
+    "repose-angles": "angles",
     "segregation": "segregation",
     "silo": "silo",
     "hourglass": "hourglass",

@@ -65,8 +65,14 @@ def materials_json(materials: MaterialTable) -> list[dict]:
 
 def scene_files(scene: Scene, seed: int = 0) -> dict[str, bytes]:
     """The files of ``scene``'s bundle (module docstring), by name."""
-    cells = scene.cells()
     compiled = rules.compile(scene.materials)
+    if compiled.sliding:
+        names = ", ".join(scene.materials[s.material].name for s in compiled.sliding)
+        raise InputError(
+            f"{scene.name}: material(s) {names} have an angle of repose, which the page does not "
+            "step yet (grainfall view streams such a scene from the server)"
+        )
+    cells = scene.cells()
     nz, ny, nx = cells.shape
     consts = np.concatenate([core.SYMMETRIES.ravel(), compiled.weights.ravel()])
     description = {

@@ -1,0 +1,120 @@
+"""The sliding pass: granular materials that stand at their own angle of repose.
+
+A granular material with ``Material.repose`` never topples in the block rules (it falls and
+sinks only). After every step ``t`` with ``levels_after(t)``, after the levelling pass, this
+pass moves it instead, for each material of ``rules.sliding`` in turn (by id), on the grid as
+the one before left it. All backends run this one numpy implementation on the host, so it is
+the specification and every backend's result alike:
+
+1. a *surface grain* is a cell of the material under a cell it may enter (``enters``: void,
+   and liquids and gases lighter than it); the cells it may enter are *open*. Cells beyond
+   the grid's sides and under its floor are not open.
+2. Toward each direction ``d`` of :data:`~grainfall.core.SLIDE_DIRECTIONS`, the grain is
+   *unstable* when, for some ``k`` in ``1 .. SLIDE_REACH``, the ``k``-th column along ``d``
+   is open from the grain's height down through more than ``limits[d, k - 1]`` cells
+   (:func:`grainfall.rules.sliding_of`: the rise of the angle over that distance, to the
+   nearest cell at the full reach and with a cell of roughness allowed at shorter range).
+   Its *steepness* toward ``d`` is the largest ``(limits[d, k - 1] + 1) / (k |d|)`` over
+   those ``k``.
+3. It *can slide* toward ``d`` when, for the first ``k*`` in ``1 .. SLIDE_REACH`` whose column
+   is open one cell below the grain's height, the cells at the grain's height in columns
+   ``1 .. k*`` are all open; its target is that open cell under column ``k*``'s.
+4. Each unstable grain that can slide goes toward its steepest such direction; ties go to
+   the first in the direction order rotated by ``cell_hash(z, y, x, slide_key(t, seed)) % 8``.
+5. Where several grains have one target, the one with the lowest cell hash (then the first
+   in C order) moves. Each moving grain swaps with its target cell, tags included; it falls
+   on from there in the next block steps.
+
+A heap therefore comes to rest when no slope across ``SLIDE_REACH`` columns is steeper than
+the angle (to half a cell over that reach: within 2 degrees from 25 to 60 measured), in all 8
+directions alike, so it stays round; a heap steeper than 45 degrees stands because nothing
+else moves the material sideways. Counts are conserved: the pass only swaps cells.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core import MATERIAL_MASK, SLIDE_DIRECTIONS, SLIDE_REACH, cell_hash, slide_key
+from ..rules import Rules, Sliding
+
+#: Open cells below a cell are counted up to this (the limits are far smaller).
+_RUN_CAP = 255
+
+
+def slide(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
+    """The sliding pass after step ``t`` on ``cells`` (``uint8``, ``(nz, ny, nx)``), in place;
+    returns the cells it changed (``int64``, ``(k, 3)``, (z, y, x))."""
+    key = slide_key(t, seed)
+    moved = [slide_material(cells, sliding, key) for sliding in rules.sliding]
+    return np.concatenate(moved) if moved else np.empty((0, 3), np.int64)
+
+
+def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
+    """Slide the surface grains of one material (module docstring), in place; the cells
+    changed (``(k, 3)``, (z, y, x))."""
+    nz, ny, nx = cells.shape
+    ids = cells & MATERIAL_MASK
+    open_ = sliding.enters[ids]
+    surface = np.zeros(cells.shape, dtype=bool)
+    surface[:-1] = (ids[:-1] == sliding.material) & open_[1:]
+    z, y, x = np.nonzero(surface)
+    if not z.size:
+        return np.empty((0, 3), np.int64)
+    reach = SLIDE_REACH
+    # open cells, and the run of open cells from each cell down, padded by the reach on
+    # every side with cells that are not open (beyond the grid) so columns index freely
+    padded = np.zeros((nz, ny + 2 * reach, nx + 2 * reach), dtype=bool)
+    padded[:, reach:-reach, reach:-reach] = open_
+    run = np.zeros(padded.shape, dtype=np.uint8)
+    below = np.zeros(padded.shape[1:], dtype=np.uint8)
+    for layer in range(nz):
+        below = np.where(padded[layer], np.minimum(below, _RUN_CAP - 1) + 1, 0).astype(np.uint8)
+        run[layer] = below
+    py, px = y + reach, x + reach
+    under = np.maximum(z - 1, 0)
+
+    steepness = np.full((len(SLIDE_DIRECTIONS), z.size), -1.0)
+    targets = np.zeros((len(SLIDE_DIRECTIONS), z.size, 3), dtype=np.int64)
+    for d, (dy, dx) in enumerate(SLIDE_DIRECTIONS):
+        step = math.hypot(dy, dx)
+        steep = np.full(z.size, -1.0)
+        clear = np.ones(z.size, dtype=bool)
+        found = np.zeros(z.size, dtype=bool)
+        landing = np.zeros(z.size, dtype=np.int64)
+        for k in range(1, reach + 1):
+            cy, cx = py + k * dy, px + k * dx
+            depth = run[z, cy, cx]
+            limit = sliding.limits[d, k - 1]
+            steep = np.where(depth > limit, np.maximum(steep, (limit + 1) / (k * step)), steep)
+            clear &= padded[z, cy, cx]
+            drops = clear & ~found & (z > 0) & padded[under, cy, cx]
+            landing[drops] = k
+            found |= drops
+        go = (steep >= 0) & found
+        steepness[d, go] = steep[go]
+        targets[d, :, 0] = z - 1
+        targets[d, :, 1] = y + landing * dy
+        targets[d, :, 2] = x + landing * dx
+
+    h = cell_hash(z, y, x, key).astype(np.int64)
+    # the steepest direction; among equals, the first in the order rotated by the hash
+    rank = (np.arange(len(SLIDE_DIRECTIONS))[:, None] - h[None, :]) % len(SLIDE_DIRECTIONS)
+    steepest = steepness.max(axis=0)
+    tied = (steepness == steepest) & (steepness >= 0)
+    best = np.argmin(np.where(tied, rank, len(SLIDE_DIRECTIONS)), axis=0)
+    movers = np.flatnonzero(steepest >= 0)
+    if not movers.size:
+        return np.empty((0, 3), np.int64)
+    target = targets[best[movers], movers]
+    flat_target = np.ravel_multi_index(tuple(target.T), cells.shape)
+    flat_grain = np.ravel_multi_index((z[movers], y[movers], x[movers]), cells.shape)
+    order = np.lexsort((flat_grain, h[movers], flat_target))
+    first = np.r_[True, flat_target[order][1:] != flat_target[order][:-1]]
+    winners = order[first]
+    grains = (z[movers][winners], y[movers][winners], x[movers][winners])
+    into = tuple(target[winners].T)
+    cells[grains], cells[into] = cells[into], cells[grains]
+    return np.concatenate([np.stack(grains, axis=1), target[winners]])

@@ -1,0 +1,78 @@
+"""The sliding pass (angles of repose) on every backend: bit for bit the reference, counts
+kept, settled heaps asleep, and no move without an angle of repose."""
+
+import numpy as np
+import pytest
+
+from grainfall import Simulation, backends, rules
+from grainfall.backends import sliding
+from grainfall.materials import Kind, Material, default
+
+WATER, SAND = 2, 4
+
+
+def table(angle=40.0):
+    return default().with_material(
+        Material("grains", Kind.GRANULAR, 1700.0, (200, 160, 90, 255), repose=angle)
+    )
+
+
+def mixed_grid(seed=0):
+    """Grains (id 5, with tags) piled over a pool of water, sand beside them."""
+    rng = np.random.default_rng(seed)
+    cells = np.zeros((24, 20, 22), np.uint8)
+    cells[10:20, 5:15, 5:15] = 5
+    cells[0:3] = WATER
+    cells[12:14, 2:4, 2:4] = SAND
+    tags = (rng.integers(0, 32, cells.shape) << 3).astype(np.uint8)
+    return cells | np.where(cells > 0, tags, 0).astype(np.uint8)
+
+
+@pytest.mark.parametrize("sparse", [True, False])
+def test_every_backend_slides_as_the_reference_does(backend, sparse):
+    cells = mixed_grid()
+    expected = Simulation(cells, table(), "reference", seed=5)
+    expected.step(300)
+    sim = Simulation(cells, table(), backend, seed=5, sparse=sparse)
+    sim.step(300)
+    assert np.array_equal(sim.cells, expected.cells)
+    assert sim.counts() == Simulation(cells, table(), "reference").counts()
+
+
+@pytest.mark.parametrize("backend", [b for b in ("cpu", "wgpu") if b in backends.available()])
+def test_a_settled_heap_sleeps_and_a_stroke_wakes_it(backend):
+    cells = np.zeros((24, 24, 24), np.uint8)
+    cells[:16, 9:15, 9:15] = 5
+    sim = Simulation(cells, table(35.0), backend, seed=2)
+    sim.step(1500)
+    assert sim.awake_fraction == 0.0, "the heap did not come to rest"
+    settled = sim.cells
+    sim.step(64)
+    assert np.array_equal(sim.cells, settled)
+    poured = (slice(20, 24), slice(10, 14), slice(10, 14)), np.full((4, 4, 4), 5, np.uint8)
+    sim.set_region(*poured)
+    assert sim.awake_fraction > 0.0
+    sim.step(400)
+    expected = Simulation(settled, table(35.0), "reference", seed=2, t=1564)
+    expected.set_region(*poured)
+    expected.step(400)
+    assert np.array_equal(sim.cells, expected.cells)
+
+
+def test_without_an_angle_of_repose_nothing_slides():
+    compiled = rules.compile(default())
+    assert compiled.sliding == ()
+    cells = np.zeros((12, 12, 12), np.uint8)
+    cells[:10, 5:7, 5:7] = SAND  # a column that the block rules topple, not this pass
+    before = cells.copy()
+    assert sliding.slide(cells, compiled, 3, 0).size == 0 and np.array_equal(cells, before)
+
+
+def test_a_material_with_an_angle_of_repose_never_topples_in_the_block_rules():
+    compiled = rules.compile(table())
+    # grains over grains beside void, the state that topples sand in a block
+    state = [5, 0, 0, 0, 5, 0, 0, 0]  # cells c = dx + 2 dy + 4 dz: a column of two at x = 0
+    src, _ = compiled.transition(state)
+    assert src == list(range(8))
+    sand_state = [SAND, 0, 0, 0, SAND, 0, 0, 0]
+    assert rules.compile(default()).transition(sand_state)[0] != list(range(8))
