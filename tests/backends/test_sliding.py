@@ -76,3 +76,23 @@ def test_a_material_with_an_angle_of_repose_never_topples_in_the_block_rules():
     assert src == list(range(8))
     sand_state = [SAND, 0, 0, 0, SAND, 0, 0, 0]
     assert rules.compile(default()).transition(sand_state)[0] != list(range(8))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_fast_pass_equals_the_specification(seed):
+    """Random heaps, walls, water and tags, three angles: numba's moves are numpy's."""
+    rng = np.random.default_rng(seed)
+    angle = (25.0, 45.0, 65.0)[seed % 3]
+    compiled = rules.compile(table(angle))
+    shape = (int(rng.integers(3, 20)), int(rng.integers(2, 24)), int(rng.integers(2, 24)))
+    cells = rng.choice([0, 0, 0, 1, WATER, SAND, 5, 5, 5], size=shape).astype(np.uint8)
+    cells |= (rng.integers(0, 32, shape) << 3).astype(np.uint8)
+    spec, fast = cells.copy(), cells.copy()
+    moved = sliding.slide(spec, compiled, seed, 7)
+    moved_fast = sliding.fast_slide(fast, compiled, seed, 7)
+    assert np.array_equal(spec, fast)
+    assert sorted(map(tuple, moved)) == sorted(map(tuple, moved_fast))
+    padded = np.zeros((shape[0] + 2, shape[1] + 2, shape[2] + 8), np.uint8)
+    padded[1:-1, 1:-1, 1:-7] = cells  # the cpu backend's strided interior
+    sliding.fast_slide(padded[1:-1, 1:-1, 1:-7], compiled, seed, 7)
+    assert np.array_equal(padded[1:-1, 1:-1, 1:-7], spec)

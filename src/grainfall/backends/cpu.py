@@ -27,7 +27,7 @@ from .base import (
     bricks_of,
     region_corners,
 )
-from .levelling import mix32 as _mix32
+from .hashing import mix32 as _mix32
 
 _OFFSETS = np.array(OFFSETS, dtype=np.int64)
 _REPEAT_BYTE = 0x0101010101010101

@@ -23,7 +23,7 @@ from numba import config, cuda
 
 from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
-from . import levelling
+from . import hashing
 from .base import BackendUnavailable, LayeredBackend, block_layer_origin
 
 _INSTALL_HINT = (
@@ -38,7 +38,7 @@ def _simulated() -> bool:
 
 
 # the cpu kernels' mix32, compiled for the device from the same Python source
-_mix32 = cuda.jit(device=True, inline=True)(levelling.mix32.py_func)
+_mix32 = cuda.jit(device=True, inline=True)(hashing.mix32.py_func)
 
 
 @cuda.jit

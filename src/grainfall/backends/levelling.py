@@ -22,24 +22,10 @@ import numpy as np
 from ..core import JET_ACCEPT, level_key, material_counts
 from ..rules import Rules
 from . import sliding
+from .hashing import cell_hash as _cell_hash
+from .hashing import mix32
 
 _NONE = np.int64(1) << 62
-
-
-@numba.njit(cache=True, inline="always")
-def mix32(x):
-    """:func:`grainfall.core.mix32` on an int64 holding a uint32."""
-    x ^= x >> 16
-    x = (x * 0x7FEB352D) & 0xFFFFFFFF
-    x ^= x >> 15
-    x = (x * 0x846CA68B) & 0xFFFFFFFF
-    x ^= x >> 16
-    return x
-
-
-@numba.njit(cache=True, inline="always")
-def _cell_hash(z, y, x, key):
-    return mix32(mix32(mix32(key ^ z) ^ y) ^ x)
 
 
 @numba.njit(cache=True, parallel=True)
@@ -389,7 +375,7 @@ def level(view: np.ndarray, rules: Rules, t: int, seed: int) -> PassResult:
         settled &= not live
         z, y, x = np.unravel_index(flat, (nz, ny, nx))
         moved.append(np.stack([nz - 1 - z if fluid.rises else z, y, x], axis=1))
-    slid = sliding.slide(view, rules, t, seed)  # then the grains with an angle of repose
+    slid = sliding.fast_slide(view, rules, t, seed)  # then the grains with an angle of repose
     settled &= not slid.size
     cells = np.concatenate([*moved, slid])
     return PassResult(cells.astype(np.int64, copy=False), settled)

@@ -3,8 +3,9 @@
 A granular material with ``Material.repose`` never topples in the block rules (it falls and
 sinks only). After every step ``t`` with ``levels_after(t)``, after the levelling pass, this
 pass moves it instead, for each material of ``rules.sliding`` in turn (by id), on the grid as
-the one before left it. All backends run this one numpy implementation on the host, so it is
-the specification and every backend's result alike:
+the one before left it. :func:`slide` (numpy, written to be read) is the specification and
+the reference backend's; the other backends run :func:`fast_slide` on the host (numba finds
+the moves, then the same resolution), which equals it bit for bit:
 
 1. a *surface grain* is a cell of the material under a cell it may enter (``enters``: void,
    and liquids and gases lighter than it); the cells it may enter are *open*. Cells beyond
@@ -35,10 +36,12 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from ..core import MATERIAL_MASK, SLIDE_DIRECTIONS, SLIDE_REACH, cell_hash, slide_key
 from ..rules import Rules, Sliding
+from .hashing import cell_hash as _cell_hash
 
 #: Open cells below a cell are counted up to this (the limits are far smaller).
 _RUN_CAP = 255
@@ -49,6 +52,20 @@ def slide(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
     returns the cells it changed (``int64``, ``(k, 3)``, (z, y, x))."""
     key = slide_key(t, seed)
     moved = [slide_material(cells, sliding, key) for sliding in rules.sliding]
+    return np.concatenate(moved) if moved else np.empty((0, 3), np.int64)
+
+
+def fast_slide(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
+    """:func:`slide`, with the moves found by a numba kernel; ``cells`` may be a strided view
+    (a padded grid's interior)."""
+    key = slide_key(t, seed)
+    moved = []
+    for sliding in rules.sliding:
+        grains, targets, hashes = _moves(
+            cells, np.int64(sliding.material), sliding.enters, sliding.limits, _DY, _DX,
+            _STEPS, np.int64(key),
+        )  # fmt: skip
+        moved.append(_swap_winners(cells, grains, targets, hashes))
     return np.concatenate(moved) if moved else np.empty((0, 3), np.int64)
 
 
@@ -106,15 +123,85 @@ def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
     tied = (steepness == steepest) & (steepness >= 0)
     best = np.argmin(np.where(tied, rank, len(SLIDE_DIRECTIONS)), axis=0)
     movers = np.flatnonzero(steepest >= 0)
-    if not movers.size:
-        return np.empty((0, 3), np.int64)
+    grains = np.ravel_multi_index((z[movers], y[movers], x[movers]), cells.shape)
     target = targets[best[movers], movers]
-    flat_target = np.ravel_multi_index(tuple(target.T), cells.shape)
-    flat_grain = np.ravel_multi_index((z[movers], y[movers], x[movers]), cells.shape)
-    order = np.lexsort((flat_grain, h[movers], flat_target))
-    first = np.r_[True, flat_target[order][1:] != flat_target[order][:-1]]
+    targets_flat = np.ravel_multi_index(tuple(target.T), cells.shape) if movers.size else grains
+    return _swap_winners(cells, grains, targets_flat, h[movers])
+
+
+def _swap_winners(cells, grains, targets, hashes) -> np.ndarray:
+    """Of the moves ``grains -> targets`` (flat C-order indices, int64), the winner of each
+    target (the lowest hash, then the first grain) swaps; the cells changed, ``(k, 3)``."""
+    if not grains.size:
+        return np.empty((0, 3), np.int64)
+    order = np.lexsort((grains, hashes, targets))
+    first = np.r_[True, targets[order][1:] != targets[order][:-1]]
     winners = order[first]
-    grains = (z[movers][winners], y[movers][winners], x[movers][winners])
-    into = tuple(target[winners].T)
-    cells[grains], cells[into] = cells[into], cells[grains]
-    return np.concatenate([np.stack(grains, axis=1), target[winners]])
+    a = np.unravel_index(grains[winners], cells.shape)
+    b = np.unravel_index(targets[winners], cells.shape)
+    cells[a], cells[b] = cells[b], cells[a]
+    return np.concatenate([np.stack(a, axis=1), np.stack(b, axis=1)]).astype(np.int64)
+
+
+_DY = np.array([d[0] for d in SLIDE_DIRECTIONS], dtype=np.int64)
+_DX = np.array([d[1] for d in SLIDE_DIRECTIONS], dtype=np.int64)
+_STEPS = np.array([math.hypot(dy, dx) for dy, dx in SLIDE_DIRECTIONS])
+
+
+@numba.njit(cache=True, parallel=True)
+def _open_runs(cells, enters, cap):
+    """Per cell, the run of open cells from it down (at most ``cap``), uint8."""
+    nz, ny, nx = cells.shape
+    run = np.zeros((nz, ny, nx), dtype=np.uint8)
+    for r in numba.prange(ny * nx):
+        y, x = r // nx, r % nx
+        below = 0
+        for z in range(nz):
+            below = min(below + 1, cap) if enters[cells[z, y, x] & 7] else 0
+            run[z, y, x] = below
+    return run
+
+
+@numba.njit(cache=True)
+def _moves(cells, material, enters, limits, dys, dxs, steps, key):
+    """Steps 1-4 of the pass for one material: ``(grains, targets, hashes)`` of its moving
+    grains (flat C-order indices, and their cell hashes), in C order of the grains."""
+    nz, ny, nx = cells.shape
+    run = _open_runs(cells, enters, _RUN_CAP)
+    n_dirs, reach = limits.shape
+    grains, targets, hashes = [], [], []
+    for z in range(nz - 1):
+        for y in range(ny):
+            for x in range(nx):
+                if cells[z, y, x] & 7 != material or not enters[cells[z + 1, y, x] & 7]:
+                    continue
+                h = _cell_hash(z, y, x, key)
+                best_steep, best_rank, best_target = -1.0, n_dirs, -1
+                for d in range(n_dirs):
+                    steep, clear, landing = -1.0, True, -1
+                    for k in range(1, reach + 1):
+                        cy, cx = y + k * dys[d], x + k * dxs[d]
+                        inside = 0 <= cy < ny and 0 <= cx < nx
+                        depth = run[z, cy, cx] if inside else 0
+                        limit = limits[d, k - 1]
+                        if depth > limit:
+                            steep = max(steep, (limit + 1) / (k * steps[d]))
+                        clear = clear and inside and enters[cells[z, cy, cx] & 7]
+                        if landing < 0 and clear and z > 0 and enters[cells[z - 1, cy, cx] & 7]:
+                            landing = k
+                    if steep < 0 or landing < 0:
+                        continue
+                    rank = (d - h) % n_dirs
+                    if steep > best_steep or (steep == best_steep and rank < best_rank):
+                        best_steep, best_rank = steep, rank
+                        ty, tx = y + landing * dys[d], x + landing * dxs[d]
+                        best_target = ((z - 1) * ny + ty) * nx + tx
+                if best_target >= 0:
+                    grains.append((z * ny + y) * nx + x)
+                    targets.append(best_target)
+                    hashes.append(h)
+    return (
+        np.array(grains, dtype=np.int64),
+        np.array(targets, dtype=np.int64),
+        np.array(hashes, dtype=np.int64),
+    )
