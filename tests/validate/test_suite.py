@@ -8,10 +8,11 @@ from grainfall import cli, validate
 from grainfall.validate import Result
 
 #: The experiments whose references the model meets: CI runs them strictly, so that no change
-#: can make them worse unnoticed. The others (free fall, repose, silo, hourglass) miss at full
-#: size; the report says why.
+#: can make them worse unnoticed. The others (free fall, repose of the default sand and gravel,
+#: silo, hourglass) miss at full size; the report says why.
 MET = [
     "segregation",
+    "repose-angles",
     "levelling",
     "u-tube",
     "torricelli",
@@ -26,14 +27,17 @@ def test_quick_strict_run_of_the_experiments_the_model_meets(tmp_path, capsys):
         cli.main(["validate", "--quick", "--strict", "--out", str(tmp_path), "--only", *MET]) == 0
     )
     results = json.loads((tmp_path / "results.json").read_text())
-    assert [r["name"] for r in results] == MET
+    names = [r["name"] for r in results]
+    angles = [f"repose-{a:g}-{m}{r}" for a in (25, 35, 45, 60) for m in ("collapse", "pour")
+              for r in ("", "-round")]  # fmt: skip
+    assert names == [n for e in MET for n in (angles if e == "repose-angles" else [e])]
     for r in results:
         assert set(r) >= {"name", "value", "unit", "reference", "tolerance", "passed", "source"}
         assert r["passed"] and (tmp_path / f"{r['name']}.png").stat().st_size > 1000
     report = (tmp_path / "report.md").read_text()
     assert "grainfall validate --quick" in report
-    assert report.count("| meets |") == len(MET) and "![levelling](levelling.png)" in report
-    assert f"{len(MET)} of {len(MET)} meet their reference" in capsys.readouterr().out
+    assert report.count("| meets |") == len(names) and "![levelling](levelling.png)" in report
+    assert f"{len(names)} of {len(names)} meet their reference" in capsys.readouterr().out
 
 
 def test_strict_exits_1_when_a_measurement_misses_and_the_report_says_why(tmp_path):
