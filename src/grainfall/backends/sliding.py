@@ -20,8 +20,9 @@ the moves, then the same resolution), which equals it bit for bit:
 3. It *can slide* toward ``d`` when, for the first ``k*`` in ``1 .. SLIDE_REACH`` whose column
    is open one cell below the grain's height, the cells at the grain's height in columns
    ``1 .. k*`` are all open; its target is that open cell under column ``k*``'s.
-4. Each unstable grain that can slide goes toward its steepest such direction; ties go to
-   the first in the direction order rotated by ``cell_hash(z, y, x, slide_key(t, seed)) % 8``.
+4. Each unstable grain that can slide goes toward its steepest such direction; of ``n``
+   equally steep ones (in the order of ``SLIDE_DIRECTIONS``) it takes the ``h % n``-th, where
+   ``h = cell_hash(z, y, x, slide_key(t, seed))``, so no direction is preferred.
 5. Where several grains have one target, the one with the lowest cell hash (then the first
    in C order) moves. Each moving grain swaps with its target cell, tags included; it falls
    on from there in the next block steps.
@@ -117,11 +118,11 @@ def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
         targets[d, :, 2] = x + landing * dx
 
     h = cell_hash(z, y, x, key).astype(np.int64)
-    # the steepest direction; among equals, the first in the order rotated by the hash
-    rank = (np.arange(len(SLIDE_DIRECTIONS))[:, None] - h[None, :]) % len(SLIDE_DIRECTIONS)
+    # the steepest direction; of n equally steep ones, the (h % n)-th
     steepest = steepness.max(axis=0)
     tied = (steepness == steepest) & (steepness >= 0)
-    best = np.argmin(np.where(tied, rank, len(SLIDE_DIRECTIONS)), axis=0)
+    pick = h % np.maximum(tied.sum(axis=0), 1)
+    best = np.argmax(tied & (np.cumsum(tied, axis=0) - 1 == pick), axis=0)
     movers = np.flatnonzero(steepest >= 0)
     grains = np.ravel_multi_index((z[movers], y[movers], x[movers]), cells.shape)
     target = targets[best[movers], movers]
@@ -169,14 +170,15 @@ def _moves(cells, material, enters, limits, dys, dxs, steps, key):
     nz, ny, nx = cells.shape
     run = _open_runs(cells, enters, _RUN_CAP)
     n_dirs, reach = limits.shape
+    steepness = np.empty(n_dirs)
+    landings = np.empty(n_dirs, dtype=np.int64)
     grains, targets, hashes = [], [], []
     for z in range(nz - 1):
         for y in range(ny):
             for x in range(nx):
                 if cells[z, y, x] & 7 != material or not enters[cells[z + 1, y, x] & 7]:
                     continue
-                h = _cell_hash(z, y, x, key)
-                best_steep, best_rank, best_target = -1.0, n_dirs, -1
+                best_steep = -1.0
                 for d in range(n_dirs):
                     steep, clear, landing = -1.0, True, -1
                     for k in range(1, reach + 1):
@@ -189,17 +191,25 @@ def _moves(cells, material, enters, limits, dys, dxs, steps, key):
                         clear = clear and inside and enters[cells[z, cy, cx] & 7]
                         if landing < 0 and clear and z > 0 and enters[cells[z - 1, cy, cx] & 7]:
                             landing = k
-                    if steep < 0 or landing < 0:
-                        continue
-                    rank = (d - h) % n_dirs
-                    if steep > best_steep or (steep == best_steep and rank < best_rank):
-                        best_steep, best_rank = steep, rank
-                        ty, tx = y + landing * dys[d], x + landing * dxs[d]
-                        best_target = ((z - 1) * ny + ty) * nx + tx
-                if best_target >= 0:
-                    grains.append((z * ny + y) * nx + x)
-                    targets.append(best_target)
-                    hashes.append(h)
+                    steepness[d] = steep if landing >= 0 else -1.0
+                    landings[d] = landing
+                    best_steep = max(best_steep, steepness[d])
+                if best_steep < 0:
+                    continue
+                tied = 0
+                for d in range(n_dirs):
+                    tied += steepness[d] == best_steep
+                h = _cell_hash(z, y, x, key)
+                pick = h % tied
+                for d in range(n_dirs):
+                    if steepness[d] == best_steep:
+                        if pick == 0:
+                            ty, tx = y + landings[d] * dys[d], x + landings[d] * dxs[d]
+                            grains.append((z * ny + y) * nx + x)
+                            targets.append(((z - 1) * ny + ty) * nx + tx)
+                            hashes.append(h)
+                            break
+                        pick -= 1
     return (
         np.array(grains, dtype=np.int64),
         np.array(targets, dtype=np.int64),

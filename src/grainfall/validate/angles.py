@@ -8,6 +8,8 @@ along the lattice axes is compared with its radius along the diagonals.
 
 from __future__ import annotations
 
+import math
+
 from ..materials import Kind, Material, default
 from .repose import collapse, flank_angles, pour, radii
 from .result import Result
@@ -17,6 +19,11 @@ ANGLES = (25.0, 35.0, 45.0, 60.0)
 TOLERANCE = 3.0
 #: Radius along the axes over radius along the diagonals: round within 10%.
 ROUND_TOLERANCE = 0.1
+
+
+def cone_cells(radius: float, angle: float) -> int:
+    """Cells in a cone of ``radius`` whose flank stands at ``angle`` degrees."""
+    return round(math.pi * radius**3 * math.tan(math.radians(angle)) / 3)
 
 
 def material_table(angle: float):
@@ -32,7 +39,10 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
         table = material_table(angle)
         heaps = {
             "collapse": collapse(table, "grains", n, backend, width=n // 5),
-            "pour": pour(table, "grains", n, cells_poured=n**3 // 12, backend=backend),
+            # a cone 0.4 n in radius at that angle: the heap stays clear of the walls
+            "pour": pour(
+                table, "grains", n, cells_poured=cone_cells(0.4 * n, angle), backend=backend
+            ),
         }
         for method, height in heaps.items():
             angles, radius = flank_angles(height), radii(height)
