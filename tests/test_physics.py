@@ -56,6 +56,17 @@ def test_a_material_with_an_angle_of_repose_heaps_at_it_and_round(backend, angle
     assert abs(radius["axes"] / radius["diagonals"] - 1) <= 0.1
 
 
+def test_a_silo_drains_at_a_rate_that_does_not_depend_on_its_fill(backend):
+    """While the fill is above 1.5 orifice diameters, the last third of the span drains within
+    10% of the first (the walls carry the weight: Janssen; Beverloo's constant rate)."""
+    from grainfall.validate import silo
+
+    fills, rates = silo.discharge(radius=10, height=40, orifice=4.0, backend=backend)
+    mean, first, last = silo.steady_rate(fills, rates, 4.0)
+    assert mean > 1.0  # grains per step: it flows
+    assert abs(last / first - 1) <= 0.1
+
+
 def test_water_levels_out(backend):
     n = 14
     cells = np.zeros((16, n, n), np.uint8)
