@@ -6,7 +6,6 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,9 +15,9 @@ from grainfall import Simulation, scenes
 from grainfall.cli import main
 from grainfall.core import MATERIAL_MASK
 from grainfall.io.runs import open_run
+from grainfall.materials import default
 from grainfall.viewer.server import Viewer, ViewerServer, brush_region, paint
 
-EXAMPLES = Path(__file__).parents[2] / "examples" / "scenes"
 NO_WEBGPU = "Object.defineProperty(navigator, 'gpu', { value: undefined })"
 
 
@@ -286,12 +285,25 @@ def test_bad_saves_are_refused_with_a_reason(saving_server):
     assert post(good)[0] == 200 and post(good)[0] == 409  # the same step again
 
 
-def test_a_scene_with_an_angle_of_repose_is_streamed(serve, page, tmp_path, capsys):
-    from grainfall.scenes import Scene
+def small_repose_scene():
+    """Two columns that collapse, clay at 55 degrees and dry sand at 30, over water, and a
+    spout pouring more clay: both passes and an emitter."""
+    from grainfall.materials import Kind, Material
+    from grainfall.scenes import Box, Flow, Scene, Sphere
 
-    scene = Scene.load(EXAMPLES / "repose.toml")
-    _, url = serve(scene)  # the page does not slide grains yet: the server steps
-    open_page(page, url, mode="stream")
-    assert main(["web", str(EXAMPLES / "repose.toml"), "--out", str(tmp_path / "s")]) == 2
-    assert "angle of repose, which the page does not step yet" in capsys.readouterr().err
-    assert not (tmp_path / "s").exists()
+    table = default().with_material(Material("dry sand", Kind.GRANULAR, 1550.0, repose=30))
+    table = table.with_material(Material("clay", Kind.GRANULAR, 1800.0, repose=55))
+    shapes = [
+        Box("water", lo=(0, 0, 0), hi=(32, 24, 2)),
+        Box("clay", lo=(5, 8, 2), hi=(11, 14, 16)),
+        Box("dry sand", lo=(20, 8, 2), hi=(26, 14, 16)),
+    ]
+    spout = Flow(Sphere("clay", center=(8.0, 11.0, 18.0), radius=1.0), "clay")
+    return Scene((32, 24, 20), table, shapes, emitters=[spout], name="repose")
+
+
+def test_a_scene_with_an_angle_of_repose_steps_on_the_page_as_the_reference(serve, page):
+    scene = small_repose_scene()
+    _, url = serve(scene)
+    open_page(page, url)
+    assert np.array_equal(page_cells(page, 240), reference(scene, 240).cells.ravel())

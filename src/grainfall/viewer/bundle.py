@@ -2,10 +2,11 @@
 
 A *scene bundle* is everything that determines a run, in files the page reads with ``fetch``:
 
-* ``scene.json``: the grid's size, seed, first step, materials, the levelling rules, the
-  sources (each mask packed to bits, little-endian bit order, base64), and the constants of the
-  data contract that the page's stepping repeats (partition offsets, hash salts, the jet's
-  acceptance table, the symmetries and base-radix weights that ``step.wgsl`` reads);
+* ``scene.json``: the grid's size, seed, first step, materials, the levelling and sliding
+  rules, the sources (each mask packed to bits, little-endian bit order, base64), and the
+  constants of the data contract that the page's stepping repeats (partition offsets, hash
+  salts, the jet's acceptance table, the sliding directions, the symmetries and base-radix
+  weights that ``step.wgsl`` reads);
 * ``cells.bin.gz``: the grid, ``uint8`` in C order ``(nz, ny, nx)``, tags included, gzip;
 * ``table.bin.gz``: the compiled transition table, little-endian ``uint32``, gzip.
 
@@ -22,6 +23,7 @@ import base64
 import gzip
 import importlib.resources
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -52,6 +54,9 @@ def contract() -> dict:
         "level_every": core.LEVEL_EVERY,
         "jet_head": core.JET_HEAD,
         "jet_accept": [int(a) for a in core.JET_ACCEPT],
+        "slide_salt": core._SLIDE_SALT,
+        "slide_directions": [list(d) for d in core.SLIDE_DIRECTIONS],
+        "slide_steps": [math.hypot(*d) for d in core.SLIDE_DIRECTIONS],
     }
 
 
@@ -66,12 +71,6 @@ def materials_json(materials: MaterialTable) -> list[dict]:
 def scene_files(scene: Scene, seed: int = 0) -> dict[str, bytes]:
     """The files of ``scene``'s bundle (module docstring), by name."""
     compiled = rules.compile(scene.materials)
-    if compiled.sliding:
-        names = ", ".join(scene.materials[s.material].name for s in compiled.sliding)
-        raise InputError(
-            f"{scene.name}: material(s) {names} have an angle of repose, which the page does not "
-            "step yet (grainfall view streams such a scene from the server)"
-        )
     cells = scene.cells()
     nz, ny, nx = cells.shape
     consts = np.concatenate([core.SYMMETRIES.ravel(), compiled.weights.ravel()])
@@ -92,6 +91,14 @@ def scene_files(scene: Scene, seed: int = 0) -> dict[str, bytes]:
                 "displaces": [bool(d) for d in f.displaces],
             }
             for f in compiled.levelling
+        ],
+        "sliding": [
+            {
+                "material": s.material,
+                "enters": [bool(e) for e in s.enters],
+                "limits": s.limits.tolist(),
+            }
+            for s in compiled.sliding
         ],
         "sources": [_source_json(s) for s in scene.sources()],
         "contract": contract(),

@@ -780,8 +780,7 @@ class ViewerServer:
         app.router.add_get("/", self._file(files["index.html"], "index.html"))
         for name, body in files.items():
             app.router.add_get(f"/{name}", self._file(body, name))
-        # a scene the page can step itself (not one with an angle of repose, yet)
-        has_scene = self.viewer.source.mode == "live" and not self.viewer.source.sim.rules.sliding
+        has_scene = self.viewer.source.mode == "live"
         saves = self.viewer.source.mode == "live" and self.viewer.source.save_to is not None
         manifest = bundle.manifest("server", "scene" if has_scene else None, saves=saves)
         app.router.add_get("/manifest.json", self._file(manifest, "manifest.json"))

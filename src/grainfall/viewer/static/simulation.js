@@ -1,9 +1,11 @@
 // A scene stepped on the page: the GPU's block steps (gpu.js), the levelling pass (level.js)
-// one step in LEVEL_EVERY while the grid holds a fluid, and the scene's emitters and drains
+// and the sliding pass (slide.js) one step in LEVEL_EVERY while the grid holds a material they
+// move (a fluid, grains with an angle of repose), and the scene's emitters and drains
 // after the steps they act on; the order of grainfall.Simulation.step and Backend.run, so that
 // the grid equals the reference backend's, bit for bit.
 import { GpuGrid } from "./gpu.js";
 import { level } from "./level.js";
+import { slide } from "./slide.js";
 
 const VOID = 0;
 
@@ -17,7 +19,8 @@ export class PageSimulation {
     this.initial = cells;
     this.grid = new GpuGrid(device, shaderSource, this.dims, table, scene.consts);
     this.sources = scene.sources.map(decodeSource);
-    this.fluids = new Set(scene.levelling.map((f) => f.material));
+    // the materials the passes move: with none in the grid, the passes are skipped
+    this.movers = new Set([...scene.levelling, ...scene.sliding].map((f) => f.material));
     this.reset();
   }
 
@@ -26,12 +29,12 @@ export class PageSimulation {
     // net cells each material gained (emitters) or lost (drains), as Simulation.source_totals
     this.sourceTotals = Object.fromEntries(this.scene.materials.map((m) => [m.name, 0]));
     this.grid.setCells(this.initial);
-    this.holdsFluid = this.hasFluid(this.initial);
+    this.holdsMovers = this.hasMovers(this.initial);
   }
 
-  hasFluid(values) {
-    if (!this.fluids.size) return false;
-    for (let i = 0; i < values.length; i++) if (this.fluids.has(values[i] & 7)) return true;
+  hasMovers(values) {
+    if (!this.movers.size) return false;
+    for (let i = 0; i < values.length; i++) if (this.movers.has(values[i] & 7)) return true;
     return false;
   }
 
@@ -42,22 +45,24 @@ export class PageSimulation {
     const every = this.contract.level_every;
     while (this.t < end) {
       let stop = end;
-      if (this.holdsFluid) stop = Math.min(stop, this.t + every - (this.t % every));
+      if (this.holdsMovers) stop = Math.min(stop, this.t + every - (this.t % every));
       for (const s of this.sources) stop = Math.min(stop, this.t + s.every - (this.t % s.every));
       this.grid.runBlocks(this.t, stop - this.t, this.seed, this.contract);
       const last = stop - 1;
       this.t = stop;
-      if (this.holdsFluid && (last + 1) % every === 0) await this.level(last);
+      if (this.holdsMovers && (last + 1) % every === 0) await this.passes(last);
       for (const source of this.sources) if (this.t % source.every === 0) await this.apply(source);
     }
   }
 
-  async level(t) {
+  // The levelling pass, then the sliding pass, after step t; the layers they changed go back.
+  async passes(t) {
     const cells = await this.grid.readCells();
-    const moved = level(cells, this.dims, this.scene, t);
-    if (moved) {
+    const spans = [level(cells, this.dims, this.scene, t), slide(cells, this.dims, this.scene, t)].filter(Boolean);
+    if (spans.length) {
+      const lo = Math.min(...spans.map((s) => s[0])), hi = Math.max(...spans.map((s) => s[1]));
       const [nx, ny] = this.dims;
-      this.grid.writeLayers(cells.subarray(moved[0] * nx * ny, moved[1] * nx * ny), moved[0]);
+      this.grid.writeLayers(cells.subarray(lo * nx * ny, hi * nx * ny), lo);
     }
   }
 
@@ -73,7 +78,7 @@ export class PageSimulation {
       }
       return n;
     });
-    if (changed && source.action === "emit") this.holdsFluid ||= this.fluids.has(source.material);
+    if (changed && source.action === "emit") this.holdsMovers ||= this.movers.has(source.material);
     this.sourceTotals[this.scene.materials[source.material].name] += source.action === "emit" ? changed : -changed;
   }
 
@@ -97,7 +102,7 @@ export class PageSimulation {
         for (let y = 0; y < h; y++) layers.set(block.subarray((z * h + y) * w, (z * h + y + 1) * w), (z * ny + y + y0) * nx + x0);
       }
       this.grid.writeLayers(layers, z0);
-      this.holdsFluid ||= this.hasFluid(block);
+      this.holdsMovers ||= this.hasMovers(block);
     }
     return changed;
   }
