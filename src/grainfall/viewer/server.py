@@ -998,6 +998,8 @@ def serve(source: Scene | Run, backend: str = "auto", host: str = "127.0.0.1",
     async def main():
         address = await server.start()
         print(f"grainfall viewer: {address} (Ctrl-C to stop)", flush=True)
+        if save_to is not None and viewer.source.mode == "live":
+            print(f"the page's Save button adds frames to {save_to}", flush=True)
         try:
             await asyncio.Event().wait()
         finally:
