@@ -67,9 +67,11 @@ SLIDE_REACH = 8
 #: Cells of roughness a slope may show within the reach before it counts as too steep.
 SLIDE_SLACK = 1.0
 
-_GOLDEN = 0x9E3779B9
-_LEVEL_SALT = 0x6A09E667
-_SLIDE_SALT = 0xBB67AE85
+#: Salts of the hash chain (:func:`step_key`, :func:`level_key`, :func:`slide_key`); a page that
+#: steps a scene repeats them (:func:`grainfall.viewer.bundle.contract`).
+GOLDEN = 0x9E3779B9
+LEVEL_SALT = 0x6A09E667
+SLIDE_SALT = 0xBB67AE85
 _U32 = 0xFFFFFFFF
 
 
@@ -108,7 +110,7 @@ def mix32(x):
 
 def step_key(t: int, seed: int) -> int:
     """The part of :func:`block_hash` shared by all blocks of step ``t``: a uint32 as int."""
-    return mix32(mix32((seed & _U32) ^ _GOLDEN) ^ (t & _U32))
+    return mix32(mix32((seed & _U32) ^ GOLDEN) ^ (t & _U32))
 
 
 def block_hash(jz, jy, jx, t: int, seed: int):
@@ -140,12 +142,12 @@ def segments(t: int, n: int) -> list[tuple[int, int, bool]]:
 
 def level_key(t: int, seed: int) -> int:
     """The key of the levelling pass after step ``t``: a uint32 as int."""
-    return mix32(step_key(t, seed) ^ _LEVEL_SALT)
+    return mix32(step_key(t, seed) ^ LEVEL_SALT)
 
 
 def slide_key(t: int, seed: int) -> int:
     """The key of the sliding pass after step ``t``: a uint32 as int."""
-    return mix32(step_key(t, seed) ^ _SLIDE_SALT)
+    return mix32(step_key(t, seed) ^ SLIDE_SALT)
 
 
 def cell_hash(z, y, x, key: int):

@@ -121,7 +121,8 @@ class Rules:
         materials: the table it was compiled from.
         radix: ``k``; a state's index is ``sum(material(c) * k**c)``.
         table: ``uint32`` array of ``k**8`` entries (see the module docstring).
-        key: hex digest identifying the physics of ``materials`` and the compiler version.
+        key: hex digest identifying the table: the physics of ``materials`` it depends on
+            and the compiler version (:func:`rules_key`).
         levelling: the fluids of the levelling pass, in the order it treats them (by id).
         sliding: the granular materials with an angle of repose, which the sliding pass
             moves after the levelling pass (by id).
@@ -168,15 +169,19 @@ def cache_dir() -> Path:
 
 
 def rules_key(materials: MaterialTable, radix: int) -> str:
-    """Digest of what the table depends on: kinds, densities, mobilities, radix, compiler."""
-    physics = [(m.kind.value, float(m.density), float(m.mobility), m.repose) for m in materials]
+    """Digest of what the table depends on: kinds, densities, mobilities, which materials
+    have an angle of repose (not the angles: they shape only :attr:`Rules.sliding`), radix,
+    compiler."""
+    physics = [
+        (m.kind.value, float(m.density), float(m.mobility), m.repose is not None) for m in materials
+    ]
     blob = json.dumps(
         {"v": COMPILER_VERSION, "src": _SOURCE_DIGEST, "radix": radix, "materials": physics}
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
-_memory_cache: dict[str, Rules] = {}
+_memory_cache: dict[tuple[str, tuple], Rules] = {}
 
 
 def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True) -> Rules:
@@ -192,8 +197,9 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
         raise TypeError(f"materials must be a MaterialTable, got {type(materials).__name__}")
     radix = MAX_MATERIALS if full else len(materials)
     key = rules_key(materials, radix)
-    if cache and key in _memory_cache:
-        return _memory_cache[key]
+    angles = tuple(m.repose for m in materials)
+    if cache and (key, angles) in _memory_cache:
+        return _memory_cache[key, angles]
     path = cache_dir() / f"rules-{key}.npy"
     table = _load_cached(path, radix) if cache else None
     if table is None:
@@ -202,7 +208,7 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
             _save_cached(path, table)
     rules = Rules(materials, radix, table, key, levelling_of(materials), sliding_of(materials))
     if cache:
-        _memory_cache[key] = rules
+        _memory_cache[key, angles] = rules
     return rules
 
 

@@ -49,12 +49,12 @@ def contract() -> dict:
     """The constants of ``docs/design.md``'s data contract that the page repeats."""
     return {
         "offsets": [list(o) for o in core.OFFSETS],
-        "golden": core._GOLDEN,
-        "level_salt": core._LEVEL_SALT,
+        "golden": core.GOLDEN,
+        "level_salt": core.LEVEL_SALT,
         "level_every": core.LEVEL_EVERY,
         "jet_head": core.JET_HEAD,
         "jet_accept": [int(a) for a in core.JET_ACCEPT],
-        "slide_salt": core._SLIDE_SALT,
+        "slide_salt": core.SLIDE_SALT,
         "slide_directions": [list(d) for d in core.SLIDE_DIRECTIONS],
         "slide_steps": [math.hypot(*d) for d in core.SLIDE_DIRECTIONS],
     }

@@ -20,6 +20,10 @@ export function levelKey(t, seed, contract) {
   return mix32(stepKey(t, seed, contract) ^ contract.level_salt);
 }
 
+export function slideKey(t, seed, contract) {
+  return mix32(stepKey(t, seed, contract) ^ contract.slide_salt);
+}
+
 export function cellHash(z, y, x, key) {
   return mix32(mix32(mix32((key ^ z) >>> 0) ^ y) ^ x);
 }

@@ -2,6 +2,7 @@
 // (grainfall/viewer/bundle.py); painting, pause, step, reset and the speed limit act at once,
 // and the server, if any, only serves files.
 import { brushRegion, paint } from "./brush.js";
+import { materialCounts } from "./counts.js";
 import { PageSimulation } from "./simulation.js";
 import { gunzip } from "./zstd.js";
 
@@ -39,7 +40,7 @@ export class LocalSource {
     this.sim = new PageSimulation(gpu.device, bundle.shader, bundle.scene, bundle.cells, bundle.table);
     const scene = bundle.scene;
     this.info = { type: "info", mode: "live", grid: scene.grid, backend: `${gpu.name} (on the page)`,
-      materials: scene.materials, frames: null, steps: null, max_brush: 32, name: scene.name };
+      materials: scene.materials, frames: null, steps: null, name: scene.name };
     this.paused = false;
     this.limit = null; // steps per second, or null for full speed
     this.pending = 0; // steps asked for while paused
@@ -122,10 +123,7 @@ export class LocalSource {
   }
 
   stats() {
-    const counts = {};
-    const tally = new Float64Array(8);
-    if (this.cells) for (let i = 0; i < this.cells.length; i++) tally[this.cells[i] & 7] += 1;
-    for (const m of this.info.materials) counts[m.name] = tally[m.id];
+    const counts = materialCounts(this.cells || new Uint8Array(0), this.info.materials);
     const cellsPerGrid = this.sim.dims[0] * this.sim.dims[1] * this.sim.dims[2];
     return { type: "stats", t: this.shownStep, step: this.shownStep, paused: this.paused,
       steps_per_second: this.rate, cell_updates_per_second: this.rate * cellsPerGrid, counts,

@@ -1,5 +1,6 @@
 // Playback of a saved run from a run bundle beside the page (grainfall web RUN): the frames
 // are files, fetched as the timeline reaches them; no server is needed.
+import { materialCounts } from "./counts.js";
 import { gunzip } from "./zstd.js";
 
 const BUNDLE_FORMAT = 1;
@@ -20,7 +21,7 @@ export class FilePlayback {
     if (run.format !== BUNDLE_FORMAT) throw new Error(`run.json: bundle format ${run.format}, this page reads ${BUNDLE_FORMAT}`);
     this.run = run;
     this.info = { type: "info", mode: "playback", grid: run.grid, backend: run.backend, materials: run.materials,
-      frames: run.steps.length, steps: run.steps, max_brush: 0, name: run.name };
+      frames: run.steps.length, steps: run.steps, name: run.name };
     this.handlers.onInfo(this.info);
     this.handlers.onStatus("playing a saved run from files");
     this.connected = true;
@@ -39,9 +40,7 @@ export class FilePlayback {
   }
 
   stats(step) {
-    const tally = new Float64Array(8);
-    for (let i = 0; i < this.cells.length; i++) tally[this.cells[i] & 7] += 1;
-    const counts = Object.fromEntries(this.info.materials.map((m) => [m.name, tally[m.id]]));
+    const counts = materialCounts(this.cells, this.info.materials);
     return { type: "stats", t: step, step, paused: true, steps_per_second: 0, cell_updates_per_second: 0, counts,
       frame: this.frameIndex, limit: null, awake: null };
   }

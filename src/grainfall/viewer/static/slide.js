@@ -1,7 +1,7 @@
 // The sliding pass of grainfall/backends/sliding.py (its docstring is the specification): the
 // surface grains of each material with an angle of repose slide down slopes steeper than it.
 // The same steps as that module's numba kernel, so the page's grid equals the reference's.
-import { cellHash, mix32, stepKey } from "./hash.js";
+import { cellHash, slideKey } from "./hash.js";
 
 const RUN_CAP = 255;
 
@@ -9,7 +9,7 @@ const RUN_CAP = 255;
 // step t; returns the layers [lo, hi) that changed, or null when none did.
 export function slide(cells, dims, scene, t) {
   const contract = scene.contract;
-  const key = mix32(stepKey(t, scene.seed, contract) ^ contract.slide_salt);
+  const key = slideKey(t, scene.seed, contract);
   let lo = Infinity, hi = -Infinity;
   for (const sliding of scene.sliding) {
     const moved = slideMaterial(cells, dims, sliding, key, contract);
