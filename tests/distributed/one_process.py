@@ -14,6 +14,7 @@ from mpi4py import MPI
 
 from grainfall import core, scenes
 from grainfall.distributed import DistributedSimulation
+from grainfall.materials import Kind, Material, default
 from grainfall.scenes import Box, Flow, Scene
 
 
@@ -32,12 +33,35 @@ def flows(n: int) -> Scene:
     )
 
 
+def heaps(n: int) -> Scene:
+    """Two columns of grains with angles of repose (30 and 60 degrees) as tall as the grid
+    collapse over a pool of water into heaps whose slopes reach across every slab, while a
+    spout pours more of the first."""
+    materials = default().with_material(
+        Material("dry", Kind.GRANULAR, 1500.0, (230, 210, 150, 255), repose=30)
+    ).with_material(Material("clay", Kind.GRANULAR, 1800.0, (170, 95, 60, 255), repose=60))
+    nx, ny, nz = n, n // 2 + 4, n
+    return Scene(
+        (nx, ny, nz),
+        materials,
+        shapes=[
+            Box("water", lo=(0, 0, 0), hi=(nx, ny, 3)),
+            Box("dry", lo=(nx / 4 - 3, ny / 2 - 3, 0), hi=(nx / 4 + 3, ny / 2 + 3, nz - 2)),
+            Box("clay", lo=(3 * nx / 4 - 2, ny / 2 - 2, 0), hi=(3 * nx / 4 + 2, ny / 2 + 2, nz)),
+        ],
+        emitters=[Flow(Box("dry", lo=(nx / 2, ny / 2, nz - 2), hi=(nx / 2 + 2, ny / 2 + 2, nz)),
+                       "dry", every=2)],  # fmt: skip
+        name="heaps",
+    )
+
+
 def main() -> int:
     name, size, steps, backend, seed = sys.argv[1:6]
     size, steps, seed = int(size), int(steps), int(seed)
     if len(sys.argv) > 6:
         core.STRETCH_CELLS = int(sys.argv[6])
-    scene = flows(size) if name == "flows" else scenes.builtin(name, size)
+    made = {"flows": flows, "heaps": heaps}
+    scene = made[name](size) if name in made else scenes.builtin(name, size)
     comm = MPI.COMM_WORLD
     sim = DistributedSimulation.from_scene(scene, backend=backend, seed=seed, comm=comm)
     sim.step(steps // 2)

@@ -55,6 +55,9 @@ def mpirun(n: int, *command: str, timeout: float = 300) -> subprocess.CompletedP
         (4, "hourglass", 33, 120, "cpu", 1, 0),
         (2, "layers", 24, 60, "wgpu", 5, 0),
         (3, "pile", 24, 24, "reference", 2, 0),
+        (3, "heaps", 40, 240, "cpu", 8, 0),  # angles of repose: slopes across every slab
+        (2, "heaps", 32, 160, "cpu", 9, 900),  # and across stretches of 1 or 2 layers
+        (2, "heaps", 24, 60, "wgpu", 3, 0),
     ],
 )
 def test_a_distributed_run_equals_one_process(processes, scene, size, steps, backend, seed,
@@ -141,14 +144,6 @@ def test_errors_under_mpirun_are_one_line_and_end_every_process(tmp_path):
     assert done.returncode != 0 and "Traceback" not in done.stderr
     assert "stored in 1 chunk(s) of 16 layers" in done.stderr
     assert open_run(alone).steps == [0, 4]  # untouched
-
-
-def test_an_angle_of_repose_is_refused_in_a_distributed_run_in_one_line(tmp_path):
-    done = mpirun(2, *grainfall("run", str(EXAMPLES / "repose.toml"), "--steps", "4", "--out",
-                                str(tmp_path / "r.zarr")), timeout=120)  # fmt: skip
-    assert done.returncode != 0 and "Traceback" not in done.stderr
-    assert "dry sand, clay have an angle of repose" in done.stderr
-    assert "run on one process" in done.stderr
 
 
 def test_slabs_are_whole_units_as_even_as_they_come():

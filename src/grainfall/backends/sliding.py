@@ -45,7 +45,7 @@ from ..rules import Rules, Sliding
 from .hashing import cell_hash as _cell_hash
 
 #: Open cells below a cell are counted up to this (the limits are far smaller).
-_RUN_CAP = 255
+RUN_CAP = 255
 
 
 def slide(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
@@ -60,14 +60,38 @@ def fast_slide(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray
     """:func:`slide`, with the moves found by a numba kernel; ``cells`` may be a strided view
     (a padded grid's interior)."""
     key = slide_key(t, seed)
+    floor = np.zeros(cells.shape[1:], dtype=np.uint8)
     moved = []
     for sliding in rules.sliding:
-        grains, targets, hashes = _moves(
-            cells, np.int64(sliding.material), sliding.enters, sliding.limits, _DY, _DX,
-            _STEPS, np.int64(key),
-        )  # fmt: skip
-        moved.append(_swap_winners(cells, grains, targets, hashes))
+        run = open_runs(cells, sliding, floor)
+        grains, targets, hashes = moves(cells, run, sliding, key, first=0, z_origin=0)
+        moved.append(swap_winners(cells, grains, targets, hashes))
     return np.concatenate(moved) if moved else np.empty((0, 3), np.int64)
+
+
+def open_runs(cells: np.ndarray, sliding: Sliding, base: np.ndarray) -> np.ndarray:
+    """Per cell of ``cells`` (``uint8``, ``(m, ny, nx)``, layers of a grid), the run of cells
+    open to ``sliding``'s material from it down, at most :data:`RUN_CAP`: ``uint8``, the same
+    shape; ``base`` (``uint8``, ``(ny, nx)``) is that run for the layer under them (zeros on
+    the floor)."""
+    return _open_runs(cells, sliding.enters, RUN_CAP, base)
+
+
+def moves(
+    cells: np.ndarray, run: np.ndarray, sliding: Sliding, key: int, first: int, z_origin: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 1-4 of the pass for one material on layers of a grid (numba): ``(grains,
+    targets, hashes)`` of the moving grains (flat C-order indices into ``cells``, int64, in C
+    order of the grains) and their cell hashes.
+
+    ``cells`` (``uint8``, ``(m, ny, nx)``) are grid layers ``z_origin .. z_origin + m - 1``,
+    ``run`` their :func:`open_runs`; grains are looked for in layers ``first .. m - 2`` (the
+    top layer is read only as the cells over the grains under it).
+    """
+    return _moves(
+        cells, run, np.int64(sliding.material), sliding.enters, sliding.limits, _DY, _DX,
+        _STEPS, np.int64(key), np.int64(first), np.int64(z_origin),
+    )  # fmt: skip
 
 
 def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
@@ -89,7 +113,7 @@ def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
     run = np.zeros(padded.shape, dtype=np.uint8)
     below = np.zeros(padded.shape[1:], dtype=np.uint8)
     for layer in range(nz):
-        below = np.where(padded[layer], np.minimum(below, _RUN_CAP - 1) + 1, 0).astype(np.uint8)
+        below = np.where(padded[layer], np.minimum(below, RUN_CAP - 1) + 1, 0).astype(np.uint8)
         run[layer] = below
     py, px = y + reach, x + reach
     under = np.maximum(z - 1, 0)
@@ -127,10 +151,10 @@ def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
     grains = np.ravel_multi_index((z[movers], y[movers], x[movers]), cells.shape)
     target = targets[best[movers], movers]
     targets_flat = np.ravel_multi_index(tuple(target.T), cells.shape) if movers.size else grains
-    return _swap_winners(cells, grains, targets_flat, h[movers])
+    return swap_winners(cells, grains, targets_flat, h[movers])
 
 
-def _swap_winners(cells, grains, targets, hashes) -> np.ndarray:
+def swap_winners(cells, grains, targets, hashes) -> np.ndarray:
     """Of the moves ``grains -> targets`` (flat C-order indices, int64), the winner of each
     target (the lowest hash, then the first grain) swaps; the cells changed, ``(k, 3)``."""
     if not grains.size:
@@ -150,30 +174,47 @@ _STEPS = np.array([math.hypot(dy, dx) for dy, dx in SLIDE_DIRECTIONS])
 
 
 @numba.njit(cache=True, parallel=True)
-def _open_runs(cells, enters, cap):
-    """Per cell, the run of open cells from it down (at most ``cap``), uint8."""
+def _open_runs(cells, enters, cap, base):
+    """Per cell, the run of open cells from it down (at most ``cap``), uint8; ``base``: the
+    run under the first layer."""
     nz, ny, nx = cells.shape
     run = np.zeros((nz, ny, nx), dtype=np.uint8)
     for r in numba.prange(ny * nx):
         y, x = r // nx, r % nx
-        below = 0
+        below = np.int64(base[y, x])
         for z in range(nz):
             below = min(below + 1, cap) if enters[cells[z, y, x] & 7] else 0
             run[z, y, x] = below
     return run
 
 
-@numba.njit(cache=True)
-def _moves(cells, material, enters, limits, dys, dxs, steps, key):
-    """Steps 1-4 of the pass for one material: ``(grains, targets, hashes)`` of its moving
-    grains (flat C-order indices, and their cell hashes), in C order of the grains."""
+@numba.njit(cache=True, parallel=True)
+def open_run_down(cells, enters, cap, run, through):
+    """Extend, per column, a run of open cells counted from above down through ``cells``
+    (``uint8``, ``(m, ny, nx)``, top layer last): ``run`` (int64, ``(ny, nx)``, at most
+    ``cap``) grows where ``through`` (bool, ``(ny, nx)``) still holds, which each cell that is
+    not open clears; in place."""
     nz, ny, nx = cells.shape
-    run = _open_runs(cells, enters, _RUN_CAP)
+    for r in numba.prange(ny * nx):
+        y, x = r // nx, r % nx
+        if not through[y, x]:
+            continue
+        for z in range(nz - 1, -1, -1):
+            if not enters[cells[z, y, x] & 7]:
+                through[y, x] = False
+                break
+            run[y, x] = min(run[y, x] + 1, cap)
+
+
+@numba.njit(cache=True)
+def _moves(cells, run, material, enters, limits, dys, dxs, steps, key, first, z_origin):
+    """:func:`moves`, given the runs of open cells ``run``."""
+    nz, ny, nx = cells.shape
     n_dirs, reach = limits.shape
     steepness = np.empty(n_dirs)
     landings = np.empty(n_dirs, dtype=np.int64)
     grains, targets, hashes = [], [], []
-    for z in range(nz - 1):
+    for z in range(first, nz - 1):
         for y in range(ny):
             for x in range(nx):
                 if cells[z, y, x] & 7 != material or not enters[cells[z + 1, y, x] & 7]:
@@ -199,7 +240,7 @@ def _moves(cells, material, enters, limits, dys, dxs, steps, key):
                 tied = 0
                 for d in range(n_dirs):
                     tied += steepness[d] == best_steep
-                h = _cell_hash(z, y, x, key)
+                h = _cell_hash(z_origin + z, y, x, key)
                 pick = h % tied
                 for d in range(n_dirs):
                     if steepness[d] == best_steep:

@@ -68,14 +68,19 @@ class Slab:
     write: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
-def level(slab: Slab, part: Part, parts: list[Part], nz: int, rules: Rules, t: int, seed: int,
-          comm) -> None:  # fmt: skip
-    """The levelling pass after step ``t`` over this process's owned layers; collective over
-    ``comm``."""
-    key = level_key(t, seed)
+def present(slab: Slab, comm) -> np.ndarray:
+    """Per material id, whether the whole grid holds it: bool, ``(8,)`` (collective; the
+    passes keep every count, so it holds for all of them)."""
     _, ny, nx = slab.read(0, 1).shape
     tally = sum(material_counts(slab.read(a, b)) for a, b in stretches(0, slab.layers, ny * nx))
-    present = comm.allreduce(tally) > 0  # a pass keeps every count
+    return comm.allreduce(tally) > 0
+
+
+def level(slab: Slab, part: Part, parts: list[Part], nz: int, rules: Rules,
+          present: np.ndarray, t: int, seed: int, comm) -> None:  # fmt: skip
+    """The levelling pass after step ``t`` over this process's owned layers; ``present``: as
+    :func:`present` gives. Collective over ``comm``."""
+    key = level_key(t, seed)
     for fluid in rules.levelling:
         if fluid.displaces[SOLID_ID]:
             raise ValueError("the levelling pass treats the grid's outside as solid")

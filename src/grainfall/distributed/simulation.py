@@ -9,11 +9,10 @@ import numpy as np
 
 from .. import backends, rules
 from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after, stretches
-from ..errors import InputError
 from ..materials import MaterialTable, default
 from ..simulation import check_count, check_seed, counts
 from ..sources import Source
-from . import levelling
+from . import levelling, sliding
 from .parts import HALO, UNIT, Part, plan
 
 #: ``build(lo, hi)``: grid layers ``lo .. hi - 1``, ``uint8``, ``(hi - lo, ny, nx)``.
@@ -77,12 +76,6 @@ class DistributedSimulation:
         self.parts: list[Part] = plan(self.shape[0], comm.Get_size(), unit)
         self.part: Part = self.parts[comm.Get_rank()]
         self.rules = rules.compile(self.materials)
-        if self.rules.sliding:
-            names = ", ".join(self.materials[s.material].name for s in self.rules.sliding)
-            raise InputError(
-                f"material(s) {names} have an angle of repose, which distributed runs do not "
-                "support yet (the sliding pass reads columns across slabs): run on one process"
-            )
         first, end = self.part.held
         cells = check_grid(build(first, end), len(self.materials), what="the built layers")
         if cells.shape != (end - first, *self.shape[1:]):
@@ -176,8 +169,11 @@ class DistributedSimulation:
                 self._backend.set_region(region, block)
 
         slab = levelling.Slab(own.stop - own.start, read, write)
-        levelling.level(slab, self.part, self.parts, self.shape[0], self.rules, t, self.seed,
-                        self.comm)  # fmt: skip
+        present = levelling.present(slab, self.comm)
+        levelling.level(slab, self.part, self.parts, self.shape[0], self.rules, present, t,
+                        self.seed, self.comm)  # fmt: skip
+        sliding.slide(slab, self.part, self.shape[0], self.rules, present, t, self.seed,
+                      self.comm)  # fmt: skip
 
     def _apply(self, source: Source) -> None:
         block = self._backend.get_region(source.region)
