@@ -86,7 +86,8 @@ def test_from_dict_names_the_bad_entry():
 def test_an_angle_of_repose_is_for_granular_materials_within_its_range():
     clay = Material("clay", "granular", 1800.0, repose=55)
     assert clay.repose == 55 and clay.to_dict()["repose"] == 55
-    assert "repose" not in materials.SAND.to_dict()  # without one: as before
+    assert "repose" not in Material("grit", "granular", 1700.0).to_dict()  # without one
+    assert 30 <= materials.SAND.repose <= 35  # the default sand is dry sand
     table = materials.default().with_material(clay)
     assert MaterialTable.from_dict(table.to_dict())["clay"].repose == 55
     with pytest.raises(ValueError, match="repose is for granular materials, not liquid"):

@@ -24,7 +24,7 @@ def test_free_fall_lands_in_height_steps(backend, height):
     assert np.count_nonzero(sim.cells) == 1  # it fell straight down
 
 
-def test_sand_column_forms_a_round_heap_at_the_designed_angle(backend):
+def test_the_default_sand_heaps_round_at_the_angle_of_dry_sand(backend):
     n = 30
     cells = np.zeros((40, n, n), np.uint8)
     cells[:36, n // 2 - 2 : n // 2 + 2, n // 2 - 2 : n // 2 + 2] = SAND
@@ -38,9 +38,8 @@ def test_sand_column_forms_a_round_heap_at_the_designed_angle(backend):
     r = np.hypot(*np.meshgrid(np.arange(n) - cx, np.arange(n) - cy, indexing="xy"))
     flank = (h > 0) & (h < h.max())
     angle = np.degrees(np.arctan(-np.polyfit(r[flank], h[flank], 1)[0]))
-    # Stable slopes of the lattice are at most 45 degrees along the axes and 35.3 along the
-    # diagonals; avalanches leave heaps a little below.
-    assert 30.0 <= angle <= 45.0
+    # dry sand: 30-35 degrees (the default sand's angle of repose is 33)
+    assert 30.0 <= angle <= 35.0
 
 
 @pytest.mark.parametrize("angle", [30.0, 45.0, 60.0])

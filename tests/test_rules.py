@@ -44,7 +44,8 @@ def test_gravity_sand_sinks_through_water_and_gas_rises(compiled):
     assert out[5] == G and out[1] == V  # gas above void
 
 
-def test_supported_sand_topples_diagonally_but_not_through_a_solid_corner(compiled):
+def test_supported_sand_topples_diagonally_but_not_through_a_solid_corner():
+    compiled = rules.compile(materials.default().without_repose())
     state = block(c4=SAND, c0=SAND)
     src, _ = compiled.transition(state)
     out = [state[s] for s in src]
@@ -82,7 +83,7 @@ def test_full_and_compact_tables_agree_on_the_materials_in_use(compiled):
 
 
 def test_mobility_sets_the_rejection_threshold():
-    table = materials.default().with_material(materials.GRAVEL)  # mobility 0.5
+    table = materials.default().with_material(materials.GRAVEL).without_repose()  # mobility 0.5
     gravel = table.id("gravel")
     compiled = rules.compile(table)
     assert compiled.transition(block(c4=gravel, c0=gravel))[1] == 128

@@ -12,6 +12,7 @@ is what the closed-box boundary looks like to the rules.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from collections.abc import Iterator, Mapping
@@ -192,6 +193,12 @@ class MaterialTable:
         """A new table with ``material`` appended (its id is ``len(self)``)."""
         return MaterialTable((*self.materials, material))
 
+    def without_repose(self) -> MaterialTable:
+        """A new table whose granular materials have no angle of repose: they topple in the
+        block rules and heap at the lattice's slopes (45 degrees along the axes, 35.3 along
+        the diagonals), with no sliding pass to run."""
+        return MaterialTable(tuple(dataclasses.replace(m, repose=None) for m in self.materials))
+
     def to_dict(self) -> dict:
         return {"materials": [m.to_dict() for m in self.materials]}
 
@@ -219,9 +226,11 @@ VOID = Material("void", Kind.VOID, 1.2, (0, 0, 0, 0))
 SOLID = Material("solid", Kind.SOLID, 2500.0, (120, 120, 130, 255))
 WATER = Material("water", Kind.LIQUID, 1000.0, (40, 110, 220, 150))
 GAS = Material("gas", Kind.GAS, 0.6, (220, 220, 240, 40))
-SAND = Material("sand", Kind.GRANULAR, 1600.0, (220, 190, 110, 255))
-#: A heavy granular material that topples half as often as sand.
-GRAVEL = Material("gravel", Kind.GRANULAR, 2700.0, (110, 100, 95, 255), mobility=0.5)
+#: Dry sand: it stands at 33 degrees (dry sand: 30-35).
+SAND = Material("sand", Kind.GRANULAR, 1600.0, (220, 190, 110, 255), repose=33.0)
+#: A heavy granular material that falls half as often as sand and stands at 38 degrees
+#: (gravel: 35-40).
+GRAVEL = Material("gravel", Kind.GRANULAR, 2700.0, (110, 100, 95, 255), mobility=0.5, repose=38.0)
 #: A light liquid that floats on water.
 OIL = Material("oil", Kind.LIQUID, 850.0, (160, 120, 20, 200))
 

@@ -60,7 +60,7 @@ def test_a_settled_heap_sleeps_and_a_stroke_wakes_it(backend):
 
 
 def test_without_an_angle_of_repose_nothing_slides():
-    compiled = rules.compile(default())
+    compiled = rules.compile(default().without_repose())
     assert compiled.sliding == ()
     cells = np.zeros((12, 12, 12), np.uint8)
     cells[:10, 5:7, 5:7] = SAND  # a column that the block rules topple, not this pass
@@ -75,7 +75,8 @@ def test_a_material_with_an_angle_of_repose_never_topples_in_the_block_rules():
     src, _ = compiled.transition(state)
     assert src == list(range(8))
     sand_state = [SAND, 0, 0, 0, SAND, 0, 0, 0]
-    assert rules.compile(default()).transition(sand_state)[0] != list(range(8))
+    assert rules.compile(default().without_repose()).transition(sand_state)[0] != list(range(8))
+    assert rules.compile(default()).transition(sand_state)[0] == list(range(8))
 
 
 @pytest.mark.parametrize("seed", range(6))

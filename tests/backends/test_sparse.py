@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from grainfall import Simulation, materials, rules, scenes
-from grainfall.backends.base import BRICK, BRICK_SHIFT, CALM_STEPS
+from grainfall.backends.bricks import BRICK, BRICK_SHIFT, CALM_STEPS
 from grainfall.backends.cpu import CpuBackend
 from grainfall.core import SYMMETRIES
 from grainfall.scenes import Flow, Scene, shapes

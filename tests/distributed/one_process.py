@@ -37,10 +37,13 @@ def heaps(n: int) -> Scene:
     """Two columns of grains with angles of repose (30 and 60 degrees) as tall as the grid
     collapse over a pool of water into heaps whose slopes reach across every slab, while a
     spout pours more of the first."""
-    materials = default().with_material(
-        Material("dry", Kind.GRANULAR, 1500.0, (230, 210, 150, 255), repose=30)
-    ).with_material(Material("clay", Kind.GRANULAR, 1800.0, (170, 95, 60, 255), repose=60))
+    materials = (
+        default()
+        .with_material(Material("dry", Kind.GRANULAR, 1500.0, (230, 210, 150, 255), repose=30))
+        .with_material(Material("clay", Kind.GRANULAR, 1800.0, (170, 95, 60, 255), repose=60))
+    )
     nx, ny, nz = n, n // 2 + 4, n
+    spout = Box("dry", lo=(nx / 2, ny / 2, nz - 2), hi=(nx / 2 + 2, ny / 2 + 2, nz))
     return Scene(
         (nx, ny, nz),
         materials,
@@ -49,8 +52,7 @@ def heaps(n: int) -> Scene:
             Box("dry", lo=(nx / 4 - 3, ny / 2 - 3, 0), hi=(nx / 4 + 3, ny / 2 + 3, nz - 2)),
             Box("clay", lo=(3 * nx / 4 - 2, ny / 2 - 2, 0), hi=(3 * nx / 4 + 2, ny / 2 + 2, nz)),
         ],
-        emitters=[Flow(Box("dry", lo=(nx / 2, ny / 2, nz - 2), hi=(nx / 2 + 2, ny / 2 + 2, nz)),
-                       "dry", every=2)],  # fmt: skip
+        emitters=[Flow(spout, "dry", every=2)],
         name="heaps",
     )
 

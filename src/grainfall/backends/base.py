@@ -11,31 +11,7 @@ from ..core import segments
 from ..errors import GrainfallError
 from ..rules import Rules
 from . import levelling
-from .levelling import has_pass_materials
-
-#: Sparse stepping (cpu, wgpu) tracks the grid in bricks of ``BRICK**3`` cells.
-BRICK_SHIFT = 3
-BRICK = 1 << BRICK_SHIFT
-#: An awake brick unchanged for this many steps is checked, and sleeps if it is quiet.
-CALM_STEPS = 16
-
-
-def brick_counts(shape: tuple[int, int, int]) -> tuple[int, int, int]:
-    """Bricks ``(nbrz, nbry, nbrx)`` that cover a grid of ``shape`` (``BRICK`` cells a side)."""
-    return tuple(-(-int(n) // BRICK) for n in shape)
-
-
-def bricks_of(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The brick of each of ``cells`` (int, ``(k, 3)``, (z, y, x)), as an index into an array
-    of ``brick_counts``."""
-    return tuple(cells.T >> BRICK_SHIFT)
-
-
-def bricks_box(lo: tuple[int, int, int], hi: tuple[int, int, int]) -> tuple[slice, slice, slice]:
-    """The bricks of the cells ``lo .. hi`` (inclusive corners, (z, y, x)), as slices."""
-    return tuple(
-        slice(a >> BRICK_SHIFT, (b >> BRICK_SHIFT) + 1) for a, b in zip(lo, hi, strict=True)
-    )
+from .levelling import pass_materials_in
 
 
 def region_corners(shape, region) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
@@ -71,13 +47,20 @@ class Backend(abc.ABC):
     subclasses implement both, and :meth:`run` calls them in order.
 
     Every write goes through :meth:`set_cells` or :meth:`set_region`, which call
-    :meth:`_note_written`; steps conserve every count, so :attr:`holds_pass_materials` stays
+    :meth:`_note_written`; steps conserve every count, so :attr:`pass_materials` stays
     exact, and the passes, no-ops without liquids, gases and grains with an angle of repose,
-    are skipped then.
+    are skipped then (and for each of them absent).
     """
 
     name: ClassVar[str]
-    holds_pass_materials: bool = False
+    #: The ids of the materials the passes move (fluids, grains with an angle of repose) that
+    #: the grid holds.
+    pass_materials: frozenset[int] = frozenset()
+
+    @property
+    def holds_pass_materials(self) -> bool:
+        """Whether the grid holds a material that the levelling or sliding pass moves."""
+        return bool(self.pass_materials)
 
     @classmethod
     @abc.abstractmethod
@@ -124,10 +107,10 @@ class Backend(abc.ABC):
         """The levelling pass after step ``t``."""
 
     def _note_written(self, values: np.ndarray, whole: bool) -> None:
-        """Keep :attr:`holds_pass_materials` true to the grid after ``values`` were written to it
+        """Keep :attr:`pass_materials` true to the grid after ``values`` were written to it
         (``whole``: they are the whole grid)."""
-        fluid = has_pass_materials(values, self._rules)
-        self.holds_pass_materials = fluid if whole else self.holds_pass_materials or fluid
+        written = pass_materials_in(values, self._rules)
+        self.pass_materials = written if whole else self.pass_materials | written
 
     @abc.abstractmethod
     def get_cells(self) -> np.ndarray:
@@ -183,7 +166,9 @@ class LayeredBackend(Backend):
         if not self._pass_needed():
             return
         cells = self.get_cells()
-        result = levelling.level(cells, self._rules, t, seed)
+        result = levelling.level(
+            cells, self._rules, t, seed, self._awake_bricks(), self.pass_materials
+        )
         moved = result.moved
         if moved.size:
             lo, hi = int(moved[:, 0].min()), int(moved[:, 0].max()) + 1
@@ -194,6 +179,11 @@ class LayeredBackend(Backend):
         """Whether the levelling pass can change anything now (a backend that knows that
         nothing changed since a settled pass says no)."""
         return True
+
+    def _awake_bricks(self) -> np.ndarray | None:
+        """The bricks changed lately (:func:`grainfall.backends.levelling.level`'s ``awake``),
+        where the backend tracks them."""
+        return None
 
     def _after_pass(self, result: levelling.PassResult) -> None:
         """Called with what each levelling pass did."""

@@ -16,17 +16,8 @@ import numpy as np
 from ..core import OFFSETS, SOLID_ID, SYMMETRIES
 from ..rules import Rules
 from . import cores, levelling
-from .base import (
-    BRICK,
-    BRICK_SHIFT,
-    CALM_STEPS,
-    Backend,
-    block_layer_origin,
-    brick_counts,
-    bricks_box,
-    bricks_of,
-    region_corners,
-)
+from .base import Backend, block_layer_origin, region_corners
+from .bricks import BRICK, BRICK_SHIFT, CALM_STEPS, brick_counts, bricks_box, bricks_of
 from .hashing import mix32 as _mix32
 
 _OFFSETS = np.array(OFFSETS, dtype=np.int64)
@@ -374,7 +365,8 @@ class CpuBackend(Backend):
         if self.sparse and self._pass_settled:
             return
         numba.set_num_threads(cores.share().threads())
-        result = levelling.level(self._interior(), self._rules, t, seed)
+        awake = self._bricks[0] if self.sparse else None
+        result = levelling.level(self._interior(), self._rules, t, seed, awake, self.pass_materials)
         if self.sparse:
             if result.moved.size:
                 self._wake(bricks_of(result.moved))

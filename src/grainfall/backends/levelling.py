@@ -14,6 +14,8 @@ memory that grow with the fluid's runs and surfaces rather than with the grid:
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Collection
 from dataclasses import dataclass
 
 import numba
@@ -22,6 +24,7 @@ import numpy as np
 from ..core import JET_ACCEPT, level_key, material_counts
 from ..rules import Rules
 from . import sliding
+from .bricks import bricks_of
 from .hashing import cell_hash as _cell_hash
 from .hashing import mix32
 
@@ -357,12 +360,30 @@ class PassResult:
     settled: bool
 
 
-def level(view: np.ndarray, rules: Rules, t: int, seed: int) -> PassResult:
+def level(
+    view: np.ndarray,
+    rules: Rules,
+    t: int,
+    seed: int,
+    awake: np.ndarray | None = None,
+    present: Collection[int] | None = None,
+) -> PassResult:
     """The levelling pass after step ``t`` on ``view`` (uint8, (nz, ny, nx)), in place, and
     the sliding pass after it (:mod:`grainfall.backends.sliding`).
 
-    ``view`` may be a strided view (such as a padded grid's interior).
+    ``view`` may be a strided view (such as a padded grid's interior). ``awake``: a sparse
+    backend's map of the bricks changed lately (``uint8``, :func:`~grainfall.backends.bricks.
+    brick_counts` of the grid), which spares the sliding pass the grains far from them; None
+    looks at every grain. ``present``: the ids of the materials the grid holds, where the
+    caller knows them (a pass over a material that is absent is skipped). The result is the
+    same.
     """
+    if present is not None:
+        rules = dataclasses.replace(
+            rules,
+            levelling=tuple(f for f in rules.levelling if f.material in present),
+            sliding=tuple(s for s in rules.sliding if s.material in present),
+        )
     key = level_key(t, seed)
     nz, ny, nx = view.shape
     settled = True
@@ -375,16 +396,20 @@ def level(view: np.ndarray, rules: Rules, t: int, seed: int) -> PassResult:
         settled &= not live
         z, y, x = np.unravel_index(flat, (nz, ny, nx))
         moved.append(np.stack([nz - 1 - z if fluid.rises else z, y, x], axis=1))
-    slid = sliding.fast_slide(view, rules, t, seed)  # then the grains with an angle of repose
+    if awake is not None and rules.sliding:  # the grains beside the fluids' moves look again
+        awake = awake.copy()
+        for cells in moved:
+            awake[bricks_of(cells)] = 1
+    slid = sliding.fast_slide(view, rules, t, seed, awake)  # the grains with an angle of repose
     settled &= not slid.size
     cells = np.concatenate([*moved, slid])
     return PassResult(cells.astype(np.int64, copy=False), settled)
 
 
-def has_pass_materials(cells: np.ndarray, rules: Rules) -> bool:
-    """Whether ``cells`` hold a material that the levelling or the sliding pass moves."""
+def pass_materials_in(cells: np.ndarray, rules: Rules) -> frozenset[int]:
+    """The ids of the materials in ``cells`` that the levelling or the sliding pass moves."""
     movers = [f.material for f in rules.levelling] + [s.material for s in rules.sliding]
     if not movers:
-        return False
+        return frozenset()
     present = material_counts(cells)
-    return bool(any(present[m] for m in movers))
+    return frozenset(m for m in movers if present[m])

@@ -8,8 +8,9 @@ the reference backend's; the other backends run :func:`fast_slide` on the host (
 the moves, then the same resolution), which equals it bit for bit:
 
 1. a *surface grain* is a cell of the material under a cell it may enter (``enters``: void,
-   and liquids and gases lighter than it); the cells it may enter are *open*. Cells beyond
-   the grid's sides and under its floor are not open.
+   and liquids and gases lighter than it) and resting on one it may not (a grain with an
+   open cell under it falls in the block steps instead); the cells it may enter are *open*.
+   Cells beyond the grid's sides and under its floor are not open.
 2. Toward each direction ``d`` of :data:`~grainfall.core.SLIDE_DIRECTIONS`, the grain is
    *unstable* when, for some ``k`` in ``1 .. SLIDE_REACH``, the ``k``-th column along ``d``
    is open from the grain's height down through more than ``limits[d, k - 1]`` cells
@@ -23,9 +24,11 @@ the moves, then the same resolution), which equals it bit for bit:
 4. Each unstable grain that can slide goes toward its steepest such direction; of ``n``
    equally steep ones (in the order of ``SLIDE_DIRECTIONS``) it takes the ``h % n``-th, where
    ``h = cell_hash(z, y, x, slide_key(t, seed))``, so no direction is preferred.
-5. Where several grains have one target, the one with the lowest cell hash (then the first
-   in C order) moves. Each moving grain swaps with its target cell, tags included; it falls
-   on from there in the next block steps.
+5. A grain whose target rests on a grain that would slide too (the cell under the target
+   is one) waits: it would land on a grain that leaves. Of the others, where several have
+   one target, the one with the lowest cell hash (then the first in C order) moves. Each
+   moving grain swaps with its target cell, tags included; it falls on from there in the
+   next block steps.
 
 A heap therefore comes to rest when no slope across ``SLIDE_REACH`` columns is steeper than
 the angle (to half a cell over that reach: within 2 degrees from 25 to 60 measured), in all 8
@@ -42,6 +45,7 @@ import numpy as np
 
 from ..core import MATERIAL_MASK, SLIDE_DIRECTIONS, SLIDE_REACH, cell_hash, slide_key
 from ..rules import Rules, Sliding
+from .bricks import BRICK, bricks_of
 from .hashing import cell_hash as _cell_hash
 
 #: Open cells below a cell are counted up to this (the limits are far smaller).
@@ -56,42 +60,70 @@ def slide(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
     return np.concatenate(moved) if moved else np.empty((0, 3), np.int64)
 
 
-def fast_slide(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
+def fast_slide(
+    cells: np.ndarray, rules: Rules, t: int, seed: int, awake: np.ndarray | None = None
+) -> np.ndarray:
     """:func:`slide`, with the moves found by a numba kernel; ``cells`` may be a strided view
-    (a padded grid's interior)."""
+    (a padded grid's interior).
+
+    ``awake`` (``uint8``, one per brick of ``BRICK**3`` cells, (z, y, x)): the bricks whose
+    cells changed within the last ``CALM_STEPS`` steps (a sparse backend's map, with the
+    bricks of the levelling pass's moves set), or None to look at every grain. A grain whose
+    neighbourhood (:func:`reach`) holds no such brick was stable at the last pass and nothing
+    it reads changed since, so it is not looked at; the result is the same. ``awake`` is
+    updated with the bricks of each material's moves, for the next material.
+    """
     key = slide_key(t, seed)
     floor = np.zeros(cells.shape[1:], dtype=np.uint8)
     moved = []
     for sliding in rules.sliding:
-        run = open_runs(cells, sliding, floor)
-        grains, targets, hashes = moves(cells, run, sliding, key, first=0, z_origin=0)
-        moved.append(swap_winners(cells, grains, targets, hashes))
+        if awake is None:
+            grains, targets, hashes = moves(cells, floor, sliding, key, first=0, z_origin=0)
+        else:
+            below, beside = reach(sliding)
+            near = _near(awake, -(-below // BRICK), -(-beside // BRICK))
+            grains, targets, hashes = _moves(
+                cells, floor, np.int64(sliding.material), sliding.enters, sliding.limits,
+                _by_steepness(sliding), _DY, _DX, _STEPS, np.int64(key), np.int64(0),
+                np.int64(0), near, np.int64(BRICK),
+            )  # fmt: skip
+        changed = swap_winners(cells, grains, targets, hashes)
+        if awake is not None and changed.size:  # the next material looks beside these moves
+            awake[bricks_of(changed)] = 1
+        moved.append(changed)
     return np.concatenate(moved) if moved else np.empty((0, 3), np.int64)
 
 
-def open_runs(cells: np.ndarray, sliding: Sliding, base: np.ndarray) -> np.ndarray:
-    """Per cell of ``cells`` (``uint8``, ``(m, ny, nx)``, layers of a grid), the run of cells
-    open to ``sliding``'s material from it down, at most :data:`RUN_CAP`: ``uint8``, the same
-    shape; ``base`` (``uint8``, ``(ny, nx)``) is that run for the layer under them (zeros on
-    the floor)."""
-    return _open_runs(cells, sliding.enters, RUN_CAP, base)
+def reach(sliding: Sliding) -> tuple[int, int]:
+    """How far a grain's move reads: ``(down, across)`` cells from it (and one cell up)."""
+    return int(sliding.limits.max()) + 1, SLIDE_REACH
 
 
 def moves(
-    cells: np.ndarray, run: np.ndarray, sliding: Sliding, key: int, first: int, z_origin: int
+    cells: np.ndarray, base: np.ndarray, sliding: Sliding, key: int, first: int, z_origin: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steps 1-4 of the pass for one material on layers of a grid (numba): ``(grains,
-    targets, hashes)`` of the moving grains (flat C-order indices into ``cells``, int64, in C
-    order of the grains) and their cell hashes.
+    targets, hashes)`` of the moving grains (flat C-order indices into ``cells``, int64) and
+    their cell hashes.
 
-    ``cells`` (``uint8``, ``(m, ny, nx)``) are grid layers ``z_origin .. z_origin + m - 1``,
-    ``run`` their :func:`open_runs`; grains are looked for in layers ``first .. m - 2`` (the
-    top layer is read only as the cells over the grains under it).
+    ``cells`` (``uint8``, ``(m, ny, nx)``) are grid layers ``z_origin .. z_origin + m - 1``;
+    ``base`` (``uint8``, ``(ny, nx)``): per column, the run of open cells down from the layer
+    under them (zeros on the floor, at most :data:`RUN_CAP`). Grains are looked for in layers
+    ``first .. m - 2`` (the top layer is read only as the cells over the grains under it).
     """
+    every = np.ones((1, 1, 1), dtype=np.uint8)
     return _moves(
-        cells, run, np.int64(sliding.material), sliding.enters, sliding.limits, _DY, _DX,
-        _STEPS, np.int64(key), np.int64(first), np.int64(z_origin),
+        cells, base, np.int64(sliding.material), sliding.enters, sliding.limits,
+        _by_steepness(sliding), _DY, _DX, _STEPS, np.int64(key), np.int64(first),
+        np.int64(z_origin), every, np.int64(max(cells.shape)),
     )  # fmt: skip
+
+
+def _by_steepness(sliding: Sliding) -> np.ndarray:
+    """Per direction, the distances ``k - 1`` from the steepest instability to the least:
+    ``int64``, ``(directions, SLIDE_REACH)``."""
+    k = np.arange(1, SLIDE_REACH + 1)
+    return np.argsort(-(sliding.limits + 1) / k, axis=1, kind="stable").astype(np.int64)
 
 
 def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
@@ -101,7 +133,7 @@ def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
     ids = cells & MATERIAL_MASK
     open_ = sliding.enters[ids]
     surface = np.zeros(cells.shape, dtype=bool)
-    surface[:-1] = (ids[:-1] == sliding.material) & open_[1:]
+    surface[1:-1] = (ids[1:-1] == sliding.material) & open_[2:] & ~open_[:-2]
     z, y, x = np.nonzero(surface)
     if not z.size:
         return np.empty((0, 3), np.int64)
@@ -154,16 +186,38 @@ def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
     return swap_winners(cells, grains, targets_flat, h[movers])
 
 
+def winners(
+    grains: np.ndarray,
+    targets: np.ndarray,
+    hashes: np.ndarray,
+    layer: int,
+    leaving: np.ndarray | None = None,
+) -> np.ndarray:
+    """Step 5: which of the moves ``grains -> targets`` (flat C-order indices of one grid,
+    int64, a layer ``layer`` cells apart) happen, as indices into them.
+
+    A move whose target rests on a grain that would move too (one of ``grains``, or of
+    ``leaving``: more grains that would, beyond these) waits; of the rest, the move of each
+    target with the lowest hash, then the first grain, happens.
+    """
+    movers = grains if leaving is None else np.concatenate([grains, leaving])
+    standing = ~np.isin(targets - layer, movers)
+    order = np.flatnonzero(standing)
+    if not order.size:
+        return order
+    order = order[np.lexsort((grains[order], hashes[order], targets[order]))]
+    first = np.r_[True, targets[order][1:] != targets[order][:-1]]
+    return order[first]
+
+
 def swap_winners(cells, grains, targets, hashes) -> np.ndarray:
-    """Of the moves ``grains -> targets`` (flat C-order indices, int64), the winner of each
-    target (the lowest hash, then the first grain) swaps; the cells changed, ``(k, 3)``."""
+    """Swap the :func:`winners` of the moves ``grains -> targets`` (flat C-order indices into
+    ``cells``, int64) with their targets; the cells changed, ``(k, 3)``."""
     if not grains.size:
         return np.empty((0, 3), np.int64)
-    order = np.lexsort((grains, hashes, targets))
-    first = np.r_[True, targets[order][1:] != targets[order][:-1]]
-    winners = order[first]
-    a = np.unravel_index(grains[winners], cells.shape)
-    b = np.unravel_index(targets[winners], cells.shape)
+    moving = winners(grains, targets, hashes, cells.shape[1] * cells.shape[2])
+    a = np.unravel_index(grains[moving], cells.shape)
+    b = np.unravel_index(targets[moving], cells.shape)
     cells[a], cells[b] = cells[b], cells[a]
     return np.concatenate([np.stack(a, axis=1), np.stack(b, axis=1)]).astype(np.int64)
 
@@ -171,21 +225,6 @@ def swap_winners(cells, grains, targets, hashes) -> np.ndarray:
 _DY = np.array([d[0] for d in SLIDE_DIRECTIONS], dtype=np.int64)
 _DX = np.array([d[1] for d in SLIDE_DIRECTIONS], dtype=np.int64)
 _STEPS = np.array([math.hypot(dy, dx) for dy, dx in SLIDE_DIRECTIONS])
-
-
-@numba.njit(cache=True, parallel=True)
-def _open_runs(cells, enters, cap, base):
-    """Per cell, the run of open cells from it down (at most ``cap``), uint8; ``base``: the
-    run under the first layer."""
-    nz, ny, nx = cells.shape
-    run = np.zeros((nz, ny, nx), dtype=np.uint8)
-    for r in numba.prange(ny * nx):
-        y, x = r // nx, r % nx
-        below = np.int64(base[y, x])
-        for z in range(nz):
-            below = min(below + 1, cap) if enters[cells[z, y, x] & 7] else 0
-            run[z, y, x] = below
-    return run
 
 
 @numba.njit(cache=True, parallel=True)
@@ -206,51 +245,122 @@ def open_run_down(cells, enters, cap, run, through):
             run[y, x] = min(run[y, x] + 1, cap)
 
 
-@numba.njit(cache=True)
-def _moves(cells, run, material, enters, limits, dys, dxs, steps, key, first, z_origin):
-    """:func:`moves`, given the runs of open cells ``run``."""
-    nz, ny, nx = cells.shape
+@numba.njit(cache=True, parallel=True)
+def _near(awake, below, beside):
+    """The bricks within ``below`` bricks over, one under and ``beside`` beside an awake
+    brick: those whose grains may read one (uint8, the shape of ``awake``)."""
+    nbz, nby, nbx = awake.shape
+    near = np.zeros_like(awake)
+    for bz in numba.prange(nbz):
+        for by in range(nby):
+            for bx in range(nbx):
+                found = False
+                for z in range(max(bz - 1, 0), min(bz + below, nbz - 1) + 1):
+                    for y in range(max(by - beside, 0), min(by + beside, nby - 1) + 1):
+                        for x in range(max(bx - beside, 0), min(bx + beside, nbx - 1) + 1):
+                            if awake[z, y, x]:
+                                found = True
+                                break
+                        if found:
+                            break
+                    if found:
+                        break
+                near[bz, by, bx] = found
+    return near
+
+
+@numba.njit(cache=True, inline="always")
+def _deeper(cells, base, enters, z, y, x, limit):
+    """Whether column ``(y, x)`` is open from layer ``z`` down through more than ``limit``
+    cells (below layer 0, ``base`` counts them)."""
+    for i in range(limit + 1):
+        if z - i < 0:
+            return i + base[y, x] > limit
+        if not enters[cells[z - i, y, x] & 7]:
+            return False
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _move_of(cells, base, enters, limits, by_steepness, dys, dxs, steps, key, z_origin, z, y, x,
+             steepness, landings):  # fmt: skip
+    """Steps 2-4 for the surface grain ``(z, y, x)`` (``0 < z < nz - 1``): ``(target,
+    hash)``, the flat index of its target, or ``-1`` where it does not move; ``steepness``
+    and ``landings`` are scratch, one per direction."""
+    ny, nx = cells.shape[1], cells.shape[2]
     n_dirs, reach = limits.shape
+    best = -1.0
+    for d in range(n_dirs):
+        # where it would land, first: most directions end there
+        steepness[d], landings[d] = -1.0, -1
+        for k in range(1, reach + 1):
+            cy, cx = y + k * dys[d], x + k * dxs[d]
+            if not (0 <= cy < ny and 0 <= cx < nx) or not enters[cells[z, cy, cx] & 7]:
+                break
+            if enters[cells[z - 1, cy, cx] & 7]:
+                landings[d] = k
+                break
+        if landings[d] < 0:
+            continue
+        # the steepest unstable distance: the first one in steepest order
+        for j in range(reach):
+            k = by_steepness[d, j] + 1
+            cy, cx = y + k * dys[d], x + k * dxs[d]
+            if not (0 <= cy < ny and 0 <= cx < nx):
+                continue
+            limit = limits[d, k - 1]
+            if _deeper(cells, base, enters, z, cy, cx, limit):
+                steepness[d] = (limit + 1) / (k * steps[d])
+                break
+        best = max(best, steepness[d])
+    if best < 0:
+        return -1, 0
+    tied = 0
+    for d in range(n_dirs):
+        tied += steepness[d] == best
+    h = _cell_hash(z_origin + z, y, x, key)
+    pick = h % tied
+    for d in range(n_dirs):
+        if steepness[d] == best:
+            if pick == 0:
+                ty, tx = y + landings[d] * dys[d], x + landings[d] * dxs[d]
+                return ((z - 1) * ny + ty) * nx + tx, h
+            pick -= 1
+    return -1, 0
+
+
+@numba.njit(cache=True)
+def _moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
+           z_origin, scan, brick):  # fmt: skip
+    """:func:`moves`, for the grains in the bricks of ``brick**3`` cells that ``scan`` sets;
+    ``by_steepness[d]``: the distances ``k - 1`` by falling ``(limits[d, k - 1] + 1) / k``."""
+    nz, ny, nx = cells.shape
+    n_dirs = limits.shape[0]
     steepness = np.empty(n_dirs)
     landings = np.empty(n_dirs, dtype=np.int64)
     grains, targets, hashes = [], [], []
-    for z in range(first, nz - 1):
-        for y in range(ny):
-            for x in range(nx):
-                if cells[z, y, x] & 7 != material or not enters[cells[z + 1, y, x] & 7]:
+    nbz, nby, nbx = scan.shape
+    for bz in range(nbz):
+        for by in range(nby):
+            for bx in range(nbx):
+                if not scan[bz, by, bx]:
                     continue
-                best_steep = -1.0
-                for d in range(n_dirs):
-                    steep, clear, landing = -1.0, True, -1
-                    for k in range(1, reach + 1):
-                        cy, cx = y + k * dys[d], x + k * dxs[d]
-                        inside = 0 <= cy < ny and 0 <= cx < nx
-                        depth = run[z, cy, cx] if inside else 0
-                        limit = limits[d, k - 1]
-                        if depth > limit:
-                            steep = max(steep, (limit + 1) / (k * steps[d]))
-                        clear = clear and inside and enters[cells[z, cy, cx] & 7]
-                        if landing < 0 and clear and z > 0 and enters[cells[z - 1, cy, cx] & 7]:
-                            landing = k
-                    steepness[d] = steep if landing >= 0 else -1.0
-                    landings[d] = landing
-                    best_steep = max(best_steep, steepness[d])
-                if best_steep < 0:
-                    continue
-                tied = 0
-                for d in range(n_dirs):
-                    tied += steepness[d] == best_steep
-                h = _cell_hash(z_origin + z, y, x, key)
-                pick = h % tied
-                for d in range(n_dirs):
-                    if steepness[d] == best_steep:
-                        if pick == 0:
-                            ty, tx = y + landings[d] * dys[d], x + landings[d] * dxs[d]
-                            grains.append((z * ny + y) * nx + x)
-                            targets.append(((z - 1) * ny + ty) * nx + tx)
-                            hashes.append(h)
-                            break
-                        pick -= 1
+                for z in range(max(first, bz * brick, 1), min(nz - 1, (bz + 1) * brick)):
+                    for y in range(by * brick, min(ny, (by + 1) * brick)):
+                        for x in range(bx * brick, min(nx, (bx + 1) * brick)):
+                            if cells[z, y, x] & 7 != material:
+                                continue
+                            above, under = cells[z + 1, y, x] & 7, cells[z - 1, y, x] & 7
+                            if not enters[above] or enters[under]:
+                                continue  # not a surface grain
+                            target, h = _move_of(
+                                cells, base, enters, limits, by_steepness, dys, dxs, steps, key,
+                                z_origin, z, y, x, steepness, landings,
+                            )  # fmt: skip
+                            if target >= 0:
+                                grains.append((z * ny + y) * nx + x)
+                                targets.append(target)
+                                hashes.append(h)
     return (
         np.array(grains, dtype=np.int64),
         np.array(targets, dtype=np.int64),

@@ -27,14 +27,8 @@ import numpy as np
 from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
 from . import levelling
-from .base import (
-    BackendUnavailable,
-    LayeredBackend,
-    block_layer_origin,
-    brick_counts,
-    bricks_box,
-    bricks_of,
-)
+from .base import BackendUnavailable, LayeredBackend, block_layer_origin
+from .bricks import brick_counts, bricks_box, bricks_of
 
 _INSTALL_HINT = (
     "install a GPU driver with Vulkan, Metal or DX12 support; on Linux without a GPU, "
@@ -484,6 +478,11 @@ class WgpuBackend(LayeredBackend):
             states[bricks_of(result.moved)] = 1
             self._set_brick_states(states)
         self._pass_settled = result.settled
+
+    def _awake_bricks(self) -> np.ndarray | None:
+        if not self.sparse:
+            return None
+        return ((self._brick_states() & 3) != 0).astype(np.uint8)  # awake, or marked
 
     def _pass_needed(self) -> bool:
         if not self.sparse:

@@ -64,29 +64,38 @@ def _slide_material(slab: Slab, part: Part, nz: int, material: Sliding, key: int
     lowest = -1 if has_under else 0  # the lowest layer this process reads
     base = np.zeros(bottom.shape[1:], dtype=np.uint8)  # the run under that layer
     if has_over:  # the run down from the second-highest owned layer, through these layers
-        run = np.zeros(base.shape, dtype=np.int64)
-        through = np.ones(base.shape, dtype=bool)
-        for a, b in reversed(list(stretches(lowest, slab.layers - 1, layer_size))):
-            sliding.open_run_down(layers(a, b), material.enters, sliding.RUN_CAP, run, through)
+        stack = reversed(list(stretches(lowest, slab.layers - 1, layer_size)))
+        run, through = _runs_down((layers(a, b) for a, b in stack), bottom.shape[1:], material)
     comm.Recv(base, source=below)
     if has_over:
-        reaching = np.where(through, np.minimum(run + base, sliding.RUN_CAP), run)
-        comm.Send(reaching.astype(np.uint8), dest=above)
+        comm.Send(_reaching(run, through, base), dest=above)
 
-    found = []  # (z, y, x, value) of the cells the moves change, owned-layer numbering
+    ny, nx = bottom.shape[1:]
+    layer = ny * nx
+    found = []  # per stretch: grains, targets (flat, owned-layer numbering), hashes, values
     for a, b in stretches(0, slab.layers, layer_size):
         start = a - 1 if a > lowest else a
         cells = layers(start, b + 1 if b < slab.layers or has_over else b)
-        run = sliding.open_runs(cells, material, base)
         grains, targets, hashes = sliding.moves(
-            cells, run, material, key, first=a - start, z_origin=part.lo + start
+            cells, base, material, key, first=a - start, z_origin=part.lo + start
         )
-        # the run under the next stretch's first layer (b - 1): zeros under the floor
-        base = run[b - 2 - start] if b - 2 >= start else np.zeros_like(base)
-        changed = sliding.swap_winners(cells, grains, targets, hashes)
-        z, y, x = changed.T
-        found.append(np.stack([z + start, y, x, cells[z, y, x]], axis=1))
-    changes = np.concatenate(found)
+        # the run under the next stretch's first layer (b - 1)
+        run, through = _runs_down([cells[: b - 1 - start]], base.shape, material)
+        base = _reaching(run, through, base)
+        flat = cells.reshape(-1)
+        found.append((grains + start * layer, targets + start * layer, hashes, flat[grains],
+                      flat[targets]))  # fmt: skip
+    grains, targets, hashes, grain_values, target_values = (
+        np.concatenate(f) for f in zip(*found, strict=True)
+    )
+    # a target rests on the layer under it: the grains there that would move, from below too
+    top_movers = grains[grains >= (slab.layers - 2) * layer] - slab.layers * layer
+    leaving = comm.sendrecv(top_movers, dest=above, source=below)
+    moving = sliding.winners(grains, targets, hashes, layer, leaving)
+    z = np.concatenate([grains[moving], targets[moving]]) // layer
+    rest = np.concatenate([grains[moving], targets[moving]]) % layer
+    values = np.concatenate([target_values[moving], grain_values[moving]])
+    changes = np.stack([z, rest // nx, rest % nx, values.astype(np.int64)], axis=1)
     down = changes[:, 0] < 0
     from_above = comm.sendrecv(changes[down], dest=below, source=above)
     if from_above is not None:  # they landed in this process's highest layer
@@ -97,3 +106,18 @@ def _slide_material(slab: Slab, part: Part, nz: int, material: Sliding, key: int
     if changes.size:
         z, y, x, values = changes.T
         slab.write(z, y, x, values.astype(np.uint8))
+
+
+def _runs_down(stack, columns: tuple[int, int], material: Sliding):
+    """Per column, the open cells from the top of ``stack`` (arrays of layers, the highest
+    first) down, and whether all of them are: ``(run, through)``, ``columns`` (ny, nx)."""
+    run = np.zeros(columns, dtype=np.int64)
+    through = np.ones(columns, dtype=bool)
+    for cells in stack:
+        sliding.open_run_down(cells, material.enters, sliding.RUN_CAP, run, through)
+    return run, through
+
+
+def _reaching(run: np.ndarray, through: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """The runs that reach through every layer continue with ``base``: ``uint8``."""
+    return np.where(through, np.minimum(run + base, sliding.RUN_CAP), run).astype(np.uint8)

@@ -2,8 +2,9 @@
 
 The heap's flank is fitted separately along the lattice axes and along its diagonals. Dry
 sand stands at 30-35 degrees and gravel at 35-40 (e.g. Al-Hashemi and Al-Amoudi, Powder
-Technology 330, 2018); the lattice's own stable slopes are 45 degrees along the axes and 35.3
-along the diagonals, whatever the material.
+Technology 330, 2018): the default sand and gravel have those angles of repose
+(``Material.repose``); without one, a material stands at the lattice's own stable slopes, 45
+degrees along the axes and 35.3 along the diagonals.
 """
 
 from __future__ import annotations
@@ -101,8 +102,8 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
     results = []
     for name, (table, reference, tolerance) in MATERIALS.items():
         for method in ("collapse", "pour"):
-            if method == "collapse":
-                height = collapse(table, name, n, backend)
+            if method == "collapse":  # as wide as repose-angles' columns: a heap to measure
+                height = collapse(table, name, n, backend, width=n // 5)
             else:
                 height = pour(table, name, n, cells_poured=n**3 // 12, backend=backend)
             angles = flank_angles(height)
@@ -126,8 +127,8 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
                     f"dry {name}: {reference - tolerance:.0f}-{reference + tolerance:.0f} "
                     "degrees (Al-Hashemi and Al-Amoudi, Powder Technol. 330, 2018)",
                     note=(
-                        f"axes {angles['axes']:.1f}, diagonals {angles['diagonals']:.1f}: the "
-                        "lattice's slopes (45 and 35.3), not the material's, set the heap"
+                        f"axes {angles['axes']:.1f}, diagonals {angles['diagonals']:.1f}; "
+                        f"Material(repose={table[name].repose:g})"
                     ),
                     plot=plot,
                     data=angles,

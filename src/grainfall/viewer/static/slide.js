@@ -40,6 +40,7 @@ function slideMaterial(cells, [nx, ny, nz], sliding, key, contract) {
       for (let x = 0; x < nx; x++) {
         const i = (z * ny + y) * nx + x;
         if ((cells[i] & 7) !== sliding.material || !open(i + layer)) continue;
+        if (z === 0 || open(i - layer)) continue; // it falls in the block steps instead
         let best = -1;
         for (let d = 0; d < directions.length; d++) {
           const [dy, dx] = directions[d];
@@ -75,13 +76,16 @@ function slideMaterial(cells, [nx, ny, nz], sliding, key, contract) {
       }
     }
   }
-  if (!moves.length) return null;
+  // a grain whose target rests on a grain that would move too waits
+  const leaving = new Set(moves.map((move) => move[2]));
+  const standing = moves.filter((move) => !leaving.has(move[0] - layer));
+  if (!standing.length) return null;
   // of the grains with one target, the lowest hash (then the first grain) moves
-  moves.sort((a, b) => a[0] - b[0] || a[1] - b[1] || a[2] - b[2]);
+  standing.sort((a, b) => a[0] - b[0] || a[1] - b[1] || a[2] - b[2]);
   let lo = nz, hi = 0;
-  for (let m = 0; m < moves.length; m++) {
-    if (m > 0 && moves[m][0] === moves[m - 1][0]) continue;
-    const [target, , grain] = moves[m];
+  for (let m = 0; m < standing.length; m++) {
+    if (m > 0 && standing[m][0] === standing[m - 1][0]) continue;
+    const [target, , grain] = standing[m];
     const held = cells[grain];
     cells[grain] = cells[target];
     cells[target] = held;
