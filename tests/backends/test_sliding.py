@@ -59,6 +59,26 @@ def test_a_settled_heap_sleeps_and_a_stroke_wakes_it(backend):
     assert np.array_equal(sim.cells, expected.cells)
 
 
+@pytest.mark.parametrize("backend", [b for b in ("cpu", "wgpu") if b in backends.available()])
+def test_grains_asleep_beside_a_dug_hole_slide_into_it_as_the_reference(backend):
+    """The pass looks only near bricks that changed: a hole dug at a settled heap's foot
+    wakes the flank above it, which slides in as it does where every grain is looked at."""
+    cells = np.zeros((24, 32, 32), np.uint8)
+    cells[:18, 13:19, 13:19] = SAND
+    sim = Simulation(cells, backend=backend, seed=4)
+    sim.step(1600)
+    assert sim.awake_fraction == 0.0, "the heap did not come to rest"
+    settled = sim.cells
+    dig = (slice(0, 3), slice(14, 18), slice(4, 12)), np.zeros((3, 4, 8), np.uint8)
+    sim.set_region(*dig)
+    sim.step(200)
+    expected = Simulation(settled, backend="reference", seed=4, t=1600)
+    expected.set_region(*dig)
+    expected.step(200)
+    assert np.array_equal(sim.cells, expected.cells)
+    assert not np.array_equal(sim.cells[:3, 14:18, 4:12] & 7, dig[1]), "nothing slid in"
+
+
 def test_without_an_angle_of_repose_nothing_slides():
     compiled = rules.compile(default().without_repose())
     assert compiled.sliding == ()
