@@ -1,13 +1,19 @@
-"""What an angle of repose costs per step, and what its table costs to compile.
+"""What angles of repose cost per step, and what their table costs to compile.
 
     python benchmarks/repose.py [--size 128] [--steps 64] [--backends cpu wgpu]
 
-A random fill of every material of the default table plus one more granular material (the
-worst case: almost every block moves), stepped twice on each backend beside each other: with
-that material plain (today's rules: the block steps and the levelling pass) and with
-``repose=35`` (it no longer topples in the table; the sliding pass moves it every 4 steps).
-The ratio is steps/s with the angle over steps/s without. Then the compile time of the
-6-material table with the angle, cold (empty cache) and cached, each in a fresh process.
+Two cases, each stepped twice on each backend beside each other: with the block rules alone
+(``MaterialTable.without_repose()``: every granular material topples in the table, no sliding
+pass) and with the angles of repose (the default sand at 33 degrees; the sliding pass every
+4 steps). The ratio is steps/s with the angles over steps/s without.
+
+- a random fill of every material of the default table plus one more granular material at 35
+  degrees (the worst case for the block steps: almost every block moves);
+- the bowl, the default scene, for its first ``4 * steps`` steps (sparse: sand falling onto a
+  bowl, most of the grid asleep, so the pass weighs the most).
+
+Then the compile time of that 6-material table, cold (empty cache) and cached, each in a
+fresh process.
 """
 
 from __future__ import annotations
@@ -24,18 +30,24 @@ from grainfall import Simulation, backends, scenes
 from grainfall.materials import Kind, Material, default
 
 
-def table(repose: float | None):
-    grains = Material("grains", Kind.GRANULAR, 1700.0, (200, 160, 90, 255), repose=repose)
+def random_fill_table():
+    grains = Material("grains", Kind.GRANULAR, 1700.0, (200, 160, 90, 255), repose=35.0)
     return default().with_material(grains)
 
 
-def steps_per_second(backend: str, n: int, steps: int, repose: float | None) -> float:
-    materials = table(repose)
-    sim = Simulation(scenes.random_fill((n, n, n), materials, seed=1), materials, backend)
+def steps_per_second(backend: str, cells, materials, steps: int) -> float:
+    sim = Simulation(cells, materials, backend)
     sim.step(4)  # compile and warm up
     start = time.perf_counter()
     sim.step(steps)
     return steps / (time.perf_counter() - start)
+
+
+def cases(n: int, steps: int):
+    """``(name, cells, table with angles, steps)`` of each case."""
+    table = random_fill_table()
+    yield "random fill (6 materials)", scenes.random_fill((n, n, n), table, seed=1), table, steps
+    yield "bowl (sparse)", scenes.bowl(n), default(), 4 * steps
 
 
 COMPILE = """
@@ -66,12 +78,14 @@ def main() -> None:
         if backend not in backends.available():
             print(f"{backend}: not available here")
             continue
-        plain = steps_per_second(backend, args.size, args.steps, None)
-        sliding = steps_per_second(backend, args.size, args.steps, 35.0)
-        print(
-            f"{backend}, random fill {args.size}^3 (6 materials): {plain:.1f} steps/s plain, "
-            f"{sliding:.1f} with repose=35: {sliding / plain:.2f} of the plain speed"
-        )
+        for name, cells, table, steps in cases(args.size, args.steps):
+            plain = steps_per_second(backend, cells, table.without_repose(), steps)
+            sliding = steps_per_second(backend, cells, table, steps)
+            print(
+                f"{backend}, {name} {args.size}^3, {steps} steps: {plain:.1f} steps/s with the "
+                f"block rules alone, {sliding:.1f} with the angles: {sliding / plain:.2f} of "
+                "that speed"
+            )
     with tempfile.TemporaryDirectory() as cache:
         cold, cached = compile_seconds(cache), compile_seconds(cache)
     print(

@@ -200,14 +200,43 @@ def winners(
     ``leaving``: more grains that would, beyond these) waits; of the rest, the move of each
     target with the lowest hash, then the first grain, happens.
     """
-    movers = grains if leaving is None else np.concatenate([grains, leaving])
-    standing = ~np.isin(targets - layer, movers)
-    order = np.flatnonzero(standing)
-    if not order.size:
-        return order
-    order = order[np.lexsort((grains[order], hashes[order], targets[order]))]
-    first = np.r_[True, targets[order][1:] != targets[order][:-1]]
-    return order[first]
+    leaving = np.empty(0, np.int64) if leaving is None else np.asarray(leaving, np.int64)
+    return _winners(grains, targets, hashes, np.int64(layer), leaving)
+
+
+@numba.njit(cache=True)
+def _winners(grains, targets, hashes, layer, leaving):
+    """:func:`winners`: the movers sorted once for the waits, the moves by target (stably, so
+    that ties keep the grains' order) for the contests."""
+    movers = np.sort(np.concatenate((grains, leaving)))
+    standing = np.empty(grains.size, dtype=np.int64)
+    n = 0
+    for i in range(grains.size):
+        under = targets[i] - layer
+        j = np.searchsorted(movers, under)
+        if j < movers.size and movers[j] == under:
+            continue  # it would land on a grain that leaves
+        standing[n] = i
+        n += 1
+    standing = standing[:n]
+    by_target = standing[np.argsort(targets[standing], kind="mergesort")]
+    out = np.empty(n, dtype=np.int64)
+    won = 0
+    i = 0
+    while i < n:
+        best = by_target[i]
+        j = i + 1
+        while j < n and targets[by_target[j]] == targets[best]:
+            other = by_target[j]
+            if hashes[other] < hashes[best] or (
+                hashes[other] == hashes[best] and grains[other] < grains[best]
+            ):
+                best = other
+            j += 1
+        out[won] = best
+        won += 1
+        i = j
+    return out[:won]
 
 
 def swap_winners(cells, grains, targets, hashes) -> np.ndarray:
