@@ -60,23 +60,44 @@ def test_a_settled_heap_sleeps_and_a_stroke_wakes_it(backend):
 
 
 @pytest.mark.parametrize("backend", [b for b in ("cpu", "wgpu") if b in backends.available()])
-def test_grains_asleep_beside_a_dug_hole_slide_into_it_as_the_reference(backend):
+@pytest.mark.parametrize("material, angle", [(SAND, None), (5, 60.0)])
+def test_grains_asleep_beside_a_dug_hole_slide_into_it_as_the_reference(backend, material,
+                                                                          angle):  # fmt: skip
     """The pass looks only near bricks that changed: a hole dug at a settled heap's foot
-    wakes the flank above it, which slides in as it does where every grain is looked at."""
-    cells = np.zeros((24, 32, 32), np.uint8)
-    cells[:18, 13:19, 13:19] = SAND
-    sim = Simulation(cells, backend=backend, seed=4)
+    wakes the flank above it (up to 20 cells above at 60 degrees), which slides in as it does
+    where every grain is looked at."""
+    materials = default() if angle is None else table(angle)
+    cells = np.zeros((40, 32, 32), np.uint8)
+    cells[:34, 13:19, 13:19] = material
+    sim = Simulation(cells, materials, backend=backend, seed=4)
     sim.step(1600)
     assert sim.awake_fraction == 0.0, "the heap did not come to rest"
     settled = sim.cells
-    dig = (slice(0, 3), slice(14, 18), slice(4, 12)), np.zeros((3, 4, 8), np.uint8)
+    x = np.nonzero(settled & 7)[2]
+    far = (slice(0, 3), slice(14, 18), slice(int(x.min()), int(x.min()) + 6))
+    dig = far, np.zeros((3, 4, 6), np.uint8)
     sim.set_region(*dig)
     sim.step(200)
-    expected = Simulation(settled, backend="reference", seed=4, t=1600)
+    expected = Simulation(settled, materials, backend="reference", seed=4, t=1600)
     expected.set_region(*dig)
     expected.step(200)
     assert np.array_equal(sim.cells, expected.cells)
-    assert not np.array_equal(sim.cells[:3, 14:18, 4:12] & 7, dig[1]), "nothing slid in"
+    assert not np.array_equal(sim.cells[far] & 7, dig[1]), "nothing slid in"
+
+
+def test_a_change_deep_below_a_grain_wakes_it_within_its_reach():
+    """A grain 20 cells over a pit reads the pit's depth: a cell changed at the pit's floor,
+    three bricks under the grain, is near enough for the sparse pass to look at it."""
+    compiled = rules.compile(table(60.0))
+    cells = np.zeros((24, 8, 8), np.uint8)
+    cells[:20, 4, 4] = 1  # a pillar of solid, the grain on top, a pit of void beside
+    cells[20, 4, 4] = 5
+    awake = np.zeros((3, 1, 1), np.uint8)
+    awake[0] = 1  # the pit's floor changed (its solid was dug out)
+    spec, fast = cells.copy(), cells.copy()
+    assert sliding.slide(spec, compiled, 0, 0).size
+    sliding.fast_slide(fast, compiled, 0, 0, awake)
+    assert np.array_equal(fast, spec)
 
 
 def test_without_an_angle_of_repose_nothing_slides():

@@ -7,10 +7,10 @@ the one before left it. :func:`slide` (numpy, written to be read) is the specifi
 the reference backend's; the other backends run :func:`fast_slide` on the host (numba finds
 the moves, then the same resolution), which equals it bit for bit:
 
-1. a *surface grain* is a cell of the material under a cell it may enter (``enters``: void,
-   and liquids and gases lighter than it) and resting on one it may not (a grain with an
-   open cell under it falls in the block steps instead); the cells it may enter are *open*.
-   Cells beyond the grid's sides and under its floor are not open.
+1. a *resting grain* is a cell of the material over a cell it may not enter (``enters``:
+   void, and liquids and gases lighter than it); the cells it may enter are *open*. A grain
+   over an open cell falls in the block steps instead. Cells beyond the grid's sides and
+   under its floor are not open.
 2. Toward each direction ``d`` of :data:`~grainfall.core.SLIDE_DIRECTIONS`, the grain is
    *unstable* when, for some ``k`` in ``1 .. SLIDE_REACH``, the ``k``-th column along ``d``
    is open from the grain's height down through more than ``limits[d, k - 1]`` cells
@@ -21,14 +21,15 @@ the moves, then the same resolution), which equals it bit for bit:
 3. It *can slide* toward ``d`` when, for the first ``k*`` in ``1 .. SLIDE_REACH`` whose column
    is open one cell below the grain's height, the cells at the grain's height in columns
    ``1 .. k*`` are all open; its target is that open cell under column ``k*``'s.
-4. Each unstable grain that can slide goes toward its steepest such direction; of ``n``
+4. Each unstable resting grain that can slide would go toward its steepest such direction; of ``n``
    equally steep ones (in the order of ``SLIDE_DIRECTIONS``) it takes the ``h % n``-th, where
    ``h = cell_hash(z, y, x, slide_key(t, seed))``, so no direction is preferred.
-5. A grain whose target rests on a grain that would slide too (the cell under the target
-   is one) waits: it would land on a grain that leaves. Of the others, where several have
-   one target, the one with the lowest cell hash (then the first in C order) moves. Each
-   moving grain swaps with its target cell, tags included; it falls on from there in the
-   next block steps.
+5. A grain waits when the grain under it would slide too (of a stack of sliding grains,
+   only the lowest slides: the rest would lose their footing, and a stream landing on a heap
+   spreads where it lands) or when its target rests on one (it would land on a grain that
+   leaves). Of the others, where several have one target, the one with the lowest cell hash
+   (then the first in C order) moves. Each moving grain swaps with its target cell, tags
+   included; it falls on from there in the next block steps.
 
 A heap therefore comes to rest when no slope across ``SLIDE_REACH`` columns is steeper than
 the angle (to half a cell over that reach: within 2 degrees from 25 to 60 measured), in all 8
@@ -95,7 +96,8 @@ def fast_slide(
 
 
 def reach(sliding: Sliding) -> tuple[int, int]:
-    """How far a grain's move reads: ``(down, across)`` cells from it (and one cell up)."""
+    """How far a grain's move reads: ``(down, across)`` cells from it (the grains whose moves
+    make it wait lie within that too)."""
     return int(sliding.limits.max()) + 1, SLIDE_REACH
 
 
@@ -109,7 +111,7 @@ def moves(
     ``cells`` (``uint8``, ``(m, ny, nx)``) are grid layers ``z_origin .. z_origin + m - 1``;
     ``base`` (``uint8``, ``(ny, nx)``): per column, the run of open cells down from the layer
     under them (zeros on the floor, at most :data:`RUN_CAP`). Grains are looked for in layers
-    ``first .. m - 2`` (the top layer is read only as the cells over the grains under it).
+    ``first .. m - 1``.
     """
     every = np.ones((1, 1, 1), dtype=np.uint8)
     return _moves(
@@ -127,14 +129,14 @@ def _by_steepness(sliding: Sliding) -> np.ndarray:
 
 
 def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
-    """Slide the surface grains of one material (module docstring), in place; the cells
+    """Slide the resting grains of one material (module docstring), in place; the cells
     changed (``(k, 3)``, (z, y, x))."""
     nz, ny, nx = cells.shape
     ids = cells & MATERIAL_MASK
     open_ = sliding.enters[ids]
-    surface = np.zeros(cells.shape, dtype=bool)
-    surface[1:-1] = (ids[1:-1] == sliding.material) & open_[2:] & ~open_[:-2]
-    z, y, x = np.nonzero(surface)
+    resting = np.zeros(cells.shape, dtype=bool)
+    resting[1:] = (ids[1:] == sliding.material) & ~open_[:-1]
+    z, y, x = np.nonzero(resting)
     if not z.size:
         return np.empty((0, 3), np.int64)
     reach = SLIDE_REACH
@@ -196,9 +198,9 @@ def winners(
     """Step 5: which of the moves ``grains -> targets`` (flat C-order indices of one grid,
     int64, a layer ``layer`` cells apart) happen, as indices into them.
 
-    A move whose target rests on a grain that would move too (one of ``grains``, or of
-    ``leaving``: more grains that would, beyond these) waits; of the rest, the move of each
-    target with the lowest hash, then the first grain, happens.
+    A move waits when its grain or its target rests on a grain that would move too (one of
+    ``grains``, or of ``leaving``: more grains that would, beyond these); of the rest, the
+    move of each target with the lowest hash, then the first grain, happens.
     """
     leaving = np.empty(0, np.int64) if leaving is None else np.asarray(leaving, np.int64)
     return _winners(grains, targets, hashes, np.int64(layer), leaving)
@@ -216,6 +218,10 @@ def _winners(grains, targets, hashes, layer, leaving):
         j = np.searchsorted(movers, under)
         if j < movers.size and movers[j] == under:
             continue  # it would land on a grain that leaves
+        under = grains[i] - layer
+        j = np.searchsorted(movers, under)
+        if j < movers.size and movers[j] == under:
+            continue  # it rests on a grain that leaves
         standing[n] = i
         n += 1
     standing = standing[:n]
@@ -276,15 +282,15 @@ def open_run_down(cells, enters, cap, run, through):
 
 @numba.njit(cache=True, parallel=True)
 def _near(awake, below, beside):
-    """The bricks within ``below`` bricks over, one under and ``beside`` beside an awake
-    brick: those whose grains may read one (uint8, the shape of ``awake``)."""
+    """The bricks level with an awake brick or within ``below`` bricks over it, and within
+    ``beside`` beside it: those whose grains may read one (uint8, the shape of ``awake``)."""
     nbz, nby, nbx = awake.shape
     near = np.zeros_like(awake)
     for bz in numba.prange(nbz):
         for by in range(nby):
             for bx in range(nbx):
                 found = False
-                for z in range(max(bz - 1, 0), min(bz + below, nbz - 1) + 1):
+                for z in range(max(bz - below, 0), bz + 1):
                     for y in range(max(by - beside, 0), min(by + beside, nby - 1) + 1):
                         for x in range(max(bx - beside, 0), min(bx + beside, nbx - 1) + 1):
                             if awake[z, y, x]:
@@ -313,7 +319,7 @@ def _deeper(cells, base, enters, z, y, x, limit):
 @numba.njit(cache=True, inline="always")
 def _move_of(cells, base, enters, limits, by_steepness, dys, dxs, steps, key, z_origin, z, y, x,
              steepness, landings):  # fmt: skip
-    """Steps 2-4 for the surface grain ``(z, y, x)`` (``0 < z < nz - 1``): ``(target,
+    """Steps 2-4 for the resting grain ``(z, y, x)`` (``0 < z``): ``(target,
     hash)``, the flat index of its target, or ``-1`` where it does not move; ``steepness``
     and ``landings`` are scratch, one per direction."""
     ny, nx = cells.shape[1], cells.shape[2]
@@ -374,14 +380,13 @@ def _moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps,
             for bx in range(nbx):
                 if not scan[bz, by, bx]:
                     continue
-                for z in range(max(first, bz * brick, 1), min(nz - 1, (bz + 1) * brick)):
+                for z in range(max(first, bz * brick, 1), min(nz, (bz + 1) * brick)):
                     for y in range(by * brick, min(ny, (by + 1) * brick)):
                         for x in range(bx * brick, min(nx, (bx + 1) * brick)):
                             if cells[z, y, x] & 7 != material:
                                 continue
-                            above, under = cells[z + 1, y, x] & 7, cells[z - 1, y, x] & 7
-                            if not enters[above] or enters[under]:
-                                continue  # not a surface grain
+                            if enters[cells[z - 1, y, x] & 7]:
+                                continue  # not resting
                             target, h = _move_of(
                                 cells, base, enters, limits, by_steepness, dys, dxs, steps, key,
                                 z_origin, z, y, x, steepness, landings,

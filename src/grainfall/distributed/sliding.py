@@ -1,11 +1,11 @@
 """The sliding pass of :func:`grainfall.backends.sliding.slide` on a grid cut into slabs.
 
-A grain's move reads the cell over it, the layer under it, and the runs of open cells down
-from its own layer in the columns around it: runs that may reach down through many slabs.
+A grain's move reads the layer under it and the runs of open cells down from its own layer
+in the columns around it: runs that may reach down through many slabs.
 Per material with an angle of repose (in id order, each on the grid the one before left it):
 
-1. neighbours swap the layers at their shared face, so that every process holds the layers
-   just under and over its own as they are now (after the levelling pass);
+1. each process sends its highest layer up, so that every process holds the layer just
+   under its own as it is now (after the levelling pass);
 2. each process counts, per column, the open cells from its second-highest layer down
    through its own layers and the one under them, then the runs are passed up from the
    floor, process by process, a ``(ny, nx)`` layer each: every process learns the run under
@@ -46,36 +46,31 @@ def _slide_material(slab: Slab, part: Part, nz: int, material: Sliding, key: int
     has_under, has_over = part.lo > 0, part.hi < nz
     below = part.rank - 1 if has_under else MPI.PROC_NULL
     above = part.rank + 1 if has_over else MPI.PROC_NULL
-    top, bottom = slab.read(slab.layers - 1, slab.layers), slab.read(0, 1)
-    under, over = np.zeros_like(bottom), np.zeros_like(top)
+    top = slab.read(slab.layers - 1, slab.layers)
+    under = np.zeros_like(top)
     comm.Sendrecv(top, dest=above, recvbuf=under, source=below)
-    comm.Sendrecv(bottom, dest=below, recvbuf=over, source=above)
-    layer_size = bottom[0].size
+    layer_size = top[0].size
 
     def layers(a: int, b: int) -> np.ndarray:
-        """Layers ``a .. b - 1`` counted from the first owned one, where ``-1`` and
-        ``slab.layers`` are the neighbours' layers just received."""
-        held = [under] if a < 0 else []
-        held.append(slab.read(max(a, 0), min(b, slab.layers)))
-        if b > slab.layers:
-            held.append(over)
-        return np.concatenate(held)
+        """Layers ``a .. b - 1`` counted from the first owned one, where ``-1`` is the layer
+        just received from below."""
+        return np.concatenate([under, slab.read(0, b)]) if a < 0 else slab.read(a, b)
 
     lowest = -1 if has_under else 0  # the lowest layer this process reads
-    base = np.zeros(bottom.shape[1:], dtype=np.uint8)  # the run under that layer
+    base = np.zeros(top.shape[1:], dtype=np.uint8)  # the run under that layer
     if has_over:  # the run down from the second-highest owned layer, through these layers
         stack = reversed(list(stretches(lowest, slab.layers - 1, layer_size)))
-        run, through = _runs_down((layers(a, b) for a, b in stack), bottom.shape[1:], material)
+        run, through = _runs_down((layers(a, b) for a, b in stack), top.shape[1:], material)
     comm.Recv(base, source=below)
     if has_over:
         comm.Send(_reaching(run, through, base), dest=above)
 
-    ny, nx = bottom.shape[1:]
+    ny, nx = top.shape[1:]
     layer = ny * nx
     found = []  # per stretch: grains, targets (flat, owned-layer numbering), hashes, values
     for a, b in stretches(0, slab.layers, layer_size):
         start = a - 1 if a > lowest else a
-        cells = layers(start, b + 1 if b < slab.layers or has_over else b)
+        cells = layers(start, b)
         grains, targets, hashes = sliding.moves(
             cells, base, material, key, first=a - start, z_origin=part.lo + start
         )

@@ -35,12 +35,12 @@ function slideMaterial(cells, [nx, ny, nz], sliding, key, contract) {
   }
   const moves = []; // [target, hash, grain]
   const steepness = new Float64Array(directions.length), landings = new Int32Array(directions.length);
-  for (let z = 0; z < nz - 1; z++) {
+  for (let z = 1; z < nz; z++) {
     for (let y = 0; y < ny; y++) {
       for (let x = 0; x < nx; x++) {
         const i = (z * ny + y) * nx + x;
-        if ((cells[i] & 7) !== sliding.material || !open(i + layer)) continue;
-        if (z === 0 || open(i - layer)) continue; // it falls in the block steps instead
+        // only a resting grain: one over an open cell falls in the block steps instead
+        if ((cells[i] & 7) !== sliding.material || open(i - layer)) continue;
         let best = -1;
         for (let d = 0; d < directions.length; d++) {
           const [dy, dx] = directions[d];
@@ -53,7 +53,7 @@ function slideMaterial(cells, [nx, ny, nz], sliding, key, contract) {
             const limit = limits[d][k - 1];
             if (depth > limit) steep = Math.max(steep, (limit + 1) / (k * steps[d]));
             clear = clear && inside && open(z * layer + column);
-            if (landing < 0 && clear && z > 0 && open((z - 1) * layer + column)) landing = k;
+            if (landing < 0 && clear && open((z - 1) * layer + column)) landing = k;
           }
           steepness[d] = landing >= 0 ? steep : -1;
           landings[d] = landing;
@@ -76,9 +76,9 @@ function slideMaterial(cells, [nx, ny, nz], sliding, key, contract) {
       }
     }
   }
-  // a grain whose target rests on a grain that would move too waits
+  // a grain waits when it or its target rests on a grain that would move too
   const leaving = new Set(moves.map((move) => move[2]));
-  const standing = moves.filter((move) => !leaving.has(move[0] - layer));
+  const standing = moves.filter((move) => !leaving.has(move[0] - layer) && !leaving.has(move[2] - layer));
   if (!standing.length) return null;
   // of the grains with one target, the lowest hash (then the first grain) moves
   standing.sort((a, b) => a[0] - b[0] || a[1] - b[1] || a[2] - b[2]);
