@@ -28,7 +28,7 @@ from grainfall import scenes
 from grainfall.backends.cpu import CpuBackend
 n, repeats, sparse = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
 cells = scenes.bowl(n)
-rules = grainfall.Simulation(cells, backend="cpu").rules
+rules = grainfall.rules.compile(grainfall.materials.default().without_repose())
 best = float("inf")
 for _ in range(repeats):
     engine = CpuBackend(cells, rules, sparse=sparse)

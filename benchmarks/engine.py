@@ -8,7 +8,9 @@ random mix sorts, the worst case; ``benchmarks/levelling.py`` measures settled s
 step reads and writes every cell once at most, so the copy is the memory-bandwidth bound; a
 backend can beat it where it skips blocks that cannot change (it reads them and writes nothing).
 A grid larger than the last-level cache measures DRAM; smaller ones measure the cache, and the
-output says which.
+output says which. Every case runs the block rules alone (``MaterialTable.without_repose()``:
+the paper's rules, no sliding pass); ``benchmarks/repose.py`` measures what angles of repose
+add.
 
 Then, sparse stepping (``Simulation(..., sparse=True)``, the default) against every block
 stepped (``sparse=False``) from the same cells, on the cpu backend: the hourglass while its
@@ -34,6 +36,8 @@ from grainfall import scenes
 from grainfall.backends.cpu import CpuBackend
 
 GIB = 1 << 30
+#: The block rules alone: the default materials without angles of repose.
+BLOCK_RULES = grainfall.materials.default().without_repose()
 
 
 def last_level_cache_bytes() -> int | None:
@@ -59,7 +63,7 @@ def rate_of_steps(
     without the levelling passes."""
     best = float("inf")
     for _ in range(repeats):
-        sim = grainfall.Simulation(cells, backend=backend)
+        sim = grainfall.Simulation(cells, BLOCK_RULES, backend=backend)
         engine = grainfall.backends.get(sim.backend_name)(cells, sim.rules)
         engine.run(0, 4, 0)
         start = time.perf_counter()
@@ -109,10 +113,15 @@ def sparse_against_dense(
     return best[False], best[True], awake, map_bytes
 
 
+def block_rules(scene) -> grainfall.Simulation:
+    """A cpu simulation of ``scene`` with its materials' block rules alone."""
+    return grainfall.Simulation(scene.cells(), scene.materials.without_repose(), "cpu")
+
+
 def sparse_table(n: int, backends: list[str], repeats: int) -> None:
     """Print the sparse-against-dense table at ``n``^3 (see the module docstring)."""
     cases = []
-    hourglass = scenes.builtin("hourglass", n).simulation(backend="cpu")
+    hourglass = block_rules(scenes.builtin("hourglass", n))
     engine, t = CpuBackend(hourglass.cells, hourglass.rules), n * 8
     engine.run(0, t, 0)
     cases.append(("hourglass flowing", engine.get_cells(), hourglass.rules, t, False))
@@ -120,11 +129,11 @@ def sparse_table(n: int, backends: list[str], repeats: int) -> None:
         engine.run(t, 500, 0)
         t += 500
     cases.append(("hourglass settled", engine.get_cells(), hourglass.rules, t, False))
-    layers = scenes.builtin("layers", n).simulation(backend="cpu")
+    layers = block_rules(scenes.builtin("layers", n))
     engine, t = CpuBackend(layers.cells, layers.rules), n * 24
     engine.run(0, t, 0)
     cases.append(("layers sorted", engine.get_cells(), layers.rules, t, False))
-    random = grainfall.Simulation(scenes.random_fill((n, n, n), seed=1), backend="cpu")
+    random = grainfall.Simulation(scenes.random_fill((n, n, n), seed=1), BLOCK_RULES, "cpu")
     cases.append(("random fill (blocks)", random.cells, random.rules, 0, True))
     for backend in backends:
         print(f"\nsparse stepping on {backend} at {n}^3 (ms per step, best of {repeats})")

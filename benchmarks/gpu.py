@@ -119,7 +119,7 @@ def main() -> None:
         f"{'copy/s':>11}{'x copy':>8}{'x paper':>9}",
     ]
     print("\n".join(lines), flush=True)
-    table = rules.compile(grainfall.materials.default())
+    table = rules.compile(grainfall.materials.default().without_repose())  # the block rules
     cases = [(n, s) for n in args.sizes for s in ("bowl", "random")]
     cases += [(n, "bowl") for n in args.large if fits(n)]
     for n, scene in cases:

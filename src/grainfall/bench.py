@@ -1,6 +1,8 @@
 """The paper's evaluation (its Figures 4.1 and 4.3): steps per second and milliseconds per
 step of the bowl scene against grid size, several trials per size, as a table, a CSV file
 and a PNG plot with the paper's own figure and a line fit of time per step against cells.
+The bowl runs with the paper's rules (:data:`PAPER_RULES`: the default sand topples in the
+table, as the paper's does, instead of standing at its angle of repose).
 """
 
 from __future__ import annotations
@@ -13,10 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from . import scenes
+from .materials import default
 from .simulation import Simulation
 
 #: The paper's result: about 1 million cells at about 105 steps per second (GTX 960M).
 PAPER_CELLS, PAPER_STEPS_PER_S = 1.0e6, 105.0
+#: The paper's rules: the default materials, every granular one toppling in the table (no
+#: angle of repose, so no sliding pass).
+PAPER_RULES = default().without_repose()
 
 
 @dataclass
@@ -39,7 +45,7 @@ class Trial:
 def measure(n: int, trial: int, backend: str, seconds: float, min_steps: int = 8) -> Trial:
     """Step a fresh bowl of size ``n`` for about ``seconds`` from step 1 (step 0, which may
     compile, is not timed), as the paper counted the steps of its first seconds."""
-    sim = Simulation(scenes.bowl(n), backend=backend, seed=trial)
+    sim = Simulation(scenes.bowl(n), PAPER_RULES, backend=backend, seed=trial)
     sim.step(1)
     steps, start = 0, time.perf_counter()
     chunk = 1
