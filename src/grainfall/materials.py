@@ -228,8 +228,8 @@ WATER = Material("water", Kind.LIQUID, 1000.0, (40, 110, 220, 150))
 GAS = Material("gas", Kind.GAS, 0.6, (220, 220, 240, 40))
 #: Dry sand: it stands at 33 degrees (dry sand: 30-35).
 SAND = Material("sand", Kind.GRANULAR, 1600.0, (220, 190, 110, 255), repose=33.0)
-#: A heavy granular material that falls half as often as sand and stands at 38 degrees
-#: (gravel: 35-40).
+#: A heavy granular material that stands at 38 degrees (gravel: 35-40); its mobility halves
+#: its toppling where it has no angle of repose (:meth:`MaterialTable.without_repose`).
 GRAVEL = Material("gravel", Kind.GRANULAR, 2700.0, (110, 100, 95, 255), mobility=0.5, repose=38.0)
 #: A light liquid that floats on water.
 OIL = Material("oil", Kind.LIQUID, 850.0, (160, 120, 20, 200))

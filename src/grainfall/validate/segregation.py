@@ -1,6 +1,6 @@
 """Segregation in a poured heap of two granular materials: sand and gravel.
 
-Half sand, half gravel (denser, and half as mobile) pour from one spout onto a floor. Real
+Half sand (33 degrees) and half gravel (denser, 38 degrees) pour from one spout onto a floor. Real
 binary heaps segregate as they form: the denser (and the smaller) grains sink through the
 thin flowing layer on the flank and are caught near the pouring point, so they gather in the
 heap's core, while the lighter (and the larger) ones run out to its foot (Drahun and
@@ -8,7 +8,8 @@ Bridgwater, Powder Technol. 36, 1983). The measure is the gravel fraction of the
 half (distance from the axis below half the heap's radius) over that of its outer half.
 
 In the model grains of different densities never swap (gravity moves grains through fluids
-only), so whatever it shows comes from gravel toppling half as often as sand.
+only), so whatever it shows comes from their angles of repose: gravel stops on steeper slopes
+than sand, nearer the spout.
 """
 
 from __future__ import annotations
@@ -81,8 +82,8 @@ def experiment(quick: bool = False, backend: str = "auto") -> Result:
         note=(
             "rings from the axis out: "
             + ", ".join(f"{p:.2f}" for p in profile)
-            + "; grains never swap by density in the model: the less mobile gravel topples "
-            "less often and stays near the spout"
+            + "; grains never swap by density in the model: gravel, steeper (38 degrees "
+            "against 33), stops nearer the spout"
         ),
         plot=plot,
         data={"edges": edges.tolist(), "gravel_fraction": profile.tolist(), "ratio": ratio},
