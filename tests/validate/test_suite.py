@@ -8,10 +8,12 @@ from grainfall import cli, validate
 from grainfall.validate import Result
 
 #: The experiments whose references the model meets: CI runs them strictly, so that no change
-#: can make them worse unnoticed. The others (free fall, repose of the default sand and gravel,
-#: silo, hourglass) miss at full size; the report says why.
+#: can make them worse unnoticed. The others miss: free fall and the silo's Beverloo exponent
+#: at every size, the hourglass at the quick size (0.90; it meets at full size); the report
+#: says why.
 MET = [
     "segregation",
+    "repose",
     "repose-angles",
     "levelling",
     "u-tube",
@@ -28,9 +30,13 @@ def test_quick_strict_run_of_the_experiments_the_model_meets(tmp_path, capsys):
     )
     results = json.loads((tmp_path / "results.json").read_text())
     names = [r["name"] for r in results]
-    angles = [f"repose-{a:g}-{m}{r}" for a in (25, 35, 45, 60) for m in ("collapse", "pour")
-              for r in ("", "-round")]  # fmt: skip
-    assert names == [n for e in MET for n in (angles if e == "repose-angles" else [e])]
+    expands = {
+        "repose-angles": [f"repose-{a:g}-{m}{r}" for a in (25, 35, 45, 60)
+                          for m in ("collapse", "pour") for r in ("", "-round")],
+        "repose": [f"repose-{name}-{m}" for name in ("sand", "gravel")
+                   for m in ("collapse", "pour")],
+    }  # fmt: skip
+    assert names == [n for e in MET for n in expands.get(e, [e])]
     for r in results:
         assert set(r) >= {"name", "value", "unit", "reference", "tolerance", "passed", "source"}
         assert r["passed"] and (tmp_path / f"{r['name']}.png").stat().st_size > 1000
