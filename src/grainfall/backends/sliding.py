@@ -21,9 +21,10 @@ the moves, then the same resolution), which equals it bit for bit:
 3. It *can slide* toward ``d`` when, for the first ``k*`` in ``1 .. SLIDE_REACH`` whose column
    is open one cell below the grain's height, the cells at the grain's height in columns
    ``1 .. k*`` are all open; its target is that open cell under column ``k*``'s.
-4. Each unstable resting grain that can slide would go toward its steepest such direction; of ``n``
-   equally steep ones (in the order of ``SLIDE_DIRECTIONS``) it takes the ``h % n``-th, where
-   ``h = cell_hash(z, y, x, slide_key(t, seed))``, so no direction is preferred.
+4. Each unstable resting grain that can slide would go toward its steepest such direction;
+   of ``n`` equally steep ones (in the order of ``SLIDE_DIRECTIONS``) it takes the ``h %
+   n``-th, where ``h = cell_hash(z, y, x, slide_key(t, seed))``, so no direction is
+   preferred.
 5. A grain waits when the grain under it would slide too (of a stack of sliding grains,
    only the lowest slides: the rest would lose their footing, and a stream landing on a heap
    spreads where it lands) or when its target rests on one (it would land on a grain that
@@ -32,7 +33,7 @@ the moves, then the same resolution), which equals it bit for bit:
    included; it falls on from there in the next block steps.
 
 A heap therefore comes to rest when no slope across ``SLIDE_REACH`` columns is steeper than
-the angle (to half a cell over that reach: within 2 degrees from 25 to 60 measured), in all 8
+the angle (to half a cell over that reach: within 1.5 degrees from 25 to 60 measured), in all 8
 directions alike, so it stays round; a heap steeper than 45 degrees stands because nothing
 else moves the material sideways. Counts are conserved: the pass only swaps cells.
 """
@@ -46,7 +47,7 @@ import numpy as np
 
 from ..core import MATERIAL_MASK, SLIDE_DIRECTIONS, SLIDE_REACH, cell_hash, slide_key
 from ..rules import Rules, Sliding
-from .bricks import BRICK, bricks_of
+from .bricks import BRICK, brick_counts, bricks_of
 from .hashing import cell_hash as _cell_hash
 
 #: Open cells below a cell are counted up to this (the limits are far smaller).
@@ -78,16 +79,11 @@ def fast_slide(
     floor = np.zeros(cells.shape[1:], dtype=np.uint8)
     moved = []
     for sliding in rules.sliding:
-        if awake is None:
-            grains, targets, hashes = moves(cells, floor, sliding, key, first=0, z_origin=0)
-        else:
+        near = None
+        if awake is not None:
             below, beside = reach(sliding)
             near = _near(awake, -(-below // BRICK), -(-beside // BRICK))
-            grains, targets, hashes = _moves(
-                cells, floor, np.int64(sliding.material), sliding.enters, sliding.limits,
-                _by_steepness(sliding), _DY, _DX, _STEPS, np.int64(key), np.int64(0),
-                np.int64(0), near, np.int64(BRICK),
-            )  # fmt: skip
+        grains, targets, hashes = moves(cells, floor, sliding, key, 0, 0, near)
         changed = swap_winners(cells, grains, targets, hashes)
         if awake is not None and changed.size:  # the next material looks beside these moves
             awake[bricks_of(changed)] = 1
@@ -102,22 +98,30 @@ def reach(sliding: Sliding) -> tuple[int, int]:
 
 
 def moves(
-    cells: np.ndarray, base: np.ndarray, sliding: Sliding, key: int, first: int, z_origin: int
+    cells: np.ndarray,
+    base: np.ndarray,
+    sliding: Sliding,
+    key: int,
+    first: int,
+    z_origin: int,
+    near: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steps 1-4 of the pass for one material on layers of a grid (numba): ``(grains,
-    targets, hashes)`` of the moving grains (flat C-order indices into ``cells``, int64) and
-    their cell hashes.
+    targets, hashes)`` of the grains that would move (flat C-order indices into ``cells``,
+    int64) and their cell hashes; :func:`winners` says which do.
 
     ``cells`` (``uint8``, ``(m, ny, nx)``) are grid layers ``z_origin .. z_origin + m - 1``;
     ``base`` (``uint8``, ``(ny, nx)``): per column, the run of open cells down from the layer
     under them (zeros on the floor, at most :data:`RUN_CAP`). Grains are looked for in layers
-    ``first .. m - 1``.
+    ``first .. m - 1``, in the bricks of ``BRICK**3`` cells that ``near`` (``uint8``, one per
+    brick) sets, or in all.
     """
-    every = np.ones((1, 1, 1), dtype=np.uint8)
+    if near is None:
+        near = np.ones(brick_counts(cells.shape), dtype=np.uint8)
     return _moves(
         cells, base, np.int64(sliding.material), sliding.enters, sliding.limits,
         _by_steepness(sliding), _DY, _DX, _STEPS, np.int64(key), np.int64(first),
-        np.int64(z_origin), every, np.int64(max(cells.shape)),
+        np.int64(z_origin), near, np.int64(BRICK),
     )  # fmt: skip
 
 
@@ -150,7 +154,7 @@ def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
         below = np.where(padded[layer], np.minimum(below, RUN_CAP - 1) + 1, 0).astype(np.uint8)
         run[layer] = below
     py, px = y + reach, x + reach
-    under = np.maximum(z - 1, 0)
+    under = z - 1  # resting grains lie over a layer
 
     steepness = np.full((len(SLIDE_DIRECTIONS), z.size), -1.0)
     targets = np.zeros((len(SLIDE_DIRECTIONS), z.size, 3), dtype=np.int64)
@@ -166,7 +170,7 @@ def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:
             limit = sliding.limits[d, k - 1]
             steep = np.where(depth > limit, np.maximum(steep, (limit + 1) / (k * step)), steep)
             clear &= padded[z, cy, cx]
-            drops = clear & ~found & (z > 0) & padded[under, cy, cx]
+            drops = clear & ~found & padded[under, cy, cx]
             landing[drops] = k
             found |= drops
         go = (steep >= 0) & found
@@ -208,24 +212,30 @@ def winners(
 
 @numba.njit(cache=True)
 def _winners(grains, targets, hashes, layer, leaving):
-    """:func:`winners`: the movers sorted once for the waits, the moves by target (stably, so
-    that ties keep the grains' order) for the contests."""
-    movers = np.sort(np.concatenate((grains, leaving)))
+    """:func:`winners`: the movers marked in a bitmap over the cells they span for the waits,
+    then the moves sorted by target for the contests."""
     standing = np.empty(grains.size, dtype=np.int64)
+    if grains.size == 0:
+        return standing
+    lo = min(grains.min(), targets.min() - layer)
+    hi = max(grains.max(), targets.max() - layer)
+    if leaving.size:
+        lo, hi = min(lo, leaving.min()), max(hi, leaving.max())
+    marks = np.zeros((hi - lo) // 8 + 1, dtype=np.uint8)
+    for cells in (grains, leaving):
+        for c in cells:
+            marks[(c - lo) >> 3] |= np.uint8(1 << ((c - lo) & 7))
     n = 0
     for i in range(grains.size):
-        under = targets[i] - layer
-        j = np.searchsorted(movers, under)
-        if j < movers.size and movers[j] == under:
+        under_target, under_grain = targets[i] - layer - lo, grains[i] - layer - lo
+        if under_target >= 0 and marks[under_target >> 3] & (1 << (under_target & 7)):
             continue  # it would land on a grain that leaves
-        under = grains[i] - layer
-        j = np.searchsorted(movers, under)
-        if j < movers.size and movers[j] == under:
+        if under_grain >= 0 and marks[under_grain >> 3] & (1 << (under_grain & 7)):
             continue  # it rests on a grain that leaves
         standing[n] = i
         n += 1
     standing = standing[:n]
-    by_target = standing[np.argsort(targets[standing], kind="mergesort")]
+    by_target = standing[np.argsort(targets[standing])]  # ties: the lowest hash, then grain
     out = np.empty(n, dtype=np.int64)
     won = 0
     i = 0
@@ -326,8 +336,11 @@ def _move_of(cells, base, enters, limits, by_steepness, dys, dxs, steps, key, z_
     n_dirs, reach = limits.shape
     best = -1.0
     for d in range(n_dirs):
-        # where it would land, first: most directions end there
         steepness[d], landings[d] = -1.0, -1
+        k = by_steepness[d, 0] + 1
+        if (limits[d, k - 1] + 1) / (k * steps[d]) < best:
+            continue  # not even its steepest distance ties the best direction so far
+        # where it would land, first: most directions end there
         for k in range(1, reach + 1):
             cy, cx = y + k * dys[d], x + k * dxs[d]
             if not (0 <= cy < ny and 0 <= cx < nx) or not enters[cells[z, cy, cx] & 7]:
@@ -337,15 +350,17 @@ def _move_of(cells, base, enters, limits, by_steepness, dys, dxs, steps, key, z_
                 break
         if landings[d] < 0:
             continue
-        # the steepest unstable distance: the first one in steepest order
+        # the steepest unstable distance: the first one in steepest order, of those that
+        # would tie the best direction so far at least (a less steep one cannot matter)
         for j in range(reach):
             k = by_steepness[d, j] + 1
-            cy, cx = y + k * dys[d], x + k * dxs[d]
-            if not (0 <= cy < ny and 0 <= cx < nx):
-                continue
             limit = limits[d, k - 1]
-            if _deeper(cells, base, enters, z, cy, cx, limit):
-                steepness[d] = (limit + 1) / (k * steps[d])
+            ratio = (limit + 1) / (k * steps[d])
+            if ratio < best:
+                break
+            cy, cx = y + k * dys[d], x + k * dxs[d]
+            if 0 <= cy < ny and 0 <= cx < nx and _deeper(cells, base, enters, z, cy, cx, limit):
+                steepness[d] = ratio
                 break
         best = max(best, steepness[d])
     if best < 0:
@@ -364,39 +379,66 @@ def _move_of(cells, base, enters, limits, by_steepness, dys, dxs, steps, key, z_
     return -1, 0
 
 
-@numba.njit(cache=True)
-def _moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
-           z_origin, scan, brick):  # fmt: skip
-    """:func:`moves`, for the grains in the bricks of ``brick**3`` cells that ``scan`` sets;
-    ``by_steepness[d]``: the distances ``k - 1`` by falling ``(limits[d, k - 1] + 1) / k``."""
+@numba.njit(cache=True, parallel=True)
+def _scan_moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
+                z_origin, scan, brick, counts, offsets, grains, targets, hashes):  # fmt: skip
+    """With ``offsets`` empty, count into ``counts`` the moves of the grains in each row of
+    bricks (of ``brick**3`` cells; ``scan`` sets those to look in); with them (where each
+    row's moves go), write the moves there."""
     nz, ny, nx = cells.shape
     n_dirs = limits.shape[0]
-    steepness = np.empty(n_dirs)
-    landings = np.empty(n_dirs, dtype=np.int64)
-    grains, targets, hashes = [], [], []
     nbz, nby, nbx = scan.shape
-    for bz in range(nbz):
-        for by in range(nby):
-            for bx in range(nbx):
-                if not scan[bz, by, bx]:
-                    continue
-                for z in range(max(first, bz * brick, 1), min(nz, (bz + 1) * brick)):
-                    for y in range(by * brick, min(ny, (by + 1) * brick)):
-                        for x in range(bx * brick, min(nx, (bx + 1) * brick)):
-                            if cells[z, y, x] & 7 != material:
-                                continue
-                            if enters[cells[z - 1, y, x] & 7]:
-                                continue  # not resting
-                            target, h = _move_of(
-                                cells, base, enters, limits, by_steepness, dys, dxs, steps, key,
-                                z_origin, z, y, x, steepness, landings,
-                            )  # fmt: skip
-                            if target >= 0:
-                                grains.append((z * ny + y) * nx + x)
-                                targets.append(target)
-                                hashes.append(h)
-    return (
-        np.array(grains, dtype=np.int64),
-        np.array(targets, dtype=np.int64),
-        np.array(hashes, dtype=np.int64),
-    )
+    fill = offsets.size > 0
+    for row in numba.prange(nbz * nby):
+        if fill and counts[row] == 0:
+            continue
+        bz, by = row // nby, row % nby
+        steepness = np.empty(n_dirs)
+        landings = np.empty(n_dirs, dtype=np.int64)
+        i = offsets[row] if fill else 0
+        for bx in range(nbx):
+            if not scan[bz, by, bx]:
+                continue
+            for z in range(max(first, bz * brick, 1), min(nz, (bz + 1) * brick)):
+                for y in range(by * brick, min(ny, (by + 1) * brick)):
+                    for x in range(bx * brick, min(nx, (bx + 1) * brick)):
+                        if cells[z, y, x] & 7 != material or enters[cells[z - 1, y, x] & 7]:
+                            continue  # not a resting grain
+                        beside = False  # a grain slides only past an open neighbour
+                        for d in range(n_dirs):
+                            cy, cx = y + dys[d], x + dxs[d]
+                            if 0 <= cy < ny and 0 <= cx < nx and enters[cells[z, cy, cx] & 7]:
+                                beside = True
+                                break
+                        if not beside:
+                            continue
+                        target, h = _move_of(
+                            cells, base, enters, limits, by_steepness, dys, dxs, steps, key,
+                            z_origin, z, y, x, steepness, landings,
+                        )  # fmt: skip
+                        if target < 0:
+                            continue
+                        if fill:
+                            grains[i] = (z * ny + y) * nx + x
+                            targets[i] = target
+                            hashes[i] = h
+                        i += 1
+        if not fill:
+            counts[row] = i
+
+
+def _moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
+           z_origin, scan, brick):  # fmt: skip
+    """:func:`moves`, for the grains in the bricks of ``brick**3`` cells that ``scan`` sets
+    (``by_steepness[d]``: the distances ``k - 1`` by falling ``(limits[d, k - 1] + 1) / k``),
+    in parallel: counted per row of bricks, then written."""
+    args = (cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
+            z_origin, scan, brick)  # fmt: skip
+    counts = np.zeros(scan.shape[0] * scan.shape[1], dtype=np.int64)
+    none = np.empty(0, dtype=np.int64)
+    _scan_moves(*args, counts, none, none, none, none)
+    total = int(counts.sum())
+    grains, targets, hashes = (np.empty(total, dtype=np.int64) for _ in range(3))
+    if total:
+        _scan_moves(*args, counts, np.cumsum(counts) - counts, grains, targets, hashes)
+    return grains, targets, hashes
