@@ -54,7 +54,7 @@ class Backend(abc.ABC):
 
     name: ClassVar[str]
     #: The ids of the materials the passes move (fluids, grains with an angle of repose) that
-    #: the grid holds.
+    #: the grid holds (or held before a region was written over them).
     pass_materials: frozenset[int] = frozenset()
 
     @property
