@@ -2,15 +2,16 @@
 
 Weak scaling: every process owns the same slab (``--layers`` layers of ``--side``^2 cells),
 so the grid grows with R. Two fills, each built per process (a seeded mix): ``sand`` (sand
-and void: 7 block steps per halo exchange) and ``mixed`` (sand, water, gas, void: the
-levelling pass every 4 steps, and an exchange after each). Each run steps ``--warm`` untimed
-steps, then ``--steps`` timed ones; per process it records the step time, the time and bytes
-of halo exchanges, the time of levelling passes, and its peak memory; the slowest process
-counts.
+and void: the sliding pass every 4 steps, for the sand's angle of repose) and ``mixed``
+(sand, water, gas, void: the levelling pass too), each pass followed by an exchange. Each run
+steps ``--warm`` untimed steps, then ``--steps`` timed ones; per process it records the step
+time, the time and bytes of halo exchanges, the time of the passes, and its peak memory; the
+slowest process counts.
 
 The model: a step costs ``cells / rate`` (``rate``: cell updates per second of one process,
 measured at R = 1) plus the exchange, ``2 * HALO * layer`` bytes each way every ``k`` steps
-(``k`` = 7, or 4 with fluids), at ``latency + bytes / bandwidth``; the redundant stepping
+(``k`` = 4: a pass every 4 steps, for fluids and for the default sand's angle of repose; 7
+with the block rules alone), at ``latency + bytes / bandwidth``; the redundant stepping
 of halo layers is counted too. Fitted here (latency and bandwidth of this machine's shared
 memory, from R = 2 and 4) it is checked against the measured exchange share; then it is
 evaluated for a cluster at 512^3 and 1024^3 cells per process, cubic grids cut into slabs,
@@ -223,12 +224,13 @@ def main() -> None:
     if args.memory:
         memory(args)
         return
+    from grainfall.core import LEVEL_EVERY
     from grainfall.distributed import HALO
 
     print(f"weak scaling: {args.layers} layers of {args.side}^2 cells per process, "
           f"{args.backend} backend, {os.cpu_count()} cores; {args.steps} steps timed; the "
           "slowest process's figures")  # fmt: skip
-    print("fill   R  step ms  exchanges ms (%)  levelling ms  halo KiB/step  efficiency  "
+    print("fill   R  step ms  exchanges ms (%)     passes ms  halo KiB/step  efficiency  "
           "of ideal  peak MiB  B/cell")  # fmt: skip
     measured = {}
     for fill in ("sand", "mixed"):
@@ -266,8 +268,9 @@ def main() -> None:
     print(f"(R = 4 runs 4 processes on {os.cpu_count()} cores: its exchanges wait for time slices)")
 
     print(f"\nmodel for a cluster: network {args.bandwidth / 1e9:g} GB/s and "
-          f"{args.latency * 1e6:g} us; cubic grids in slabs; an exchange every {HALO - 1} "
-          "steps (every 4 with fluids: x 7/4)")  # fmt: skip
+          f"{args.latency * 1e6:g} us; cubic grids in slabs; an exchange every {LEVEL_EVERY} "
+          f"steps (at each pass; {HALO - 1} with the block rules alone: x {LEVEL_EVERY}/"
+          f"{HALO - 1})")  # fmt: skip
     print("cells/process  processes  grid side  layers/process  "
           + "  ".join(f"exchange % at {rate:.0e}/s" for rate in args.rates)
           + "  halo stepping %")  # fmt: skip
@@ -276,7 +279,7 @@ def main() -> None:
         for processes in (64, 128, 256, 512, 1024):
             side = round((cells * processes) ** (1 / 3))
             layers = side / processes
-            exchange = exchange_seconds(side**2, 2, args.latency, args.bandwidth) / (HALO - 1)
+            exchange = exchange_seconds(side**2, 2, args.latency, args.bandwidth) / LEVEL_EVERY
             shares = [100 * exchange / (cells / rate + exchange) for rate in args.rates]
             # halo layers are stepped too (where awake): 2 * HALO layers beside the owned ones
             redundant = min(2 * HALO, side - layers) / layers

@@ -126,10 +126,12 @@ def moves(
 
 
 def _by_steepness(sliding: Sliding) -> np.ndarray:
-    """Per direction, the distances ``k - 1`` from the steepest instability to the least:
-    ``int64``, ``(directions, SLIDE_REACH)``."""
+    """Per direction, the distances ``k - 1`` from the steepest instability to the least (by
+    the very floats the pass compares, ties in distance order): ``int64``, ``(directions,
+    SLIDE_REACH)``."""
     k = np.arange(1, SLIDE_REACH + 1)
-    return np.argsort(-(sliding.limits + 1) / k, axis=1, kind="stable").astype(np.int64)
+    ratios = (sliding.limits + 1) / (k[None, :] * _STEPS[:, None])
+    return np.argsort(-ratios, axis=1, kind="stable").astype(np.int64)
 
 
 def slide_material(cells: np.ndarray, sliding: Sliding, key: int) -> np.ndarray:

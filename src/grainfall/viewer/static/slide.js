@@ -3,8 +3,6 @@
 // The same steps as that module's numba kernel, so the page's grid equals the reference's.
 import { cellHash, slideKey } from "./hash.js";
 
-const RUN_CAP = 255;
-
 // Slide every material of `scene.sliding` in `cells` (Uint8Array, (nz, ny, nx)) in place after
 // step t; returns the layers [lo, hi) that changed, or null when none did.
 export function slide(cells, dims, scene, t) {
@@ -24,15 +22,17 @@ function slideMaterial(cells, [nx, ny, nz], sliding, key, contract) {
   const directions = contract.slide_directions, steps = contract.slide_steps;
   const reach = limits[0].length;
   const open = (i) => enters[cells[i] & 7];
-  // per cell, the run of open cells from it down (at most RUN_CAP)
-  const run = new Uint8Array(cells.length);
-  for (let c = 0; c < layer; c++) {
-    let below = 0;
-    for (let z = 0; z < nz; z++) {
-      below = open(z * layer + c) ? Math.min(below + 1, RUN_CAP) : 0;
-      run[z * layer + c] = below;
+  // the ratio of each direction's distances, and the distances from the steepest (stably)
+  const ratios = limits.map((row, d) => row.map((limit, j) => (limit + 1) / ((j + 1) * steps[d])));
+  const bySteepness = ratios.map((row) =>
+    row.map((_, j) => j).sort((a, b) => row[b] - row[a] || a - b));
+  // column (y, x) open from layer z down through more than `limit` cells (the floor is not)
+  const deeper = (z, column, limit) => {
+    for (let i = 0; i <= limit; i++) {
+      if (z - i < 0 || !open((z - i) * layer + column)) return false;
     }
-  }
+    return true;
+  };
   const moves = []; // [target, hash, grain]
   const steepness = new Float64Array(directions.length), landings = new Int32Array(directions.length);
   for (let z = 1; z < nz; z++) {
@@ -41,22 +41,38 @@ function slideMaterial(cells, [nx, ny, nz], sliding, key, contract) {
         const i = (z * ny + y) * nx + x;
         // only a resting grain: one over an open cell falls in the block steps instead
         if ((cells[i] & 7) !== sliding.material || open(i - layer)) continue;
+        let beside = false; // a grain slides only past an open neighbour
+        for (const [dy, dx] of directions) {
+          const cy = y + dy, cx = x + dx;
+          if (cy >= 0 && cy < ny && cx >= 0 && cx < nx && open(z * layer + cy * nx + cx)) {
+            beside = true;
+            break;
+          }
+        }
+        if (!beside) continue;
         let best = -1;
         for (let d = 0; d < directions.length; d++) {
           const [dy, dx] = directions[d];
-          let steep = -1, clear = true, landing = -1;
+          steepness[d] = -1;
+          landings[d] = -1;
+          if (ratios[d][bySteepness[d][0]] < best) continue; // it cannot tie the best so far
           for (let k = 1; k <= reach; k++) {
             const cy = y + k * dy, cx = x + k * dx;
-            const inside = cy >= 0 && cy < ny && cx >= 0 && cx < nx;
-            const column = (cy * nx + cx);
-            const depth = inside ? run[z * layer + column] : 0;
-            const limit = limits[d][k - 1];
-            if (depth > limit) steep = Math.max(steep, (limit + 1) / (k * steps[d]));
-            clear = clear && inside && open(z * layer + column);
-            if (landing < 0 && clear && open((z - 1) * layer + column)) landing = k;
+            if (cy < 0 || cy >= ny || cx < 0 || cx >= nx || !open(z * layer + cy * nx + cx)) break;
+            if (open((z - 1) * layer + cy * nx + cx)) {
+              landings[d] = k;
+              break;
+            }
           }
-          steepness[d] = landing >= 0 ? steep : -1;
-          landings[d] = landing;
+          if (landings[d] < 0) continue;
+          for (const j of bySteepness[d]) {
+            if (ratios[d][j] < best) break;
+            const k = j + 1, cy = y + k * dy, cx = x + k * dx;
+            if (cy >= 0 && cy < ny && cx >= 0 && cx < nx && deeper(z, cy * nx + cx, limits[d][j])) {
+              steepness[d] = ratios[d][j];
+              break;
+            }
+          }
           best = Math.max(best, steepness[d]);
         }
         if (best < 0) continue;
