@@ -34,6 +34,17 @@ def test_frames_and_attributes_read_back_with_plain_zarr(tmp_path):
         assert np.array_equal(frames[k], cells)
 
 
+def test_every_frame_stores_only_the_totals_that_are_not_zero(tmp_path):
+    sim = scenes.builtin("pile", 16).simulation(backend="cpu")
+    attrs = {"seed": 0, "every": 4, "steps": 4}
+    with RunWriter.create(tmp_path / "p.zarr", sim.shape, attrs,
+                          first=(sim.t, sim.cells, sim.source_totals)) as writer:  # fmt: skip
+        sim.step(4)
+        writer.append(sim.t, sim.cells, sim.source_totals)
+    run = open_run(tmp_path / "p.zarr")
+    assert run.source_totals == [{}, {"sand": sim.source_totals["sand"]}]
+
+
 def test_open_run_gives_frames_and_checks_indices(tmp_path):
     expected = write_run(tmp_path / "r.zarr")
     run = open_run(tmp_path / "r.zarr")

@@ -201,6 +201,11 @@ def update_attrs(path: str | Path, **changes: Any) -> None:
     group.attrs["grainfall"] = {**group.attrs["grainfall"], **changes}
 
 
+def _stored_totals(totals: dict[str, int]) -> dict[str, int]:
+    """A frame's source totals as a run stores them: the materials whose total is not 0."""
+    return {name: int(v) for name, v in totals.items() if v}
+
+
 class RunWriter:
     """Appends frames to a run, on a background thread. Use as a context manager.
 
@@ -268,7 +273,7 @@ class RunWriter:
         writer = cls(build, [], [], [])
         if first is not None:
             t, cells, totals = first
-            writer._write_chunks(int(t), writer._encode(cells, 0), dict(totals))
+            writer._write_chunks(int(t), writer._encode(cells, 0), _stored_totals(totals))
             writer._commit()
         if replacing:
             cls._replace(path, build)
@@ -359,8 +364,7 @@ class RunWriter:
     def append(self, t: int, cells: np.ndarray, source_totals: dict[str, int]) -> None:
         """Compress frame ``cells`` of step ``t`` and queue it for writing."""
         self._raise_if_failed()
-        totals = {k: v for k, v in source_totals.items() if v}
-        self._queue.put((int(t), self._encode(cells, 0), totals))
+        self._queue.put((int(t), self._encode(cells, 0), _stored_totals(source_totals)))
 
     def _encode(self, cells: np.ndarray, lo: int) -> dict[int, bytes]:
         """The chunk files of ``cells``, grid layers from ``lo`` (a multiple of the chunk
@@ -498,7 +502,7 @@ class PartWriter(RunWriter):
             mine, failure = [], f"{exc.strerror or exc}"
         gathered = self.comm.gather((mine, failure), root=0)
         self._steps.append(int(t))
-        self._totals.append({name: v for name, v in source_totals.items() if v})
+        self._totals.append(_stored_totals(source_totals))
 
         def commit():
             failures = [f for _, f in gathered if f]
