@@ -1,5 +1,5 @@
 // The sliding pass of grainfall/backends/sliding.py (its docstring is the specification): the
-// surface grains of each material with an angle of repose slide down slopes steeper than it.
+// resting grains of each material with an angle of repose slide down slopes steeper than it.
 // The same steps as that module's numba kernel, so the page's grid equals the reference's.
 import { cellHash, slideKey } from "./hash.js";
 
