@@ -165,6 +165,9 @@ def test_ctrl_c_at_any_moment_ends_without_a_traceback(tmp_path):
             [sys.executable, "-m", "grainfall", "run", "layers", "--size", "48",
              "--steps", "100000", "--out", str(tmp_path / f"r{delay}.zarr")],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            # as a terminal's Ctrl-C finds it, even where the tests run in a background job
+            # (which starts with SIGINT ignored, and Python then keeps it so while it loads)
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )  # fmt: skip
         time.sleep(delay)
         process.send_signal(signal.SIGINT)
