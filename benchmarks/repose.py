@@ -10,7 +10,8 @@ pass) and with the angles of repose (the default sand at 33 degrees; the sliding
 - a random fill of every material of the default table plus one more granular material at 35
   degrees (the worst case for the block steps: almost every block moves);
 - the bowl, the default scene, for its first ``4 * steps`` steps (sparse: sand falling onto a
-  bowl, most of the grid asleep, so the pass weighs the most).
+  bowl, most of the grid asleep, so the pass weighs the most), and for ``32 * steps`` once
+  its heap rests (every brick asleep: what is left is the cost of looking).
 
 Then the compile time of that 6-material table, cold (empty cache) and cached, each in a
 fresh process.
@@ -35,19 +36,25 @@ def random_fill_table():
     return default().with_material(grains)
 
 
-def steps_per_second(backend: str, cells, materials, steps: int) -> float:
+def steps_per_second(backend: str, cells, materials, steps: int, settled: bool) -> float:
+    """Steps/s over ``steps`` steps from step 4 (steps 0-3 compile), or, with ``settled``,
+    from the first multiple of 200 steps after which every brick sleeps (at most 20,000)."""
     sim = Simulation(cells, materials, backend)
     sim.step(4)  # compile and warm up
+    while settled and sim.t < 20_000 and (sim.t < 200 or sim.awake_fraction > 0):
+        sim.step(200)
     start = time.perf_counter()
     sim.step(steps)
     return steps / (time.perf_counter() - start)
 
 
 def cases(n: int, steps: int):
-    """``(name, cells, table with angles, steps)`` of each case."""
+    """``(name, cells, table with angles, steps, settled)`` of each case."""
     table = random_fill_table()
-    yield "random fill (6 materials)", scenes.random_fill((n, n, n), table, seed=1), table, steps
-    yield "bowl (sparse)", scenes.bowl(n), default(), 4 * steps
+    fill = scenes.random_fill((n, n, n), table, seed=1)
+    yield "random fill (6 materials)", fill, table, steps, False
+    yield "bowl (sparse)", scenes.bowl(n), default(), 4 * steps, False
+    yield "bowl once its heap rests", scenes.bowl(n), default(), 32 * steps, True
 
 
 COMPILE = """
@@ -78,9 +85,9 @@ def main() -> None:
         if backend not in backends.available():
             print(f"{backend}: not available here")
             continue
-        for name, cells, table, steps in cases(args.size, args.steps):
-            plain = steps_per_second(backend, cells, table.without_repose(), steps)
-            sliding = steps_per_second(backend, cells, table, steps)
+        for name, cells, table, steps, settled in cases(args.size, args.steps):
+            plain = steps_per_second(backend, cells, table.without_repose(), steps, settled)
+            sliding = steps_per_second(backend, cells, table, steps, settled)
             print(
                 f"{backend}, {name} {args.size}^3, {steps} steps: {plain:.1f} steps/s with the "
                 f"block rules alone, {sliding:.1f} with the angles: {sliding / plain:.2f} of "

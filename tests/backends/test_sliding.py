@@ -100,6 +100,22 @@ def test_a_change_deep_below_a_grain_wakes_it_within_its_reach():
     assert np.array_equal(fast, spec)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_fast_waits_and_contests_are_the_specification(seed):
+    """Random moves one layer down onto a few shared targets, with grains below leaving (as
+    a distributed run passes them up): the same moves happen."""
+    rng = np.random.default_rng(seed)
+    layer = 64
+    grains = rng.choice(np.arange(2 * layer, 6 * layer), size=120, replace=False)
+    targets = grains - layer + rng.integers(-3, 4, grains.size)
+    hashes = rng.integers(0, 8, grains.size)  # few values: ties go to the first grain
+    leaving = rng.choice(np.arange(0, 2 * layer), size=20, replace=False)
+    spec = sliding.winners(grains, targets, hashes, layer, leaving)
+    fast = sliding.fast_winners(grains, targets, hashes, layer, leaving)
+    assert 0 < spec.size < grains.size
+    assert sorted(spec.tolist()) == sorted(fast.tolist())
+
+
 def test_without_an_angle_of_repose_nothing_slides():
     compiled = rules.compile(default().without_repose())
     assert compiled.sliding == ()

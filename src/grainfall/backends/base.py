@@ -84,7 +84,7 @@ class Backend(abc.ABC):
     def run(self, t: int, n: int, seed: int, wait: bool = True) -> None:
         """Advance the grid by steps ``t, t+1, ..., t+n-1``; with ``wait``, return when they
         are done (a GPU backend may otherwise return with them queued: reading cells waits)."""
-        if not self.holds_pass_materials:
+        if not self.holds_pass_materials or self._at_rest():
             self.run_blocks(t, n, seed)
         else:
             for first, count, then_level in segments(t, n):
@@ -93,6 +93,11 @@ class Backend(abc.ABC):
                     self.level(first + count - 1, seed)
         if wait:
             self.wait()
+
+    def _at_rest(self) -> bool:
+        """Whether no block step and no pass can change a cell until a cell is written (a
+        backend that knows it says so: its steps are then skipped whole)."""
+        return False
 
     def wait(self) -> None:  # noqa: B027 - backends that step on the host are always done
         """Return when every step asked for is done."""

@@ -361,6 +361,10 @@ class CpuBackend(Backend):
         if changed:
             self._pass_settled = False
 
+    def _at_rest(self) -> bool:
+        # every brick asleep (quiet, unchanged since) and the passes found nothing to move
+        return self.sparse and self._awake == 0 and self._pass_settled
+
     def level(self, t: int, seed: int) -> None:
         if self.sparse and self._pass_settled:
             return

@@ -84,7 +84,7 @@ def fast_slide(
             below, beside = reach(sliding)
             near = _near(awake, -(-below // BRICK), -(-beside // BRICK))
         grains, targets, hashes = moves(cells, floor, sliding, key, 0, 0, near)
-        changed = swap_winners(cells, grains, targets, hashes)
+        changed = fast_swap_winners(cells, grains, targets, hashes)
         if awake is not None and changed.size:  # the next material looks beside these moves
             awake[bricks_of(changed)] = 1
         moved.append(changed)
@@ -208,14 +208,30 @@ def winners(
     ``grains``, or of ``leaving``: more grains that would, beyond these); of the rest, the
     move of each target with the lowest hash, then the first grain, happens.
     """
+    movers = grains if leaving is None else np.concatenate([grains, leaving])
+    waits = np.isin(targets - layer, movers) | np.isin(grains - layer, movers)
+    order = np.flatnonzero(~waits)
+    order = order[np.lexsort((grains[order], hashes[order], targets[order]))]
+    first = np.r_[True, targets[order][1:] != targets[order][:-1]]
+    return order[first[: order.size]]
+
+
+def fast_winners(
+    grains: np.ndarray,
+    targets: np.ndarray,
+    hashes: np.ndarray,
+    layer: int,
+    leaving: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`winners` in numba (the same moves, in another order)."""
     leaving = np.empty(0, np.int64) if leaving is None else np.asarray(leaving, np.int64)
     return _winners(grains, targets, hashes, np.int64(layer), leaving)
 
 
 @numba.njit(cache=True)
 def _winners(grains, targets, hashes, layer, leaving):
-    """:func:`winners`: the movers marked in a bitmap over the cells they span for the waits,
-    then the moves sorted by target for the contests."""
+    """:func:`fast_winners`: the movers marked in a bitmap over the cells they span for the
+    waits, then the moves sorted by target for the contests."""
     standing = np.empty(grains.size, dtype=np.int64)
     if grains.size == 0:
         return standing
@@ -260,13 +276,35 @@ def _winners(grains, targets, hashes, layer, leaving):
 def swap_winners(cells, grains, targets, hashes) -> np.ndarray:
     """Swap the :func:`winners` of the moves ``grains -> targets`` (flat C-order indices into
     ``cells``, int64) with their targets; the cells changed, ``(k, 3)``."""
-    if not grains.size:
-        return np.empty((0, 3), np.int64)
     moving = winners(grains, targets, hashes, cells.shape[1] * cells.shape[2])
     a = np.unravel_index(grains[moving], cells.shape)
     b = np.unravel_index(targets[moving], cells.shape)
     cells[a], cells[b] = cells[b], cells[a]
     return np.concatenate([np.stack(a, axis=1), np.stack(b, axis=1)]).astype(np.int64)
+
+
+def fast_swap_winners(cells, grains, targets, hashes) -> np.ndarray:
+    """:func:`swap_winners` in numba; ``cells`` may be a strided view."""
+    moving = fast_winners(grains, targets, hashes, cells.shape[1] * cells.shape[2])
+    return _swap(cells, grains[moving], targets[moving])
+
+
+@numba.njit(cache=True)
+def _swap(cells, grains, targets):
+    """Swap each of ``grains`` with its target (flat C-order indices into ``cells``, which may
+    be a strided view); the cells changed, ``(2k, 3)`` (z, y, x): the grains', then the
+    targets'."""
+    _, ny, nx = cells.shape
+    changed = np.empty((2 * grains.size, 3), dtype=np.int64)
+    for i in range(grains.size):
+        a, b = grains[i], targets[i]
+        za, ya, xa = a // (ny * nx), (a // nx) % ny, a % nx
+        zb, yb, xb = b // (ny * nx), (b // nx) % ny, b % nx
+        cells[za, ya, xa], cells[zb, yb, xb] = cells[zb, yb, xb], cells[za, ya, xa]
+        changed[i, 0], changed[i, 1], changed[i, 2] = za, ya, xa
+        k = grains.size + i
+        changed[k, 0], changed[k, 1], changed[k, 2] = zb, yb, xb
+    return changed
 
 
 _DY = np.array([d[0] for d in SLIDE_DIRECTIONS], dtype=np.int64)
@@ -384,9 +422,10 @@ def _move_of(cells, base, enters, limits, by_steepness, dys, dxs, steps, key, z_
 @numba.njit(cache=True, parallel=True)
 def _scan_moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
                 z_origin, scan, brick, counts, offsets, grains, targets, hashes):  # fmt: skip
-    """With ``offsets`` empty, count into ``counts`` the moves of the grains in each row of
-    bricks (of ``brick**3`` cells; ``scan`` sets those to look in); with them (where each
-    row's moves go), write the moves there."""
+    """Per row of bricks (of ``brick**3`` cells; ``scan`` sets those to look in): with
+    ``offsets`` empty, count into ``counts`` the resting grains with an open neighbour (the
+    grains that may move: cheap, no move is worked out); with them (where each row's room
+    starts), write the row's moves there and their number into ``counts``."""
     nz, ny, nx = cells.shape
     n_dirs = limits.shape[0]
     nbz, nby, nbx = scan.shape
@@ -414,33 +453,48 @@ def _scan_moves(cells, base, material, enters, limits, by_steepness, dys, dxs, s
                                 break
                         if not beside:
                             continue
+                        if not fill:
+                            i += 1
+                            continue
                         target, h = _move_of(
                             cells, base, enters, limits, by_steepness, dys, dxs, steps, key,
                             z_origin, z, y, x, steepness, landings,
                         )  # fmt: skip
-                        if target < 0:
-                            continue
-                        if fill:
+                        if target >= 0:
                             grains[i] = (z * ny + y) * nx + x
                             targets[i] = target
                             hashes[i] = h
-                        i += 1
-        if not fill:
-            counts[row] = i
+                            i += 1
+        counts[row] = i - offsets[row] if fill else i
+
+
+@numba.njit(cache=True)
+def _compact(grains, targets, hashes, offsets, counts):
+    """The moves written row by row at ``offsets`` (``counts`` in each), packed together."""
+    total = counts.sum()
+    out = (np.empty(total, np.int64), np.empty(total, np.int64), np.empty(total, np.int64))
+    n = 0
+    for row in range(counts.size):
+        for i in range(offsets[row], offsets[row] + counts[row]):
+            out[0][n], out[1][n], out[2][n] = grains[i], targets[i], hashes[i]
+            n += 1
+    return out
 
 
 def _moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
            z_origin, scan, brick):  # fmt: skip
     """:func:`moves`, for the grains in the bricks of ``brick**3`` cells that ``scan`` sets
     (``by_steepness[d]``: the distances ``k - 1`` by falling ``(limits[d, k - 1] + 1) / k``),
-    in parallel: counted per row of bricks, then written."""
+    in parallel: room counted per row of bricks, then the moves worked out into it."""
     args = (cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
             z_origin, scan, brick)  # fmt: skip
     counts = np.zeros(scan.shape[0] * scan.shape[1], dtype=np.int64)
     none = np.empty(0, dtype=np.int64)
     _scan_moves(*args, counts, none, none, none, none)
-    total = int(counts.sum())
-    grains, targets, hashes = (np.empty(total, dtype=np.int64) for _ in range(3))
-    if total:
-        _scan_moves(*args, counts, np.cumsum(counts) - counts, grains, targets, hashes)
-    return grains, targets, hashes
+    room = int(counts.sum())
+    if not room:
+        return none, none, none
+    offsets = np.cumsum(counts) - counts
+    grains, targets, hashes = (np.empty(room, dtype=np.int64) for _ in range(3))
+    _scan_moves(*args, counts, offsets, grains, targets, hashes)
+    return _compact(grains, targets, hashes, offsets, counts)
