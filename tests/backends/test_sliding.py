@@ -111,7 +111,7 @@ def test_the_fast_waits_and_contests_are_the_specification(seed):
     hashes = rng.integers(0, 8, grains.size)  # few values: ties go to the first grain
     leaving = rng.choice(np.arange(0, 2 * layer), size=20, replace=False)
     spec = sliding.winners(grains, targets, hashes, layer, leaving)
-    fast = sliding.fast_winners(grains, targets, hashes, layer, leaving)
+    fast = sliding.winners(grains, targets, hashes, layer, leaving, fast=True)
     assert 0 < spec.size < grains.size
     assert sorted(spec.tolist()) == sorted(fast.tolist())
 

@@ -200,15 +200,19 @@ def winners(
     hashes: np.ndarray,
     layer: int,
     leaving: np.ndarray | None = None,
+    fast: bool = False,
 ) -> np.ndarray:
     """Step 5: which of the moves ``grains -> targets`` (flat C-order indices of one grid,
     int64, a layer ``layer`` cells apart) happen, as indices into them.
 
     A move waits when its grain or its target rests on a grain that would move too (one of
     ``grains``, or of ``leaving``: more grains that would, beyond these); of the rest, the
-    move of each target with the lowest hash, then the first grain, happens.
+    move of each target with the lowest hash, then the first grain, happens. ``fast``: in
+    numba (the same moves, in another order) instead of numpy.
     """
     movers = grains if leaving is None else np.concatenate([grains, leaving])
+    if fast:
+        return _winners(grains, targets, hashes, np.int64(layer), movers.astype(np.int64))
     waits = np.isin(targets - layer, movers) | np.isin(grains - layer, movers)
     order = np.flatnonzero(~waits)
     order = order[np.lexsort((grains[order], hashes[order], targets[order]))]
@@ -216,33 +220,19 @@ def winners(
     return order[first[: order.size]]
 
 
-def fast_winners(
-    grains: np.ndarray,
-    targets: np.ndarray,
-    hashes: np.ndarray,
-    layer: int,
-    leaving: np.ndarray | None = None,
-) -> np.ndarray:
-    """:func:`winners` in numba (the same moves, in another order)."""
-    leaving = np.empty(0, np.int64) if leaving is None else np.asarray(leaving, np.int64)
-    return _winners(grains, targets, hashes, np.int64(layer), leaving)
-
-
 @numba.njit(cache=True)
-def _winners(grains, targets, hashes, layer, leaving):
-    """:func:`fast_winners`: the movers marked in a bitmap over the cells they span for the
-    waits, then the moves sorted by target for the contests."""
+def _winners(grains, targets, hashes, layer, movers):
+    """:func:`winners` in numba: the ``movers`` (``grains`` and those leaving) marked in a
+    bitmap over the cells they span for the waits, then the moves sorted by target for the
+    contests."""
     standing = np.empty(grains.size, dtype=np.int64)
     if grains.size == 0:
         return standing
-    lo = min(grains.min(), targets.min() - layer)
-    hi = max(grains.max(), targets.max() - layer)
-    if leaving.size:
-        lo, hi = min(lo, leaving.min()), max(hi, leaving.max())
+    lo = min(movers.min(), targets.min() - layer)
+    hi = max(movers.max(), targets.max() - layer)
     marks = np.zeros((hi - lo) // 8 + 1, dtype=np.uint8)
-    for cells in (grains, leaving):
-        for c in cells:
-            marks[(c - lo) >> 3] |= np.uint8(1 << ((c - lo) & 7))
+    for c in movers:
+        marks[(c - lo) >> 3] |= np.uint8(1 << ((c - lo) & 7))
     n = 0
     for i in range(grains.size):
         under_target, under_grain = targets[i] - layer - lo, grains[i] - layer - lo
@@ -285,7 +275,7 @@ def swap_winners(cells, grains, targets, hashes) -> np.ndarray:
 
 def fast_swap_winners(cells, grains, targets, hashes) -> np.ndarray:
     """:func:`swap_winners` in numba; ``cells`` may be a strided view."""
-    moving = fast_winners(grains, targets, hashes, cells.shape[1] * cells.shape[2])
+    moving = winners(grains, targets, hashes, cells.shape[1] * cells.shape[2], fast=True)
     return _swap(cells, grains[moving], targets[moving])
 
 

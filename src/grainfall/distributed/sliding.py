@@ -86,7 +86,7 @@ def _slide_material(slab: Slab, part: Part, nz: int, material: Sliding, key: int
     # a target rests on the layer under it: the grains there that would move, from below too
     top_movers = grains[grains >= (slab.layers - 2) * layer] - slab.layers * layer
     leaving = comm.sendrecv(top_movers, dest=above, source=below)
-    moving = sliding.fast_winners(grains, targets, hashes, layer, leaving)
+    moving = sliding.winners(grains, targets, hashes, layer, leaving, fast=True)
     z = np.concatenate([grains[moving], targets[moving]]) // layer
     rest = np.concatenate([grains[moving], targets[moving]]) % layer
     values = np.concatenate([target_values[moving], grain_values[moving]])
