@@ -171,9 +171,10 @@ class LayeredBackend(Backend):
         if not self._pass_needed():
             return
         cells = self.get_cells()
-        result = levelling.level(
-            cells, self._rules, t, seed, self._awake_bricks(), self.pass_materials
-        )
+        # the map of changed bricks serves the sliding pass alone (it costs a device read)
+        slides = any(s.material in self.pass_materials for s in self._rules.sliding)
+        awake = self._awake_bricks() if slides else None
+        result = levelling.level(cells, self._rules, t, seed, awake, self.pass_materials)
         moved = result.moved
         if moved.size:
             lo, hi = int(moved[:, 0].min()), int(moved[:, 0].max()) + 1

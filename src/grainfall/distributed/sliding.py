@@ -87,8 +87,7 @@ def _slide_material(slab: Slab, part: Part, nz: int, material: Sliding, key: int
     top_movers = grains[grains >= (slab.layers - 2) * layer] - slab.layers * layer
     leaving = comm.sendrecv(top_movers, dest=above, source=below)
     moving = sliding.winners(grains, targets, hashes, layer, leaving, fast=True)
-    z = np.concatenate([grains[moving], targets[moving]]) // layer
-    rest = np.concatenate([grains[moving], targets[moving]]) % layer
+    z, rest = np.divmod(np.concatenate([grains[moving], targets[moving]]), layer)
     values = np.concatenate([target_values[moving], grain_values[moving]])
     changes = np.stack([z, rest // nx, rest % nx, values.astype(np.int64)], axis=1)
     down = changes[:, 0] < 0
