@@ -163,6 +163,67 @@ def cell_hash(z, y, x, key: int):
     return mix32(mix32(mix32(key ^ z) ^ y) ^ x)
 
 
+#: Odd multipliers of :func:`permute`'s two rounds (below 2**31, so that a product of one with a
+#: 32-bit value fits an int64 in numba).
+PERMUTE_MULTIPLIERS = (0x2545F491, 0x4F6CDD1D)
+
+
+def class_key(key: int, z: int, exits: bool) -> int:
+    """The key of :func:`permute` for the cells of one height ``z`` (in a fluid's frame) of the
+    levelling pass with ``key``: its sources, or with ``exits`` its exits."""
+    return mix32((key ^ mix32((int(z) << 1) | int(exits))) & _U32)
+
+
+def permute(r, n: int, key: int):
+    """A keyed permutation of ``0 .. n - 1`` (``n >= 1``): the place of ``r`` (an int or an
+    int64 array of values below ``n``) in the order it defines.
+
+    Two rounds of ``x = ((x ^ k) * odd) mod 2**m; x ^= x >> ceil(m / 2)`` (``k`` the key, then
+    its high half) make a bijection of ``0 .. 2**m - 1`` for the least ``m`` with
+    ``2**m >= n``; a value that lands at ``n`` or beyond is mapped again until it lands below
+    ``n`` (cycle walking), which makes a bijection of ``0 .. n - 1``. Only 32-bit arithmetic,
+    so that every language computes it alike.
+    """
+    m = (int(n) - 1).bit_length()
+    mask = (1 << m) - 1
+    shift = (m + 1) // 2
+    keys = (key & _U32, (key >> 16) & _U32)
+
+    def rounds(x):
+        for k, odd in zip(keys, PERMUTE_MULTIPLIERS, strict=True):
+            x = ((x ^ k) * odd) & mask
+            x ^= x >> shift
+        return x
+
+    if isinstance(r, np.ndarray):
+        p = rounds(r.astype(np.int64))
+        beyond = np.flatnonzero(p >= n)
+        while beyond.size:
+            p[beyond] = rounds(p[beyond])
+            beyond = beyond[p[beyond] >= n]
+        return p
+    p = rounds(int(r))
+    while p >= n:
+        p = rounds(p)
+    return p
+
+
+def class_places(owner: np.ndarray, z: np.ndarray, key: int, exits: bool) -> np.ndarray:
+    """The place of each cell among the cells of its class: ``owner`` and ``z`` (int64,
+    ``(k,)``) sorted by owner, then height, and in C order within one ``(owner, z)`` class;
+    the cell numbered ``r`` of a class of ``n`` takes place :func:`permute` ``(r, n, k)``,
+    ``k`` the :func:`class_key` of its height. int64, ``(k,)``."""
+    within = np.empty(z.size, dtype=np.int64)
+    if not z.size:
+        return within
+    first = np.ones(z.size, dtype=bool)
+    first[1:] = (np.diff(owner) != 0) | (np.diff(z) != 0)
+    starts = np.flatnonzero(first)
+    for a, b in zip(starts, np.r_[starts[1:], z.size], strict=True):
+        within[a:b] = permute(np.arange(b - a), b - a, class_key(key, int(z[a]), exits))
+    return within
+
+
 def jet_bits(h):
     """The 16 bits of a cell hash ``h`` (int or uint32 array) compared with :data:`JET_ACCEPT`:
     ``mix32(h) & 0xFFFF``, independent of the bits that order the cells."""

@@ -25,10 +25,11 @@ The rules, applied to a block in the orientation chosen by its random symmetry:
      the corner of two solids); side neighbours first, then the body diagonal, which also
      needs both cells beside the path open. The stable heaps are the lattice's 45 degree
      slopes: 45 degrees along the axes, 35.3 degrees along the diagonals.
-   * *spreading*: a liquid upper cell resting on something swaps with a lighter fluid beside
-     it, so a liquid keeps moving until its surface is level.
-   * gas does the mirror image: it topples diagonally up, and spreads along the lower layer
-     under a ceiling.
+   * gas does the mirror image: it topples diagonally up.
+
+   A fluid cell resting on a level surface has no move here: liquids level, and gases spread
+   under ceilings, by the levelling pass, so a fluid at rest is a quiet state that sleeps
+   (a rule moving such a cell sideways at random kept every partial surface layer awake).
 
 Beyond the table, :attr:`Rules.levelling` lists the liquids and gases in the order the
 levelling pass treats them (see :mod:`grainfall.backends.reference`), each with the fluids it
@@ -69,7 +70,7 @@ from .files import write_atomic
 from .materials import Kind, MaterialTable
 
 #: Bump whenever the rules below change what any entry holds: it invalidates cached tables.
-COMPILER_VERSION = 1
+COMPILER_VERSION = 2
 # The cache key also covers this file's text, so an edited rule can never load a stale table.
 _SOURCE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
 
@@ -341,7 +342,7 @@ def _transition(state, kind, heaviness, reject):
         return perm
     threshold = 0
     done = 0  # bit c set: cell c took part in a move this step; each cell moves at most once
-    # 2a. heavy movers topple diagonally down; liquids then spread along the upper layer
+    # 2a. heavy movers topple diagonally down
     for col in range(4):
         u = col + 4
         m = _get(state, u)
@@ -363,22 +364,12 @@ def _transition(state, kind, heaviness, reject):
                 continue
             target = n
             break
-        if target < 0 and kind[m] == _LIQUID:
-            for j in range(2):
-                n = col ^ (1 << j)
-                if (
-                    not done >> (n + 4) & 1
-                    and _passable(state, n + 4, w, kind, heaviness)
-                    and not _passable(state, n, w, kind, heaviness)
-                ):
-                    target = n + 4
-                    break
         if target >= 0:
             state = _swap(state, u, target)
             perm = _swap(perm, u, target)
             done |= (1 << u) | (1 << target)
             threshold = max(threshold, reject[m])
-    # 2b. gas: the mirror image, rising diagonally and spreading along the lower layer
+    # 2b. gas: the mirror image, rising diagonally
     for col in range(4):
         m = _get(state, col)
         if kind[m] != _GAS or done >> col & 1:
@@ -399,16 +390,6 @@ def _transition(state, kind, heaviness, reject):
                 continue
             target = n + 4
             break
-        if target < 0:
-            for j in range(2):
-                n = col ^ (1 << j)
-                if (
-                    not done >> n & 1
-                    and _buoyant(state, n, w, kind, heaviness)
-                    and not _buoyant(state, n + 4, w, kind, heaviness)
-                ):
-                    target = n
-                    break
         if target >= 0:
             state = _swap(state, col, target)
             perm = _swap(perm, col, target)

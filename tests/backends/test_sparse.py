@@ -1,13 +1,11 @@
 """Sparse stepping: settled bricks sleep, wake when cells near them change or are written,
 and the result stays bit for bit what every block stepped gives."""
 
-from importlib.resources import files
-
 import numpy as np
 import pytest
 
 from grainfall import Simulation, materials, rules, scenes
-from grainfall.backends.bricks import BRICK, BRICK_SHIFT, CALM_STEPS
+from grainfall.backends.bricks import BRICK
 from grainfall.backends.cpu import CpuBackend
 from grainfall.core import SYMMETRIES
 from grainfall.scenes import Flow, Scene, shapes
@@ -171,9 +169,3 @@ def test_the_activity_map_is_under_one_percent_of_the_grid():
     engine = CpuBackend(cells, rules.compile(materials.default()))
     assert engine.activity_bytes <= 0.01 * cells.nbytes
     assert engine.awake_bricks == (64 // BRICK) ** 3  # all awake until they are checked
-
-
-def test_the_shader_tracks_the_same_bricks_as_the_cpu_backend():
-    source = files("grainfall.backends").joinpath("step.wgsl").read_text()
-    assert f"const BRICK_SHIFT: u32 = {BRICK_SHIFT}u;" in source
-    assert f"const CALM_STEPS: u32 = {CALM_STEPS}u;" in source

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -34,6 +35,16 @@ def block_layer_origin(z_origin: int) -> int:
     return int(z_origin) // 2
 
 
+@dataclass
+class Traffic:
+    """Bytes a backend moved between the host and its device (zero for one whose grid lives
+    on the host): ``cells``, grid layers read or written (the whole grid, regions); ``control``,
+    everything else (step and pass parameters, brick states, status words)."""
+
+    cells: int = 0
+    control: int = 0
+
+
 class BackendUnavailable(GrainfallError, RuntimeError):
     """A backend cannot run on this machine; the message says what is missing and how to fix it."""
 
@@ -56,6 +67,13 @@ class Backend(abc.ABC):
     #: The ids of the materials the passes move (fluids, grains with an angle of repose) that
     #: the grid holds (or held before a region was written over them).
     pass_materials: frozenset[int] = frozenset()
+    #: What moved between the host and the device so far (a GPU backend counts it).
+    traffic: Traffic
+
+    def __new__(cls, *args, **kwargs):
+        backend = super().__new__(cls)
+        backend.traffic = Traffic()
+        return backend
 
     @property
     def holds_pass_materials(self) -> bool:
@@ -81,10 +99,14 @@ class Backend(abc.ABC):
         (:func:`block_layer_origin`).
         """
 
-    def run(self, t: int, n: int, seed: int, wait: bool = True) -> None:
+    def run(self, t: int, n: int, seed: int, wait: bool = True, passes: bool = True) -> None:
         """Advance the grid by steps ``t, t+1, ..., t+n-1``; with ``wait``, return when they
-        are done (a GPU backend may otherwise return with them queued: reading cells waits)."""
-        if not self.holds_pass_materials or self._at_rest():
+        are done (a GPU backend may otherwise return with them queued: reading cells waits).
+
+        ``passes=False`` runs the block steps alone, to measure what the passes cost (the
+        physics is then not the model's: liquids do not level, heaps stand at 45 degrees).
+        """
+        if not passes or not self.holds_pass_materials or self._at_rest():
             self.run_blocks(t, n, seed)
         else:
             for first, count, then_level in segments(t, n):

@@ -27,3 +27,35 @@ def bricks_box(lo: tuple[int, int, int], hi: tuple[int, int, int]) -> tuple[slic
     return tuple(
         slice(a >> BRICK_SHIFT, (b >> BRICK_SHIFT) + 1) for a, b in zip(lo, hi, strict=True)
     )
+
+
+#: A GPU backend's state word of a brick (``step.wgsl``, ``passes.wgsl``; the cpu backend
+#: keeps the same facts in byte planes): awake; marked (a cell of it changed in this step or
+#: pass, folded into awake after it); listed (in the work set of the pass running now); the
+#: calm steps from :data:`CALM_SHIFT` (5 bits); from :data:`CHANGED_SHIFT`, bit ``m``: a cell
+#: changed since material ``m``'s last levelling pass; from :data:`HOLDS_SHIFT`, bit ``m``: the
+#: brick may hold material ``m`` (a superset, made exact when the brick falls asleep).
+AWAKE = 1 << 0
+MARKED = 1 << 1
+LISTED = 1 << 2
+CALM_SHIFT = 8
+CALM_BITS = 5
+CHANGED_SHIFT = 16
+HOLDS_SHIFT = 24
+
+
+def holds(cells: np.ndarray) -> np.ndarray:
+    """What each brick of ``cells`` (``uint8``, ``(nz, ny, nx)``) holds: bit ``m`` set where a
+    cell of material ``m`` lies in it. ``uint32``, :func:`brick_counts`, (z, y, x)."""
+    nbz, nby, nbx = brick_counts(cells.shape)
+    out = np.zeros((nbz, nby, nbx), dtype=np.uint32)
+    for bz in range(nbz):  # a layer of bricks at a time: no copy of the grid
+        layer = cells[bz * BRICK : (bz + 1) * BRICK] & 7
+        pad = [(0, BRICK - layer.shape[0]), (0, nby * BRICK - cells.shape[1]),
+               (0, nbx * BRICK - cells.shape[2])]  # fmt: skip
+        # padding repeats a cell of the brick beside it: it adds no material the brick lacks
+        blocks = np.pad(layer, pad, mode="edge").reshape(BRICK, nby, BRICK, nbx, BRICK)
+        for m in np.unique(layer):
+            present = (blocks == m).any(axis=(0, 2, 4))
+            out[bz] |= present.astype(np.uint32) << np.uint32(m)
+    return out

@@ -1,10 +1,15 @@
-""":func:`grainfall.core.mix32` and :func:`grainfall.core.cell_hash` for numba kernels (on
-int64 values holding uint32s), shared by the cpu backend and the host passes; the cuda
-backend compiles the same Python source for the device."""
+""":func:`grainfall.core.mix32`, :func:`grainfall.core.cell_hash` and the levelling pass's
+:func:`grainfall.core.permute` for numba kernels (on int64 values holding uint32s), shared by
+the cpu backend and the host passes; the cuda backend compiles the same Python source for the
+device."""
 
 from __future__ import annotations
 
 import numba
+
+from ..core import PERMUTE_MULTIPLIERS
+
+_ODD_0, _ODD_1 = PERMUTE_MULTIPLIERS  # numba takes module globals as constants
 
 
 @numba.njit(cache=True, inline="always")
@@ -22,3 +27,32 @@ def mix32(x):
 def cell_hash(z, y, x, key):
     """:func:`grainfall.core.cell_hash` of one cell."""
     return mix32(mix32(mix32(key ^ z) ^ y) ^ x)
+
+
+@numba.njit(cache=True, inline="always")
+def _permute_rounds(x, mask, shift, key):
+    x = ((x ^ key) * _ODD_0) & mask
+    x ^= x >> shift
+    x = ((x ^ (key >> 16)) * _ODD_1) & mask
+    x ^= x >> shift
+    return x
+
+
+@numba.njit(cache=True)
+def permute(r, n, key):
+    """:func:`grainfall.core.permute` of one value."""
+    m = 0
+    while (1 << m) < n:
+        m += 1
+    mask = (1 << m) - 1
+    shift = (m + 1) // 2
+    p = _permute_rounds(r, mask, shift, key)
+    while p >= n:
+        p = _permute_rounds(p, mask, shift, key)
+    return p
+
+
+@numba.njit(cache=True, inline="always")
+def class_key(key, z, exits):
+    """:func:`grainfall.core.class_key`."""
+    return mix32(key ^ mix32((z << 1) | exits))

@@ -26,7 +26,7 @@ from ..rules import Rules
 from . import sliding
 from .bricks import bricks_of
 from .hashing import cell_hash as _cell_hash
-from .hashing import mix32
+from .hashing import class_key, mix32, permute
 
 _NONE = np.int64(1) << 62
 
@@ -256,9 +256,8 @@ def _level(view, material, displaces, key, jet_accept):
     if n_src == 0:
         return False, none
 
-    slot = np.empty(n, dtype=np.int64)  # scratch for the counting sort by body
-    src = _by_owner(src_flat[:n_src], src_owner[:n_src], slot, ny, nx, nz, key, True)
-    ext = _by_owner(exit_flat[:n_exits], exit_owner[:n_exits], slot, ny, nx, nz, key, False)
+    src = _by_owner(src_flat[:n_src], src_owner[:n_src], ny, nx, nz, key, True)
+    ext = _by_owner(exit_flat[:n_exits], exit_owner[:n_exits], ny, nx, nz, key, False)
     # decide every move on the grid as the pass found it, then swap
     move_src = np.empty(min(n_src, n_exits), dtype=np.int64)
     move_exit = np.empty(min(n_src, n_exits), dtype=np.int64)
@@ -314,34 +313,26 @@ def _grow(a, size):
 
 
 @numba.njit(cache=True)
-def _by_owner(flat, owner, slot, ny, nx, nz, key, highest_first):
-    """Order of the cells ``flat`` (C order, ascending) by owner, height, hash, C order.
-
-    ``slot`` is scratch of one int64 per run (owners are run indices).
-    """
+def _by_owner(flat, owner, ny, nx, nz, key, highest_first):
+    """Order of the cells ``flat`` (C order, ascending) by owner, height, then, within one
+    height of one owner, :func:`~grainfall.core.permute` of their C-order numbers."""
     size = flat.size
     sort_key = np.empty(size, dtype=np.int64)
     for i in range(size):
-        f = flat[i]
-        z, y, x = f // (ny * nx), (f // nx) % ny, f % nx
-        height = (nz - 1 - z) if highest_first else z
-        sort_key[i] = (height << 32) | _cell_hash(z, y, x, key)
-    by_key = np.argsort(sort_key, kind="mergesort")  # stable: C order breaks ties
-    # then a stable counting sort of that order by owner, owners ascending
-    for i in range(size):
-        slot[owner[i]] = 0
-    for i in range(size):
-        slot[owner[i]] += 1
-    total = 0
-    for o in np.unique(owner):
-        count = slot[o]
-        slot[o] = total
-        total += count
+        z = flat[i] // (ny * nx)
+        sort_key[i] = owner[i] * nz + ((nz - 1 - z) if highest_first else z)
+    by_key = np.argsort(sort_key, kind="mergesort")  # stable: C order within a height
     order = np.empty(size, dtype=np.int64)
-    for j in by_key:
-        o = owner[j]
-        order[slot[o]] = j
-        slot[o] += 1
+    exits = 0 if highest_first else 1
+    a = 0
+    while a < size:
+        b = a + 1
+        while b < size and sort_key[by_key[b]] == sort_key[by_key[a]]:
+            b += 1
+        k = class_key(key, flat[by_key[a]] // (ny * nx), exits)
+        for r in range(b - a):
+            order[a + permute(r, b - a, k)] = by_key[a + r]
+        a = b
     return order
 
 

@@ -28,8 +28,12 @@ a liquid and down for a gas):
 2. its *sources* are its cells under a displaceable cell (its free surface); its *exits* are
    displaceable cells 6-adjacent to it (a displaceable cell next to several bodies is an exit of
    the first one);
-3. sources are ordered highest first, exits lowest first, ties by :func:`~grainfall.core.cell_hash`
-   of the cell under :func:`~grainfall.core.level_key` ``(t, seed)``, then by C order;
+3. sources are ordered highest first, exits lowest first; the ``n`` cells of one height of
+   one body (its sources, or its exits) are numbered ``0 .. n - 1`` in C order and the one
+   numbered ``r`` goes to place :func:`~grainfall.core.permute` ``(r, n, k)`` among them,
+   ``k`` the :func:`~grainfall.core.class_key` of that height under
+   :func:`~grainfall.core.level_key` ``(t, seed)`` (a keyed shuffle: no place is preferred,
+   and no backend needs a sort beyond grouping by body and height);
 4. the ``i``-th source and the ``i``-th exit swap cells (tags included) while the source lies
    higher than the exit; into an *open* exit (one over a displaceable cell: an orifice, the
    air beside a column or past an edge) only when :func:`~grainfall.core.jet_bits` of the
@@ -57,6 +61,7 @@ from ..core import (
     THRESHOLD_SHIFT,
     block_hash,
     cell_hash,
+    class_places,
     jet_bits,
     level_key,
     levels_after,
@@ -177,12 +182,20 @@ def _shifted(a: np.ndarray, shift: int, axis: int, fill: int) -> np.ndarray:
 
 def _ordered(mask: np.ndarray, body: np.ndarray, key: int, highest_first: bool):
     """Heights, C-order indices and hashes of the cells of ``mask``, by body, then height
-    (highest or lowest first), then cell hash, then C order."""
-    z, y, x = np.nonzero(mask)
+    (highest or lowest first), then by :func:`~grainfall.core.class_places` (a keyed shuffle
+    of their C order) within one height of one body."""
+    z, y, x = np.nonzero(mask)  # C order
     index = np.ravel_multi_index((z, y, x), mask.shape)
-    h = cell_hash(z, y, x, key)
-    order = np.lexsort((index, h, -z if highest_first else z, body[z, y, x]))
-    return z[order], index[order], h[order]
+    owner = body[z, y, x]
+    order = np.lexsort((-z if highest_first else z, owner))  # stable: C order within
+    z, index, owner = z[order], index[order], owner[order]
+    first = np.ones(z.size, dtype=bool)
+    first[1:] = (np.diff(owner) != 0) | (np.diff(z) != 0)
+    start = np.maximum.accumulate(np.where(first, np.arange(z.size), 0))
+    order = np.empty(z.size, dtype=np.int64)
+    order[start + class_places(owner, z, key, exits=not highest_first)] = np.arange(z.size)
+    z, index = z[order], index[order]
+    return z, index, cell_hash(*np.unravel_index(index, mask.shape), key)
 
 
 def _rank(groups: np.ndarray) -> np.ndarray:

@@ -1,8 +1,7 @@
-// One step of the block automaton for the wgpu backend; the same algorithm as
-// grainfall/backends/reference.py, bit for bit.
+// One step of the block automaton for the wgpu backend and the page; the same algorithm as
+// grainfall/backends/reference.py, bit for bit (after the generated constants and
+// common.wgsl: grainfall/backends/shaders.py assembles it).
 //
-// Cells are stored padded (a layer of solid cells on every side, rows rounded up to a
-// multiple of 8 cells) and packed 4 to a u32 word, cell x in byte x % 4 of word x / 4.
 // One invocation handles the (one or two) blocks whose first cell lies in word w of one
 // block row. With odd block origins a block straddles two words, so such a step runs as two
 // dispatches, even words then odd words: invocations running together never share a word.
@@ -38,22 +37,6 @@ struct Params {
     jz_origin: u32,    // block layers below the grid's first (a part of a larger grid)
 }
 
-// Sizes for `settle` and `plan`.
-struct Grid {
-    nbrz: u32,         // bricks along z, y, x
-    nbry: u32,
-    nbrx: u32,
-    nz: u32,           // cells along z, y, x (unpadded)
-    ny: u32,
-    nx: u32,
-    words_per_row: u32,
-    rows_per_layer: u32,
-    radix: u32,
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
-}
-
 @group(0) @binding(0) var<uniform> P: Params;
 @group(0) @binding(1) var<storage, read_write> cells: array<u32>;
 @group(0) @binding(2) var<storage, read> table: array<u32>;
@@ -61,10 +44,10 @@ struct Grid {
 // under symmetry s at 64 + 8 * s + p.
 @group(0) @binding(3) var<storage, read> consts: array<u32>;
 
-// [0, nb): per brick, bit 0 awake, bit 1 marked (the step changed one of its cells) and
-// bits 8.. its calm steps; nb: whether any brick was marked since the host last cleared it;
-// nb + 1: the length of the list being made; nb + 2 .. nb + 7: the first brick (z, y, x) and
-// the brick counts of a box for `wake`; nb + 8 ..: the list, 2 words an entry.
+// [0, nb): per brick, its state word (grainfall/backends/bricks.py: AWAKE, MARKED, the calm
+// steps, what changed and what it may hold); nb: the length of the list being made;
+// nb + 1 .. nb + 6: the first brick (z, y, x) and the brick counts of a box for `wake`;
+// nb + 7 ..: the list, 2 words an entry.
 @group(0) @binding(4) var<storage, read_write> bricks: array<atomic<u32>>;
 // [0, 3): workgroup counts of the next step's dispatches; 3: the length of its list.
 @group(0) @binding(5) var<storage, read> control: array<u32>;
@@ -72,34 +55,11 @@ struct Grid {
 @group(0) @binding(7) var<storage, read_write> control_out: array<u32>;
 @group(0) @binding(8) var<uniform> G: Grid;
 
-const IDENTITY: u32 = 0x00FAC688u;  // 0o76543210
-const BRICK_SHIFT: u32 = 3u;
-const CALM_STEPS: u32 = 16u;
 const NONE: u32 = 0xFFFFFFFFu;
 const REPEAT: u32 = 0x01010101u;
-
-fn mix32(x0: u32) -> u32 {
-    var x = x0;
-    x ^= x >> 16u;
-    x *= 0x7FEB352Du;
-    x ^= x >> 15u;
-    x *= 0x846CA68Bu;
-    x ^= x >> 16u;
-    return x;
-}
-
-fn byte_of(word: u32, b: u32) -> u32 {
-    return (word >> (8u * b)) & 0xFFu;
-}
-
-fn with_byte(word: u32, b: u32, value: u32) -> u32 {
-    let shift = 8u * b;
-    return (word & ~(0xFFu << shift)) | (value << shift);
-}
-
-fn brick_count() -> u32 {
-    return G.nbrz * G.nbry * G.nbrx;
-}
+const CALM_MASK: u32 = (1u << CALM_BITS) - 1u;  // the calm steps, from CALM_SHIFT
+const KEPT: u32 = ~((1u << CHANGED_SHIFT) - 1u);  // what changed, what it may hold
+const CHANGED_ALL: u32 = 0xFFu << CHANGED_SHIFT;
 
 // the bricks of interior cells lo .. lo + 1 along an axis of n cells
 fn brick_span(lo: i32, n: u32) -> vec2<u32> {
@@ -128,8 +88,8 @@ fn step_sparse(
     if (e >= control[3]) {
         return;
     }
-    let row = atomicLoad(&bricks[nb + 8u + 2u * e]);
-    let span = atomicLoad(&bricks[nb + 9u + 2u * e]);
+    let row = atomicLoad(&bricks[nb + 7u + 2u * e]);
+    let span = atomicLoad(&bricks[nb + 8u + 2u * e]);
     let bz = row / G.nbry;
     let by = row % G.nbry;
     let bx0 = span & 0xFFFFu;
@@ -177,7 +137,7 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             for (var by = span_y.x; by <= span_y.y; by++) {
                 for (var bx = span_x.x; bx <= span_x.y; bx++) {
                     let b = (bz * G.nbry + by) * G.nbrx + bx;
-                    awake = awake || (atomicLoad(&bricks[b]) & 1u) == 1u;
+                    awake = awake || (atomicLoad(&bricks[b]) & AWAKE) != 0u;
                 }
             }
         }
@@ -221,6 +181,7 @@ fn step_word(w: u32, jy: u32, gz: u32) {
     let key_row = mix32(mix32(P.key ^ (jz + P.jz_origin)) ^ jy);
     var changed_a = false;
     var changed_b = false;
+    var held = 0u;  // the materials of the blocks that changed (bit m: material m)
     for (var k = 0u; k < 2u; k++) {
         let x = 4u * w + odd + 2u * k;
         if (x > P.x_last) {
@@ -271,12 +232,15 @@ fn step_word(w: u32, jy: u32, gz: u32) {
         }
         changed_a = true;
         changed_b = changed_b || spill;
+        for (var c = 0u; c < 8u; c++) {
+            held |= 1u << (v[c] & 7u);
+        }
     }
     if (changed_a && P.sparse == 1u) {
         for (var bz = span_z.x; bz <= span_z.y; bz++) {
             for (var by = span_y.x; by <= span_y.y; by++) {
                 for (var bx = span_x.x; bx <= span_x.y; bx++) {
-                    atomicOr(&bricks[(bz * G.nbry + by) * G.nbrx + bx], 2u);
+                    atomicOr(&bricks[(bz * G.nbry + by) * G.nbrx + bx], MARKED | (held << HOLDS_SHIFT));
                 }
             }
         }
@@ -294,8 +258,20 @@ fn step_word(w: u32, jy: u32, gz: u32) {
 }
 
 fn cell_at(z: u32, y: u32, x: u32) -> u32 {
-    let word = cells[(z * G.rows_per_layer + y) * G.words_per_row + (x >> 2u)];
-    return byte_of(word, x & 3u);
+    return byte_of(cells[padded_word(z, y, x)], x & 3u);
+}
+
+// The materials of brick (bz, by, bx)'s cells: bit m, material m.
+fn brick_holds(bz: u32, by: u32, bx: u32) -> u32 {
+    var held = 0u;
+    for (var z = 8u * bz; z < min(8u * bz + 8u, G.nz); z++) {
+        for (var y = 8u * by; y < min(8u * by + 8u, G.ny); y++) {
+            for (var x = 8u * bx; x < min(8u * bx + 8u, G.nx); x++) {
+                held |= 1u << (cell_at(z + 1u, y + 1u, x + 1u) & 7u);
+            }
+        }
+    }
+    return held;
 }
 
 // Whether every block of every offset with a cell in brick (bz, by, bx) has its 8 cells
@@ -334,39 +310,56 @@ fn brick_is_quiet(bz: u32, by: u32, bx: u32) -> bool {
     return true;
 }
 
+// After a step: a marked brick is awake, calm for 0 steps and changed for every material;
+// an awake one unmarked for CALM_STEPS steps falls asleep when it is quiet, and then knows
+// exactly what it holds.
 @compute @workgroup_size(64)
 fn settle(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let nb = brick_count();
     let b = gid.x;
-    if (b >= nb) {
+    if (b >= brick_count()) {
         return;
     }
     let bx = b % G.nbrx;
     let by = (b / G.nbrx) % G.nbry;
     let bz = b / (G.nbrx * G.nbry);
     var state = atomicLoad(&bricks[b]);
-    if ((state & 2u) != 0u) {
-        state = 1u;
-        atomicStore(&bricks[nb], 1u);
-    } else if ((state & 1u) == 1u) {
-        var calm = (state >> 8u) + 1u;
+    if ((state & MARKED) != 0u) {
+        state = AWAKE | CHANGED_ALL | (state & KEPT);
+    } else if ((state & AWAKE) != 0u) {
+        var calm = ((state >> CALM_SHIFT) & CALM_MASK) + 1u;
         if (calm >= CALM_STEPS) {
-            if (brick_is_quiet(bz, by, bx)) {
-                state = 0u;
-            }
             calm = 0u;
+            if (brick_is_quiet(bz, by, bx)) {  // asleep
+                state &= ~(AWAKE | (0xFFu << HOLDS_SHIFT));
+                state |= brick_holds(bz, by, bx) << HOLDS_SHIFT;
+            }
         }
-        state = (state & 1u) | (calm << 8u);
+        state = (state & ~(CALM_MASK << CALM_SHIFT)) | (calm << CALM_SHIFT);
     }
     atomicStore(&bricks[b], state);
 }
 
-// Wake the bricks of the box at nb + 2 .. nb + 7 (cells the host wrote there).
+// After a pass: its moves marked bricks, which wake as after a step (calm steps untouched
+// elsewhere).
+@compute @workgroup_size(64)
+fn wake_marked(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let b = gid.x;
+    if (b >= brick_count()) {
+        return;
+    }
+    let state = atomicLoad(&bricks[b]);
+    if ((state & MARKED) != 0u) {
+        atomicStore(&bricks[b], AWAKE | CHANGED_ALL | (state & KEPT));
+    }
+}
+
+// Wake the bricks of the box at nb + 1 .. nb + 6 (cells the host wrote there), which then
+// know exactly what they hold.
 @compute @workgroup_size(64)
 fn wake(@builtin(global_invocation_id) gid: vec3<u32>) {
     let nb = brick_count();
-    let first = vec3<u32>(atomicLoad(&bricks[nb + 2u]), atomicLoad(&bricks[nb + 3u]), atomicLoad(&bricks[nb + 4u]));
-    let size = vec3<u32>(atomicLoad(&bricks[nb + 5u]), atomicLoad(&bricks[nb + 6u]), atomicLoad(&bricks[nb + 7u]));
+    let first = vec3<u32>(atomicLoad(&bricks[nb + 1u]), atomicLoad(&bricks[nb + 2u]), atomicLoad(&bricks[nb + 3u]));
+    let size = vec3<u32>(atomicLoad(&bricks[nb + 4u]), atomicLoad(&bricks[nb + 5u]), atomicLoad(&bricks[nb + 6u]));
     let i = gid.x;
     if (i >= size.x * size.y * size.z) {
         return;
@@ -374,11 +367,11 @@ fn wake(@builtin(global_invocation_id) gid: vec3<u32>) {
     let bz = first.x + i / (size.y * size.z);
     let by = first.y + (i / size.z) % size.y;
     let bx = first.z + i % size.z;
-    atomicStore(&bricks[(bz * G.nbry + by) * G.nbrx + bx], 1u);
+    atomicStore(&bricks[(bz * G.nbry + by) * G.nbrx + bx], AWAKE | CHANGED_ALL | (brick_holds(bz, by, bx) << HOLDS_SHIFT));
 }
 
 fn is_awake(bz: u32, by: u32, bx: u32) -> bool {
-    return (atomicLoad(&bricks[(bz * G.nbry + by) * G.nbrx + bx]) & 1u) == 1u;
+    return (atomicLoad(&bricks[(bz * G.nbry + by) * G.nbrx + bx]) & AWAKE) != 0u;
 }
 
 // The list of the next step: per row of bricks, the bricks whose blocks have a cell in an
@@ -409,16 +402,16 @@ fn plan(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     if (first != NONE) {
         let nb = brick_count();
-        let e = atomicAdd(&bricks[nb + 1u], 1u);
-        atomicStore(&bricks[nb + 8u + 2u * e], row);
-        atomicStore(&bricks[nb + 9u + 2u * e], first | (last << 16u));
+        let e = atomicAdd(&bricks[nb], 1u);
+        atomicStore(&bricks[nb + 7u + 2u * e], row);
+        atomicStore(&bricks[nb + 8u + 2u * e], first | (last << 16u));
     }
 }
 
 // The next step's workgroup counts from the list's length (then cleared for the next plan).
 @compute @workgroup_size(1)
 fn finish() {
-    let at = brick_count() + 1u;
+    let at = brick_count();
     let count = atomicLoad(&bricks[at]);
     atomicStore(&bricks[at], 0u);
     control_out[0] = min(count, 65535u);

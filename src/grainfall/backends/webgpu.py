@@ -7,16 +7,19 @@ GPU adapter.
 Cells stay on the device between steps, padded like the cpu backend's grid (a solid layer on
 every side, rows rounded up to 8 cells) and packed 4 to a ``u32``. Many steps are recorded in
 one submission, and a call may return with up to 512 steps queued (``wait`` or any read
-waits for them); cells come back only when asked for. A grid larger than one storage binding
-(``max-storage-buffer-binding-size``, 128 MiB on lavapipe) is cut into slabs of whole layers,
-one buffer each; each slab also holds a copy of the next slab's first layer, which is
-refreshed before a step whose blocks cross the cut and copied back after it.
+waits for them); cells come back only when asked for. The levelling and sliding passes run
+on the device too (:mod:`grainfall.backends.webgpu_passes`), so steady stepping moves no
+cells between host and device (:attr:`traffic` counts what moves). A grid larger than one
+storage binding (``max-storage-buffer-binding-size``, 128 MiB on lavapipe) is cut into slabs
+of whole layers, one buffer each; each slab also holds a copy of the next slab's first layer,
+which is refreshed before a step whose blocks cross the cut and copied back after it. Such a
+grid, and one whose pass buffers would not fit a binding, runs the passes on the host
+(:mod:`grainfall.backends.levelling`) and reads the grid back for each.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib.resources
 import os
 import stat
 import tempfile
@@ -26,9 +29,20 @@ import numpy as np
 
 from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
-from . import levelling
+from . import levelling, shaders
 from .base import BackendUnavailable, LayeredBackend, block_layer_origin
-from .bricks import brick_counts, bricks_box, bricks_of
+from .bricks import (
+    AWAKE,
+    CHANGED_SHIFT,
+    HOLDS_SHIFT,
+    MARKED,
+    brick_counts,
+    bricks_box,
+    bricks_of,
+    holds,
+)
+from .passes import Layout
+from .webgpu_passes import DevicePasses
 
 _INSTALL_HINT = (
     "install a GPU driver with Vulkan, Metal or DX12 support; on Linux without a GPU, "
@@ -215,36 +229,45 @@ class WgpuBackend(LayeredBackend):
         self._params_capacity = 0
         self._queued = 0  # steps submitted since the last wait
         self._groups = None  # bind groups, made again when the params buffer grows
+        #: Why the passes run on the host (None: they run on the device).
+        self.host_passes = self._host_passes_reason(limit)
+        self._passes = None
+        if self.host_passes is None and (rules.levelling or rules.sliding):
+            self._passes = DevicePasses(
+                wgpu, self.device, rules, self._shape, self._buffers[0], self._bricks,
+                self._grid_sizes, self.traffic, every_brick=not self.sparse,
+            )  # fmt: skip
+        self._resting = False  # at the last wait: nothing awake, no fluid live, no write since
         self.set_cells(cells)
 
+    def _host_passes_reason(self, binding_bytes: int) -> str | None:
+        if len(self.slabs) > 1:
+            return "the grid is cut into slabs"
+        return Layout(self._shape).fits(binding_bytes)
+
     def _make_bricks(self, rules: Rules) -> None:
-        """The buffers of sparse stepping (see step.wgsl); tiny stand-ins without it."""
+        """The buffers of sparse stepping and the brick states of the passes (see step.wgsl);
+        tiny stand-ins for a grid of several slabs."""
         usage = self._wgpu.BufferUsage
-        nz, ny, nx = self._shape
         counts = brick_counts(self._shape)
-        self._brick_count = int(np.prod(counts)) if self.sparse else 1
-        grid = [*counts, nz, ny, nx, self._words_per_row, self._padded[1], rules.radix, 0, 0, 0]
-        self._grid_sizes = self.device.create_buffer_with_data(
-            data=np.array(grid, dtype=np.uint32), usage=usage.UNIFORM
-        )
+        self._brick_count = int(np.prod(counts)) if len(self.slabs) == 1 else 1
+        grid = Layout(self._shape).grid_words(self._words_per_row, self._padded[1], rules.radix)
+        self._grid_sizes = self.device.create_buffer_with_data(data=grid, usage=usage.UNIFORM)
         self._bricks = self.device.create_buffer(
             size=4 * self._brick_words(),
             usage=usage.STORAGE | usage.COPY_SRC | usage.COPY_DST,
         )
         self._control = self.device.create_buffer(
-            size=12 * 4, usage=usage.STORAGE | usage.INDIRECT | usage.COPY_DST
+            size=12 * 4, usage=usage.STORAGE | usage.INDIRECT | usage.COPY_DST | usage.COPY_SRC
         )
         bits = np.packbits(rules.quiet, bitorder="little") if self.sparse else np.zeros(4, np.uint8)
         bits = np.concatenate([bits, np.zeros(-len(bits) % 4, np.uint8)])
         self._quiet = self.device.create_buffer_with_data(data=bits, usage=usage.STORAGE)
         self._brick_groups = None  # bind groups of the brick passes, made on first use
-        # the last levelling pass found nothing that can move, and no cell changed since
-        self._pass_settled = False
 
     def _make_pipeline(self):
         wgpu = self._wgpu
-        source = importlib.resources.files(__package__).joinpath("step.wgsl").read_text()
-        module = self.device.create_shader_module(code=source)
+        module = self.device.create_shader_module(code=shaders.source("step.wgsl"))
         storage = wgpu.BufferBindingType
         stage = wgpu.ShaderStage.COMPUTE
         layout = self.device.create_bind_group_layout(
@@ -276,7 +299,7 @@ class WgpuBackend(LayeredBackend):
                     layout=self._wgpu.AutoLayoutMode.auto,
                     compute={"module": module, "entry_point": entry},
                 )
-                for entry in ("settle", "plan", "finish", "wake")
+                for entry in ("settle", "plan", "finish", "wake", "wake_marked")
             ]
         return pipeline, layout
 
@@ -333,6 +356,7 @@ class WgpuBackend(LayeredBackend):
         data[:, :16] = np.array(records, dtype=np.uint64).astype(np.uint32)
         self._ensure_params(data.nbytes)
         self.device.queue.write_buffer(self._params, 0, data)
+        self.traffic.control += data.nbytes
         groups = self._bind_groups()
         encoder = self.device.create_command_encoder()
         record = 0
@@ -408,21 +432,20 @@ class WgpuBackend(LayeredBackend):
     # --- sparse stepping -------------------------------------------------------------------
 
     def _brick_words(self) -> int:
-        """u32 words of the bricks buffer: states, 8 words of counters, the list (step.wgsl)."""
-        if not self.sparse:
-            return 16
+        """u32 words of the bricks buffer: states, 7 words of counters, the list (step.wgsl)."""
         nbrz, nbry, _ = brick_counts(self._shape)
-        return self._brick_count + 8 + 2 * nbrz * nbry
+        return self._brick_count + 7 + 2 * nbrz * nbry
 
-    def _encode_brick_passes(self, compute, settle: bool = False, wake: int = 0) -> None:
-        """Encode ``settle`` (with ``settle``) or ``wake`` (over ``wake`` bricks), then
-        ``plan`` and ``finish``, into a compute pass."""
+    def _encode_brick_passes(self, compute, settle: bool = False, wake: int = 0,
+                             marked: bool = False) -> None:  # fmt: skip
+        """Encode ``settle`` (with ``settle``), ``wake`` (over ``wake`` bricks) or
+        ``wake_marked`` (with ``marked``), then ``plan`` and ``finish``, into a compute pass."""
         if self._brick_groups is None:
             resources = {
                 1: self._buffers[0], 4: self._bricks, 6: self._quiet, 7: self._control,
                 8: self._grid_sizes,
             }  # fmt: skip
-            used = ((1, 4, 6, 8), (4, 8), (4, 7, 8), (4, 8))
+            used = ((1, 4, 6, 8), (4, 8), (4, 7, 8), (1, 4, 8), (4, 8))
             self._brick_groups = [
                 self.device.create_bind_group(
                     layout=pipeline.get_bind_group_layout(0),
@@ -432,66 +455,76 @@ class WgpuBackend(LayeredBackend):
             ]
         nbrz, nbry, _ = brick_counts(self._shape)
         per_row = -(-(nbrz * nbry) // _WORKGROUP)
-        settle_pass, plan_pass, finish_pass, wake_pass = range(4)
-        order = [(settle_pass, -(-self._brick_count // _WORKGROUP))] if settle else []
+        per_brick = -(-self._brick_count // _WORKGROUP)
+        settle_pass, plan_pass, finish_pass, wake_pass, wake_marked_pass = range(5)
+        order = [(settle_pass, per_brick)] if settle else []
         order += [(wake_pass, -(-wake // _WORKGROUP))] if wake else []
+        order += [(wake_marked_pass, per_brick)] if marked else []
         for k, size in [*order, (plan_pass, per_row), (finish_pass, 1)]:
             compute.set_pipeline(self._brick_passes[k])
             compute.set_bind_group(0, self._brick_groups[k])
             compute.dispatch_workgroups(size)
 
     def _brick_states(self) -> np.ndarray:
-        """Each brick's state (uint32, (nbrz, nbry, nbrx)): bit 0 awake, bit 1 marked, calm
-        steps from bit 8."""
+        """Each brick's state word (uint32, (nbrz, nbry, nbrx); grainfall.backends.bricks)."""
         raw = self.device.queue.read_buffer(self._bricks, 0, 4 * self._brick_count)
+        self.traffic.control += 4 * self._brick_count
         return np.frombuffer(raw, dtype=np.uint32).reshape(brick_counts(self._shape)).copy()
 
     def _set_brick_states(self, states: np.ndarray) -> None:
         """Write every brick's state, and plan the next step from the awake ones."""
         self.device.queue.write_buffer(self._bricks, 0, states.astype(np.uint32))
-        counters = np.zeros(2, dtype=np.uint32)  # the changed flag and the list's length
+        counters = np.zeros(1, dtype=np.uint32)  # the length of the list being made
         self.device.queue.write_buffer(self._bricks, 4 * self._brick_count, counters)
+        self.traffic.control += states.nbytes + counters.nbytes
         self._submit_brick_passes()
 
-    def _submit_brick_passes(self, wake: int = 0) -> None:
-        """Wake ``wake`` bricks (the box the host wrote), then plan the next step."""
+    def _submit_brick_passes(self, wake: int = 0, marked: bool = False) -> None:
+        """Wake ``wake`` bricks (the box the host wrote) or the marked ones, then plan the
+        next step."""
         encoder = self.device.create_command_encoder()
         compute = encoder.begin_compute_pass()
-        self._encode_brick_passes(compute, wake=wake)
+        self._encode_brick_passes(compute, wake=wake, marked=marked)
         compute.end()
         self.device.queue.submit([encoder.finish()])
-        self._pass_settled = False
 
     def _written(self, lo, hi):
+        self._resting = False
         if self.sparse:  # on the device: no round trip for a source's region
             bricks = bricks_box(lo, hi)
             first, size = [s.start for s in bricks], [s.stop - s.start for s in bricks]
             box = np.array([*first, *size], dtype=np.uint32)
-            self.device.queue.write_buffer(self._bricks, 4 * (self._brick_count + 2), box)
+            self.device.queue.write_buffer(self._bricks, 4 * (self._brick_count + 1), box)
+            self.traffic.control += box.nbytes
             self._submit_brick_passes(wake=int(np.prod(size)))
 
-    def _after_pass(self, result: levelling.PassResult) -> None:
-        if not self.sparse:
+    def level(self, t: int, seed: int) -> None:
+        if self._passes is None:
+            super().level(t, seed)  # on the host
             return
-        if result.moved.size:
+        encoder = self.device.create_command_encoder()
+        self._passes.encode(encoder, t, seed, self.pass_materials)
+        if self.sparse:  # the bricks the pass changed wake, and the next step is planned
+            compute = encoder.begin_compute_pass()
+            self._encode_brick_passes(compute, marked=True)
+            compute.end()
+        self.device.queue.submit([encoder.finish()])
+
+    def _after_pass(self, result: levelling.PassResult) -> None:
+        if self.sparse and result.moved.size:  # the host passes' moves wake their bricks
             states = self._brick_states()
-            states[bricks_of(result.moved)] = 1
-            self._set_brick_states(states)
-        self._pass_settled = result.settled
+            states[bricks_of(result.moved)] |= MARKED | (0xFF << HOLDS_SHIFT)
+            self.device.queue.write_buffer(self._bricks, 0, states)
+            self.traffic.control += states.nbytes
+            self._submit_brick_passes(marked=True)
 
     def _awake_bricks(self) -> np.ndarray | None:
         if not self.sparse:
             return None
-        return ((self._brick_states() & 3) != 0).astype(np.uint8)  # awake, or marked
+        return ((self._brick_states() & (AWAKE | MARKED)) != 0).astype(np.uint8)
 
-    def _pass_needed(self) -> bool:
-        if not self.sparse:
-            return True
-        # whether a step changed a cell since the last look (settle sets it), and clear it
-        offset_bytes = 4 * self._brick_count
-        raw = self.device.queue.read_buffer(self._bricks, offset_bytes, 4)
-        self.device.queue.write_buffer(self._bricks, offset_bytes, np.zeros(1, np.uint32))
-        return not self._pass_settled or bool(np.frombuffer(raw, np.uint32)[0])
+    def _at_rest(self) -> bool:
+        return self._resting
 
     @property
     def activity_bytes(self) -> int:
@@ -502,12 +535,22 @@ class WgpuBackend(LayeredBackend):
     def awake_fraction(self) -> float:
         if not self.sparse:
             return 1.0
-        return float(np.count_nonzero(self._brick_states() & 1)) / self._brick_count
+        return float(np.count_nonzero(self._brick_states() & AWAKE)) / self._brick_count
 
     def _sync(self) -> None:
-        """Wait for submitted work (reading back a few bytes is the reliable way in wgpu-py)."""
-        self.device.queue.read_buffer(self._buffers[0], 0, 4)
+        """Wait for submitted work, reading back what says whether the grid is at rest (a
+        read is the reliable way to wait in wgpu-py): nothing awake for the next step, and no
+        fluid that the passes could still move."""
         self._queued = 0
+        if not (self.sparse and self._passes):
+            self.device.queue.read_buffer(self._buffers[0], 0, 4)
+            self.traffic.control += 4
+            return
+        awake_rows = np.frombuffer(self.device.queue.read_buffer(self._control, 12, 4), np.uint32)
+        live = self._passes.live()
+        self.traffic.control += 4
+        fluids = {f.material for f in self._rules.levelling} & self.pass_materials
+        self._resting = awake_rows[0] == 0 and not any(live[m] for m in fluids)
 
     # --- cells in and out ------------------------------------------------------------------
 
@@ -525,6 +568,7 @@ class WgpuBackend(LayeredBackend):
             raw = self.device.queue.read_buffer(
                 buffer, (a - slab.first) * self._layer_bytes, (b - a) * self._layer_bytes
             )
+            self.traffic.cells += (b - a) * self._layer_bytes
             parts.append(np.frombuffer(raw, dtype=np.uint8).reshape(b - a, *self._padded[1:]))
         padded = np.concatenate(parts) if parts else np.empty((0, *self._padded[1:]), np.uint8)
         return padded[:, 1 : ny + 1, 1 : nx + 1]
@@ -533,6 +577,9 @@ class WgpuBackend(LayeredBackend):
         """Release the grid's buffers (the device stays, shared by the process)."""
         if self._buffers:
             self._sync()  # no queued step may still use them
+        if self._passes is not None:
+            self._passes.close()
+            self._passes = None
         for buffer in (
             *self._buffers,
             self._table,
@@ -555,8 +602,10 @@ class WgpuBackend(LayeredBackend):
         padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
         self._write_padded(padded, 0)
         self._note_written(cells, whole=True)
-        if self.sparse:
-            self._set_brick_states(np.ones(brick_counts(self._shape), dtype=np.uint32))
+        self._resting = False
+        if self.sparse:  # every brick awake, changed, and holding what it holds
+            states = AWAKE | (0xFF << CHANGED_SHIFT) | (holds(cells) << HOLDS_SHIFT)
+            self._set_brick_states(states.astype(np.uint32))
 
     def _write_layers(self, layers: np.ndarray, z: int) -> None:
         """Write grid layers ``z .. z + len(layers) - 1`` (uint8, (k, ny, nx))."""
@@ -574,3 +623,4 @@ class WgpuBackend(LayeredBackend):
             if a < b:
                 offset_bytes = (a - slab.first) * self._layer_bytes
                 self.device.queue.write_buffer(buffer, offset_bytes, padded[a - lo : b - lo])
+                self.traffic.cells += (b - a) * self._layer_bytes

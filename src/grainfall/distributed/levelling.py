@@ -37,6 +37,7 @@ from ..core import (
     MATERIAL_MASK,
     SOLID_ID,
     cell_hash,
+    class_places,
     jet_bits,
     level_key,
     material_counts,
@@ -206,17 +207,12 @@ class _Order:
 
 
 def _ordered(body, z, y, x, key: int, highest_first: bool):
-    """Cells ``(body, z, y, x)`` sorted by body, height, hash, C order (they come in C
-    order): ``(order, hash, rank within its body and height)``."""
+    """Cells ``(body, z, y, x)`` sorted by body and height (they come in C order, which the
+    sort keeps within a height): ``(order, hash, place within its body and height)``
+    (:func:`~grainfall.core.class_places`)."""
     h = cell_hash(z, y, x, key).astype(np.int64)
-    order = np.lexsort((h, -z if highest_first else z, body))  # C order breaks ties: stable
-    body, z = body[order], z[order]
-    if body.size:
-        index = np.arange(body.size)
-        starts = np.r_[True, (np.diff(body) != 0) | (np.diff(z) != 0)]
-        within = index - np.maximum.accumulate(np.where(starts, index, 0))
-    else:
-        within = body
+    order = np.lexsort((-z if highest_first else z, body))  # stable: C order within
+    within = class_places(body[order], z[order], key, exits=not highest_first)
     return order, h[order], within
 
 

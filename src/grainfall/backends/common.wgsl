@@ -1,0 +1,62 @@
+// What step.wgsl and passes.wgsl share, after the generated constants (shaders.py): the
+// sizes of the grid, the hash and the padded, packed layout of the cells.
+//
+// Cells are stored padded (a layer of solid cells on every side, rows rounded up to a
+// multiple of 8 cells) and packed 4 to a u32 word, cell x in byte x % 4 of word x / 4.
+
+struct Grid {
+    nbrz: u32,          // bricks along z, y, x
+    nbry: u32,
+    nbrx: u32,
+    nz: u32,            // cells along z, y, x (unpadded)
+    ny: u32,
+    nx: u32,
+    words_per_row: u32,
+    rows_per_layer: u32,
+    radix: u32,         // of the transition table's index
+    hist_at: u32,       // passes: where the radix sort's histograms start in `scratch`
+    list_at: u32,       // passes: where the list of bricks of a pass starts in `scratch`
+    tiles: u32,         // passes: the most radix tiles a sort may need
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+    pad3: u32,
+}
+
+fn mix32(x0: u32) -> u32 {
+    var x = x0;
+    x ^= x >> 16u;
+    x *= 0x7FEB352Du;
+    x ^= x >> 15u;
+    x *= 0x846CA68Bu;
+    x ^= x >> 16u;
+    return x;
+}
+
+// grainfall.core.cell_hash
+fn cell_hash(z: u32, y: u32, x: u32, key: u32) -> u32 {
+    return mix32(mix32(mix32(key ^ z) ^ y) ^ x);
+}
+
+fn byte_of(word: u32, b: u32) -> u32 {
+    return (word >> (8u * b)) & 0xFFu;
+}
+
+fn with_byte(word: u32, b: u32, value: u32) -> u32 {
+    let shift = 8u * b;
+    return (word & ~(0xFFu << shift)) | (value << shift);
+}
+
+fn brick_count() -> u32 {
+    return G.nbrz * G.nbry * G.nbrx;
+}
+
+// The word holding padded cell (z, y, x) and the cell's byte in it.
+fn padded_word(z: u32, y: u32, x: u32) -> u32 {
+    return (z * G.rows_per_layer + y) * G.words_per_row + (x >> 2u);
+}
+
+// The brick of interior cell (z, y, x).
+fn brick_of(z: u32, y: u32, x: u32) -> u32 {
+    return ((z >> BRICK_SHIFT) * G.nbry + (y >> BRICK_SHIFT)) * G.nbrx + (x >> BRICK_SHIFT);
+}

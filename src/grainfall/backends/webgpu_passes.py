@@ -1,0 +1,137 @@
+"""The wgpu backend's levelling and sliding passes on the device: ``passes.wgsl`` driven by the
+pass program of :mod:`grainfall.backends.passes`.
+
+A pass is encoded into the same queue as the steps around it and reads nothing back: every
+count it needs stays on the device (indirect dispatches). What the host learns of it (whether
+a fluid may still move) it reads in :meth:`DevicePasses.live`, at a wait.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import passes, shaders
+from .passes import ARGS_WORDS, CTRL_LIVE_OF, PARAMS, START, Layout
+
+_PARAMS_BYTES = 4 * len(PARAMS)
+
+
+class DevicePasses:
+    """The buffers and pipelines of the passes for one wgpu grid (one slab).
+
+    ``cells`` and ``bricks`` are the backend's buffers (the padded grid, the brick states);
+    ``grid`` its ``Grid`` uniform; ``every_brick``: the backend keeps no brick states (dense
+    stepping).
+    """
+
+    def __init__(self, wgpu, device, rules, shape, cells, bricks, grid, traffic,
+                 every_brick: bool) -> None:  # fmt: skip
+        self._wgpu = wgpu
+        self.device = device
+        self._traffic = traffic
+        layout = Layout(tuple(shape))
+        usage = wgpu.BufferUsage
+        storage = usage.STORAGE | usage.COPY_SRC | usage.COPY_DST
+
+        def words(n: int):
+            return device.create_buffer(size=4 * max(n, 4), usage=storage)
+
+        table, _ = passes.tables(rules)
+        self._buffers = {
+            1: cells,
+            2: words(layout.labels),
+            3: words(layout.lists),
+            4: words(layout.scratch),
+            5: bricks,
+            6: device.create_buffer_with_data(data=table, usage=usage.STORAGE),
+            7: device.create_buffer(size=4 * ARGS_WORDS, usage=storage | usage.INDIRECT),
+            8: grid,
+        }
+        self._owned = [self._buffers[k] for k in (2, 3, 4, 6, 7)]
+        self.program = passes.program(rules, shape, every_brick)
+        self._layouts = {writes: self._bind_layout(writes) for writes in (False, True)}
+        module = device.create_shader_module(code=shaders.source("passes.wgsl"))
+        entries = {(START.entry, False)} | {
+            (d.entry, d.writes_args) for stage in self.program for d in stage.dispatches
+        }
+        self._pipelines = {
+            entry: device.create_compute_pipeline(
+                layout=device.create_pipeline_layout(bind_group_layouts=[self._layouts[writes]]),
+                compute={"module": module, "entry_point": entry},
+            )
+            for entry, writes in entries
+        }
+        self._params = None
+        self._capacity = 0
+        self._groups = None
+        self.stride = max(256, device.limits["min-uniform-buffer-offset-alignment"])
+
+    def _bind_layout(self, writes_args: bool):
+        """Every binding of ``passes.wgsl``; ``args`` only where the kernel writes it (a
+        kernel dispatched from ``args`` may not bind it)."""
+        types = self._wgpu.BufferBindingType
+        stage = self._wgpu.ShaderStage.COMPUTE
+        entries = [{"binding": 0, "visibility": stage, "buffer": {"type": types.uniform,
+                    "has_dynamic_offset": True, "min_binding_size": _PARAMS_BYTES}}]  # fmt: skip
+        for binding in range(1, 9):
+            if binding == 7 and not writes_args:
+                continue
+            kind = {6: types.read_only_storage, 8: types.uniform}.get(binding, types.storage)
+            entries.append({"binding": binding, "visibility": stage, "buffer": {"type": kind}})
+        return self.device.create_bind_group_layout(entries=entries)
+
+    def _bind_groups(self):
+        if self._groups is None:
+            self._groups = {}
+            for writes, layout in self._layouts.items():
+                entries = [{"binding": 0, "resource": {"buffer": self._params, "offset": 0,
+                            "size": _PARAMS_BYTES}}]  # fmt: skip
+                entries += [
+                    {"binding": b, "resource": {"buffer": buffer}}
+                    for b, buffer in self._buffers.items()
+                    if b != 7 or writes
+                ]
+                self._groups[writes] = self.device.create_bind_group(layout=layout, entries=entries)
+        return self._groups
+
+    def encode(self, encoder, t: int, seed: int, present) -> None:
+        """Encode the pass after step ``t`` over the materials ``present`` into ``encoder``
+        (its parameters are written to the queue now)."""
+        work = [START] + [d for s in self.program if s.material in present for d in s.dispatches]
+        records = np.zeros((len(work), self.stride // 4), dtype=np.uint32)
+        for i, dispatch in enumerate(work):
+            records[i, : len(PARAMS)] = dispatch.fields(t, seed)
+        if records.nbytes > self._capacity:
+            self._capacity = max(records.nbytes, 2 * self._capacity)
+            usage = self._wgpu.BufferUsage
+            if self._params is not None:
+                self._params.destroy()
+            self._params = self.device.create_buffer(
+                size=self._capacity, usage=usage.UNIFORM | usage.COPY_DST
+            )
+            self._groups = None
+        self.device.queue.write_buffer(self._params, 0, records)
+        self._traffic.control += records.nbytes
+        groups = self._bind_groups()
+        compute = encoder.begin_compute_pass()
+        for i, dispatch in enumerate(work):
+            compute.set_pipeline(self._pipelines[dispatch.entry])
+            compute.set_bind_group(0, groups[dispatch.writes_args], [i * self.stride])
+            if dispatch.indirect is None:
+                compute.dispatch_workgroups(*dispatch.size)
+            else:
+                compute.dispatch_workgroups_indirect(self._buffers[7], 4 * dispatch.indirect)
+        compute.end()
+
+    def live(self) -> np.ndarray:
+        """Per material id, whether its last levelling pass found a source above an exit (so
+        the next one may move it): bool, ``(8,)``. Read back: call it at a wait."""
+        raw = self.device.queue.read_buffer(self._buffers[4], 4 * CTRL_LIVE_OF, 32)
+        self._traffic.control += 32
+        return np.frombuffer(raw, dtype=np.uint32) != 0
+
+    def close(self) -> None:
+        for buffer in [*self._owned, self._params]:
+            if buffer is not None:
+                buffer.destroy()
+        self._owned, self._params, self._groups = [], None, None

@@ -1,0 +1,25 @@
+"""The shaders take every constant they share with Python from Python."""
+
+import re
+from importlib.resources import files
+
+import pytest
+
+from grainfall.backends import shaders
+
+
+@pytest.mark.parametrize("name", shaders.SHADERS)
+def test_every_shared_constant_is_generated_and_typed_nowhere_else(name):
+    source = shaders.source(name)
+    for constant, value in shaders.constants().items():
+        assert f"const {constant}: u32 = {value}u;" in source
+    raw = "".join(
+        files("grainfall.backends").joinpath(f).read_text() for f in ("common.wgsl", name)
+    )
+    typed = set(re.findall(r"^const (\w+)", raw, flags=re.M))
+    assert not typed & set(shaders.constants()), "a generated constant typed in WGSL"
+
+
+def test_an_unknown_shader_is_refused():
+    with pytest.raises(ValueError, match="no shader"):
+        shaders.source("nothing.wgsl")
