@@ -80,6 +80,14 @@ def offset(t: int) -> tuple[int, int, int]:
     return OFFSETS[t % 8]
 
 
+def padded_shape(shape: tuple[int, int, int]) -> tuple[int, int, int]:
+    """The shape of a grid as the cpu and GPU backends hold it: a layer of solid cells on every
+    side (what the closed box looks like to the rules), rows rounded up to 8 cells (so a row
+    reads as whole 64-bit words). Cell ``(z, y, x)`` lies at ``(z + 1, y + 1, x + 1)``."""
+    nz, ny, nx = (int(n) for n in shape)
+    return nz + 2, ny + 2, (nx + 2 + 7) // 8 * 8
+
+
 def block_counts(shape: tuple[int, int, int], t: int) -> tuple[int, int, int]:
     """Number of blocks ``(nbz, nby, nbx)`` that cover a grid of ``shape`` at step ``t``."""
     return tuple((n + o + 1) // 2 for n, o in zip(shape, offset(t), strict=True))

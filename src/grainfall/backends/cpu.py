@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..core import OFFSETS, SOLID_ID, SYMMETRIES
+from ..core import OFFSETS, SOLID_ID, SYMMETRIES, padded_shape
 from ..rules import Rules
 from . import cores, levelling
 from .base import Backend, block_layer_origin, region_corners
@@ -319,9 +319,7 @@ class CpuBackend(Backend):
     ) -> None:
         self._jz_origin = block_layer_origin(z_origin)
         self._shape = np.array(cells.shape, dtype=np.int64)
-        nz, ny, nx = cells.shape
-        nxp = (nx + 2 + 7) // 8 * 8
-        self._grid = np.full((nz + 2, ny + 2, nxp), SOLID_ID, dtype=np.uint8)
+        self._grid = np.full(padded_shape(cells.shape), SOLID_ID, dtype=np.uint8)
         self._words = self._grid.view(np.int64)
         self._rules = rules
         self._weights = rules.weights

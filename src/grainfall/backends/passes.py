@@ -97,6 +97,17 @@ class Layout:
         return int(np.prod(brick_counts(self.shape)))
 
     @property
+    def brick_rows(self) -> int:
+        nbrz, nbry, _ = brick_counts(self.shape)
+        return nbrz * nbry
+
+    @property
+    def brick_words(self) -> int:
+        """The bricks buffer of ``step.wgsl``: a state per brick, 7 counters, then the list of
+        the next step (2 words per row of bricks)."""
+        return self.bricks + 7 + 2 * self.brick_rows
+
+    @property
     def tiles(self) -> int:
         """The most radix tiles a sort may need (one candidate per cell at most)."""
         return -(-self.cells // RADIX_TILE)
@@ -187,10 +198,21 @@ class Dispatch:
     key: str | None = None
     writes_args: bool = False
 
-    def fields(self, t: int, seed: int) -> np.ndarray:
+    def as_json(self) -> dict:
+        """The dispatch as the page reads it (``params``: the 16 fields, ``key`` left 0)."""
+        return {
+            "entry": self.entry,
+            "params": self.fields(0, 0, keyed=False).tolist(),
+            "key": self.key,
+            "size": list(self.size) if self.size else None,
+            "indirect": self.indirect,
+            "writes_args": self.writes_args,
+        }
+
+    def fields(self, t: int, seed: int, keyed: bool = True) -> np.ndarray:
         """Its PassParams for the pass after step ``t``: uint32, ``(16,)``."""
         values = dict(self.params)
-        if self.key:
+        if self.key and keyed:
             values["key"] = (level_key if self.key == "level" else slide_key)(t, seed)
         return np.array([values.get(name, 0) for name in PARAMS], dtype=np.uint32)
 

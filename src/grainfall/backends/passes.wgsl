@@ -633,12 +633,22 @@ fn digit(e: u32, first: u32) -> u32 {
 
 var<workgroup> counts: array<atomic<u32>, 256>;
 var<workgroup> lanes: array<u32, 64>;
+var<workgroup> shared_count: u32;
+
+// The candidates' count, read so that the whole workgroup sees one value (barriers may then
+// follow a branch on it).
+fn uniform_candidates(lid: u32) -> u32 {
+    if (lid == 0u) {
+        shared_count = candidates();
+    }
+    return workgroupUniformLoad(&shared_count);
+}
 
 // Per tile of RADIX_TILE entries, how many have each digit: at G.hist_at + digit * tiles + t.
 @compute @workgroup_size(64)
 fn rx_hist(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let t = entry(wid);
-    let n = candidates();
+    let n = uniform_candidates(lid);
     let tiles = (n + RADIX_TILE - 1u) / RADIX_TILE;
     if (t >= tiles) {
         return;
@@ -661,7 +671,7 @@ fn rx_hist(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_inde
 
 @compute @workgroup_size(256)
 fn rx_scan(@builtin(local_invocation_index) lid: u32) {
-    let tiles = (candidates() + RADIX_TILE - 1u) / RADIX_TILE;
+    let tiles = (uniform_candidates(lid) + RADIX_TILE - 1u) / RADIX_TILE;
     scan_words(G.hist_at, 256u * tiles, lid);
 }
 
@@ -670,7 +680,7 @@ fn rx_scan(@builtin(local_invocation_index) lid: u32) {
 @compute @workgroup_size(64)
 fn rx_scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let t = entry(wid);
-    let n = candidates();
+    let n = uniform_candidates(lid);
     let tiles = (n + RADIX_TILE - 1u) / RADIX_TILE;
     if (t >= tiles) {
         return;

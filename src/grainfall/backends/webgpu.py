@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import SOLID_ID, SYMMETRIES, offset, step_key
+from ..core import SOLID_ID, SYMMETRIES, offset, padded_shape, step_key
 from ..rules import Rules
 from . import levelling, shaders
 from .base import BackendUnavailable, LayeredBackend, block_layer_origin
@@ -139,6 +139,13 @@ def is_software(adapter) -> bool:
     return adapter.info["adapter_type"].upper() == "CPU"
 
 
+def quiet_words(rules: Rules) -> np.ndarray:
+    """:attr:`~grainfall.rules.Rules.quiet` as ``step.wgsl`` reads it: bit ``i`` of the
+    table's entry ``i``, little-endian, in uint32 words."""
+    bits = np.packbits(rules.quiet, bitorder="little")
+    return np.concatenate([bits, np.zeros(-bits.size % 4, np.uint8)]).view(np.uint32)
+
+
 @dataclass(frozen=True)
 class Slab:
     """Padded layers ``[first, last]`` in one buffer; it owns the blocks whose lower layer is
@@ -202,7 +209,7 @@ class WgpuBackend(LayeredBackend):
         self._rules = rules
         nz, ny, nx = cells.shape
         self._shape = (nz, ny, nx)
-        self._padded = (nz + 2, ny + 2, (nx + 2 + 7) // 8 * 8)
+        self._padded = padded_shape(self._shape)
         self._words_per_row = self._padded[2] // 4
         layer_bytes = self._padded[1] * self._words_per_row * 4
         limit = min(binding_limit, buffer_limit, max_binding or binding_limit)
@@ -260,8 +267,7 @@ class WgpuBackend(LayeredBackend):
         self._control = self.device.create_buffer(
             size=12 * 4, usage=usage.STORAGE | usage.INDIRECT | usage.COPY_DST | usage.COPY_SRC
         )
-        bits = np.packbits(rules.quiet, bitorder="little") if self.sparse else np.zeros(4, np.uint8)
-        bits = np.concatenate([bits, np.zeros(-len(bits) % 4, np.uint8)])
+        bits = quiet_words(rules) if self.sparse else np.zeros(1, np.uint32)
         self._quiet = self.device.create_buffer_with_data(data=bits, usage=usage.STORAGE)
         self._brick_groups = None  # bind groups of the brick passes, made on first use
 
@@ -432,9 +438,8 @@ class WgpuBackend(LayeredBackend):
     # --- sparse stepping -------------------------------------------------------------------
 
     def _brick_words(self) -> int:
-        """u32 words of the bricks buffer: states, 7 words of counters, the list (step.wgsl)."""
-        nbrz, nbry, _ = brick_counts(self._shape)
-        return self._brick_count + 7 + 2 * nbrz * nbry
+        """u32 words of the bricks buffer (``Layout.brick_words``; a stand-in for slabs)."""
+        return Layout(self._shape).brick_words if len(self.slabs) == 1 else 16
 
     def _encode_brick_passes(self, compute, settle: bool = False, wake: int = 0,
                              marked: bool = False) -> None:  # fmt: skip

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core import padded_shape
 from . import passes, shaders
 from .passes import ARGS_WORDS, CTRL_LIVE_OF, PARAMS, START, Layout
 
@@ -135,3 +136,31 @@ class DevicePasses:
             if buffer is not None:
                 buffer.destroy()
         self._owned, self._params, self._groups = [], None, None
+
+
+def page_plan(rules, shape: tuple[int, int, int]) -> dict:
+    """What the page needs to drive ``step.wgsl`` (sparse, one slab) and ``passes.wgsl`` as the
+    wgpu backend does: buffer sizes in u32 words, the ``Grid`` uniform, the pass program and
+    its tables (JSON)."""
+    layout = Layout(tuple(int(n) for n in shape))
+    padded = padded_shape(shape)
+    table, _ = passes.tables(rules)
+    return {
+        "padded": list(padded),
+        "words_per_row": padded[2] // 4,
+        "grid": layout.grid_words(padded[2] // 4, padded[1], rules.radix).tolist(),
+        "bricks": layout.bricks,
+        "brick_rows": layout.brick_rows,
+        "brick_words": layout.brick_words,
+        "labels": layout.labels,
+        "lists": layout.lists,
+        "scratch": layout.scratch,
+        "args": ARGS_WORDS,
+        "params": len(PARAMS),
+        "start": START.as_json(),
+        "stages": [
+            {"material": s.material, "dispatches": [d.as_json() for d in s.dispatches]}
+            for s in passes.program(rules, shape, every_brick=False)
+        ],
+        "tables": table.tolist(),
+    }

@@ -2,13 +2,16 @@
 
 A *scene bundle* is everything that determines a run, in files the page reads with ``fetch``:
 
-* ``scene.json``: the grid's size, seed, first step, materials, the levelling and sliding
-  rules, the sources (each mask packed to bits, little-endian bit order, base64), and the
-  constants of the data contract that the page's stepping repeats (partition offsets, hash
-  salts, the jet's acceptance table, the sliding directions, the symmetries and base-radix
-  weights that ``step.wgsl`` reads);
+* ``scene.json``: the grid's size, seed, first step, materials, the sources (each mask packed
+  to bits, little-endian bit order, base64), the constants of the data contract that the
+  page's stepping repeats (partition offsets, hash salts, the symmetries and base-radix
+  weights that ``step.wgsl`` reads), and ``gpu``: the buffer sizes, the ``Grid`` uniform,
+  the pass program and its tables with which the page drives ``step.wgsl`` and
+  ``passes.wgsl`` as the wgpu backend does (:func:`grainfall.backends.webgpu_passes.page_plan`);
 * ``cells.bin.gz``: the grid, ``uint8`` in C order ``(nz, ny, nx)``, tags included, gzip;
-* ``table.bin.gz``: the compiled transition table, little-endian ``uint32``, gzip.
+* ``table.bin.gz``: the compiled transition table, little-endian ``uint32``, gzip;
+* ``quiet.bin.gz``: :attr:`grainfall.rules.Rules.quiet` as bits (little-endian), gzip: which
+  block states let a brick sleep.
 
 A *run bundle* is ``run.json`` (size, materials, the step of each frame) and
 ``frames/K.bin.gz`` (frame ``K``'s material ids, ``uint8``, ``(nz, ny, nx)``, gzip).
@@ -23,7 +26,6 @@ import base64
 import gzip
 import importlib.resources
 import json
-import math
 import os
 import shutil
 import tempfile
@@ -33,6 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import core, rules
+from ..backends import shaders
+from ..backends.webgpu import quiet_words
+from ..backends.webgpu_passes import page_plan
 from ..core import MATERIAL_MASK
 from ..errors import InputError
 from ..io.runs import Run
@@ -40,7 +45,9 @@ from ..materials import MaterialTable
 from ..scenes import Scene
 
 #: Bumped when a bundle's files change meaning; the page refuses other versions.
-BUNDLE_FORMAT = 1
+BUNDLE_FORMAT = 2
+#: The files of a scene bundle (:func:`scene_files`).
+SCENE_FILES = ("scene.json", "cells.bin.gz", "table.bin.gz", "quiet.bin.gz")
 #: gzip level of bundle files: level 6 makes a 256^3 grid in well under a second.
 _GZIP_LEVEL = 6
 
@@ -52,11 +59,7 @@ def contract() -> dict:
         "golden": core.GOLDEN,
         "level_salt": core.LEVEL_SALT,
         "level_every": core.LEVEL_EVERY,
-        "jet_head": core.JET_HEAD,
-        "jet_accept": [int(a) for a in core.JET_ACCEPT],
         "slide_salt": core.SLIDE_SALT,
-        "slide_directions": [list(d) for d in core.SLIDE_DIRECTIONS],
-        "slide_steps": [math.hypot(*d) for d in core.SLIDE_DIRECTIONS],
     }
 
 
@@ -84,29 +87,15 @@ def scene_files(scene: Scene, seed: int = 0) -> dict[str, bytes]:
         "materials": materials_json(scene.materials),
         "radix": compiled.radix,
         "consts": [int(c) for c in consts],
-        "levelling": [
-            {
-                "material": f.material,
-                "rises": bool(f.rises),
-                "displaces": [bool(d) for d in f.displaces],
-            }
-            for f in compiled.levelling
-        ],
-        "sliding": [
-            {
-                "material": s.material,
-                "enters": [bool(e) for e in s.enters],
-                "limits": s.limits.tolist(),
-            }
-            for s in compiled.sliding
-        ],
         "sources": [_source_json(s) for s in scene.sources()],
         "contract": contract(),
+        "gpu": page_plan(compiled, cells.shape),
     }
     return {
         "scene.json": json.dumps(description).encode(),
         "cells.bin.gz": _gzip(cells),
         "table.bin.gz": _gzip(compiled.table.astype("<u4")),
+        "quiet.bin.gz": _gzip(quiet_words(compiled).astype("<u4")),
     }
 
 
@@ -153,11 +142,10 @@ def _gzip(array: np.ndarray) -> bytes:
 
 
 def page_files() -> dict[str, bytes]:
-    """The page (HTML, CSS, ES modules, GLSL) and ``step.wgsl``, by name."""
+    """The page (HTML, CSS, ES modules, GLSL) and the assembled shaders, by name."""
     static = importlib.resources.files(__package__).joinpath("static")
     files = {entry.name: entry.read_bytes() for entry in static.iterdir() if entry.is_file()}
-    backends = importlib.resources.files("grainfall.backends")
-    files["step.wgsl"] = backends.joinpath("step.wgsl").read_bytes()
+    files.update({name: shaders.source(name).encode() for name in shaders.SHADERS})
     return files
 
 

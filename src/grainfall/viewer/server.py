@@ -2,10 +2,10 @@
 pages that stream it.
 
 One aiohttp application serves the package's page (``/`` and the files of
-:func:`grainfall.viewer.bundle.page_files`: HTML, CSS, ES modules, GLSL, ``step.wgsl``;
-nothing else), ``/manifest.json``, a live scene's bundle (``/scene.json``, ``/cells.bin.gz``,
-``/table.bin.gz``: a page with WebGPU steps the scene itself from them, and the server does
-nothing more for it) and a WebSocket at ``/ws`` for pages that stream.
+:func:`grainfall.viewer.bundle.page_files`: HTML, CSS, ES modules, GLSL, the shaders; nothing
+else), ``/manifest.json``, a live scene's bundle (:data:`grainfall.viewer.bundle.SCENE_FILES`:
+a page with WebGPU steps the scene itself from them, and the server does nothing more for it)
+and a WebSocket at ``/ws`` for pages that stream.
 
 A viewer's *source* is a :class:`LiveSource` (a scene the server steps, from the first
 streaming page on, in a thread under a lock) or a :class:`PlaybackSource` (a saved run); each
@@ -785,7 +785,7 @@ class ViewerServer:
         manifest = bundle.manifest("server", "scene" if has_scene else None, saves=saves)
         app.router.add_get("/manifest.json", self._file(manifest, "manifest.json"))
         if has_scene:
-            for name in ("scene.json", "cells.bin.gz", "table.bin.gz"):
+            for name in bundle.SCENE_FILES:
                 app.router.add_get(f"/{name}", self._bundle_file(name))
         if saves:
             app.router.add_post("/save", self._save)

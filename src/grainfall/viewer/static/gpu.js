@@ -1,10 +1,11 @@
-// Block steps on the browser's GPU: step.wgsl, the shader the wgpu backend runs, driven as
-// grainfall/backends/webgpu.py drives it for a grid of one slab with dense steps. Cells live
-// on the GPU padded (a solid layer on every side, rows rounded up to 8 cells) and packed 4 to
-// a u32 word, the same layout as the wgpu backend's.
-import { stepKey } from "./hash.js";
+// The engine on the browser's GPU: step.wgsl and passes.wgsl, the shaders the wgpu backend
+// runs, driven as grainfall/backends/webgpu.py drives them for a grid of one slab with sparse
+// stepping. Cells live on the GPU padded and packed 4 to a u32 word, the same layout as the
+// wgpu backend's; everything the layout needs (sizes, the Grid uniform, the pass program)
+// comes from the bundle's "gpu" section (grainfall/backends/webgpu_passes.py, page_plan), so
+// no size or constant is worked out here a second time.
+import { levelKey, slideKey, stepKey } from "./hash.js";
 
-const PARAM_WORDS = 16; // the Params struct of step.wgsl
 const WORKGROUP = 64;
 const SOLID = 1;
 const STEPS_PER_SUBMIT = 256;
@@ -23,43 +24,40 @@ export async function requestDevice() {
 }
 
 export class GpuGrid {
-  // dims: [nx, ny, nz]; table: Uint32Array; consts: the 128 u32 of step.wgsl's binding 3.
-  constructor(device, shaderSource, dims, table, consts) {
+  // dims: [nx, ny, nz]; shaders: {step, passes} (WGSL); gpu: the bundle's "gpu" section;
+  // table: Uint32Array; consts: the 128 u32 of step.wgsl's binding 3; quiet: Uint32Array.
+  constructor(device, shaders, dims, gpu, table, consts, quiet) {
     const [nx, ny, nz] = dims;
     this.device = device;
     this.dims = dims;
-    this.padded = [nz + 2, ny + 2, Math.ceil((nx + 2) / 8) * 8];
-    this.wordsPerRow = this.padded[2] / 4;
+    this.gpu = gpu;
+    this.padded = gpu.padded;
     this.layerBytes = this.padded[1] * this.padded[2];
     const bytes = this.padded[0] * this.layerBytes;
     const limit = device.limits.maxStorageBufferBindingSize;
-    if (bytes > limit) throw new Error(`the grid needs ${bytes} bytes, over this GPU's binding limit of ${limit}`);
+    const largest = 4 * Math.max(gpu.lists, gpu.scratch);
+    const needed = Math.max(bytes, largest);
+    if (needed > limit) throw new Error(`the grid and its passes need ${needed} bytes in one buffer, over this GPU's binding limit of ${limit}`);
     if (table.byteLength > limit) throw new Error("the transition table exceeds this GPU's binding limit");
     const U = GPUBufferUsage;
-    this.cells = device.createBuffer({ size: bytes, usage: U.STORAGE | U.COPY_SRC | U.COPY_DST });
+    const storage = U.STORAGE | U.COPY_SRC | U.COPY_DST;
+    const words = (n) => device.createBuffer({ size: 4 * Math.max(n, 4), usage: storage });
+    this.cells = device.createBuffer({ size: bytes, usage: storage });
     this.table = this.upload(table, U.STORAGE);
     this.consts = this.upload(new Uint32Array(consts), U.STORAGE);
-    // sparse stepping's buffers: step.wgsl declares them; dense steps never read them
-    this.bricks = device.createBuffer({ size: 64, usage: U.STORAGE });
-    this.control = device.createBuffer({ size: 48, usage: U.STORAGE });
-    const grid = new Uint32Array(12);
-    grid.set([1, 1, 1, nz, ny, nx, this.wordsPerRow, this.padded[1]]);
-    this.gridSizes = this.upload(grid, U.UNIFORM);
+    this.quiet = this.upload(quiet, U.STORAGE);
+    this.bricks = words(gpu.brick_words);
+    this.control = device.createBuffer({ size: 48, usage: storage | U.INDIRECT });
+    this.gridSizes = this.upload(new Uint32Array(gpu.grid), U.UNIFORM);
+    this.labels = words(gpu.labels);
+    this.lists = words(gpu.lists);
+    this.scratch = words(gpu.scratch);
+    this.args = device.createBuffer({ size: 4 * gpu.args, usage: storage | U.INDIRECT });
+    this.tables = this.upload(new Uint32Array(gpu.tables), U.STORAGE);
     this.stride = Math.max(256, device.limits.minUniformBufferOffsetAlignment);
     this.params = null;
-    const module = device.createShaderModule({ code: shaderSource });
-    const entry = (binding, type) => ({ binding, visibility: GPUShaderStage.COMPUTE, buffer: { type } });
-    this.layout = device.createBindGroupLayout({
-      entries: [
-        { ...entry(0, "uniform"), buffer: { type: "uniform", hasDynamicOffset: true, minBindingSize: 4 * PARAM_WORDS } },
-        entry(1, "storage"), entry(2, "read-only-storage"), entry(3, "read-only-storage"),
-        entry(4, "storage"), entry(5, "read-only-storage"), entry(8, "uniform"),
-      ],
-    });
-    this.pipeline = device.createComputePipeline({
-      layout: device.createPipelineLayout({ bindGroupLayouts: [this.layout] }),
-      compute: { module, entryPoint: "step" },
-    });
+    this.passParams = null;
+    this.makePipelines(shaders);
   }
 
   upload(array, usage) {
@@ -68,20 +66,94 @@ export class GpuGrid {
     return buffer;
   }
 
-  // The dispatches of step t: [params (Uint32Array of 16), workgroup counts].
+  makePipelines(shaders) {
+    const device = this.device;
+    const entry = (binding, type, extra = {}) => ({ binding, visibility: GPUShaderStage.COMPUTE, buffer: { type, ...extra } });
+    const params = (words) => entry(0, "uniform", { hasDynamicOffset: true, minBindingSize: 4 * words });
+    const bound = (binding, buffer, size) => ({ binding, resource: { buffer, ...(size ? { size } : {}) } });
+    const step = device.createShaderModule({ code: shaders.step });
+    this.stepLayout = device.createBindGroupLayout({
+      entries: [params(this.gpu.params), entry(1, "storage"), entry(2, "read-only-storage"), entry(3, "read-only-storage"),
+        entry(4, "storage"), entry(5, "read-only-storage"), entry(8, "uniform")],
+    });
+    this.stepPipeline = device.createComputePipeline({
+      layout: device.createPipelineLayout({ bindGroupLayouts: [this.stepLayout] }),
+      compute: { module: step, entryPoint: "step_sparse" },
+    });
+    // the brick passes of sparse stepping, each with the bindings it uses (webgpu.py)
+    const used = { settle: [1, 4, 6, 8], plan: [4, 8], finish: [4, 7, 8], wake: [1, 4, 8], wake_marked: [4, 8] };
+    const resources = { 1: this.cells, 4: this.bricks, 6: this.quiet, 7: this.control, 8: this.gridSizes };
+    this.brickPasses = {};
+    for (const [name, bindings] of Object.entries(used)) {
+      const pipeline = device.createComputePipeline({ layout: "auto", compute: { module: step, entryPoint: name } });
+      const group = device.createBindGroup({ layout: pipeline.getBindGroupLayout(0), entries: bindings.map((b) => bound(b, resources[b])) });
+      this.brickPasses[name] = [pipeline, group];
+    }
+    // the passes: every binding of passes.wgsl, `args` only for the kernels that write it
+    const passes = device.createShaderModule({ code: shaders.passes });
+    const passBuffers = { 1: this.cells, 2: this.labels, 3: this.lists, 4: this.scratch, 5: this.bricks, 6: this.tables, 7: this.args, 8: this.gridSizes };
+    this.passLayouts = [false, true].map((writesArgs) => device.createBindGroupLayout({
+      entries: [params(this.gpu.params), ...[1, 2, 3, 4, 5, 6, 7, 8].filter((b) => b !== 7 || writesArgs)
+        .map((b) => entry(b, b === 6 ? "read-only-storage" : b === 8 ? "uniform" : "storage"))],
+    }));
+    this.passBuffers = passBuffers;
+    this.passPipelines = {};
+    for (const d of [this.gpu.start, ...this.gpu.stages.flatMap((s) => s.dispatches)]) {
+      if (this.passPipelines[d.entry]) continue;
+      this.passPipelines[d.entry] = device.createComputePipeline({
+        layout: device.createPipelineLayout({ bindGroupLayouts: [this.passLayouts[d.writes_args ? 1 : 0]] }),
+        compute: { module: passes, entryPoint: d.entry },
+      });
+    }
+  }
+
+  // A uniform buffer of at least `bytes` in `this[name]`, with the bind groups over it.
+  ensureParams(name, bytes) {
+    if (this[name] && this[name].size >= bytes) return;
+    const size = Math.max(bytes, 2 * (this[name] ? this[name].size : 0));
+    if (this[name]) this[name].destroy();
+    this[name] = this.device.createBuffer({ size, usage: GPUBufferUsage.UNIFORM | GPUBufferUsage.COPY_DST });
+    const bound = (binding, buffer, bytes) => ({ binding, resource: { buffer, ...(bytes ? { size: bytes } : {}) } });
+    const first = bound(0, this[name], 4 * this.gpu.params);
+    if (name === "params") {
+      this.stepGroup = this.device.createBindGroup({
+        layout: this.stepLayout,
+        entries: [first, bound(1, this.cells), bound(2, this.table), bound(3, this.consts), bound(4, this.bricks),
+          bound(5, this.control), bound(8, this.gridSizes)],
+      });
+    } else {
+      this.passGroups = this.passLayouts.map((layout, writesArgs) => this.device.createBindGroup({
+        layout, entries: [first, ...Object.entries(this.passBuffers).filter(([b]) => b !== "7" || writesArgs)
+          .map(([b, buffer]) => bound(Number(b), buffer))],
+      }));
+    }
+  }
+
+  // The brick passes: `first` (settle after a step, wake over a box, wake_marked after a
+  // pass), then plan and finish, which size the next step's dispatches.
+  encodeBrickPasses(pass, first, groups) {
+    const sizes = { settle: Math.ceil(this.gpu.bricks / WORKGROUP), wake_marked: Math.ceil(this.gpu.bricks / WORKGROUP),
+      wake: groups, plan: Math.ceil(this.gpu.brick_rows / WORKGROUP), finish: 1 };
+    for (const name of [first, "plan", "finish"]) {
+      const [pipeline, group] = this.brickPasses[name];
+      pass.setPipeline(pipeline);
+      pass.setBindGroup(0, group);
+      pass.dispatchWorkgroups(sizes[name]);
+    }
+  }
+
+  // The dispatches of step t: its params (16 u32) per pass over the words (webgpu.py,
+  // _dispatches, for one slab).
   dispatches(t, seed, contract) {
     const [nx, ny, nz] = this.dims;
     const [oz, oy, ox] = contract.offsets[t % 8];
     const key = stepKey(t, seed, contract);
     const nbz = (nz + oz + 1) >> 1, nby = (ny + oy + 1) >> 1;
+    const wordsPerRow = this.gpu.words_per_row;
     // odd block origins (ox = 0) straddle words: even words, then odd words
     const passes = ox === 0 ? [[2, 0], [2, 1]] : [[1, 0]];
-    return passes.map(([stride, parity]) => {
-      const wordsPerPass = Math.floor(this.wordsPerRow / stride);
-      const params = new Uint32Array([key, ox, oy, oz, parity, 0, nbz, nby, nx, this.wordsPerRow,
-        this.padded[1], 0, wordsPerPass, stride, 0, 0]);
-      return [params, [Math.ceil(wordsPerPass / WORKGROUP), nby, nbz]];
-    });
+    return passes.map(([stride, parity]) => new Uint32Array([key, ox, oy, oz, parity, 0, nbz, nby, nx, wordsPerRow,
+      this.padded[1], 0, Math.floor(wordsPerRow / stride), stride, 1, 0]));
   }
 
   // Submit the block steps t .. t + n - 1 (returns before the GPU has done them).
@@ -89,38 +161,52 @@ export class GpuGrid {
     for (let start = t; start < t + n; start += STEPS_PER_SUBMIT) {
       const steps = [];
       for (let s = start; s < Math.min(t + n, start + STEPS_PER_SUBMIT); s++) steps.push(this.dispatches(s, seed, contract));
-      const records = steps.flat();
       const words = this.stride / 4;
-      const data = new Uint32Array(records.length * words);
-      records.forEach(([params], i) => data.set(params, i * words));
-      this.ensureParams(data.byteLength);
+      const data = new Uint32Array(steps.flat().length * words);
+      steps.flat().forEach((params, i) => data.set(params, i * words));
+      this.ensureParams("params", data.byteLength);
       this.device.queue.writeBuffer(this.params, 0, data);
       const encoder = this.device.createCommandEncoder();
       let record = 0;
       for (const dispatches of steps) {
         const pass = encoder.beginComputePass();
-        pass.setPipeline(this.pipeline);
-        for (const [, [gx, gy, gz]] of dispatches) {
-          pass.setBindGroup(0, this.group, [record * this.stride]);
-          pass.dispatchWorkgroups(gx, gy, gz);
+        pass.setPipeline(this.stepPipeline);
+        for (let i = 0; i < dispatches.length; i++) {
+          pass.setBindGroup(0, this.stepGroup, [record * this.stride]);
+          pass.dispatchWorkgroupsIndirect(this.control, 0); // a workgroup per entry of the plan
           record += 1;
         }
+        this.encodeBrickPasses(pass, "settle");
         pass.end();
       }
       this.device.queue.submit([encoder.finish()]);
     }
   }
 
-  ensureParams(bytes) {
-    if (this.params && this.params.size >= bytes) return;
-    this.params = this.device.createBuffer({ size: Math.max(bytes, 2 * (this.params ? this.params.size : 0)),
-      usage: GPUBufferUsage.UNIFORM | GPUBufferUsage.COPY_DST });
-    const bound = (binding, buffer, size) => ({ binding, resource: { buffer, ...(size ? { size } : {}) } });
-    this.group = this.device.createBindGroup({
-      layout: this.layout,
-      entries: [bound(0, this.params, 4 * PARAM_WORDS), bound(1, this.cells), bound(2, this.table),
-        bound(3, this.consts), bound(4, this.bricks), bound(5, this.control), bound(8, this.gridSizes)],
+  // Submit the levelling and sliding passes after step t over the materials `present` (a
+  // Set of ids): the pass program, then the bricks it changed wake.
+  runPass(t, seed, contract, present) {
+    const work = [this.gpu.start, ...this.gpu.stages.filter((s) => present.has(s.material)).flatMap((s) => s.dispatches)];
+    const words = this.stride / 4;
+    const data = new Uint32Array(work.length * words);
+    const keys = { level: levelKey(t, seed, contract), slide: slideKey(t, seed, contract) };
+    work.forEach((d, i) => {
+      data.set(d.params, i * words);
+      if (d.key) data[i * words] = keys[d.key];
     });
+    this.ensureParams("passParams", data.byteLength);
+    this.device.queue.writeBuffer(this.passParams, 0, data);
+    const encoder = this.device.createCommandEncoder();
+    const pass = encoder.beginComputePass();
+    work.forEach((d, i) => {
+      pass.setPipeline(this.passPipelines[d.entry]);
+      pass.setBindGroup(0, this.passGroups[d.writes_args ? 1 : 0], [i * this.stride]);
+      if (d.indirect === null) pass.dispatchWorkgroups(...d.size);
+      else pass.dispatchWorkgroupsIndirect(this.args, 4 * d.indirect);
+    });
+    this.encodeBrickPasses(pass, "wake_marked");
+    pass.end();
+    this.device.queue.submit([encoder.finish()]);
   }
 
   // Grid layers lo .. hi - 1 as a Uint8Array ((hi - lo), ny, nx), once the steps asked for are done.
@@ -150,7 +236,8 @@ export class GpuGrid {
     return this.readLayers(0, this.dims[2]);
   }
 
-  // Write `layers` (Uint8Array, (k, ny, nx)) as grid layers z .. z + k - 1.
+  // Write `layers` (Uint8Array, (k, ny, nx)) as grid layers z .. z + k - 1; their bricks wake
+  // (on the GPU, which sees what they now hold).
   writeLayers(layers, z) {
     const [nx, ny] = this.dims;
     const k = layers.length / (nx * ny);
@@ -163,6 +250,20 @@ export class GpuGrid {
       }
     }
     this.device.queue.writeBuffer(this.cells, (z + 1) * this.layerBytes, padded);
+    this.wake(z, z + k - 1);
+  }
+
+  // Wake the bricks of layers lo .. hi (inclusive), all rows and columns.
+  wake(lo, hi) {
+    const [, nbry, nbrx] = this.gpu.grid;
+    const first = lo >> 3, count = (hi >> 3) - first + 1;
+    const box = new Uint32Array([first, 0, 0, count, nbry, nbrx]);
+    this.device.queue.writeBuffer(this.bricks, 4 * (this.gpu.bricks + 1), box);
+    const encoder = this.device.createCommandEncoder();
+    const pass = encoder.beginComputePass();
+    this.encodeBrickPasses(pass, "wake", Math.ceil((count * nbry * nbrx) / WORKGROUP));
+    pass.end();
+    this.device.queue.submit([encoder.finish()]);
   }
 
   setCells(cells) {
@@ -173,7 +274,8 @@ export class GpuGrid {
   }
 
   destroy() {
-    for (const b of [this.cells, this.table, this.consts, this.bricks, this.control, this.gridSizes, this.params]) {
+    for (const b of [this.cells, this.table, this.consts, this.quiet, this.bricks, this.control, this.gridSizes,
+      this.labels, this.lists, this.scratch, this.args, this.tables, this.params, this.passParams]) {
       if (b) b.destroy();
     }
   }

@@ -9,7 +9,7 @@ import { gunzip } from "./zstd.js";
 const FRAME_MS = 1000 / 30; // how often the grid is read back to be drawn, at most
 const STATS_MS = 250;
 const CHUNK_MS = 12; // stepping between looks at the queue of commands
-const BUNDLE_FORMAT = 1;
+const BUNDLE_FORMAT = 2;
 
 async function fetchBytes(name) {
   const response = await fetch(name);
@@ -23,21 +23,28 @@ export async function loadScene() {
   if (!response.ok) throw new Error(`scene.json: HTTP ${response.status}`);
   const scene = await response.json();
   if (scene.format !== BUNDLE_FORMAT) throw new Error(`scene.json: bundle format ${scene.format}, this page reads ${BUNDLE_FORMAT}`);
-  const [cells, table, shader] = await Promise.all([
+  const text = (name) => fetch(name).then((r) => {
+    if (!r.ok) throw new Error(`${name}: HTTP ${r.status}`);
+    return r.text();
+  });
+  const [cells, table, quiet, step, passes] = await Promise.all([
     fetchBytes("cells.bin.gz").then(gunzip),
     fetchBytes("table.bin.gz").then(gunzip),
-    fetch("step.wgsl").then((r) => r.text()),
+    fetchBytes("quiet.bin.gz").then(gunzip),
+    text("step.wgsl"),
+    text("passes.wgsl"),
   ]);
   const [nx, ny, nz] = scene.grid;
   if (cells.length !== nx * ny * nz) throw new Error(`cells.bin.gz: ${cells.length} cells, the grid has ${nx * ny * nz}`);
-  return { scene, cells, table: new Uint32Array(table.buffer, table.byteOffset, table.byteLength / 4), shader };
+  const words = (bytes) => new Uint32Array(bytes.buffer, bytes.byteOffset, bytes.byteLength / 4);
+  return { scene, cells, table: words(table), quiet: words(quiet), shaders: { step, passes } };
 }
 
 export class LocalSource {
   constructor(handlers, gpu, bundle) {
     this.mode = "webgpu";
     this.handlers = handlers;
-    this.sim = new PageSimulation(gpu.device, bundle.shader, bundle.scene, bundle.cells, bundle.table);
+    this.sim = new PageSimulation(gpu.device, bundle.shaders, bundle.scene, bundle.cells, bundle.table, bundle.quiet);
     const scene = bundle.scene;
     this.info = { type: "info", mode: "live", grid: scene.grid, backend: `${gpu.name} (on the page)`,
       materials: scene.materials, frames: null, steps: null, name: scene.name };

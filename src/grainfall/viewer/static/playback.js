@@ -3,7 +3,7 @@
 import { materialCounts } from "./counts.js";
 import { gunzip } from "./zstd.js";
 
-const BUNDLE_FORMAT = 1;
+const BUNDLE_FORMAT = 2;
 
 export class FilePlayback {
   constructor(handlers) {

@@ -1,26 +1,24 @@
-// A scene stepped on the page: the GPU's block steps (gpu.js), the levelling pass (level.js)
-// and the sliding pass (slide.js) one step in LEVEL_EVERY while the grid holds a material they
-// move (a fluid, grains with an angle of repose), and the scene's emitters and drains
+// A scene stepped on the page: the GPU's block steps and, one step in LEVEL_EVERY while the
+// grid holds a material they move (a fluid, grains with an angle of repose), the levelling
+// and sliding passes (gpu.js: the wgpu backend's shaders), and the scene's emitters and drains
 // after the steps they act on; the order of grainfall.Simulation.step and Backend.run, so that
 // the grid equals the reference backend's, bit for bit.
 import { GpuGrid } from "./gpu.js";
-import { level } from "./level.js";
-import { slide } from "./slide.js";
 
 const VOID = 0;
 
 // scene.json of a bundle (grainfall/viewer/bundle.py) and its decoded files.
 export class PageSimulation {
-  constructor(device, shaderSource, scene, cells, table) {
+  constructor(device, shaders, scene, cells, table, quiet) {
     this.scene = scene;
     this.seed = scene.seed;
     this.contract = scene.contract;
     this.dims = scene.grid;
     this.initial = cells;
-    this.grid = new GpuGrid(device, shaderSource, this.dims, table, scene.consts);
+    this.grid = new GpuGrid(device, shaders, this.dims, scene.gpu, table, scene.consts, quiet);
     this.sources = scene.sources.map(decodeSource);
-    // the materials the passes move: with none in the grid, the passes are skipped
-    this.movers = new Set([...scene.levelling, ...scene.sliding].map((f) => f.material));
+    // the materials the passes move: each one's pass is skipped while the grid lacks it
+    this.movers = new Set(scene.gpu.stages.map((s) => s.material));
     this.reset();
   }
 
@@ -29,40 +27,34 @@ export class PageSimulation {
     // net cells each material gained (emitters) or lost (drains), as Simulation.source_totals
     this.sourceTotals = Object.fromEntries(this.scene.materials.map((m) => [m.name, 0]));
     this.grid.setCells(this.initial);
-    this.holdsMovers = this.hasMovers(this.initial);
+    this.present = new Set();
+    this.notePresent(this.initial);
   }
 
-  hasMovers(values) {
-    if (!this.movers.size) return false;
-    for (let i = 0; i < values.length; i++) if (this.movers.has(values[i] & 7)) return true;
-    return false;
+  // Add the materials of `values` that the passes move to those present (as the backends'
+  // pass_materials: written over, a material still counts until the whole grid is set).
+  notePresent(values) {
+    if (this.present.size === this.movers.size) return;
+    for (let i = 0; i < values.length; i++) {
+      const m = values[i] & 7;
+      if (this.movers.has(m)) this.present.add(m);
+    }
   }
 
-  // Advance n steps; resolves when the grid on the GPU is at step t + n (block steps may be
-  // queued; a levelling pass or a source reads the grid, which waits for them).
+  // Advance n steps; resolves when the GPU has the work of steps t .. t + n - 1 (steps and
+  // passes may be queued; a source reads its region, which waits for them).
   async step(n) {
     const end = this.t + n;
     const every = this.contract.level_every;
     while (this.t < end) {
       let stop = end;
-      if (this.holdsMovers) stop = Math.min(stop, this.t + every - (this.t % every));
+      if (this.present.size) stop = Math.min(stop, this.t + every - (this.t % every));
       for (const s of this.sources) stop = Math.min(stop, this.t + s.every - (this.t % s.every));
       this.grid.runBlocks(this.t, stop - this.t, this.seed, this.contract);
       const last = stop - 1;
       this.t = stop;
-      if (this.holdsMovers && (last + 1) % every === 0) await this.passes(last);
+      if (this.present.size && (last + 1) % every === 0) this.grid.runPass(last, this.seed, this.contract, this.present);
       for (const source of this.sources) if (this.t % source.every === 0) await this.apply(source);
-    }
-  }
-
-  // The levelling pass, then the sliding pass, after step t; the layers they changed go back.
-  async passes(t) {
-    const cells = await this.grid.readCells();
-    const spans = [level(cells, this.dims, this.scene, t), slide(cells, this.dims, this.scene, t)].filter(Boolean);
-    if (spans.length) {
-      const lo = Math.min(...spans.map((s) => s[0])), hi = Math.max(...spans.map((s) => s[1]));
-      const [nx, ny] = this.dims;
-      this.grid.writeLayers(cells.subarray(lo * nx * ny, hi * nx * ny), lo);
     }
   }
 
@@ -78,7 +70,7 @@ export class PageSimulation {
       }
       return n;
     });
-    if (changed && source.action === "emit") this.holdsMovers ||= this.movers.has(source.material);
+    if (changed && source.action === "emit" && this.movers.has(source.material)) this.present.add(source.material);
     this.sourceTotals[this.scene.materials[source.material].name] += source.action === "emit" ? changed : -changed;
   }
 
@@ -102,7 +94,7 @@ export class PageSimulation {
         for (let y = 0; y < h; y++) layers.set(block.subarray((z * h + y) * w, (z * h + y + 1) * w), (z * ny + y + y0) * nx + x0);
       }
       this.grid.writeLayers(layers, z0);
-      this.holdsMovers ||= this.hasMovers(block);
+      this.notePresent(block);
     }
     return changed;
   }
