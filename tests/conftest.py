@@ -1,9 +1,15 @@
 import os
+import sys
 
 import pytest
 
 from grainfall import backends, materials
 from grainfall.materials import Material
+
+# numba's CUDA simulator runs a Python thread per CUDA thread while its main thread polls
+# them: a short switch interval lets the threads run instead of the polling (3-5x faster).
+if os.environ.get("NUMBA_ENABLE_CUDASIM") == "1":
+    sys.setswitchinterval(0.0005)
 
 # GRAINFALL_TEST_BACKENDS=cuda (say) runs the per-backend tests on those backends alone: the
 # cuda backend's tests run the suite so on numba's CUDA simulator (tests/backends/test_cuda.py).

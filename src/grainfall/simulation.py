@@ -93,10 +93,8 @@ class Simulation:
                     self._apply(source)
 
     def _apply(self, source: Source) -> None:
-        block = self._backend.get_region(source.region)
-        changed = source.apply(block)
+        changed = self._backend.edit_region(source.region, source.apply)
         if changed:
-            self._backend.set_region(source.region, block)
             name = self.materials[source.material].name
             self.source_totals[name] += changed if source.action == "emit" else -changed
 
@@ -130,6 +128,13 @@ class Simulation:
         """The share of the grid that the next step reads: 1.0 while everything moves (or
         without ``sparse``), 0.0 once every region has settled."""
         return self._backend.awake_fraction
+
+    @property
+    def traffic(self) -> backends.Traffic:
+        """Bytes moved between the host and the backend's device so far: ``cells`` (grid
+        layers: writes, reads, sources' regions) and ``control`` (parameters, status); zero on
+        a backend whose grid lives on the host."""
+        return self._backend.traffic
 
     def close(self) -> None:
         """Release what the backend holds on its device (GPU memory); the simulation is not

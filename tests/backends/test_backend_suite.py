@@ -1,10 +1,13 @@
 """The suite every backend must pass: exactly the reference, conservation, determinism."""
 
+import functools
+import os
+
 import numpy as np
 import pytest
 
 from grainfall import Simulation, backends, scenes
-from grainfall.core import MATERIAL_MASK, SOLID_ID
+from grainfall.core import MATERIAL_MASK, SOLID_ID, padded_shape
 
 SHAPES = [(2, 2, 2), (5, 7, 9), (8, 8, 8), (9, 4, 13), (16, 15, 22)]
 
@@ -121,3 +124,51 @@ def test_a_closed_simulation_releases_its_backend(backend):
             sim.step(4)
             stepped = sim.cells
     assert np.array_equal(stepped, run(cells, None, "reference", 0, 4))
+
+
+# numba's CUDA simulator runs a Python thread per CUDA thread: there, scenes are tiny
+SIMULATED = os.environ.get("NUMBA_ENABLE_CUDASIM") == "1"
+SCENE_SIZE, SCENE_STEPS = (10, 24) if SIMULATED else (24, 96)
+
+
+@functools.cache
+def _scene_run(name: str, backend: str):
+    """A built-in scene with tags, its sources and a stroke of water and sand half-way:
+    ``(cells, source totals)`` at the end."""
+    scene = scenes.builtin(name, SCENE_SIZE)
+    cells = scene.cells()
+    cells[::2, 1::3, ::2] |= 0b10000
+    sim = Simulation(cells, scene.materials, backend=backend, seed=4, sources=scene.sources())
+    sim.step(SCENE_STEPS // 2)
+    nz, ny, _ = sim.shape
+    ball = (slice(nz // 2, nz // 2 + 3), slice(ny // 2 - 2, ny // 2 + 1), slice(1, 4))
+    stroke = np.full((3, 3, 3), scene.materials.id("water"), np.uint8)
+    stroke[1] = scene.materials.id("sand")
+    sim.set_region(ball, stroke)
+    sim.step(SCENE_STEPS - SCENE_STEPS // 2)
+    return sim.cells, sim.source_totals
+
+
+@pytest.mark.parametrize("name", sorted(scenes.BUILTIN))
+def test_every_builtin_scene_with_its_sources_and_a_stroke_equals_the_reference(backend, name):
+    cells, totals = _scene_run(name, backend)
+    expected, expected_totals = _scene_run(name, "reference")
+    assert np.array_equal(cells, expected)
+    assert totals == expected_totals
+
+
+@pytest.mark.parametrize("name", sorted(scenes.BUILTIN))
+def test_steady_stepping_moves_no_cells_but_those_of_the_sources_layers(backend, name):
+    # the passes run where the grid lives: what crosses to a device is the sources' regions
+    scene = scenes.builtin(name, SCENE_SIZE)
+    sim = scene.simulation(backend=backend, seed=2)
+    sim.step(8)  # past the first passes
+    first, before = sim.t, sim.traffic.cells
+    sim.step(SCENE_STEPS)
+    _, ny, nx = padded_shape(sim.shape)
+    allowed = 0
+    for source in sim.sources:  # each action reads the layers of its region, and writes them
+        layers = len(range(sim.shape[0])[source.region[0]])
+        actions = sim.t // source.every - first // source.every
+        allowed += actions * 2 * layers * ny * nx
+    assert sim.traffic.cells - before <= allowed

@@ -13,7 +13,7 @@ from grainfall import backends, cli
 
 SUITE = Path(__file__).with_name("test_backend_suite.py")
 # The simulator runs one Python thread per CUDA thread: the suite at its small sizes only.
-SMALL = "not scenes_that_level and not bowl and not 16x15x22 and not 9x4x13"
+SMALL = "not scenes_that_level and not large_uniform and not 16x15x22 and not 9x4x13"
 
 
 def test_the_backend_suite_passes_on_the_cuda_simulator():
@@ -27,7 +27,7 @@ def test_the_backend_suite_passes_on_the_cuda_simulator():
     )
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
     passed = re.search(r"(\d+) passed", done.stdout)
-    assert passed and int(passed.group(1)) >= 12, done.stdout[-2000:]  # not an empty selection
+    assert passed and int(passed.group(1)) >= 24, done.stdout[-2000:]  # not an empty selection
 
 
 def _has_cuda() -> bool:

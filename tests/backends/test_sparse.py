@@ -4,7 +4,7 @@ and the result stays bit for bit what every block stepped gives."""
 import numpy as np
 import pytest
 
-from grainfall import Simulation, materials, rules, scenes
+from grainfall import Simulation, backends, materials, rules, scenes
 from grainfall.backends.bricks import BRICK
 from grainfall.backends.cpu import CpuBackend
 from grainfall.core import SYMMETRIES
@@ -169,3 +169,20 @@ def test_the_activity_map_is_under_one_percent_of_the_grid():
     engine = CpuBackend(cells, rules.compile(materials.default()))
     assert engine.activity_bytes <= 0.01 * cells.nbytes
     assert engine.awake_bricks == (64 // BRICK) ** 3  # all awake until they are checked
+
+
+@pytest.mark.parametrize("backend", sorted(SPARSE & set(backends.available())))
+def test_a_sorted_mix_of_fluids_falls_asleep_and_stays_at_rest(backend):
+    # a fluid at rest is quiet: its partial top layer no longer wanders (levelling is the
+    # pass's), so the sorted built-in mix sleeps whole, and the passes find nothing to move
+    scene = scenes.builtin("layers", 32)
+    dense = Simulation(scene.cells(), scene.materials, backend="cpu", sparse=False)
+    sim = scene.simulation(backend=backend)
+    dense.step(400)
+    sim.step(400)
+    assert np.array_equal(sim.cells, dense.cells)
+    assert sim.awake_fraction == 0.0
+    settled = sim.cells
+    sim.step(4000)  # at rest: skipped whole, and nothing changes
+    assert sim.awake_fraction == 0.0 and np.array_equal(sim.cells, settled)
+    assert sim._backend._at_rest()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 
 from ..errors import InputError
-from .base import Backend, BackendUnavailable
+from .base import Backend, BackendUnavailable, Traffic
 
 #: Backend name -> ``"module:Class"``, in order of preference for ``backend="auto"``.
 REGISTRY: dict[str, str] = {
@@ -20,7 +20,7 @@ REGISTRY: dict[str, str] = {
     "reference": "grainfall.backends.reference:ReferenceBackend",
 }
 
-__all__ = ["REGISTRY", "Backend", "BackendUnavailable", "available", "get", "resolve"]
+__all__ = ["REGISTRY", "Backend", "BackendUnavailable", "Traffic", "available", "get", "resolve"]
 
 
 def get(name: str) -> type[Backend]:

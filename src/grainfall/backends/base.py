@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -171,12 +172,24 @@ class Backend(abc.ABC):
         cells[region] = values
         self.set_cells(cells)
 
+    def edit_region(
+        self, region: tuple[slice, slice, slice], edit: Callable[[np.ndarray], int]
+    ) -> int:
+        """Let ``edit`` change a copy of the cells over ``region`` in place and return how many
+        it changed, and write them back if any (a device backend moves the region's layers
+        once each way); returns that count."""
+        block = self.get_region(region)
+        changed = edit(block)
+        if changed:
+            self.set_region(region, block)
+        return changed
+
 
 class LayeredBackend(Backend):
     """A backend whose grid lives on a device and moves to and from the host a layer at a
-    time: regions (sources, the brush) copy only the layers they span, and the levelling pass
-    runs on the host (:mod:`grainfall.backends.levelling`) and writes back only the layers it
-    changed."""
+    time: regions (sources, the brush) copy only the layers they span, and where the passes
+    run on the host (:mod:`grainfall.backends.levelling`), they write back only the layers
+    they changed."""
 
     @abc.abstractmethod
     def _read_layers(self, lo: int, hi: int) -> np.ndarray:
@@ -229,13 +242,24 @@ class LayeredBackend(Backend):
         lo, hi, local = self._layer_span(region)
         return self._read_layers(lo, hi)[local].copy()
 
-    def set_region(self, region, values):
+    def set_region(self, region, values, layers: np.ndarray | None = None):
+        """(``layers``: the layers the region spans as they are now, where the caller holds
+        them.)"""
         lo, hi, local = self._layer_span(region)
         if hi > lo:
-            layers = self._read_layers(lo, hi).copy()
+            layers = (self._read_layers(lo, hi) if layers is None else layers).copy()
             layers[local] = values
             self._write_layers(layers, lo)
             corners = region_corners(self._shape, region)
             if corners:
                 self._written(*corners)
         self._note_written(np.asarray(values), whole=False)
+
+    def edit_region(self, region, edit):
+        lo, hi, local = self._layer_span(region)
+        layers = self._read_layers(lo, hi).copy()  # once: the write below needs them too
+        block = layers[local].copy()
+        changed = edit(block)
+        if changed:
+            self.set_region(region, block, layers=layers)
+        return changed

@@ -8,9 +8,10 @@ checks bit equality without a GPU.
 Cells stay on the device, padded like the cpu backend's grid (a solid layer on every side) so
 that every block is an interior block. One thread handles one 2x2x2 block; one launch is one
 step, and the launches of a :meth:`~CudaBackend.run_blocks` call are queued without waiting.
-Uniform blocks are skipped before any hash or look-up. The levelling pass runs on the host
-(the numba code of the cpu backend) and only the layers it changed are copied back; regions
-(sources, the brush) copy only the layers they span.
+Uniform blocks are skipped before any hash or look-up. The levelling and sliding passes run
+on the device too (:mod:`grainfall.backends.cuda_passes`, the twin of the wgpu backend's
+``passes.wgsl``), so steady stepping moves no cells between host and device (:attr:`traffic`
+counts what does); regions (sources, the brush) copy only the layers they span.
 
 ``backend="auto"`` prefers this backend on a machine with an NVIDIA GPU; the simulator is
 never chosen automatically.
@@ -25,6 +26,8 @@ from ..core import SOLID_ID, SYMMETRIES, offset, step_key
 from ..rules import Rules
 from . import hashing
 from .base import BackendUnavailable, LayeredBackend, block_layer_origin
+from .cuda_passes import CudaPasses
+from .passes import Layout
 
 _INSTALL_HINT = (
     "the cuda backend needs an NVIDIA GPU with its driver and numba-cuda (pip install numba-cuda)"
@@ -108,6 +111,12 @@ class CudaBackend(LayeredBackend):
         self._table = cuda.to_device(rules.table)
         self._symmetries = cuda.to_device(SYMMETRIES)
         self._weights = cuda.to_device(rules.weights)
+        #: Why the passes run on the host (None: they run on the device).
+        self.host_passes = Layout(self._shape).fits(1 << 62)
+        self._passes = None
+        if self.host_passes is None and (rules.levelling or rules.sliding):
+            threads = 1 if _simulated() else 64
+            self._passes = CudaPasses(rules, self._shape, self._grid, self.traffic, threads)
         self.set_cells(cells)
 
     def run_blocks(self, t: int, n: int, seed: int) -> None:
@@ -127,10 +136,17 @@ class CudaBackend(LayeredBackend):
     def wait(self) -> None:
         cuda.synchronize()
 
+    def level(self, t: int, seed: int) -> None:
+        if self._passes is None:
+            super().level(t, seed)  # on the host
+        else:
+            self._passes.run(t, seed, self.pass_materials)
+
     def _read_layers(self, lo: int, hi: int) -> np.ndarray:
         """Grid layers ``lo .. hi - 1`` (uint8, (k, ny, nx)) from the device."""
         _, ny, nx = self._shape
         padded = self._grid[lo + 1 : hi + 1].copy_to_host()
+        self.traffic.cells += padded.nbytes
         return padded[:, 1 : ny + 1, 1 : nx + 1]
 
     def _write_layers(self, layers: np.ndarray, z: int) -> None:
@@ -139,14 +155,16 @@ class CudaBackend(LayeredBackend):
         padded = np.full((len(layers), *self._padded[1:]), SOLID_ID, dtype=np.uint8)
         padded[:, 1 : ny + 1, 1 : nx + 1] = layers
         self._grid[z + 1 : z + 1 + len(layers)].copy_to_device(padded)
+        self.traffic.cells += padded.nbytes
 
     def set_cells(self, cells: np.ndarray) -> None:
         padded = np.full(self._padded, SOLID_ID, dtype=np.uint8)
         nz, ny, nx = self._shape
         padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
         self._grid.copy_to_device(padded)
+        self.traffic.cells += padded.nbytes
         self._note_written(cells, whole=True)
 
     def close(self) -> None:
         """Free the grid on the device."""
-        self._grid = self._table = self._symmetries = self._weights = None
+        self._grid = self._table = self._symmetries = self._weights = self._passes = None

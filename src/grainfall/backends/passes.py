@@ -35,8 +35,10 @@ from .sliding import _STEPS, _by_steepness, reach
 
 #: Control words at the start of ``scratch``: the list of bricks' length, whether the
 #: fluid's pass is needed, sources and exits, whether a pair moved or could (live), whether
-#: any cell moved in this pass, and per material id whether its last pass was live.
+#: any cell moved in this pass, the pass's keys (the host writes them: the only words a pass
+#: sends), and per material id whether its last pass was live.
 CTRL_LIST, CTRL_NEEDED, CTRL_SOURCES, CTRL_EXITS, CTRL_LIVE, CTRL_MOVED = range(6)
+CTRL_LEVEL_KEY, CTRL_SLIDE_KEY = 6, 7
 CTRL_LIVE_OF = 8
 #: Words of control at the start of ``scratch``; per row counts of sources, then of exits,
 #: follow.
@@ -62,8 +64,8 @@ MAX_LAYERS = 0x7FFE
 
 #: The fields of ``passes.wgsl``'s PassParams, in order (16 u32).
 PARAMS = (
-    "key", "material", "rises", "table", "shift", "src", "dst", "bits_z", "bits_body",
-    "below", "every_brick", "always", "pad0", "pad1", "pad2", "pad3",
+    "material", "rises", "table", "shift", "src", "dst", "bits_z", "bits_body", "below",
+    "every_brick", "always", "pad0", "pad1", "pad2", "pad3", "pad4",
 )  # fmt: skip
 WORKGROUP = 64
 
@@ -72,8 +74,9 @@ def constants() -> dict[str, int]:
     """The constants of this module that ``passes.wgsl`` reads, by name."""
     names = (
         "CTRL_LIST", "CTRL_NEEDED", "CTRL_SOURCES", "CTRL_EXITS", "CTRL_LIVE", "CTRL_MOVED",
-        "CTRL_LIVE_OF", "ROWS_AT", "ARGS_BRICKS", "ARGS_TILES", "ARGS_ENTRIES", "ARGS_SOURCES",
-        "RADIX_TILE", "ROOT", "REST", "EXIT", "MOVE", "WIN",
+        "CTRL_LEVEL_KEY", "CTRL_SLIDE_KEY", "CTRL_LIVE_OF", "ROWS_AT", "ARGS_BRICKS",
+        "ARGS_TILES", "ARGS_ENTRIES", "ARGS_SOURCES", "RADIX_TILE", "ROOT", "REST", "EXIT",
+        "MOVE", "WIN",
     )  # fmt: skip
     return {name: globals()[name] for name in names}
 
@@ -186,35 +189,37 @@ def _sliding_record(sliding: Sliding) -> np.ndarray:
 @dataclass(frozen=True)
 class Dispatch:
     """One kernel of a pass: its entry point in ``passes.wgsl`` (and the cuda twin's name),
-    its PassParams (``key``: which pass key it takes, filled in per pass), and its size: a
-    direct dispatch of ``size`` workgroups, or an indirect one from word ``indirect`` of
-    ``args``. ``writes_args``: it writes ``args`` (so it is bound where no indirect dispatch
-    reads them)."""
+    its PassParams, and its size: a direct dispatch of ``size`` workgroups, or an indirect one
+    from word ``indirect`` of ``args``. ``writes_args``: it writes ``args`` (so it is bound
+    where no indirect dispatch reads them). The parameters of a program's dispatches never
+    change: they go to the device once, and a pass sends only its keys (:func:`keys`)."""
 
     entry: str
     params: tuple[tuple[str, int], ...]
     size: tuple[int, int, int] | None = None
     indirect: int | None = None
-    key: str | None = None
     writes_args: bool = False
 
+    def fields(self) -> np.ndarray:
+        """Its PassParams: uint32, ``(16,)``."""
+        values = dict(self.params)
+        return np.array([values.get(name, 0) for name in PARAMS], dtype=np.uint32)
+
     def as_json(self) -> dict:
-        """The dispatch as the page reads it (``params``: the 16 fields, ``key`` left 0)."""
+        """The dispatch as the page reads it."""
         return {
             "entry": self.entry,
-            "params": self.fields(0, 0, keyed=False).tolist(),
-            "key": self.key,
+            "params": self.fields().tolist(),
             "size": list(self.size) if self.size else None,
             "indirect": self.indirect,
             "writes_args": self.writes_args,
         }
 
-    def fields(self, t: int, seed: int, keyed: bool = True) -> np.ndarray:
-        """Its PassParams for the pass after step ``t``: uint32, ``(16,)``."""
-        values = dict(self.params)
-        if self.key and keyed:
-            values["key"] = (level_key if self.key == "level" else slide_key)(t, seed)
-        return np.array([values.get(name, 0) for name in PARAMS], dtype=np.uint32)
+
+def keys(t: int, seed: int) -> np.ndarray:
+    """The words a pass after step ``t`` writes at ``CTRL_LEVEL_KEY``: its levelling key, then
+    its sliding key (uint32, ``(2,)``)."""
+    return np.array([level_key(t, seed), slide_key(t, seed)], dtype=np.uint32)
 
 
 @dataclass(frozen=True)
@@ -272,8 +277,8 @@ def program(rules: Rules, shape: tuple[int, int, int], every_brick: bool) -> tup
             src, dst = dst, src
         pair = (*sort, ("src", src), ("dst", dst))
         work += [
-            Dispatch("lv_place", pair, indirect=ARGS_ENTRIES, key="level"),
-            Dispatch("lv_decide", pair, indirect=ARGS_SOURCES, key="level"),
+            Dispatch("lv_place", pair, indirect=ARGS_ENTRIES),
+            Dispatch("lv_decide", pair, indirect=ARGS_SOURCES),
             Dispatch("lv_swap", pair, indirect=ARGS_SOURCES),
             Dispatch("lv_end", base, size=one),
         ]
@@ -286,9 +291,9 @@ def program(rules: Rules, shape: tuple[int, int, int], every_brick: bool) -> tup
             Dispatch("begin", base, size=one),
             Dispatch("list", base, size=per_brick),
             Dispatch("list_args", base, size=one, writes_args=True),
-            Dispatch("sl_moves", base, indirect=ARGS_BRICKS, key="slide"),
+            Dispatch("sl_moves", base, indirect=ARGS_BRICKS),
             Dispatch("sl_args", base, size=one, writes_args=True),
-            Dispatch("sl_resolve", base, indirect=ARGS_SOURCES, key="slide"),
+            Dispatch("sl_resolve", base, indirect=ARGS_SOURCES),
             Dispatch("sl_swap", base, indirect=ARGS_SOURCES),
         ]
         stages.append(Stage(sliding.material, tuple(work)))

@@ -25,7 +25,6 @@
 //   sl_swap                  each winner swaps with its target
 
 struct PassParams {
-    key: u32,          // level_key or slide_key of the pass
     material: u32,
     rises: u32,        // a gas: its frame is the grid upside down
     table: u32,        // where the material's record starts in `tables`
@@ -41,6 +40,7 @@ struct PassParams {
     pad1: u32,
     pad2: u32,
     pad3: u32,
+    pad4: u32,
 }
 
 @group(0) @binding(0) var<uniform> P: PassParams;
@@ -147,6 +147,15 @@ fn listed_brick(wid: vec3<u32>) -> u32 {
 
 fn is_listed(z: u32, y: u32, x: u32) -> bool {
     return (atomicLoad(&bricks[brick_of(z, y, x)]) & LISTED) != 0u;
+}
+
+// The pass's keys, which the host wrote for it.
+fn level_key() -> u32 {
+    return atomicLoad(&scratch[CTRL_LEVEL_KEY]);
+}
+
+fn slide_key() -> u32 {
+    return atomicLoad(&scratch[CTRL_SLIDE_KEY]);
 }
 
 fn indirect_args(at: u32, count: u32) {
@@ -783,7 +792,7 @@ fn lv_place(@builtin(global_invocation_id) gid: vec3<u32>) {
     let height = height_key(e);
     let first = lower_bound(part, body, height);
     let end = lower_bound(part, body, height + 1u);
-    let k = class_key(P.key, (e & INDEX) / (G.ny * G.nx), select(0u, 1u, part != 0u));
+    let k = class_key(level_key(), (e & INDEX) / (G.ny * G.nx), select(0u, 1u, part != 0u));
     lists[P.dst + first + permute(j - first, end - first, k)] = e;
 }
 
@@ -820,7 +829,7 @@ fn lv_decide(@builtin(global_invocation_id) gid: vec3<u32>) {
     atomicStore(&scratch[CTRL_LIVE], 1u);
     let exit = frame_cell(e & INDEX);
     if (displaced(frame_up(exit, false))) {  // an open exit: a jet, when its hash passes
-        let jet = mix32(cell_hash(ze, exit.y, exit.x, P.key)) & 0xFFFFu;
+        let jet = mix32(cell_hash(ze, exit.y, exit.x, level_key())) & 0xFFFFu;
         if (jet >= tables[P.table + 8u + min(zs - ze, JET_HEAD)]) {
             return;
         }
@@ -944,7 +953,7 @@ fn move_of(c: At) -> u32 {
     for (var d = 0u; d < 8u; d++) {
         tied += select(0u, 1u, steep[d] == best);
     }
-    var pick = cell_hash(c.z, c.y, c.x, P.key) % tied;
+    var pick = cell_hash(c.z, c.y, c.x, slide_key()) % tied;
     for (var d = 0u; d < 8u; d++) {
         if (steep[d] == best) {
             if (pick == 0u) {
@@ -1033,7 +1042,7 @@ fn sl_resolve(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (waits(c, aim)) {
         return;
     }
-    let mine = cell_hash(c.z, c.y, c.x, P.key);
+    let mine = cell_hash(c.z, c.y, c.x, slide_key());
     for (var d = 0u; d < 8u; d++) {
         for (var reach = 1; reach <= i32(SLIDE_REACH); reach++) {
             let other = toward(c.z, aim.y, aim.x, d, -reach);
@@ -1041,7 +1050,7 @@ fn sl_resolve(@builtin(global_invocation_id) gid: vec3<u32>) {
             if ((other.y == c.y && other.x == c.x) || move_at(other) != aims || waits(other, aim)) {
                 continue;
             }
-            let theirs = cell_hash(other.z, other.y, other.x, P.key);
+            let theirs = cell_hash(other.z, other.y, other.x, slide_key());
             if (theirs < mine || (theirs == mine && flat(other) < flat(c))) {
                 return;
             }

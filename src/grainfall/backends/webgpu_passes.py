@@ -1,9 +1,9 @@
 """The wgpu backend's levelling and sliding passes on the device: ``passes.wgsl`` driven by the
 pass program of :mod:`grainfall.backends.passes`.
 
-A pass is encoded into the same queue as the steps around it and reads nothing back: every
-count it needs stays on the device (indirect dispatches). What the host learns of it (whether
-a fluid may still move) it reads in :meth:`DevicePasses.live`, at a wait.
+A pass is encoded into the same queue as the steps around it, sends its two keys and reads
+nothing back: every count it needs stays on the device (indirect dispatches). What the host
+learns of it (whether a fluid may still move) it reads in :meth:`DevicePasses.live`, at a wait.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 
 from ..core import padded_shape
 from . import passes, shaders
-from .passes import ARGS_WORDS, CTRL_LIVE_OF, PARAMS, START, Layout
+from .passes import ARGS_WORDS, CTRL_LEVEL_KEY, CTRL_LIVE_OF, PARAMS, START, Layout
 
 _PARAMS_BYTES = 4 * len(PARAMS)
 
@@ -62,10 +62,15 @@ class DevicePasses:
             )
             for entry, writes in entries
         }
-        self._params = None
-        self._capacity = 0
-        self._groups = None
+        # every dispatch's parameters, once: a pass sends only its keys
         self.stride = max(256, device.limits["min-uniform-buffer-offset-alignment"])
+        work = [START] + [d for stage in self.program for d in stage.dispatches]
+        records = np.zeros((len(work), self.stride // 4), dtype=np.uint32)
+        for i, dispatch in enumerate(work):
+            records[i, : len(PARAMS)] = dispatch.fields()
+        self._params = device.create_buffer_with_data(data=records, usage=usage.UNIFORM)
+        self._owned.append(self._params)
+        self._groups = None
 
     def _bind_layout(self, writes_args: bool):
         """Every binding of ``passes.wgsl``; ``args`` only where the kernel writes it (a
@@ -97,27 +102,20 @@ class DevicePasses:
 
     def encode(self, encoder, t: int, seed: int, present) -> None:
         """Encode the pass after step ``t`` over the materials ``present`` into ``encoder``
-        (its parameters are written to the queue now)."""
-        work = [START] + [d for s in self.program if s.material in present for d in s.dispatches]
-        records = np.zeros((len(work), self.stride // 4), dtype=np.uint32)
-        for i, dispatch in enumerate(work):
-            records[i, : len(PARAMS)] = dispatch.fields(t, seed)
-        if records.nbytes > self._capacity:
-            self._capacity = max(records.nbytes, 2 * self._capacity)
-            usage = self._wgpu.BufferUsage
-            if self._params is not None:
-                self._params.destroy()
-            self._params = self.device.create_buffer(
-                size=self._capacity, usage=usage.UNIFORM | usage.COPY_DST
-            )
-            self._groups = None
-        self.device.queue.write_buffer(self._params, 0, records)
-        self._traffic.control += records.nbytes
+        (its keys are written to the queue now)."""
+        self.device.queue.write_buffer(self._buffers[4], 4 * CTRL_LEVEL_KEY, passes.keys(t, seed))
+        self._traffic.control += 8
         groups = self._bind_groups()
+        work = [(0, START)]
+        at = 1
+        for stage in self.program:
+            if stage.material in present:
+                work += list(enumerate(stage.dispatches, at))
+            at += len(stage.dispatches)
         compute = encoder.begin_compute_pass()
-        for i, dispatch in enumerate(work):
+        for record, dispatch in work:
             compute.set_pipeline(self._pipelines[dispatch.entry])
-            compute.set_bind_group(0, groups[dispatch.writes_args], [i * self.stride])
+            compute.set_bind_group(0, groups[dispatch.writes_args], [record * self.stride])
             if dispatch.indirect is None:
                 compute.dispatch_workgroups(*dispatch.size)
             else:
@@ -132,10 +130,9 @@ class DevicePasses:
         return np.frombuffer(raw, dtype=np.uint32) != 0
 
     def close(self) -> None:
-        for buffer in [*self._owned, self._params]:
-            if buffer is not None:
-                buffer.destroy()
-        self._owned, self._params, self._groups = [], None, None
+        for buffer in self._owned:
+            buffer.destroy()
+        self._owned, self._groups = [], None
 
 
 def page_plan(rules, shape: tuple[int, int, int]) -> dict:
@@ -157,6 +154,7 @@ def page_plan(rules, shape: tuple[int, int, int]) -> dict:
         "scratch": layout.scratch,
         "args": ARGS_WORDS,
         "params": len(PARAMS),
+        "keys_at": CTRL_LEVEL_KEY,
         "start": START.as_json(),
         "stages": [
             {"material": s.material, "dispatches": [d.as_json() for d in s.dispatches]}

@@ -176,10 +176,8 @@ class DistributedSimulation:
                       self.comm)  # fmt: skip
 
     def _apply(self, source: Source) -> None:
-        block = self._backend.get_region(source.region)
-        changed = source.apply(block)
+        changed = self._backend.edit_region(source.region, source.apply)
         if changed:
-            self._backend.set_region(source.region, block)
             self._totals[source.material] += changed if source.action == "emit" else -changed
 
     def _exchange(self) -> None:

@@ -56,7 +56,12 @@ export class GpuGrid {
     this.tables = this.upload(new Uint32Array(gpu.tables), U.STORAGE);
     this.stride = Math.max(256, device.limits.minUniformBufferOffsetAlignment);
     this.params = null;
-    this.passParams = null;
+    // every pass dispatch's parameters, once (a pass writes only its keys): the program in
+    // order, each dispatch at the record of its place
+    this.program = [gpu.start, ...gpu.stages.flatMap((s) => s.dispatches)];
+    const records = new Uint32Array(this.program.length * (this.stride / 4));
+    this.program.forEach((d, i) => records.set(d.params, i * (this.stride / 4)));
+    this.passParams = this.upload(records, U.UNIFORM);
     this.makePipelines(shaders);
   }
 
@@ -97,8 +102,13 @@ export class GpuGrid {
         .map((b) => entry(b, b === 6 ? "read-only-storage" : b === 8 ? "uniform" : "storage"))],
     }));
     this.passBuffers = passBuffers;
+    const first = bound(0, this.passParams, 4 * this.gpu.params);
+    this.passGroups = this.passLayouts.map((layout, writesArgs) => device.createBindGroup({
+      layout, entries: [first, ...Object.entries(passBuffers).filter(([b]) => b !== "7" || writesArgs)
+        .map(([b, buffer]) => bound(Number(b), buffer))],
+    }));
     this.passPipelines = {};
-    for (const d of [this.gpu.start, ...this.gpu.stages.flatMap((s) => s.dispatches)]) {
+    for (const d of this.program) {
       if (this.passPipelines[d.entry]) continue;
       this.passPipelines[d.entry] = device.createComputePipeline({
         layout: device.createPipelineLayout({ bindGroupLayouts: [this.passLayouts[d.writes_args ? 1 : 0]] }),
@@ -107,26 +117,18 @@ export class GpuGrid {
     }
   }
 
-  // A uniform buffer of at least `bytes` in `this[name]`, with the bind groups over it.
-  ensureParams(name, bytes) {
-    if (this[name] && this[name].size >= bytes) return;
-    const size = Math.max(bytes, 2 * (this[name] ? this[name].size : 0));
-    if (this[name]) this[name].destroy();
-    this[name] = this.device.createBuffer({ size, usage: GPUBufferUsage.UNIFORM | GPUBufferUsage.COPY_DST });
+  // A uniform buffer of the steps' parameters of at least `bytes`, with its bind group.
+  ensureParams(bytes) {
+    if (this.params && this.params.size >= bytes) return;
+    const size = Math.max(bytes, 2 * (this.params ? this.params.size : 0));
+    if (this.params) this.params.destroy();
+    this.params = this.device.createBuffer({ size, usage: GPUBufferUsage.UNIFORM | GPUBufferUsage.COPY_DST });
     const bound = (binding, buffer, bytes) => ({ binding, resource: { buffer, ...(bytes ? { size: bytes } : {}) } });
-    const first = bound(0, this[name], 4 * this.gpu.params);
-    if (name === "params") {
-      this.stepGroup = this.device.createBindGroup({
-        layout: this.stepLayout,
-        entries: [first, bound(1, this.cells), bound(2, this.table), bound(3, this.consts), bound(4, this.bricks),
-          bound(5, this.control), bound(8, this.gridSizes)],
-      });
-    } else {
-      this.passGroups = this.passLayouts.map((layout, writesArgs) => this.device.createBindGroup({
-        layout, entries: [first, ...Object.entries(this.passBuffers).filter(([b]) => b !== "7" || writesArgs)
-          .map(([b, buffer]) => bound(Number(b), buffer))],
-      }));
-    }
+    this.stepGroup = this.device.createBindGroup({
+      layout: this.stepLayout,
+      entries: [bound(0, this.params, 4 * this.gpu.params), bound(1, this.cells), bound(2, this.table),
+        bound(3, this.consts), bound(4, this.bricks), bound(5, this.control), bound(8, this.gridSizes)],
+    });
   }
 
   // The brick passes: `first` (settle after a step, wake over a box, wake_marked after a
@@ -164,7 +166,7 @@ export class GpuGrid {
       const words = this.stride / 4;
       const data = new Uint32Array(steps.flat().length * words);
       steps.flat().forEach((params, i) => data.set(params, i * words));
-      this.ensureParams("params", data.byteLength);
+      this.ensureParams(data.byteLength);
       this.device.queue.writeBuffer(this.params, 0, data);
       const encoder = this.device.createCommandEncoder();
       let record = 0;
@@ -186,24 +188,22 @@ export class GpuGrid {
   // Submit the levelling and sliding passes after step t over the materials `present` (a
   // Set of ids): the pass program, then the bricks it changed wake.
   runPass(t, seed, contract, present) {
-    const work = [this.gpu.start, ...this.gpu.stages.filter((s) => present.has(s.material)).flatMap((s) => s.dispatches)];
-    const words = this.stride / 4;
-    const data = new Uint32Array(work.length * words);
-    const keys = { level: levelKey(t, seed, contract), slide: slideKey(t, seed, contract) };
-    work.forEach((d, i) => {
-      data.set(d.params, i * words);
-      if (d.key) data[i * words] = keys[d.key];
-    });
-    this.ensureParams("passParams", data.byteLength);
-    this.device.queue.writeBuffer(this.passParams, 0, data);
+    const keys = new Uint32Array([levelKey(t, seed, contract), slideKey(t, seed, contract)]);
+    this.device.queue.writeBuffer(this.scratch, 4 * this.gpu.keys_at, keys);
+    const work = [[0, this.gpu.start]];
+    let record = 1;
+    for (const stage of this.gpu.stages) {
+      if (present.has(stage.material)) stage.dispatches.forEach((d, i) => work.push([record + i, d]));
+      record += stage.dispatches.length;
+    }
     const encoder = this.device.createCommandEncoder();
     const pass = encoder.beginComputePass();
-    work.forEach((d, i) => {
+    for (const [at, d] of work) {
       pass.setPipeline(this.passPipelines[d.entry]);
-      pass.setBindGroup(0, this.passGroups[d.writes_args ? 1 : 0], [i * this.stride]);
+      pass.setBindGroup(0, this.passGroups[d.writes_args ? 1 : 0], [at * this.stride]);
       if (d.indirect === null) pass.dispatchWorkgroups(...d.size);
       else pass.dispatchWorkgroupsIndirect(this.args, 4 * d.indirect);
-    });
+    }
     this.encodeBrickPasses(pass, "wake_marked");
     pass.end();
     this.device.queue.submit([encoder.finish()]);
