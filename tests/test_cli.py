@@ -11,6 +11,7 @@ import pytest
 import zarr
 
 from grainfall import scenes
+from grainfall.backends import shaders
 from grainfall.cli import main
 from grainfall.io.runs import open_run
 
@@ -322,7 +323,8 @@ def test_web_writes_a_site_and_refuses_bad_input(tmp_path, capsys):
     assert scene["grid"] == [16, 16, 16] and scene["seed"] == 3 and len(scene["sources"]) == 1
     cells = np.frombuffer(gzip.decompress((site / "cells.bin.gz").read_bytes()), np.uint8)
     assert np.array_equal(cells, scenes.builtin("pile", 16).cells().ravel())
-    assert (site / "step.wgsl").read_text().startswith("// One step of the block automaton")
+    for shader in shaders.SHADERS:  # the very sources the wgpu backend compiles
+        assert (site / shader).read_text() == shaders.source(shader)
     capsys.readouterr()
     assert main(["web", "pile", "--seed", "-1", "--out", str(tmp_path / "t")]) == 2
     assert "seed must be in 0..2**32-1" in capsys.readouterr().err

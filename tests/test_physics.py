@@ -82,11 +82,29 @@ def test_water_levels_out(backend):
 def test_gas_released_at_the_bottom_ends_at_the_top(backend):
     cells = np.zeros((14, 8, 8), np.uint8)
     cells[:2] = GAS
-    cells[6, 2:6, 2:6] = SOLID  # an obstacle to flow around
+    cells[:10, 3:5, 3:5] = SOLID  # a pillar to flow around
     sim = Simulation(cells, backend=backend, seed=4)
     sim.step(300)
     gas = (sim.cells & 7) == GAS
-    assert gas[-2:].all() and not gas[:-2].any()
+    assert gas[-1].all() and gas.sum() == 120 and not gas[:-2].any()
+
+
+def test_a_film_one_cell_thick_stays_where_it_rests(backend):
+    # at rest a fluid is quiet: nothing spreads a level film (so it sleeps); a thicker pool
+    # levels to one cell, and a film over an opening runs out of it
+    cells = np.zeros((14, 8, 8), np.uint8)
+    cells[0, 2:6, 2:6] = WATER  # a puddle on the floor
+    cells[12, 1:7, 1:7] = SOLID  # a plate near the ceiling with gas under it
+    cells[11, 2:6, 2:6] = GAS
+    sim = Simulation(cells, backend=backend, seed=4)
+    sim.step(200)
+    assert np.array_equal(sim.cells, cells)
+    cells[0, 2:6, 2:6] = 0
+    cells[:2, 3:5, 3:5] = WATER  # a pool two cells deep levels to a film
+    sim = Simulation(cells, backend=backend, seed=4)
+    sim.step(200)
+    water = (sim.cells & 7) == WATER
+    assert water.sum() == 8 and water[0].sum() == 8
 
 
 def test_sand_dropped_on_water_ends_under_it(backend):

@@ -55,11 +55,17 @@ def test_supported_sand_topples_diagonally_but_not_through_a_solid_corner():
     assert src == list(range(8))
 
 
-def test_water_on_a_floor_spreads_sideways(compiled):
-    state = block(c4=W, c0=S, c1=S, c2=S, c3=S)
+def test_a_fluid_on_a_level_surface_stays_where_it_is(compiled):
+    # sideways moves on a level surface are the levelling pass's: a settled fluid is quiet
+    for under in (S, W, SAND):
+        state = block(c4=W, c0=under, c1=under, c2=under, c3=under)
+        assert compiled.transition(state)[0] == list(range(8))
+        assert compiled.quiet[compiled.index(state)]
+    state = block(c0=G, c4=S, c5=S, c6=S, c7=S)  # gas under a ceiling
+    assert compiled.transition(state)[0] == list(range(8))
+    state = block(c4=W, c0=S, c1=V, c2=S, c3=S)  # but over an edge it topples
     src, _ = compiled.transition(state)
-    out = [state[s] for s in src]
-    assert out[4] == V and W in (out[5], out[6])
+    assert [state[s] for s in src][4] == V
 
 
 def test_solids_never_move_in_the_full_table():
