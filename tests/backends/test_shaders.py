@@ -12,11 +12,14 @@ from grainfall.backends import shaders
 def test_every_shared_constant_is_generated_and_typed_nowhere_else(name):
     source = shaders.source(name)
     for constant, value in shaders.constants().items():
-        assert f"const {constant}: u32 = {value}u;" in source
+        if isinstance(value, tuple):
+            assert f"{constant}: array<i32, {len(value)}> = array<i32, {len(value)}>(" in source
+        else:
+            assert f"const {constant}: u32 = {value}u;" in source
     raw = "".join(
         files("grainfall.backends").joinpath(f).read_text() for f in ("common.wgsl", name)
     )
-    typed = set(re.findall(r"^const (\w+)", raw, flags=re.M))
+    typed = set(re.findall(r"^(?:const|var<private>) (\w+)", raw, flags=re.M))
     assert not typed & set(shaders.constants()), "a generated constant typed in WGSL"
 
 

@@ -821,11 +821,10 @@ def sl_moves(grid, labels, lists, scratch, bricks, tables, args, G, P):
         return
     for k in range(512 // cuda.blockDim.x):
         z, y, x = brick_cell(G, b, k)
-        if not inside(G, z, y, x):
+        if not inside(G, z, y, x) or material(grid, z, y, x) != P[_MATERIAL]:
             continue
         code = 0
-        grain = material(grid, z, y, x) == P[_MATERIAL]
-        if z > 0 and grain and not enters(tables, P, material(grid, z - 1, y, x)):
+        if z > 0 and not enters(tables, P, material(grid, z - 1, y, x)):
             beside = False
             for d in range(8):
                 dy, dx = direction(tables, P, d)

@@ -32,44 +32,60 @@ _NONE = np.int64(1) << 62
 
 
 @numba.njit(cache=True, parallel=True)
-def _count_rows(view, material, displaces, runs, opens):
+def _count_rows(view, material, displaces, counts):
+    """Per row ``r = z * ny + y``: the runs along x of the fluid (``counts[0, r]``) and of the
+    cells it displaces (``counts[1, r]``)."""
     nz, ny, nx = view.shape
     for r in numba.prange(nz * ny):
-        z, y = r // ny, r % ny
-        row = view[z, y]
-        n_runs, n_open, inside = 0, 0, False
+        row = view[r // ny, r % ny]
+        runs, opens, last = 0, 0, -1  # last: 0 fluid, 1 displaced, -1 neither
         for x in range(nx):
             m = row[x] & 7
-            is_body = m == material
-            if is_body and not inside:
-                n_runs += 1
-            inside = is_body
-            if displaces[m]:
-                n_open += 1
-        runs[r] = n_runs
-        opens[r] = n_open
+            kind = 0 if m == material else (1 if displaces[m] else -1)
+            if kind != last:
+                if kind == 0:
+                    runs += 1
+                elif kind == 1:
+                    opens += 1
+                last = kind
+        counts[0, r] = runs
+        counts[1, r] = opens
 
 
 @numba.njit(cache=True, parallel=True)
-def _fill_runs(view, material, row_first, x0, x1):
+def _fill_runs(view, material, displaces, first, x0, x1):
+    """The runs ``[x0, x1)`` of every row, from ``first[kind, r]``: kind 0 the fluid's, kind 1
+    the displaced cells'."""
     nz, ny, nx = view.shape
     for r in numba.prange(nz * ny):
-        i = row_first[r]
-        if i == row_first[r + 1]:
-            continue
-        z, y = r // ny, r % ny
-        row = view[z, y]
-        inside = False
-        for x in range(nx):
-            is_body = (row[x] & 7) == material
-            if is_body and not inside:
-                x0[i] = x
-            if inside and not is_body:
-                x1[i] = x
-                i += 1
-            inside = is_body
-        if inside:
-            x1[i] = nx
+        row = view[r // ny, r % ny]
+        at_fluid, at_open = first[0, r], first[1, r]
+        last = -1
+        for x in range(nx + 1):
+            kind = -1
+            if x < nx:
+                m = row[x] & 7
+                kind = 0 if m == material else (1 if displaces[m] else -1)
+            if kind == last:
+                continue
+            if last == 0:
+                x1[0, at_fluid - 1] = x
+            elif last == 1:
+                x1[1, at_open - 1] = x
+            if kind == 0:
+                x0[0, at_fluid] = x
+                at_fluid += 1
+            elif kind == 1:
+                x0[1, at_open] = x
+                at_open += 1
+            last = kind
+
+
+@numba.njit(cache=True)
+def _grow(a, size):
+    out = np.empty(size, dtype=a.dtype)
+    out[: a.size] = a
+    return out
 
 
 @numba.njit(cache=True, inline="always")
@@ -81,21 +97,187 @@ def _find(parent, a):
 
 
 @numba.njit(cache=True)
-def _join_rows(parent, row_first, x0, x1, ra, rb):
-    """Union the overlapping runs of rows ``ra`` and ``rb`` (each sorted along x)."""
-    i, i_end = row_first[ra], row_first[ra + 1]
-    j, j_end = row_first[rb], row_first[rb + 1]
+def _join_rows(parent, first, x0, x1, ra, rb):
+    """Union the overlapping fluid runs of rows ``ra`` and ``rb`` (each sorted along x)."""
+    i, i_end = first[0, ra], first[0, ra + 1]
+    j, j_end = first[0, rb], first[0, rb + 1]
     while i < i_end and j < j_end:
-        if x0[i] < x1[j] and x0[j] < x1[i]:
+        if x0[0, i] < x1[0, j] and x0[0, j] < x1[0, i]:
             a, b = _find(parent, i), _find(parent, j)
             if a < b:
                 parent[b] = a
             elif b < a:
                 parent[a] = b
-        if x1[i] <= x1[j]:
+        if x1[0, i] <= x1[0, j]:
             i += 1
         else:
             j += 1
+
+
+@numba.njit(cache=True, inline="always")
+def _covered(first, x0, x1, r, kind, j, a, b):
+    """Cells of row ``r``'s runs of ``kind`` in ``[a, b)``, looking from run ``j`` on (the
+    runs before it end at or before ``a``); returns ``(cells, the first run that may reach
+    past a later a)``."""
+    end = first[kind, r + 1]
+    while j < end and x1[kind, j] <= a:
+        j += 1
+    n = 0
+    k = j
+    while k < end and x0[kind, k] < b:
+        n += min(b, x1[kind, k]) - max(a, x0[kind, k])
+        k += 1
+    return n, j
+
+
+@numba.njit(cache=True)
+def _bodies(nz, ny, first, x0, x1):
+    """Per fluid run, its body's root (the body's first run in C order, the reference's
+    numbering); per root, its body's highest source, or -1 where the body cannot move (it
+    does not rest, or it is one cell thick and has no opening under it)."""
+    rows = nz * ny
+    n = first[0, rows]
+    run_row = np.empty(n, dtype=np.int64)
+    for r in range(rows):
+        for i in range(first[0, r], first[0, r + 1]):
+            run_row[i] = r
+    parent = np.arange(n)
+    for r in range(rows):
+        if first[0, r] == first[0, r + 1]:
+            continue
+        if r % ny > 0:
+            _join_rows(parent, first, x0, x1, r, r - 1)
+        if r >= ny:
+            _join_rows(parent, first, x0, x1, r, r - ny)
+    for i in range(n):
+        parent[i] = _find(parent, i)
+    resting = np.zeros(n, dtype=np.bool_)
+    holed = np.zeros(n, dtype=np.bool_)
+    top = np.full(n, -1, dtype=np.int64)
+    deepest = np.zeros(n, dtype=np.int64)
+    for r in range(rows):
+        z = r // ny
+        # the runs of the rows under and over this one, each walked once along x
+        under_open = under_fluid = over_open = 0
+        if z > 0:
+            under_open, under_fluid = first[1, r - ny], first[0, r - ny]
+        if z + 1 < nz:
+            over_open = first[1, r + ny]
+        for i in range(first[0, r], first[0, r + 1]):
+            root = parent[i]
+            a, b = x0[0, i], x1[0, i]
+            deepest[root] = z  # runs come in C order: the last one is the highest
+            if z == 0:
+                resting[root] = True
+            else:  # what lies under the run: the fluid, displaced cells, or what it rests on
+                opening, under_open = _covered(first, x0, x1, r - ny, 1, under_open, a, b)
+                fluid, under_fluid = _covered(first, x0, x1, r - ny, 0, under_fluid, a, b)
+                holed[root] |= opening > 0
+                resting[root] |= opening + fluid < b - a
+            if z + 1 < nz:
+                sources, over_open = _covered(first, x0, x1, r + ny, 1, over_open, a, b)
+                if sources > 0:
+                    top[root] = max(top[root], z)
+    for root in range(n):
+        if parent[root] == root:
+            z_first = run_row[root] // ny
+            if not (resting[root] and (deepest[root] > z_first or holed[root])):
+                top[root] = -1
+    return parent, top
+
+
+@numba.njit(cache=True, inline="always")
+def _nearer(owner_at, first, x0, x1, parent, r, rr, grow):
+    """For each displaced cell of row ``r`` beside a fluid run of row ``rr`` (the same row:
+    ``grow`` 1, the cells before and after its runs), the lower of its owner so far and the
+    run's root (in ``owner_at``, by x)."""
+    j, j_end = first[1, r], first[1, r + 1]
+    for i in range(first[0, rr], first[0, rr + 1]):
+        a, b = x0[0, i] - grow, x1[0, i] + grow
+        while j < j_end and x1[1, j] <= a:
+            j += 1
+        k = j
+        while k < j_end and x0[1, k] < b:
+            for x in range(max(a, x0[1, k]), min(b, x1[1, k])):
+                owner_at[x] = min(owner_at[x], parent[i])
+            k += 1
+
+
+@numba.njit(cache=True, parallel=True)
+def _row_exits(first, x0, x1, parent, top, nz, ny, nx, offsets, flat, owner, counts):
+    """Per row: the number of its exits that can take a source into ``counts``, or with
+    ``offsets`` not empty, the exits themselves, in order along x, from ``offsets[r]`` on in
+    ``flat`` (C-order index) and ``owner`` (the body's root).
+
+    An exit is a displaced cell beside the fluid; its owner is the lowest root among the
+    bodies beside it (of every body beside it, resting or not), and it counts when that body
+    can move and its highest source lies above the exit. The displaced runs of the row are
+    cut with the fluid runs beside them (the row's own, one cell on, and those of the rows
+    beside it and above and below it)."""
+    fill = offsets.size > 0
+    for r in numba.prange(nz * ny):
+        if first[1, r] == first[1, r + 1] or (fill and counts[r] == 0):
+            counts[r] = 0
+            continue
+        z, y = r // ny, r % ny
+        owner_at = np.full(nx, _NONE, dtype=np.int64)
+        _nearer(owner_at, first, x0, x1, parent, r, r, 1)
+        if y > 0:
+            _nearer(owner_at, first, x0, x1, parent, r, r - 1, 0)
+        if y + 1 < ny:
+            _nearer(owner_at, first, x0, x1, parent, r, r + 1, 0)
+        if z > 0:
+            _nearer(owner_at, first, x0, x1, parent, r, r - ny, 0)
+        if z + 1 < nz:
+            _nearer(owner_at, first, x0, x1, parent, r, r + ny, 0)
+        n = 0
+        for j in range(first[1, r], first[1, r + 1]):
+            for x in range(x0[1, j], x1[1, j]):
+                best = owner_at[x]
+                if best != _NONE and z < top[best]:
+                    if fill:
+                        flat[offsets[r] + n] = r * nx + x
+                        owner[offsets[r] + n] = best
+                    n += 1
+        counts[r] = n
+
+
+@numba.njit(cache=True, parallel=True)
+def _row_sources(first, x0, x1, parent, top, lowest, nz, ny, nx, offsets, flat, owner, counts):
+    """Per row: the sources that can move (cells of a body that can move, under a displaced
+    cell, above the body's lowest exit), counted or written as :func:`_row_exits` does."""
+    fill = offsets.size > 0
+    for r in numba.prange(nz * ny):
+        z = r // ny
+        if z + 1 >= nz or first[1, r + ny] == first[1, r + ny + 1] or (fill and counts[r] == 0):
+            counts[r] = 0
+            continue
+        n = 0
+        for i in range(first[0, r], first[0, r + 1]):
+            root = parent[i]
+            if top[root] < 0 or z <= lowest[root]:
+                continue
+            a, b = x0[0, i], x1[0, i]
+            j = first[1, r + ny]
+            while j < first[1, r + ny + 1] and x0[1, j] < b:
+                for x in range(max(a, x0[1, j]), min(b, x1[1, j])):
+                    if fill:
+                        flat[offsets[r] + n] = r * nx + x
+                        owner[offsets[r] + n] = root
+                    n += 1
+                j += 1
+        counts[r] = n
+
+
+@numba.njit(cache=True)
+def _offsets(counts):
+    """Where each row's entries start when they are packed in row order, and their total."""
+    offsets = np.empty(counts.size, dtype=np.int64)
+    total = 0
+    for r in range(counts.size):
+        offsets[r] = total
+        total += counts[r]
+    return offsets, total
 
 
 @numba.njit(cache=True)
@@ -107,158 +289,54 @@ def _level(view, material, displaces, key, jet_accept):
     """
     nz, ny, nx = view.shape
     rows = nz * ny
-    run_count = np.empty(rows, dtype=np.int64)
-    opens = np.empty(rows, dtype=np.int64)
-    _count_rows(view, material, displaces, run_count, opens)
-    row_first = np.zeros(rows + 1, dtype=np.int64)
-    for r in range(rows):
-        row_first[r + 1] = row_first[r] + run_count[r]
-    n = row_first[rows]
     none = np.empty(0, dtype=np.int64)
-    if n == 0:
+    counts = np.empty((2, rows), dtype=np.int64)
+    _count_rows(view, material, displaces, counts)
+    first = np.zeros((2, rows + 1), dtype=np.int64)
+    for kind in range(2):
+        for r in range(rows):
+            first[kind, r + 1] = first[kind, r] + counts[kind, r]
+    n_runs = max(first[0, rows], first[1, rows])
+    if first[0, rows] == 0 or first[1, rows] == 0:
         return False, none
-    x0 = np.empty(n, dtype=np.int64)
-    x1 = np.empty(n, dtype=np.int64)
-    _fill_runs(view, material, row_first, x0, x1)
-    run_row = np.empty(n, dtype=np.int64)
-    for r in range(rows):
-        for i in range(row_first[r], row_first[r + 1]):
-            run_row[i] = r
+    x0 = np.empty((2, n_runs), dtype=np.int64)
+    x1 = np.empty((2, n_runs), dtype=np.int64)
+    _fill_runs(view, material, displaces, first, x0, x1)
+    parent, top = _bodies(nz, ny, first, x0, x1)
 
-    parent = np.arange(n)
-    for r in range(rows):
-        if row_first[r] == row_first[r + 1]:
-            continue
-        if r % ny > 0:
-            _join_rows(parent, row_first, x0, x1, r, r - 1)
-        if r >= ny:
-            _join_rows(parent, row_first, x0, x1, r, r - ny)
-    for i in range(n):
-        parent[i] = _find(parent, i)  # the root: the body's first run
-
-    # which bodies rest on something, their highest source, and whether they can move at all:
-    # a body one cell thick moves only into an opening under it
-    resting = np.zeros(n, dtype=np.bool_)
-    holed = np.zeros(n, dtype=np.bool_)
-    top = np.full(n, -1, dtype=np.int64)
-    deepest = np.zeros(n, dtype=np.int64)
-    for i in range(n):
-        root = parent[i]
-        r = run_row[i]
-        z, y = r // ny, r % ny
-        deepest[root] = z  # runs come in C order: the last one is the highest
-        if z == 0:
-            resting[root] = True
-        elif not (resting[root] and holed[root]):
-            below = view[z - 1, y]
-            for x in range(x0[i], x1[i]):
-                m = below[x] & 7
-                if displaces[m]:
-                    holed[root] = True
-                elif m != material:
-                    resting[root] = True
-        if z + 1 < nz and opens[r + ny] > 0 and z > top[root]:
-            above = view[z + 1, y]
-            for x in range(x0[i], x1[i]):
-                if displaces[above[x] & 7]:
-                    top[root] = z
-                    break
-    # per run, the highest source of its body where that body can move (else -1)
-    run_top = np.empty(n, dtype=np.int64)
-    row_top = np.full(rows, -1, dtype=np.int64)
-    for i in range(n):
-        root = parent[i]
-        z_first = run_row[root] // ny
-        movable = resting[root] and (deepest[root] > z_first or holed[root])
-        run_top[i] = top[root] if movable else -1
-        r = run_row[i]
-        if run_top[i] > row_top[r]:
-            row_top[r] = run_top[i]
-
-    # exits below their body's highest source; the lowest exit of each body
-    scratch = np.full(nx, _NONE, dtype=np.int64)
-    scratch_top = np.empty(nx, dtype=np.int64)
-    lowest = np.full(n, nz, dtype=np.int64)
-    exit_cap = 1024
-    exit_flat = np.empty(exit_cap, dtype=np.int64)
-    exit_owner = np.empty(exit_cap, dtype=np.int64)
-    n_exits = 0
-    for r in range(rows):
-        if opens[r] == 0:
-            continue
-        z, y = r // ny, r % ny
-        # an exit needs a movable body beside it whose highest source lies above this row
-        best = row_top[r]
-        if y > 0:
-            best = max(best, row_top[r - 1])
-        if y + 1 < ny:
-            best = max(best, row_top[r + 1])
-        if z > 0:
-            best = max(best, row_top[r - ny])
-        if z + 1 < nz:
-            best = max(best, row_top[r + ny])
-        if best <= z:
-            continue
-        lo, hi = nx, 0
-        for k in range(5):
-            zz = z + (-1 if k == 3 else 1 if k == 4 else 0)
-            yy = y + (-1 if k == 1 else 1 if k == 2 else 0)
-            if zz < 0 or zz >= nz or yy < 0 or yy >= ny:
-                continue
-            rr = zz * ny + yy
-            grow = 1 if k == 0 else 0
-            for i in range(row_first[rr], row_first[rr + 1]):
-                owner = parent[i]
-                a, b = max(0, x0[i] - grow), min(nx, x1[i] + grow)
-                lo, hi = min(lo, a), max(hi, b)
-                for x in range(a, b):
-                    if owner < scratch[x]:
-                        scratch[x] = owner
-                        scratch_top[x] = run_top[i]
-        row = view[z, y]
-        for x in range(lo, hi):
-            owner = scratch[x]
-            if owner == _NONE:
-                continue
-            scratch[x] = _NONE
-            if z < scratch_top[x] and displaces[row[x] & 7]:
-                if n_exits == exit_cap:
-                    exit_cap *= 2
-                    exit_flat = _grow(exit_flat, exit_cap)
-                    exit_owner = _grow(exit_owner, exit_cap)
-                exit_flat[n_exits] = r * nx + x
-                exit_owner[n_exits] = owner
-                n_exits += 1
-                if z < lowest[owner]:
-                    lowest[owner] = z
+    # the exits below their body's highest source, the lowest exit of each body, and the
+    # sources above it; each in C order (counted per row, then written where they go)
+    per_row = np.empty(rows, dtype=np.int64)
+    _row_exits(first, x0, x1, parent, top, nz, ny, nx, none, none, none, per_row)
+    offsets, n_exits = _offsets(per_row)
     if n_exits == 0:
         return False, none
-
-    # sources above their body's lowest exit
-    src_flat = np.empty(1024, dtype=np.int64)
-    src_owner = np.empty(1024, dtype=np.int64)
-    n_src = 0
-    for i in range(n):
-        root = parent[i]
-        r = run_row[i]
-        z, y = r // ny, r % ny
-        if run_top[i] < 0 or z + 1 >= nz or opens[r + ny] == 0 or z <= lowest[root]:
-            continue
-        above = view[z + 1, y]
-        for x in range(x0[i], x1[i]):
-            if displaces[above[x] & 7]:
-                if n_src == src_flat.size:
-                    src_flat = _grow(src_flat, 2 * n_src)
-                    src_owner = _grow(src_owner, 2 * n_src)
-                src_flat[n_src] = r * nx + x
-                src_owner[n_src] = root
-                n_src += 1
+    exit_flat, exit_owner = np.empty(n_exits, dtype=np.int64), np.empty(n_exits, dtype=np.int64)
+    _row_exits(first, x0, x1, parent, top, nz, ny, nx, offsets, exit_flat, exit_owner, per_row)
+    lowest = np.full(parent.size, nz, dtype=np.int64)
+    for k in range(n_exits):
+        lowest[exit_owner[k]] = min(lowest[exit_owner[k]], exit_flat[k] // (ny * nx))
+    _row_sources(first, x0, x1, parent, top, lowest, nz, ny, nx, none, none, none, per_row)
+    offsets, n_src = _offsets(per_row)
     if n_src == 0:
         return False, none
+    src_flat, src_owner = np.empty(n_src, dtype=np.int64), np.empty(n_src, dtype=np.int64)
+    _row_sources(first, x0, x1, parent, top, lowest, nz, ny, nx, offsets, src_flat, src_owner,
+                 per_row)  # fmt: skip
 
-    src = _by_owner(src_flat[:n_src], src_owner[:n_src], ny, nx, nz, key, True)
-    ext = _by_owner(exit_flat[:n_exits], exit_owner[:n_exits], ny, nx, nz, key, False)
-    # decide every move on the grid as the pass found it, then swap
+    src = _by_owner(src_flat, src_owner, ny, nx, nz, key, True)
+    ext = _by_owner(exit_flat, exit_owner, ny, nx, nz, key, False)
+    return _pair_and_swap(view, displaces, key, jet_accept, src_flat, src_owner, src,
+                          exit_flat, exit_owner, ext)  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _pair_and_swap(view, displaces, key, jet_accept, src_flat, src_owner, src, exit_flat,
+                   exit_owner, ext):  # fmt: skip
+    """Pair the k-th source of each body (``src``: their order) with its k-th exit while the
+    source lies higher, decide every move on the grid as the pass found it, then swap."""
+    _, ny, nx = view.shape
+    n_src, n_exits = src.size, ext.size
     move_src = np.empty(min(n_src, n_exits), dtype=np.int64)
     move_exit = np.empty(min(n_src, n_exits), dtype=np.int64)
     moves = 0
@@ -303,13 +381,6 @@ def _level(view, material, displaces, key, jet_accept):
         view[ze, ye, xe] = v
         moved[2 * k], moved[2 * k + 1] = fs, fe
     return live, moved
-
-
-@numba.njit(cache=True)
-def _grow(a, size):
-    out = np.empty(size, dtype=a.dtype)
-    out[: a.size] = a
-    return out
 
 
 @numba.njit(cache=True)

@@ -275,8 +275,19 @@ fn is_fluid(c: At) -> bool {
     return c.inside && material(c.z, c.y, c.x) == P.material;
 }
 
+// The fluid's (or granular material's) flags from its record: bit m, material m is displaced
+// (entered). Every kernel that asks sets them first (load_flags).
+var<private> flags: u32;
+
+fn load_flags() {
+    flags = 0u;
+    for (var m = 0u; m < 8u; m++) {
+        flags |= select(0u, 1u << m, tables[P.table + m] != 0u);
+    }
+}
+
 fn displaces(m: u32) -> bool {
-    return tables[P.table + m] != 0u;
+    return ((flags >> m) & 1u) == 1u;
 }
 
 // The root of frame cell i's tree; a root's word is its own index, or ROOT with its fields.
@@ -389,6 +400,7 @@ fn displaced(c: At) -> bool {
 
 @compute @workgroup_size(64)
 fn lv_rest(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    load_flags();
     let b = listed_brick(wid);
     if (b == NONE) {
         return;
@@ -411,6 +423,7 @@ fn lv_rest(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_inde
 // over it.
 @compute @workgroup_size(64)
 fn lv_top(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    load_flags();
     let b = listed_brick(wid);
     if (b == NONE) {
         return;
@@ -450,6 +463,7 @@ fn owner_of(c: At) -> u32 {
 // changes while this runs).
 @compute @workgroup_size(64)
 fn lv_exits(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    load_flags();
     let b = listed_brick(wid);
     if (b == NONE) {
         return;
@@ -531,6 +545,7 @@ fn row_candidates(r: u32, fill: bool) {
 
 @compute @workgroup_size(64)
 fn lv_count(@builtin(global_invocation_id) gid: vec3<u32>) {
+    load_flags();
     if (gid.x >= rows_count()) {
         return;
     }
@@ -544,6 +559,7 @@ fn lv_count(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 @compute @workgroup_size(64)
 fn lv_fill(@builtin(global_invocation_id) gid: vec3<u32>) {
+    load_flags();
     if (gid.x < rows_count() && atomicLoad(&scratch[CTRL_NEEDED]) != 0u) {
         row_candidates(gid.x, true);
     }
@@ -811,6 +827,7 @@ fn partner(j: u32) -> u32 {
 // Per source place: does its pair move? (decided on the grid as the pass found it)
 @compute @workgroup_size(64)
 fn lv_decide(@builtin(global_invocation_id) gid: vec3<u32>) {
+    load_flags();
     let j = gid.x;
     if (j >= atomicLoad(&scratch[CTRL_SOURCES])) {
         return;
@@ -862,7 +879,7 @@ fn lv_end() {
 // --- sliding ----------------------------------------------------------------------------------
 
 fn enters(m: u32) -> bool {
-    return tables[P.table + m] != 0u;
+    return ((flags >> m) & 1u) == 1u;
 }
 
 fn limit(d: u32, j: u32) -> u32 {
@@ -880,17 +897,9 @@ fn steepness(d: u32, j: u32) -> i32 {
     return i32(tables[P.table + 136u + 8u * d + j]);
 }
 
-fn dy(d: u32) -> i32 {
-    return bitcast<i32>(tables[P.table + 200u + d]);
-}
-
-fn dx(d: u32) -> i32 {
-    return bitcast<i32>(tables[P.table + 208u + d]);
-}
-
 // The cell k columns from (z, y, x) toward direction d (`inside` false past the grid).
 fn toward(z: u32, y: u32, x: u32, d: u32, k: i32) -> At {
-    return at(z, u32(i32(y) + k * dy(d)), u32(i32(x) + k * dx(d)));
+    return at(z, u32(i32(y) + k * SLIDE_DY[d]), u32(i32(x) + k * SLIDE_DX[d]));
 }
 
 fn open(c: At) -> bool {
@@ -969,9 +978,11 @@ fn is_grain(c: At) -> bool {
     return c.inside && material(c.z, c.y, c.x) == P.material;
 }
 
-// Per cell of a listed brick: the move of a resting grain with an open neighbour, else 0.
+// Per grain of a listed brick: its move (a resting grain with an open neighbour), else 0 (only
+// grains' labels are read); the grains with a move are listed.
 @compute @workgroup_size(64)
 fn sl_moves(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    load_flags();
     let b = listed_brick(wid);
     if (b == NONE) {
         return;
@@ -979,11 +990,11 @@ fn sl_moves(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_ind
     let origin = brick_origin(b);
     for (var k = 0u; k < 8u; k++) {
         let c = brick_cell(origin, lid, k);
-        if (!c.inside) {
+        if (!is_grain(c)) {
             continue;
         }
         var code = 0u;
-        if (c.z > 0u && is_grain(c) && !enters(material(c.z - 1u, c.y, c.x))) {
+        if (c.z > 0u && !enters(material(c.z - 1u, c.y, c.x))) {  // resting
             var beside = false;  // a grain slides only past an open neighbour
             for (var d = 0u; d < 8u && !beside; d++) {
                 beside = open(toward(c.z, c.y, c.x, d, 1));

@@ -411,41 +411,59 @@ def _move_of(cells, base, enters, limits, by_steepness, dys, dxs, steps, key, z_
 
 @numba.njit(cache=True, parallel=True)
 def _scan_moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
-                z_origin, scan, brick, counts, offsets, grains, targets, hashes):  # fmt: skip
-    """Per row of bricks (of ``brick**3`` cells; ``scan`` sets those to look in): with
-    ``offsets`` empty, count into ``counts`` the resting grains with an open neighbour (the
-    grains that may move: cheap, no move is worked out); with them (where each row's room
-    starts), write the row's moves there and their number into ``counts``."""
+                z_origin, scan, brick, offsets, grains, targets, hashes, counts):  # fmt: skip
+    """Per row of bricks (of ``brick**3`` cells; ``scan`` sets those to look in), the moves
+    of its resting grains with an open neighbour, written from ``offsets[row]`` on (room
+    for every cell of its bricks), their number into ``counts[row]``.
+
+    A brick's layer is looked at through a bitmask of the open cells around it (``brick +
+    2`` rows of ``brick + 2`` bits), so a grain's eight neighbours cost a few bit operations
+    and a layer without a grain of the material costs one read per cell."""
     nz, ny, nx = cells.shape
     n_dirs = limits.shape[0]
     nbz, nby, nbx = scan.shape
-    fill = offsets.size > 0
     for row in numba.prange(nbz * nby):
-        if fill and counts[row] == 0:
-            continue
         bz, by = row // nby, row % nby
         steepness = np.empty(n_dirs)
         landings = np.empty(n_dirs, dtype=np.int64)
-        i = offsets[row] if fill else 0
+        around = np.empty(brick + 2, dtype=np.int64)  # bit j of row i: (y0 - 1 + i, x0 - 1 + j)
+        i = offsets[row]
+        y0 = by * brick
         for bx in range(nbx):
             if not scan[bz, by, bx]:
                 continue
+            x0 = bx * brick
+            y_end, x_end = min(ny, y0 + brick), min(nx, x0 + brick)
             for z in range(max(first, bz * brick, 1), min(nz, (bz + 1) * brick)):
-                for y in range(by * brick, min(ny, (by + 1) * brick)):
-                    for x in range(bx * brick, min(nx, (bx + 1) * brick)):
+                grains_here = False
+                for y in range(y0, y_end):
+                    for x in range(x0, x_end):
+                        grains_here |= cells[z, y, x] & 7 == material
+                if not grains_here:
+                    continue
+                any_open = 0
+                for r in range(brick + 2):
+                    y = y0 - 1 + r
+                    bits = 0
+                    if 0 <= y < ny:
+                        for c in range(brick + 2):
+                            x = x0 - 1 + c
+                            if 0 <= x < nx and enters[cells[z, y, x] & 7]:
+                                bits |= 1 << c
+                    around[r] = bits
+                    any_open |= bits
+                if any_open == 0:
+                    continue  # no grain of this layer has an open neighbour
+                for y in range(y0, y_end):
+                    r = y - y0 + 1
+                    for x in range(x0, x_end):
                         if cells[z, y, x] & 7 != material or enters[cells[z - 1, y, x] & 7]:
                             continue  # not a resting grain
-                        beside = False  # a grain slides only past an open neighbour
-                        for d in range(n_dirs):
-                            cy, cx = y + dys[d], x + dxs[d]
-                            if 0 <= cy < ny and 0 <= cx < nx and enters[cells[z, cy, cx] & 7]:
-                                beside = True
-                                break
-                        if not beside:
-                            continue
-                        if not fill:
-                            i += 1
-                            continue
+                        c = x - x0  # bits c .. c + 2 of rows r - 1 .. r + 1: the 3x3 around
+                        ring = ((around[r - 1] | around[r + 1]) >> c) & 7
+                        ring |= (around[r] >> c) & 5
+                        if ring == 0:
+                            continue  # a grain slides only past an open neighbour
                         target, h = _move_of(
                             cells, base, enters, limits, by_steepness, dys, dxs, steps, key,
                             z_origin, z, y, x, steepness, landings,
@@ -455,7 +473,7 @@ def _scan_moves(cells, base, material, enters, limits, by_steepness, dys, dxs, s
                             targets[i] = target
                             hashes[i] = h
                             i += 1
-        counts[row] = i - offsets[row] if fill else i
+        counts[row] = i - offsets[row]
 
 
 @numba.njit(cache=True)
@@ -475,16 +493,13 @@ def _moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps,
            z_origin, scan, brick):  # fmt: skip
     """:func:`moves`, for the grains in the bricks of ``brick**3`` cells that ``scan`` sets
     (``by_steepness[d]``: the distances ``k - 1`` by falling ``(limits[d, k - 1] + 1) / k``),
-    in parallel: room counted per row of bricks, then the moves worked out into it."""
-    args = (cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
-            z_origin, scan, brick)  # fmt: skip
-    counts = np.zeros(scan.shape[0] * scan.shape[1], dtype=np.int64)
-    none = np.empty(0, dtype=np.int64)
-    _scan_moves(*args, counts, none, none, none, none)
-    room = int(counts.sum())
-    if not room:
-        return none, none, none
-    offsets = np.cumsum(counts) - counts
-    grains, targets, hashes = (np.empty(room, dtype=np.int64) for _ in range(3))
-    _scan_moves(*args, counts, offsets, grains, targets, hashes)
+    in parallel per row of bricks, each into room for all its cells (untouched room costs
+    no memory), then packed."""
+    room = scan.reshape(scan.shape[0] * scan.shape[1], -1).sum(axis=1).astype(np.int64)
+    room *= brick**3
+    offsets = np.cumsum(room) - room
+    counts = np.zeros(room.size, dtype=np.int64)
+    grains, targets, hashes = (np.empty(int(room.sum()), dtype=np.int64) for _ in range(3))
+    _scan_moves(cells, base, material, enters, limits, by_steepness, dys, dxs, steps, key, first,
+                z_origin, scan, brick, offsets, grains, targets, hashes, counts)  # fmt: skip
     return _compact(grains, targets, hashes, offsets, counts)
