@@ -1,15 +1,19 @@
-"""The levelling pass in numba, for the backends that run it on the host (cpu, wgpu).
+"""The levelling pass in numba, for the backends that run it on the host (the cpu backend,
+and a GPU backend whose grid is too large for its device passes).
 
-It computes exactly what :func:`grainfall.backends.reference.level` specifies, in time and
-memory that grow with the fluid's runs and surfaces rather than with the grid:
+It computes exactly what :func:`grainfall.backends.reference.level` specifies, in time that
+grows with the fluid's runs and surfaces rather than with the grid:
 
-1. one parallel scan counts, for every row ``(z, y)``, the runs of the fluid along x and the
-   cells it displaces, and a second one records the runs;
-2. runs are joined into bodies with union-find (a body's root is its first run in C order,
-   which is the reference's numbering), row by row against the rows at ``y - 1`` and ``z - 1``;
-3. rows without displaceable cells hold no exit and lie under no source, so they are skipped;
-   of the rest, only exits below their body's highest source and sources above their body's
-   lowest exit can move, and only those are collected and sorted.
+1. two parallel scans find, per row ``(z, y)``, the runs along x of the fluid and of the
+   cells it displaces (*open* runs);
+2. fluid runs are joined into bodies with union-find (a body's root is its first run in C
+   order, which is the reference's numbering), row by row against the rows at ``y - 1`` and
+   ``z - 1``; whether a body rests, its highest source and whether it can move at all come
+   from cutting each run with the runs of the rows under and over it;
+3. per row in parallel, its open runs cut with the fluid runs beside them give the exits
+   (below their body's highest source), and its fluid runs cut with the open runs over them
+   the sources (above their body's lowest exit), in C order; only those can move, so only
+   those are put in order (:func:`_by_owner`) and paired.
 """
 
 from __future__ import annotations
