@@ -9,7 +9,10 @@ const VOID = 0;
 
 // scene.json of a bundle (grainfall/viewer/bundle.py) and its decoded files.
 export class PageSimulation {
-  constructor(device, shaders, scene, cells, table, quiet) {
+  // passes: false steps the block rules alone, to measure what the passes cost (`?passes=off`
+  // after the page's address; liquids then do not level nor heaps stand at their angle).
+  constructor(device, shaders, scene, cells, table, quiet, passes = true) {
+    this.passes = passes;
     this.scene = scene;
     this.seed = scene.seed;
     this.contract = scene.contract;
@@ -53,7 +56,9 @@ export class PageSimulation {
       this.grid.runBlocks(this.t, stop - this.t, this.seed, this.contract);
       const last = stop - 1;
       this.t = stop;
-      if (this.present.size && (last + 1) % every === 0) this.grid.runPass(last, this.seed, this.contract, this.present);
+      if (this.passes && this.present.size && (last + 1) % every === 0) {
+        this.grid.runPass(last, this.seed, this.contract, this.present);
+      }
       for (const source of this.sources) if (this.t % source.every === 0) await this.apply(source);
     }
   }
