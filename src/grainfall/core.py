@@ -176,15 +176,20 @@ def cell_hash(z, y, x, key: int):
 PERMUTE_MULTIPLIERS = (0x2545F491, 0x4F6CDD1D)
 
 
-def class_key(key: int, z: int, exits: bool) -> int:
-    """The key of :func:`permute` for the cells of one height ``z`` (in a fluid's frame) of the
-    levelling pass with ``key``: its sources, or with ``exits`` its exits."""
+def class_key(key: int, z, exits: bool):
+    """The key of :func:`permute` for the cells of one height ``z`` (in a fluid's frame; an
+    int or an int64 array) of the levelling pass with ``key``: its sources, or with
+    ``exits`` its exits."""
+    if isinstance(z, np.ndarray):
+        tag = mix32((z.astype(np.int64) << 1) | int(exits))
+        return mix32(tag ^ np.uint32(key & _U32)).astype(np.int64)
     return mix32((key ^ mix32((int(z) << 1) | int(exits))) & _U32)
 
 
-def permute(r, n: int, key: int):
-    """A keyed permutation of ``0 .. n - 1`` (``n >= 1``): the place of ``r`` (an int or an
-    int64 array of values below ``n``) in the order it defines.
+def permute(r, n, key):
+    """A keyed permutation of ``0 .. n - 1`` (``n >= 1``): the place of ``r`` (a value below
+    ``n``) in the order it defines. ``r``, ``n`` and ``key`` are ints, or int64 arrays of one
+    shape (each element with its own ``n`` and key).
 
     Two rounds of ``x = ((x ^ k) * odd) mod 2**m; x ^= x >> ceil(m / 2)`` (``k`` the key, then
     its high half) make a bijection of ``0 .. 2**m - 1`` for the least ``m`` with
@@ -192,28 +197,36 @@ def permute(r, n: int, key: int):
     ``n`` (cycle walking), which makes a bijection of ``0 .. n - 1``. Only 32-bit arithmetic,
     so that every language computes it alike.
     """
-    m = (int(n) - 1).bit_length()
-    mask = (1 << m) - 1
-    shift = (m + 1) // 2
-    keys = (key & _U32, (key >> 16) & _U32)
-
-    def rounds(x):
-        for k, odd in zip(keys, PERMUTE_MULTIPLIERS, strict=True):
-            x = ((x ^ k) * odd) & mask
-            x ^= x >> shift
-        return x
-
-    if isinstance(r, np.ndarray):
-        p = rounds(r.astype(np.int64))
-        beyond = np.flatnonzero(p >= n)
-        while beyond.size:
-            p[beyond] = rounds(p[beyond])
-            beyond = beyond[p[beyond] >= n]
+    if not isinstance(r, np.ndarray):
+        m = (int(n) - 1).bit_length()
+        mask, shift = (1 << m) - 1, (m + 1) // 2
+        p = _permute_rounds(int(r), mask, shift, key & _U32, (key >> 16) & _U32)
+        while p >= n:
+            p = _permute_rounds(p, mask, shift, key & _U32, (key >> 16) & _U32)
         return p
-    p = rounds(int(r))
-    while p >= n:
-        p = rounds(p)
+    r, n, key = np.broadcast_arrays(np.asarray(r, np.int64), np.asarray(n, np.int64),
+                                    np.asarray(key, np.int64))  # fmt: skip
+    m = np.zeros(n.shape, dtype=np.int64)
+    rest = n - 1
+    while rest.any():
+        m += rest > 0
+        rest = rest >> 1
+    mask, shift = (np.int64(1) << m) - 1, (m + 1) // 2
+    low, high = key & _U32, (key >> 16) & _U32
+    p = _permute_rounds(r, mask, shift, low, high)
+    beyond = np.flatnonzero(p >= n)
+    while beyond.size:
+        p[beyond] = _permute_rounds(p[beyond], mask[beyond], shift[beyond], low[beyond],
+                                    high[beyond])  # fmt: skip
+        beyond = beyond[p[beyond] >= n[beyond]]
     return p
+
+
+def _permute_rounds(x, mask, shift, low, high):
+    for k, odd in ((low, PERMUTE_MULTIPLIERS[0]), (high, PERMUTE_MULTIPLIERS[1])):
+        x = ((x ^ k) * odd) & mask
+        x ^= x >> shift
+    return x
 
 
 def class_places(owner: np.ndarray, z: np.ndarray, key: int, exits: bool) -> np.ndarray:
@@ -221,15 +234,14 @@ def class_places(owner: np.ndarray, z: np.ndarray, key: int, exits: bool) -> np.
     ``(k,)``) sorted by owner, then height, and in C order within one ``(owner, z)`` class;
     the cell numbered ``r`` of a class of ``n`` takes place :func:`permute` ``(r, n, k)``,
     ``k`` the :func:`class_key` of its height. int64, ``(k,)``."""
-    within = np.empty(z.size, dtype=np.int64)
     if not z.size:
-        return within
+        return np.empty(0, dtype=np.int64)
     first = np.ones(z.size, dtype=bool)
     first[1:] = (np.diff(owner) != 0) | (np.diff(z) != 0)
     starts = np.flatnonzero(first)
-    for a, b in zip(starts, np.r_[starts[1:], z.size], strict=True):
-        within[a:b] = permute(np.arange(b - a), b - a, class_key(key, int(z[a]), exits))
-    return within
+    sizes = np.diff(np.r_[starts, z.size])
+    start = np.repeat(starts, sizes)
+    return permute(np.arange(z.size) - start, np.repeat(sizes, sizes), class_key(key, z, exits))
 
 
 def jet_bits(h):
