@@ -14,8 +14,8 @@ the paper's rules).
 
 Then the sorted ``layers`` (run until every brick sleeps): steps/s with sparse stepping
 against every block stepped, on the cpu backend; and the page on the browser's WebGPU
-adapter (Debian's headless Chromium: SwiftShader), bowl, steps/s with the passes against
-``?passes=off``.
+adapter (Debian's headless Chromium: SwiftShader), bowl, its block steps' and passes' time as
+above (``PageSimulation.timing``).
 
     python benchmarks/passes.py                          # cpu and wgpu at 96^3 and 128^3
     python benchmarks/passes.py --backends cpu --sizes 64 --steps 200 --no-page
@@ -113,39 +113,47 @@ def sorted_layers(n: int) -> tuple[float, float, int]:
     return rates[0], rates[1], t
 
 
-def page_rates(n: int, seconds: float) -> str:
-    """Steps/s of the bowl on the page's WebGPU with the passes and with ``?passes=off``."""
+#: Run on the page: the block steps' and the passes' time over ``seconds``, each part waited
+#: for (at 128^3 a wait costs far less than either part there).
+PAGE_TIMING = """async (seconds) => {
+  const sim = grainfall.source.sim;
+  sim.timing = { blocks: 0, passes: 0 };
+  const t0 = sim.t, start = performance.now();
+  await new Promise((resolve) => setTimeout(resolve, 1000 * seconds));
+  const elapsed = performance.now() - start, timing = sim.timing;
+  sim.timing = null;
+  return { steps: sim.t - t0, elapsed, blocks: timing.blocks, passes: timing.passes };
+}"""
+
+
+def page_split(n: int, seconds: float) -> str:
+    """The bowl on the page's WebGPU: the passes' share of the time, as :func:`split`."""
     from playwright.sync_api import sync_playwright
 
     from grainfall.viewer.server import Viewer, ViewerServer
     from viewer import ARGS  # benchmarks/viewer.py: Debian's Chromium with WebGPU
 
-    rates = {}
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
-        for query in ("", "?passes=off"):
-            server = ViewerServer(Viewer(scenes.builtin("bowl", n), backend="cpu"), port=0)
-            url = server.start_in_thread()
-            page = browser.new_page(viewport={"width": 640, "height": 400})
-            try:
-                page.goto(url + query)
-                page.wait_for_function("grainfall.error || grainfall.framesDrawn > 0",
-                                       timeout=180_000)  # fmt: skip
-                if page.evaluate("grainfall.mode") != "webgpu":
-                    return f"page: not run ({page.evaluate('grainfall.error')})"
-                time.sleep(1.0)
-                t0, start = page.evaluate("grainfall.source.sim.t"), time.perf_counter()
-                time.sleep(seconds)
-                t1 = page.evaluate("grainfall.source.sim.t")
-                rates[query] = (t1 - t0) / (time.perf_counter() - start)
-            finally:
-                page.close()
-                server.stop_thread()
-        browser.close()
-    with_passes, without = rates[""], rates["?passes=off"]
+        server = ViewerServer(Viewer(scenes.builtin("bowl", n), backend="cpu"), port=0)
+        url = server.start_in_thread()
+        page = browser.new_page(viewport={"width": 640, "height": 400})
+        try:
+            page.goto(url)
+            page.wait_for_function("grainfall.error || grainfall.framesDrawn > 0",
+                                   timeout=180_000)  # fmt: skip
+            if page.evaluate("grainfall.mode") != "webgpu":
+                return f"page: not run ({page.evaluate('grainfall.error')})"
+            r = page.evaluate(PAGE_TIMING, seconds)
+        finally:
+            page.close()
+            server.stop_thread()
+            browser.close()
+    blocks, passes = r["blocks"], r["passes"]
     return (
-        f"page (WebGPU on SwiftShader), bowl {n}^3: {with_passes:.1f} steps/s with the passes, "
-        f"{without:.1f} without: {with_passes / without:.2f}"
+        f"page (WebGPU on SwiftShader), bowl {n}^3, {r['steps']} steps from the start: block "
+        f"steps {blocks / 1e3:.2f} s, passes {passes / 1e3:.2f} s: {blocks / (blocks + passes):.2f}"
+        f" ({1e3 * r['steps'] / r['elapsed']:.1f} steps/s, each part waited for)"
     )
 
 
@@ -185,7 +193,7 @@ def main() -> None:
         sparse, dense, t = sorted_layers(n)
         print(f"   {n}^3 (asleep at step {t}): {sparse:.0f} / {dense:.1f} = {sparse / dense:.0f}x")
     if not args.no_page:
-        print("\n3. " + page_rates(args.page_size, seconds=8.0))
+        print("\n3. " + page_split(args.page_size, seconds=8.0))
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ class Material:
             into a fluid cell of lower density. Densities of a table's mobile materials must
             be distinct.
         color: display colour, ``(r, g, b, a)`` with each in 0..255 (``a`` 255 is opaque).
-        mobility: probability, in (0, 1], that a possible sideways move (toppling, spreading)
+        mobility: probability, in (0, 1], that a possible sideways move (toppling)
             of this material happens in a step. Falling is always certain.
         repose: for a granular material, its angle of repose in degrees
             (:data:`REPOSE_RANGE`): it then does not topple in the block rules, and the

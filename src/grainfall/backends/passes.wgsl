@@ -187,6 +187,21 @@ fn holds(bz: u32, by: u32, bx: u32) -> bool {
     return (state & (1u << (HOLDS_SHIFT + P.material))) != 0u;
 }
 
+// Whether the brick, or one beside it in its layer of bricks, may hold a material the grains
+// enter: a grain slides only past an open neighbour in its own layer.
+fn open_beside(bz: u32, by: u32, bx: u32) -> bool {
+    load_flags();
+    for (var y = max(by, 1u) - 1u; y <= min(by + 1u, G.nbry - 1u); y++) {
+        for (var x = max(bx, 1u) - 1u; x <= min(bx + 1u, G.nbrx - 1u); x++) {
+            let held = atomicLoad(&bricks[(bz * G.nbry + y) * G.nbrx + x]) >> HOLDS_SHIFT;
+            if ((held & flags) != 0u) {
+                return true;
+            }
+        }
+    }
+    return false;
+}
+
 fn lately_changed(bz: u32, by: u32, bx: u32) -> bool {
     return (atomicLoad(&bricks[(bz * G.nbry + by) * G.nbrx + bx]) & (AWAKE | MARKED)) != 0u;
 }
@@ -194,8 +209,9 @@ fn lately_changed(bz: u32, by: u32, bx: u32) -> bool {
 // Per brick: is it in the work set? A fluid's set: within one brick of a brick that may hold
 // the fluid (its cells, their exits and the cells under those), and the pass is needed when
 // one of them changed since the fluid's last pass. A granular material's: bricks that may hold
-// it with a brick awake lately level with them or up to `below` bricks under, and one brick
-// beside (what its grains read, and the grains whose moves make them wait, lie there).
+// it and, beside them in their layer, a material it enters, with a brick awake lately level
+// with them or up to `below` bricks under, and one brick beside (what its grains read, and the
+// grains whose moves make them wait, lie there).
 @compute @workgroup_size(64)
 fn list(@builtin(global_invocation_id) gid: vec3<u32>) {
     let b = gid.x;
@@ -219,7 +235,7 @@ fn list(@builtin(global_invocation_id) gid: vec3<u32>) {
         if (member && (state & changed) != 0u) {
             atomicStore(&scratch[CTRL_NEEDED], 1u);
         }
-    } else if (!member && holds(bz, by, bx)) {  // a granular material
+    } else if (!member && holds(bz, by, bx) && open_beside(bz, by, bx)) {  // a granular one
         for (var z = max(bz, P.below) - P.below; z <= bz && !member; z++) {
             for (var y = max(by, 1u) - 1u; y <= min(by + 1u, G.nbry - 1u) && !member; y++) {
                 for (var x = max(bx, 1u) - 1u; x <= min(bx + 1u, G.nbrx - 1u) && !member; x++) {

@@ -54,7 +54,7 @@ def outflow(width=16, depth=32, hole=2, floor=4, window=200, backend="auto", see
 
 def experiment(quick: bool = False, backend: str = "auto") -> Result:
     heads, rates = outflow(depth=32, hole=2, backend=backend)  # cheap: quick too
-    keep = heads >= 2  # the last layers leave by spreading, not by pressure
+    keep = heads >= 2  # under two layers of head, the film flows to the hole: not Torricelli
     hole = 2
     gravity = hole * hole / 2  # the lattice passes at most half a cell per column per step
     h, q = heads[keep], rates[keep]

@@ -44,8 +44,7 @@ export class LocalSource {
   constructor(handlers, gpu, bundle) {
     this.mode = "webgpu";
     this.handlers = handlers;
-    const passes = new URLSearchParams(location.search).get("passes") !== "off";
-    this.sim = new PageSimulation(gpu.device, bundle.shaders, bundle.scene, bundle.cells, bundle.table, bundle.quiet, passes);
+    this.sim = new PageSimulation(gpu.device, bundle.shaders, bundle.scene, bundle.cells, bundle.table, bundle.quiet);
     const scene = bundle.scene;
     this.info = { type: "info", mode: "live", grid: scene.grid, backend: `${gpu.name} (on the page)`,
       materials: scene.materials, frames: null, steps: null, name: scene.name };

@@ -9,10 +9,10 @@ const VOID = 0;
 
 // scene.json of a bundle (grainfall/viewer/bundle.py) and its decoded files.
 export class PageSimulation {
-  // passes: false steps the block rules alone, to measure what the passes cost (`?passes=off`
-  // after the page's address; liquids then do not level nor heaps stand at their angle).
-  constructor(device, shaders, scene, cells, table, quiet, passes = true) {
-    this.passes = passes;
+  constructor(device, shaders, scene, cells, table, quiet) {
+    // null, or {blocks, passes}: milliseconds step() adds to, waiting for the GPU after each
+    // part (to measure what the passes cost: benchmarks/passes.py)
+    this.timing = null;
     this.scene = scene;
     this.seed = scene.seed;
     this.contract = scene.contract;
@@ -53,14 +53,23 @@ export class PageSimulation {
       let stop = end;
       if (this.present.size) stop = Math.min(stop, this.t + every - (this.t % every));
       for (const s of this.sources) stop = Math.min(stop, this.t + s.every - (this.t % s.every));
-      this.grid.runBlocks(this.t, stop - this.t, this.seed, this.contract);
+      await this.timed("blocks", () => this.grid.runBlocks(this.t, stop - this.t, this.seed, this.contract));
       const last = stop - 1;
       this.t = stop;
-      if (this.passes && this.present.size && (last + 1) % every === 0) {
-        this.grid.runPass(last, this.seed, this.contract, this.present);
+      if (this.present.size && (last + 1) % every === 0) {
+        await this.timed("passes", () => this.grid.runPass(last, this.seed, this.contract, this.present));
       }
       for (const source of this.sources) if (this.t % source.every === 0) await this.apply(source);
     }
+  }
+
+  // Submit `work`; with timing on, wait for the GPU and add the time to `timing[part]`.
+  async timed(part, work) {
+    const start = performance.now();
+    work();
+    if (!this.timing) return;
+    await this.grid.device.queue.onSubmittedWorkDone();
+    this.timing[part] += performance.now() - start;
   }
 
   async apply(source) {
