@@ -145,8 +145,10 @@ def _pingpong(comm, largest: int) -> list[tuple[int, float]]:
 
 def launch(args, processes: int, fill: str) -> dict:
     command = [
+        # unbound: one process gets every core, as a plain Simulation beside it does
         shutil.which("mpirun") or "mpirun", "-n", str(processes), "--oversubscribe",
-        sys.executable, __file__, "--worker", "--fill", fill, "--side", str(args.side),
+        "--bind-to", "none", sys.executable, __file__, "--worker", "--fill", fill,
+        "--side", str(args.side),
         "--layers", str(args.layers), "--steps", str(args.steps), "--warm", str(args.warm),
         "--backend", args.backend,
     ]  # fmt: skip

@@ -6,17 +6,23 @@ every process agrees on what the whole grid would say. Per fluid (in the fluid's
 sees the grid upside down):
 
 1. each process labels the bodies within its layers, a stretch of layers at a time
-   (:func:`grainfall.core.stretches`); a label's provisional name is the flat index (C order,
-   whole grid) of its first cell. The layers beside a slab come from its neighbours, and the
-   names of their bodies at the shared face; every process gathers the pairs of names that
-   touch across faces between stretches and slabs and joins them (the same union on every
-   process).
-   A body's name is then its first cell in C order: the reference's numbering;
+   (:func:`grainfall.core.stretches`; union-find in numba, every link to the smaller index,
+   so a component's root is its first cell); a component's provisional name is the flat
+   index (C order, whole grid) of that cell. The layers beside a slab come from its
+   neighbours, and the names of their bodies at the shared face; every process gathers the
+   pairs of names that touch across faces between stretches and slabs and joins them (the
+   same union on every process). A body's name is then its first cell in C order: the
+   reference's numbering;
 2. which bodies rest is gathered the same way (a short list of names);
-3. every layer belongs to one process, so the count of each body's sources and exits at each
+3. one numba pass per stretch finds the sources (cells of a resting body under a displaced
+   cell) and the exits (displaced cells beside a body, owned by the lowest name beside them)
+   in C order; a body's highest source and then its lowest exit are gathered, and only the
+   exits below the one and the sources above the other can move (the host pass's filter);
+4. every layer belongs to one process, so the count of each body's sources and exits at each
    height (gathered: a body-by-height table) gives every cell its place in its body's order:
-   the sources above it, then its rank among the cells of its own layer (hash, then C order);
-4. the ``i``-th source and the ``i``-th exit of a body are paired; both processes find the
+   the sources above it, then its place within its own height (a keyed shuffle of the C order,
+   :func:`~grainfall.core.class_places`);
+5. the ``i``-th source and the ``i``-th exit of a body are paired; both processes find the
    pair from the tables, the exit's process decides whether the move happens (the jet rule
    needs the cell under the exit), and one all-to-all carries each side's cell to the other.
 """
@@ -26,8 +32,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -47,7 +53,6 @@ from ..rules import Levelling, Rules
 from .parts import Part
 
 _NONE = np.int64(1) << 62
-_FACES = ndimage.generate_binary_structure(3, 1)
 #: Bits for a height in the keys of :class:`_Order` (grids up to 2**23 layers).
 _Z_BITS = 24
 
@@ -225,17 +230,145 @@ def _table(body: np.ndarray, z: np.ndarray) -> np.ndarray:
     return np.stack([body[starts], z[starts], counts], axis=1).astype(np.int64)
 
 
-def _first_cells(labels: np.ndarray, body: np.ndarray, count: int) -> np.ndarray:
-    """The flat index (C order) of the first cell of each label ``1 .. count``.
+@numba.njit(cache=True, inline="always")
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
 
-    ``ndimage.label`` numbers labels in the order their first cells come in C order, so a
-    label's first cell is where the running maximum of the labels met grows."""
-    flat = np.flatnonzero(body)
-    met = labels.ravel()[flat]
-    grows = np.r_[True, met[1:] > np.maximum.accumulate(met)[:-1]] if met.size else met > 0
-    if not np.array_equal(met[grows], np.arange(1, count + 1)):  # not that order after all
-        return flat[np.unique(met, return_index=True)[1]]
-    return flat[grows]
+
+@numba.njit(cache=True)
+def _roots(material, fluid):
+    """Per cell of ``material`` (``uint8``, ``(k, ny, nx)``) its component's root among the
+    6-connected cells of ``fluid`` (the component's first cell, a flat index), -1 elsewhere:
+    int64, flat."""
+    _, ny, nx = material.shape
+    flat = material.ravel()
+    parent = np.full(flat.size, -1, dtype=np.int64)
+    for i in range(flat.size):
+        if flat[i] != fluid:
+            continue
+        parent[i] = i
+        x, y = i % nx, (i // nx) % ny
+        for j, beside in ((i - 1, x > 0), (i - nx, y > 0), (i - ny * nx, i >= ny * nx)):
+            if beside and flat[j] == fluid:
+                a, b = _find(parent, i), _find(parent, j)
+                if a != b:  # the larger root under the smaller: a root is the first cell
+                    parent[max(a, b)] = min(a, b)
+    for i in range(flat.size):
+        if parent[i] >= 0:
+            parent[i] = _find(parent, i)
+    return parent
+
+
+@numba.njit(cache=True)
+def _resting_roots(material, under, roots, fluid, displaces):
+    """The roots (sorted) of the components that rest on something: a cell over what is
+    neither the fluid nor displaced (``under``: the layer under the first one)."""
+    _, ny, nx = material.shape
+    layer = ny * nx
+    m, below = material.ravel(), under.ravel()
+    rests = np.zeros(roots.size, dtype=np.bool_)
+    for i in range(roots.size):
+        if roots[i] < 0:
+            continue
+        support = below[i] if i < layer else m[i - layer]
+        if support != fluid and not displaces[support]:
+            rests[roots[i]] = True
+    return np.flatnonzero(rests)
+
+
+@numba.njit(cache=True, parallel=True)
+def _candidates(material, under, over, names, under_names, over_names, rests, fluid, displaces):
+    """Sources (the cells of a resting body, ``rests`` per cell, under a displaced cell) and
+    exits (displaced cells beside a body: the lowest name beside them owns them) of a stretch,
+    in C order: ``(source flat indices, source names, exit flat indices, exit owners, exit
+    over a displaced cell)``; ``under``/``over`` and their names: the layers beside it. In
+    parallel over layers, each into room for a whole layer, then packed."""
+    k, ny, nx = material.shape
+    layer = ny * nx
+    m, below_layer, above_layer = material.ravel(), under.ravel(), over.ravel()
+    sources = np.empty(m.size, dtype=np.int64)
+    source_names = np.empty(m.size, dtype=np.int64)
+    exits = np.empty(m.size, dtype=np.int64)
+    owners = np.empty(m.size, dtype=np.int64)
+    over_open = np.empty(m.size, dtype=np.bool_)
+    counts = np.zeros((k, 2), dtype=np.int64)
+    for z in numba.prange(k):
+        n_src = n_exit = z * layer
+        for i in range(z * layer, (z + 1) * layer):
+            y, x = (i // nx) % ny, i % nx
+            above = above_layer[i % layer] if z == k - 1 else m[i + layer]
+            if m[i] == fluid:
+                if rests[i] and displaces[above]:
+                    sources[n_src], source_names[n_src] = i, names[i]
+                    n_src += 1
+                continue
+            if not displaces[m[i]]:
+                continue
+            owner = _NONE
+            if x > 0:
+                owner = min(owner, names[i - 1])
+            if x + 1 < nx:
+                owner = min(owner, names[i + 1])
+            if y > 0:
+                owner = min(owner, names[i - nx])
+            if y + 1 < ny:
+                owner = min(owner, names[i + nx])
+            owner = min(owner, under_names[i % layer] if z == 0 else names[i - layer])
+            owner = min(owner, over_names[i % layer] if z == k - 1 else names[i + layer])
+            if owner != _NONE:
+                below = below_layer[i % layer] if z == 0 else m[i - layer]
+                exits[n_exit], owners[n_exit], over_open[n_exit] = i, owner, displaces[below]
+                n_exit += 1
+        counts[z, 0], counts[z, 1] = n_src - z * layer, n_exit - z * layer
+    total_src, total_exit = counts[:, 0].sum(), counts[:, 1].sum()
+    out = (np.empty(total_src, np.int64), np.empty(total_src, np.int64),
+           np.empty(total_exit, np.int64), np.empty(total_exit, np.int64),
+           np.empty(total_exit, np.bool_))  # fmt: skip
+    at_src = at_exit = 0
+    for z in range(k):
+        for j in range(counts[z, 0]):
+            out[0][at_src + j], out[1][at_src + j] = (
+                sources[z * layer + j],
+                source_names[z * layer + j],
+            )
+        for j in range(counts[z, 1]):
+            e = z * layer + j
+            out[2][at_exit + j], out[3][at_exit + j], out[4][at_exit + j] = (
+                exits[e],
+                owners[e],
+                over_open[e],
+            )
+        at_src += counts[z, 0]
+        at_exit += counts[z, 1]
+    return out
+
+
+def _per_name(names: np.ndarray, values: np.ndarray, reduce, comm) -> Callable:
+    """A function giving, for names, the ``reduce`` (``np.maximum`` or ``np.minimum``) of the
+    values every process found for them (collective; -1, or ``_NONE`` for a minimum, for a
+    name none found)."""
+    fill = -1 if reduce is np.maximum else _NONE
+
+    def reduced(names, values):
+        keys, at = np.unique(names, return_inverse=True)
+        best = np.full(keys.size, fill, dtype=np.int64)
+        reduce.at(best, at, values)
+        return keys, best
+
+    keys, best = reduced(names, values)  # here first: one pair per body to gather
+    pairs = _gather(comm, np.stack([keys, best], axis=1).reshape(-1, 2))
+    keys, best = reduced(pairs[:, 0], pairs[:, 1])
+
+    def lookup(queried: np.ndarray) -> np.ndarray:
+        if not keys.size:
+            return np.full(queried.shape, fill, dtype=np.int64)
+        where = np.minimum(np.searchsorted(keys, queried), keys.size - 1)
+        return np.where(keys[where] == queried, best[where], fill)
+
+    return lookup
 
 
 def _level_fluid(slab: Slab, part, parts, nz, fluid: Levelling, key: int, comm) -> None:
@@ -272,34 +405,27 @@ def _level_fluid(slab: Slab, part, parts, nz, fluid: Levelling, key: int, comm) 
                 out[here] = read(a, b)[z[here] - a, y[here], x[here]]
         return out
 
-    def labelled(material):
-        body = material == fluid.material
-        labels, count = ndimage.label(body, _FACES)
-        return body, labels, count
-
-    # 1. bodies, a stretch of layers at a time: labels named by their first cell, joined
+    # 1. bodies, a stretch of layers at a time: components named by their first cell, joined
     # across the faces between stretches and between slabs; which of them rest (on the
-    # floor, or on what is neither the fluid nor displaced). Only the names of each label
-    # and the slab's two faces are kept: each stretch is labelled again in step 2.
+    # floor, or on what is neither the fluid nor displaced). Only the names of each
+    # stretch's roots and the slab's two faces are kept: each stretch is labelled again in 3.
     provisional, pairs, resting_names = [], [], []
     slab_bottom = previous_top = None
     for a, b in spans:
         material, under, _ = around(a, b)
-        body, labels, count = labelled(material)
-        names = np.r_[_NONE, (frame.z0 + a) * layer + _first_cells(labels, body, count)]
-        bottom = names[labels[0]]
+        roots = _roots(material, fluid.material)
+        base = (frame.z0 + a) * layer
+        provisional.append(base + np.unique(roots[roots >= 0]))
+        names = np.where(roots >= 0, base + roots, _NONE)
+        bottom = names[:layer].reshape(first.shape)
         if previous_top is None:
             slab_bottom = bottom
         else:  # touching the stretch below
             touching = (bottom != _NONE) & (previous_top != _NONE)
             pairs.append(_pairs(bottom[touching], previous_top[touching]))
-        previous_top = names[labels[-1]]
-        support = np.concatenate([under[None], material[:-1]])
-        rests = body & ~((support == fluid.material) | fluid.displaces[support])
-        label_rests = np.zeros(count + 1, dtype=bool)
-        label_rests[labels[rests]] = True
-        resting_names.append(names[label_rests])
-        provisional.append(names)
+        previous_top = names[-layer:].reshape(first.shape)
+        resting_names.append(base + _resting_roots(material, under, roots, fluid.material,
+                                                   fluid.displaces))  # fmt: skip
     from_below, from_above = _swap(comm, frame, slab_bottom, previous_top, _NONE)
     touching = (slab_bottom != _NONE) & (from_below != _NONE)
     pairs.append(_pairs(slab_bottom[touching], from_below[touching]))
@@ -312,45 +438,51 @@ def _level_fluid(slab: Slab, part, parts, nz, fluid: Levelling, key: int, comm) 
         return (resting[at] == n) if resting.size else np.zeros(n.shape, dtype=bool)
 
     def named(i: int):
-        """Stretch ``i``: materials around it, body mask, labels and cell names."""
+        """Stretch ``i``: materials around it, its cells' names (``_NONE`` off the fluid)
+        and whether each lies in a resting body."""
         material, under, over = around(*spans[i])
-        body, labels, _ = labelled(material)
-        body_names = resolve(provisional[i])
-        return material, under, over, body, labels, body_names, body_names[labels]
+        roots = _roots(material, fluid.material)
+        base = (frame.z0 + spans[i][0]) * layer
+        name_of = np.full(roots.size + 1, _NONE, dtype=np.int64)  # by root; the last: none
+        rests_of = np.zeros(roots.size + 1, dtype=bool)
+        name_of[provisional[i] - base] = resolve(provisional[i])
+        rests_of[provisional[i] - base] = rests(name_of[provisional[i] - base])
+        return material, under, over, name_of[roots], rests_of[roots]
 
-    # 2. sources (resting cells under a displaceable cell) and exits (displaceable cells
-    # whose lowest-numbered neighbouring body rests), a stretch at a time, in C order; the
-    # next stretch is labelled one ahead, for the names over this one's top layer
-    sources, exits = [], []
+    # 2. sources and exits, a stretch at a time, in C order; the next stretch is labelled one
+    # ahead, for the names over this one's top layer
+    found = []
     below_names, ahead = from_below, named(0)
     for i, (a, _) in enumerate(spans):
-        material, under, over, body, labels, body_names, names = ahead
+        material, under, over, names, rest_cells = ahead
         ahead = named(i + 1) if i + 1 < len(spans) else None
-        above_names = ahead[-1][0] if ahead else from_above
-        open_ = fluid.displaces[material]
-        above = np.concatenate([open_[1:], fluid.displaces[over][None]])
-        found = np.nonzero(body & above & rests(body_names)[labels])
-        sources.append((names[found], found[0] + a, found[1], found[2]))
-        nearest = np.full(names.shape, _NONE, dtype=np.int64)
-        np.minimum(nearest[1:], names[:-1], out=nearest[1:])
-        np.minimum(nearest[:-1], names[1:], out=nearest[:-1])
-        np.minimum(nearest[0], below_names, out=nearest[0])
-        np.minimum(nearest[-1], above_names, out=nearest[-1])
-        np.minimum(nearest[:, 1:], names[:, :-1], out=nearest[:, 1:])
-        np.minimum(nearest[:, :-1], names[:, 1:], out=nearest[:, :-1])
-        np.minimum(nearest[:, :, 1:], names[:, :, :-1], out=nearest[:, :, 1:])
-        np.minimum(nearest[:, :, :-1], names[:, :, 1:], out=nearest[:, :, :-1])
-        candidate = open_ & (nearest != _NONE)
-        candidate[candidate] = rests(nearest[candidate])
-        found = np.nonzero(candidate)
-        # an open exit lies over a displaceable cell (the jet rule)
-        support = np.concatenate([under[None], material[:-1]])
-        over_open = fluid.displaces[support][found]
-        exits.append((nearest[found], found[0] + a, found[1], found[2], over_open))
-        below_names = names[-1]
-    s_body, s_z, s_y, s_x = (np.concatenate(c) for c in zip(*sources, strict=True))
-    e_body, e_z, e_y, e_x, e_open = (np.concatenate(c) for c in zip(*exits, strict=True))
-    s_z, e_z = s_z + frame.z0, e_z + frame.z0
+        above_names = ahead[3][:layer] if ahead else from_above.ravel()
+        parts = _candidates(material, under, over, names, below_names.ravel(), above_names,
+                            rest_cells, fluid.material, fluid.displaces)  # fmt: skip
+        found.append((a, parts))
+        below_names = names[-layer:]
+
+    def coordinates(a: int, flat: np.ndarray):
+        z, rest = np.divmod(flat, layer)
+        return z + a + frame.z0, rest // first.shape[1], rest % first.shape[1]
+
+    s_z, s_y, s_x = (np.concatenate(c) for c in zip(*(coordinates(a, p[0]) for a, p in found),
+                                                      strict=True))  # fmt: skip
+    e_z, e_y, e_x = (np.concatenate(c) for c in zip(*(coordinates(a, p[2]) for a, p in found),
+                                                      strict=True))  # fmt: skip
+    s_body = np.concatenate([p[1] for _, p in found])
+    e_body = np.concatenate([p[3] for _, p in found])
+    e_open = np.concatenate([p[4] for _, p in found])
+    # only exits of resting bodies below their highest source, and sources above their
+    # body's lowest exit, can move (whole heights of a body: the order of the rest stays)
+    keep = rests(e_body)
+    e_body, e_z, e_y, e_x, e_open = (v[keep] for v in (e_body, e_z, e_y, e_x, e_open))
+    top = _per_name(s_body, s_z, np.maximum, comm)
+    keep = e_z < top(e_body)
+    e_body, e_z, e_y, e_x, e_open = (v[keep] for v in (e_body, e_z, e_y, e_x, e_open))
+    lowest = _per_name(e_body, e_z, np.minimum, comm)
+    keep = s_z > lowest(s_body)
+    s_body, s_z, s_y, s_x = (v[keep] for v in (s_body, s_z, s_y, s_x))
 
     # 3. each cell's place in its body's order
     order, _, s_within = _ordered(s_body, s_z, s_y, s_x, key, True)
