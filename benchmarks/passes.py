@@ -174,7 +174,7 @@ def main() -> None:
     print("   bytes between host and device per step after the first pass: cells (what the")
     print("   sources' regions allow) and control; the block rules alone (the paper's rules)\n")
     header = (f"   {'backend':<8}{'scene':<11}{'n':>4}{'steps':>6}{'blocks s':>10}"
-              f"{'passes s':>10}{'ratio':>7}{'cells B/step':>15}{'control B/step':>16}"
+              f"{'passes s':>10}{'ratio':>7}{'cells B/step':>18}{'control B/step':>16}"
               f"{'paper steps/s':>15}")  # fmt: skip
     print(header)
     for backend in chosen:
@@ -186,7 +186,7 @@ def main() -> None:
                 ratio = r["blocks"] / max(1e-12, r["blocks"] + r["passes"])
                 cells = f"{r['cells_per_step']:.0f} ({r['allowed_per_step']:.0f})"
                 print(f"   {backend:<8}{name:<11}{n:>4}{steps:>6}{r['blocks']:>10.3f}"
-                      f"{r['passes']:>10.3f}{ratio:>7.2f}{cells:>15}{r['control_per_step']:>16.0f}"
+                      f"{r['passes']:>10.3f}{ratio:>7.2f}{cells:>18}{r['control_per_step']:>16.0f}"
                       f"{paper:>15.1f}")  # fmt: skip
     print("\n2. the sorted `layers` asleep: cpu, steps/s sparse / dense")
     for n in args.layers_sizes:
