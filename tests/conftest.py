@@ -70,3 +70,51 @@ def output_dir(request):
     folder = Path(__file__).resolve().parent.parent / "test-output" / request.node.name
     folder.mkdir(parents=True, exist_ok=True)
     return folder
+
+
+def _mount_tmpfs(folder, options: str) -> bool:
+    """Mount a fresh tmpfs on ``folder`` (root only); whether it worked."""
+    import subprocess
+
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)],
+                          capture_output=True)  # fmt: skip
+    return done.returncode == 0
+
+
+@pytest.fixture
+def read_only(tmp_path):
+    """``(folder, seal)``: a folder to fill, then ``seal()`` makes it read-only for this
+    process: a tmpfs remounted read-only where the tests run as root (root writes through
+    any mode), its mode 0555 otherwise."""
+    import subprocess
+
+    folder = tmp_path / "read-only"
+    folder.mkdir()
+    root = os.geteuid() == 0
+    if root and not _mount_tmpfs(folder, "size=16m"):
+        pytest.skip("no read-only folder here: root cannot mount a tmpfs (no CAP_SYS_ADMIN)")
+
+    def seal():
+        if root:
+            subprocess.run(["mount", "-o", "remount,ro", str(folder)], check=True)
+        else:
+            folder.chmod(0o555)
+
+    yield folder, seal
+    if root:
+        subprocess.run(["umount", str(folder)], check=True)
+    else:
+        folder.chmod(0o755)
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A folder on a file system of 64 KiB, to fill (a tmpfs: root only)."""
+    import subprocess
+
+    folder = tmp_path / "tiny"
+    folder.mkdir()
+    if os.geteuid() != 0 or not _mount_tmpfs(folder, "size=64k"):
+        pytest.skip("no small file system here: mounting a tmpfs needs root and CAP_SYS_ADMIN")
+    yield folder
+    subprocess.run(["umount", str(folder)], check=True)

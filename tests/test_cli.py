@@ -165,14 +165,14 @@ def test_bench_at_tiny_sizes_writes_table_csv_and_plot(tmp_path, capsys):
     [
         (["run", "castle"], "unknown scene 'castle'"),
         (["run", "nowhere.toml"], "nowhere.toml: cannot read the scene file"),
-        (["run", "bowl", "--steps", "0"], "--steps must be >= 1"),
+        (["run", "bowl", "--steps", "0"], "--steps: expected an integer in 1..2**62, got 0"),
         (["run", "bowl", "--backend", "abacus"], "unknown backend 'abacus'"),
         (["info", "missing.zarr"], "missing.zarr: no such run"),
         (["run", "--resume", "missing.zarr"], "missing.zarr: no such run"),
-        (["run", "bowl", "--seed", str(2**32)], "seed must be in 0..2**32-1"),
-        (["run", "bowl", "--seed", "-1"], "seed must be in 0..2**32-1"),
-        (["view", "pile", "--port", "99999"], "--port must be in 0..65535"),
-        (["view", "pile", "--port", "-1"], "--port must be in 0..65535"),
+        (["run", "bowl", "--seed", str(2**32)], "--seed: expected an integer in 0..4294967295"),
+        (["run", "bowl", "--seed", "-1"], "--seed: expected an integer in 0..4294967295"),
+        (["view", "pile", "--port", "99999"], "--port: expected an integer in 0..65535"),
+        (["view", "pile", "--port", "-1"], "--port: expected an integer in 0..65535"),
     ],
 )
 def test_user_errors_are_one_line_without_a_traceback(tmp_path, capsys, args, message):
@@ -237,8 +237,8 @@ def test_export_writes_meshes_and_voxel_files(small_run, tmp_path):
         (["--png", "x.jpg"], "must end in .png"),
         (["--video", "x.avi"], "must end in .mp4"),
         ([], "render needs --png"),
-        (["--azimuth", "nan", "--png", "x.png"], "camera values must be finite"),
-        (["--elevation", "inf", "--png", "x.png"], "camera values must be finite"),
+        (["--azimuth", "nan", "--png", "x.png"], "--azimuth: expected a number in"),
+        (["--elevation", "inf", "--png", "x.png"], "--elevation: expected a number in"),
     ],
 )
 def test_render_errors_write_no_output(small_run, tmp_path, capsys, extra, message):
@@ -327,7 +327,45 @@ def test_web_writes_a_site_and_refuses_bad_input(tmp_path, capsys):
         assert (site / shader).read_text() == shaders.source(shader)
     capsys.readouterr()
     assert main(["web", "pile", "--seed", "-1", "--out", str(tmp_path / "t")]) == 2
-    assert "seed must be in 0..2**32-1" in capsys.readouterr().err
+    assert "--seed: expected an integer in 0..4294967295" in capsys.readouterr().err
     assert main(["web", str(tmp_path), "--size", "8", "--out", str(tmp_path / "u")]) == 2
     assert "--size applies to scenes" in capsys.readouterr().err
     assert not (tmp_path / "t").exists() and not (tmp_path / "u").exists()
+
+
+def test_a_video_of_odd_sides_is_encoded(small_run, tmp_path, capsys):
+    import imageio_ffmpeg
+
+    mp4 = tmp_path / "odd.mp4"
+    assert main(["render", str(small_run), "--video", str(mp4), "--width", "63",
+                 "--height", "47"]) == 0  # fmt: skip
+    reader = imageio_ffmpeg.read_frames(str(mp4))
+    assert next(reader)["size"] == (64, 48) and sum(1 for _ in reader) == 6
+
+
+def test_a_run_with_a_damaged_frame_cannot_go_on_the_web_and_says_why_once(small_run, capsys):
+    (small_run / "frames" / "2.0.0.0").unlink()
+    assert main(["web", str(small_run), "--out", str(small_run.parent / "site")]) == 2
+    err = capsys.readouterr().err
+    assert "frame 2 is missing (no file" in err and "is missing (missing" not in err
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["bench", "--seconds", "nan"], "--seconds: expected a number in 0.01..3600, got nan"),
+        (["bench", "--seconds", "inf"], "got inf"),
+        (["render", "RUN", "--png", "x.png", "--fov", "nan"], "--fov: expected a number"),
+        (["run", "bowl", "--steps", str(2**63)], "--steps: expected an integer in 1..2**62"),
+        (["run", "bowl", "--every", "-3"], "--every: expected an integer in 1..2**62"),
+        (["run", "bowl", "--size", "7"], "scene size must be an integer >= 8, got 7"),
+        (["export", "RUN", "--frame", str(2**64), "--npy", "x.npy"], "--frame: expected"),
+        (["scenes", "--size", "1e3"], "--size: expected an integer, got '1e3'"),
+        ([], "the following arguments are required: command"),
+    ],
+)
+def test_numbers_out_of_range_are_one_line(small_run, tmp_path, capsys, args, message):
+    os.chdir(tmp_path)
+    assert main([str(small_run) if a == "RUN" else a for a in args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and not list(tmp_path.glob("x.*"))

@@ -3,6 +3,7 @@ import pytest
 
 import grainfall
 from grainfall import Simulation, backends, materials, scenes
+from grainfall.errors import InputError
 
 
 def test_api_basics():
@@ -67,7 +68,9 @@ def test_bad_arguments_are_named(kwargs, error, message):
 
 def test_negative_step_count_is_refused():
     sim = Simulation(np.zeros((4, 4, 4), np.uint8))
-    with pytest.raises(ValueError, match="n must be >= 0, got -1"):
+    with pytest.raises(
+        ValueError, match=r"n must be in 0..2\*\*62 \(a step counter.s range\), got -1"
+    ):
         sim.step(-1)
     with pytest.raises(TypeError, match="n must be an integer"):
         sim.step(2.0)
@@ -83,3 +86,22 @@ def test_seeds_outside_32_bits_are_refused_not_folded(seed):
     with pytest.raises(ValueError, match=r"seed must be in 0..2\*\*32-1"):
         Simulation(np.zeros((4, 4, 4), np.uint8), seed=seed)
     Simulation(np.zeros((4, 4, 4), np.uint8), seed=2**32 - 1).step(2)  # the largest one runs
+
+
+@pytest.mark.parametrize("region", [(slice(12, 4, -1), slice(0, 4), slice(0, 4)),
+                                    (slice(0, 8, 2), slice(0, 4), slice(0, 4)),
+                                    [slice(0, 4)] * 3, (slice(0, 4), slice(0, 4))])  # fmt: skip
+def test_a_region_is_three_slices_with_steps_of_one(region):
+    sim = Simulation(scenes.bowl(16))
+    with pytest.raises((ValueError, TypeError), match="region"):
+        sim.set_region(region, np.zeros((4, 4, 4), np.uint8))
+    with pytest.raises((ValueError, TypeError), match="region"):
+        sim.get_region(region)
+
+
+def test_a_step_count_past_the_largest_counter_is_refused():
+    sim = Simulation(scenes.bowl(8), t=2**62 - 1)
+    with pytest.raises(InputError, match="2\\*\\*62"):
+        sim.step(2)
+    with pytest.raises(InputError, match="2\\*\\*62"):
+        Simulation(scenes.bowl(8), t=2**63)

@@ -52,7 +52,7 @@ def test_source_validation():
     region = (slice(0, 2),) * 3
     with pytest.raises(ValueError, match="'emit' or 'drain'"):
         Source("pour", 4, region, np.ones((2, 2, 2), bool))
-    with pytest.raises(ValueError, match="every' must be an integer >= 1"):
+    with pytest.raises(ValueError, match=r"every' must be an integer in 1..2\*\*62"):
         Source("emit", 4, region, np.ones((2, 2, 2), bool), every=0)
     with pytest.raises(ValueError, match="material id 9"):
         Simulation(scenes.bowl(8), sources=[Source("emit", 9, region, np.ones((2, 2, 2), bool))])

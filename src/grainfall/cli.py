@@ -17,14 +17,19 @@ from __future__ import annotations
 
 import argparse
 import io
+import math
+import os
 import signal
 import sys
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__, backends, distributed, scenes
+from .backends.cores import fixed_threads
+from .core import MAX_STEP
 from .errors import GrainfallError, InputError
 from .files import write_atomic
 from .io import runs
@@ -33,6 +38,8 @@ from .scenes import Scene, SceneError
 from .simulation import counts
 
 MAX_SIDE = 8192  # pixels along a picture's side; more would take minutes and gigabytes
+#: The largest grid side a command accepts (a built-in scene of this size needs 2**45 cells).
+MAX_GRID = 1 << 15
 DEFAULT_STEPS = 600
 DEFAULT_EVERY = 25
 
@@ -42,11 +49,17 @@ def main(argv: list[str] | None = None) -> int:
     exit 2; anything else is a bug and keeps its traceback (Ctrl-C outside a run's own handling
     is left to :mod:`grainfall.__main__`)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(argv)
+        fixed_threads()  # a bad setting is refused before any work
         return args.func(args)
     except GrainfallError as exc:
         print(f"grainfall: error: {exc}", file=sys.stderr)
+        _end_every_process(2)
+        return 2
+    except OSError as exc:  # a folder or disk that refuses a write, found only then
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"grainfall: error: {where}{exc.strerror or exc}", file=sys.stderr)
         _end_every_process(2)
         return 2
     except MemoryError:
@@ -72,8 +85,54 @@ def _end_every_process(code: int) -> None:
             MPI.COMM_WORLD.Abort(code)
 
 
+def integer(least: int, most: int) -> Callable[[str], int]:
+    """An argparse type: an integer in ``least .. most``, else one line saying so."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not least <= value <= most:
+            top = "2**62" if most == MAX_STEP else str(most)
+            raise argparse.ArgumentTypeError(f"expected an integer in {least}..{top}, got {text}")
+        return value
+
+    return parse
+
+
+def real(least: float, most: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in ``least .. most`` (never NaN or infinite)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(value) and least <= value <= most):
+            raise argparse.ArgumentTypeError(f"expected a number in {least:g}..{most:g}, "
+                                             f"got {text}")  # fmt: skip
+        return value
+
+    return parse
+
+
+COUNT = integer(1, MAX_STEP)
+STEP = integer(0, MAX_STEP)
+SIZE = integer(1, MAX_GRID)
+SEED = integer(0, 2**32 - 1)
+FRAME = integer(-MAX_STEP, MAX_STEP)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``--help`` still shows the usage)."""
+
+    def error(self, message: str):
+        raise InputError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="grainfall", description="Sand, liquids and gases in 3D with a block automaton."
     )
     parser.add_argument("--version", action="version", version=f"grainfall {__version__}")
@@ -83,15 +142,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "scene", nargs="?", default="bowl", help="a built-in scene or a .toml file (bowl)"
     )
-    run.add_argument("--size", type=int, help="size of a built-in scene (its default)")
-    run.add_argument("--steps", type=int, help=f"total steps of the run ({DEFAULT_STEPS})")
+    run.add_argument("--size", type=SIZE, help="size of a built-in scene (its default)")
+    run.add_argument("--steps", type=COUNT, help=f"total steps of the run ({DEFAULT_STEPS})")
     run.add_argument("--backend", default="auto", help="backend name, or auto (auto)")
-    run.add_argument("--seed", type=int, help="random seed, 0 .. 2**32-1 (0)")
+    run.add_argument("--seed", type=SEED, help="random seed, 0 .. 2**32-1 (0)")
     run.add_argument("--out", type=Path, help="run folder (SCENE.zarr in this folder)")
-    run.add_argument("--every", type=int, help=f"save a frame every E steps ({DEFAULT_EVERY})")
+    run.add_argument("--every", type=COUNT, help=f"save a frame every E steps ({DEFAULT_EVERY})")
     run.add_argument("--resume", type=Path, metavar="RUN", help="continue a stopped run")
     run.add_argument(
-        "--from-frame", type=int, metavar="K",
+        "--from-frame", type=STEP, metavar="K",
         help="with --resume: continue from frame K, dropping the frames after it",
     )  # fmt: skip
     run.add_argument("--overwrite", action="store_true", help="replace an existing --out run")
@@ -100,16 +159,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     render = sub.add_parser("render", help="pictures of a saved run: a PNG of a frame, an MP4")
     render.add_argument("run", type=Path)
-    render.add_argument("--frame", type=int, default=-1, help="frame for --png (the last)")
+    render.add_argument("--frame", type=FRAME, default=-1, help="frame for --png (the last)")
     render.add_argument(
-        "--frames", type=int, nargs="+", metavar="K", help="several frames side by side in --png"
+        "--frames", type=FRAME, nargs="+", metavar="K", help="several frames side by side in --png"
     )
     add_picture_options(render)
     render.set_defaults(func=cmd_render)
 
     export = sub.add_parser("export", help="a frame as a mesh or a voxel file")
     export.add_argument("run", type=Path)
-    export.add_argument("--frame", type=int, default=-1, help="which frame (the last)")
+    export.add_argument("--frame", type=FRAME, default=-1, help="which frame (the last)")
     export.add_argument("--mesh", type=Path, help="smooth surfaces: .glb, .ply, .obj or .stl")
     export.add_argument("--vox", type=Path, help="MagicaVoxel .vox")
     export.add_argument("--npy", type=Path, help="numpy .npy (uint8, (nz, ny, nx))")
@@ -117,11 +176,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     view = sub.add_parser("view", help="watch and play with a simulation in the browser")
     view.add_argument("scene", nargs="?", default="bowl", help="a built-in scene, .toml or run")
-    view.add_argument("--size", type=int, help="size of a built-in scene")
+    view.add_argument("--size", type=SIZE, help="size of a built-in scene")
     view.add_argument("--backend", default="auto")
-    view.add_argument("--seed", type=int, default=0)
+    view.add_argument("--seed", type=SEED, default=0)
     view.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
-    view.add_argument("--port", type=int, default=8765, help="port (8765; 0 picks a free one)")
+    view.add_argument(
+        "--port", type=integer(0, 65535), default=8765, help="port (8765; 0 picks a free one)"
+    )
     view.add_argument(
         "--out",
         type=Path,
@@ -133,8 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
         "web", help="a static site that steps a scene in the browser, or plays back a run"
     )
     web.add_argument("scene", help="a built-in scene, a .toml file, or a saved run")
-    web.add_argument("--size", type=int, help="size of a built-in scene")
-    web.add_argument("--seed", type=int, default=0, help="random seed, 0 .. 2**32-1 (0)")
+    web.add_argument("--size", type=SIZE, help="size of a built-in scene")
+    web.add_argument("--seed", type=SEED, default=0, help="random seed, 0 .. 2**32-1 (0)")
     web.add_argument("--out", type=Path, required=True, help="the site's folder")
     web.add_argument("--overwrite", action="store_true", help="replace a site written before")
     web.set_defaults(func=cmd_web)
@@ -143,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument(
         "--write", type=Path, metavar="DIR", help="also write each one as DIR/NAME.toml"
     )
-    sc.add_argument("--size", type=int, help="size of the written scenes (their defaults)")
+    sc.add_argument("--size", type=SIZE, help="size of the written scenes (their defaults)")
     sc.set_defaults(func=cmd_scenes)
 
     info = sub.add_parser("info", help="describe a saved run")
@@ -166,9 +227,11 @@ def build_parser() -> argparse.ArgumentParser:
     validate.set_defaults(func=cmd_validate)
 
     bench = sub.add_parser("bench", help="the paper's benchmark: steps/s against grid size")
-    bench.add_argument("--sizes", type=int, nargs="+", default=[32, 48, 64, 96, 128, 192, 256])
-    bench.add_argument("--trials", type=int, default=3)
-    bench.add_argument("--seconds", type=float, default=1.0, help="timed seconds per trial")
+    bench.add_argument("--sizes", type=SIZE, nargs="+", default=[32, 48, 64, 96, 128, 192, 256])
+    bench.add_argument("--trials", type=integer(1, 1000), default=3)
+    bench.add_argument(
+        "--seconds", type=real(0.01, 3600), default=1.0, help="timed seconds per trial"
+    )
     bench.add_argument("--backend", default="auto")
     bench.add_argument("--out", type=Path, default=Path("bench"), help="folder for CSV and PNG")
     bench.set_defaults(func=cmd_bench)
@@ -178,13 +241,23 @@ def build_parser() -> argparse.ArgumentParser:
 def add_picture_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--png", type=Path, help="write a picture of the (last) frame")
     parser.add_argument("--video", type=Path, help="write an MP4 of every saved frame")
-    parser.add_argument("--fps", type=int, default=24, help="video frames per second (24)")
-    parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--height", type=int, default=480)
-    parser.add_argument("--azimuth", type=float, default=35.0, help="camera, degrees (35)")
-    parser.add_argument("--elevation", type=float, default=28.0, help="camera, degrees (28)")
-    parser.add_argument("--distance", type=float, help="camera distance, cells (fits the grid)")
-    parser.add_argument("--fov", type=float, default=40.0, help="field of view, degrees (40)")
+    parser.add_argument(
+        "--fps", type=integer(1, 240), default=24, help="video frames per second (24)"
+    )
+    parser.add_argument("--width", type=integer(1, MAX_SIDE), default=640)
+    parser.add_argument("--height", type=integer(1, MAX_SIDE), default=480)
+    parser.add_argument(
+        "--azimuth", type=real(-3600, 3600), default=35.0, help="camera, degrees (35)"
+    )
+    parser.add_argument(
+        "--elevation", type=real(-89.9, 89.9), default=28.0, help="camera, degrees (28)"
+    )
+    parser.add_argument(
+        "--distance", type=real(1e-3, 1e9), help="camera distance, cells (fits the grid)"
+    )
+    parser.add_argument(
+        "--fov", type=real(1, 170), default=40.0, help="field of view, degrees (40)"
+    )
 
 
 def check_picture_options(args: argparse.Namespace) -> None:
@@ -197,18 +270,25 @@ def check_picture_options(args: argparse.Namespace) -> None:
         raise InputError(f"--video {args.video}: the file name must end in .mp4")
     for flag in ("png", "video"):
         check_output_folder(f"--{flag}", getattr(args, flag))
-    for name in ("width", "height", "fps"):
-        _positive(name, getattr(args, name))
-    for name in ("width", "height"):
-        if getattr(args, name) > MAX_SIDE:
-            raise InputError(f"--{name} {getattr(args, name)}: at most {MAX_SIDE} pixels")
     args.camera = Camera(args.azimuth, args.elevation, args.distance, args.fov)
 
 
 def check_output_folder(flag: str, path: Path | None) -> None:
-    """Refuse, before any work, an output file whose folder does not exist."""
-    if path is not None and not path.parent.is_dir():
+    """Refuse, before any work, an output file whose folder does not exist or cannot be
+    written (a read-only mount, say)."""
+    if path is None:
+        return
+    if path.parent.exists() and not path.parent.is_dir():
+        raise InputError(f"{flag} {path}: {path.parent} is a file, not a folder")
+    if not path.parent.is_dir():
         raise InputError(f"{flag} {path}: the folder {path.parent} does not exist")
+    check_writable(flag, path.parent)
+
+
+def check_writable(flag: str, folder: Path) -> None:
+    """Refuse, before any work, a folder this process cannot write in."""
+    if not os.access(folder, os.W_OK):
+        raise InputError(f"{flag}: the folder {folder} cannot be written (read-only?)")
 
 
 def write_pictures(
@@ -255,14 +335,7 @@ def fresh_run_path(name: str) -> Path:
     return path
 
 
-def _positive(name: str, value: int | None) -> None:
-    if value is not None and value < 1:
-        raise InputError(f"--{name} must be >= 1, got {value}")
-
-
 def cmd_run(args: argparse.Namespace) -> int:
-    for name in ("steps", "every", "size"):
-        _positive(name, getattr(args, name))
     check_picture_options(args)
     # under an MPI launcher (mpirun, srun) every process runs its own slab of the grid
     comm = distributed.world() if distributed.launched() else None
@@ -282,11 +355,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             if args.seed is not None:
                 raise InputError("--resume keeps the run's own seed: --seed does not apply")
             run = open_run(args.resume)
-            k = -1 if args.from_frame is None else args.from_frame
-            if run.steps and -len(run) <= k < len(run):
-                start = run.steps[k]
-                total = args.steps or run.attrs["steps"]
-                say(f"resuming {run.path} at step {start} of {total}{_on(comm)}")
+            k = runs.resume_point(run, args.from_frame)  # a frame that cannot be read: refused
+            total = args.steps or run.attrs["steps"]
+            say(f"resuming {run.path} at step {run.steps[k]} of {total}{_on(comm)}")
             done = runs.resume(
                 args.resume, args.steps, args.backend, from_frame=args.from_frame,
                 stop=lambda: bool(stop), comm=comm,
@@ -295,12 +366,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             if args.from_frame is not None:
                 raise InputError("--from-frame applies to --resume")
             scene = resolve_scene(args.scene, args.size)
+            out = args.out or fresh_run_path(scene.name)
+            check_output_folder("--out", out)
             backend = backends.resolve(args.backend).name
             total, every = args.steps or DEFAULT_STEPS, args.every or DEFAULT_EVERY
             nx, ny, nz = scene.size
             say(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {backend}{_on(comm)}")
             done = runs.record(
-                scene, args.out or fresh_run_path(scene.name), total, every, backend=backend,
+                scene, out, total, every, backend=backend,
                 seed=args.seed or 0, overwrite=args.overwrite, stop=lambda: bool(stop),
                 comm=comm,
             )  # fmt: skip
@@ -392,9 +465,6 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_view(args: argparse.Namespace) -> int:
     from .viewer.server import serve
 
-    _positive("size", args.size)
-    if not 0 <= args.port <= 65535:
-        raise InputError(f"--port must be in 0..65535 (0 picks a free one), got {args.port}")
     path = Path(args.scene)
     if path.is_dir():
         if args.size is not None:
@@ -405,8 +475,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     save_to = None
     if isinstance(source, scenes.Scene):
         save_to = args.out or Path(f"{source.name}-view.zarr")
-        if not save_to.parent.is_dir():
-            raise InputError(f"--out: the folder {save_to.parent} does not exist")
+        check_output_folder("--out", save_to)
     elif args.out is not None:
         raise InputError("--out applies to scenes, not to saved runs")
     if args.host not in ("127.0.0.1", "localhost", "::1"):
@@ -419,11 +488,10 @@ def cmd_view(args: argparse.Namespace) -> int:
 def cmd_web(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .simulation import check_seed
     from .viewer import bundle
 
-    _positive("size", args.size)
-    check_seed(args.seed)
+    made = next(p for p in (args.out.parent, *args.out.parent.parents) if p.is_dir())
+    check_writable("--out", made)  # the nearest folder that exists: the site is made in it
     path = Path(args.scene)
     if path.is_dir():
         if args.size is not None:
@@ -445,9 +513,9 @@ def cmd_web(args: argparse.Namespace) -> int:
 
 
 def cmd_scenes(args: argparse.Namespace) -> int:
-    _positive("size", args.size)
     if args.write:
         args.write.mkdir(parents=True, exist_ok=True)
+        check_writable("--write", args.write)
     for name, factory in scenes.BUILTIN.items():
         scene = scenes.builtin(name, args.size)
         doc = " ".join((factory.__doc__ or "").split("\n\n")[0].split())  # its first paragraph
@@ -502,9 +570,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     from . import bench
 
-    _positive("trials", args.trials)
-    if args.seconds <= 0:
-        raise InputError(f"--seconds must be > 0, got {args.seconds}")
     backend = backends.resolve(args.backend).name
     cases = [(n, k) for n in args.sizes for k in range(args.trials)]
     trials = [

@@ -31,6 +31,10 @@ VOID_ID = 0
 SOLID_ID = 1  # also what the closed-box boundary looks like to the rules
 
 #: Packed gather permutation that leaves a block unchanged: ``sum(c << 3*c)``.
+#: The largest step counter: kernels count steps in 64-bit integers and add a run of steps
+#: to the counter, so it stays well below 2**63.
+MAX_STEP = 1 << 62
+
 IDENTITY = 0o76543210
 PERM_MASK = 0xFFFFFF
 THRESHOLD_SHIFT = 24

@@ -72,10 +72,12 @@ class Material:
             raise ValueError(
                 f"material {self.name!r}: density must be a finite number > 0, got {self.density!r}"
             )
-        color = tuple(self.color)
+        color = tuple(self.color) if isinstance(self.color, tuple | list) else ()
         if len(color) == 3:
             color = (*color, 255)
-        if len(color) != 4 or not all(isinstance(v, int) and 0 <= v <= 255 for v in color):
+        if len(color) != 4 or not all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for v in color
+        ):
             raise ValueError(
                 f"material {self.name!r}: color must be 3 or 4 integers in 0..255, "
                 f"got {self.color!r}"
@@ -218,7 +220,7 @@ class MaterialTable:
             missing = {"name", "kind", "density"} - set(entry)
             if missing:
                 raise ValueError(f"materials[{i}]: missing field(s) {', '.join(sorted(missing))}")
-            mats.append(Material(**{k: tuple(v) if k == "color" else v for k, v in entry.items()}))
+            mats.append(Material(**entry))
         return cls(tuple(mats))
 
 

@@ -312,7 +312,8 @@ def save_video(frames, path: str | Path, fps: int = 24, total: int | None = None
     """Encode an iterable of (H, W, 3) uint8 images as H.264 MP4; returns the frame count.
 
     Frames are encoded as they come (the encoder runs in its own process, beside the
-    renderer); the file appears only when complete.
+    renderer); the file appears only when complete. H.264 needs even sides: a frame of odd
+    width or height gets its last column or row once more.
     """
     import imageio.v2 as imageio
     from tqdm import tqdm
@@ -327,10 +328,13 @@ def save_video(frames, path: str | Path, fps: int = 24, total: int | None = None
         )  # fmt: skip
         with writer:
             for frame in tqdm(frames, total=total, unit="frame", desc=path.name, disable=None):
-                writer.append_data(frame)
+                h, w = frame.shape[:2]
+                writer.append_data(np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge"))
                 count += 1
         if count == 0:
             raise InputError(f"{path}: no frames to encode")
+        if tmp.stat().st_size == 0:
+            raise InputError(f"{path}: the video encoder wrote nothing")
         tmp.replace(path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import backends, rules
-from .core import MATERIAL_MASK, check_grid, material_counts
+from .backends.base import check_region
+from .core import MATERIAL_MASK, MAX_STEP, check_grid, material_counts
 from .errors import InputError
 from .materials import MaterialTable, default
 from .sources import Source
@@ -74,6 +75,7 @@ class Simulation:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps (``n >= 0``)."""
         check_count("n", n)
+        check_count("the step after it", self.t + int(n))
         n = int(n)
         if not self.sources:
             if n:
@@ -112,10 +114,12 @@ class Simulation:
 
     def get_region(self, region: tuple[slice, slice, slice]) -> np.ndarray:
         """A copy of the cells over ``(z, y, x)`` slices (steps of 1)."""
+        check_region(region)
         return self._backend.get_region(region)
 
     def set_region(self, region: tuple[slice, slice, slice], values: np.ndarray) -> None:
         """Write ``values`` (``uint8``, the region's shape) over ``(z, y, x)`` slices."""
+        check_region(region)
         values = np.asarray(values)
         if values.dtype != np.uint8:
             raise TypeError(f"region values must have dtype uint8, got {values.dtype}")
@@ -174,8 +178,9 @@ def check_seed(seed: object) -> None:
 
 
 def check_count(name: str, value: object) -> None:
-    """Raise unless ``value`` (a step counter or a number of steps) is an integer >= 0."""
+    """Raise unless ``value`` (a step counter or a number of steps) is an integer in
+    ``0 .. MAX_STEP`` (:data:`grainfall.core.MAX_STEP`)."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
         raise TypeError(f"{name} must be an integer, got {value!r}")
-    if value < 0:
-        raise InputError(f"{name} must be >= 0, got {value}")
+    if not 0 <= value <= MAX_STEP:
+        raise InputError(f"{name} must be in 0..2**62 (a step counter's range), got {value}")

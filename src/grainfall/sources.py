@@ -11,7 +11,7 @@ from typing import Literal
 
 import numpy as np
 
-from .core import MATERIAL_MASK, VOID_ID
+from .core import MATERIAL_MASK, MAX_STEP, VOID_ID
 
 Region = tuple[slice, slice, slice]
 
@@ -39,8 +39,9 @@ class Source:
     def __post_init__(self) -> None:
         if self.action not in ("emit", "drain"):
             raise ValueError(f"source action must be 'emit' or 'drain', got {self.action!r}")
-        if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 1:
-            raise ValueError(f"source 'every' must be an integer >= 1, got {self.every!r}")
+        every = self.every
+        if isinstance(every, bool) or not isinstance(every, int) or not 1 <= every <= MAX_STEP:
+            raise ValueError(f"source 'every' must be an integer in 1..2**62, got {every!r}")
 
     def apply(self, block: np.ndarray) -> int:
         """Change ``block`` (the grid over ``region``) in place; return the cells changed."""

@@ -185,3 +185,24 @@ def test_the_example_runs_on_two_processes():
     # interleave: each print's text arrives whole, its newline apart)
     last = dict(re.findall(r"process (\d): layers \S+, ([\d,]+) of them here", done.stdout))
     assert len(last) == 2 and sum(int(v.replace(",", "")) for v in last.values()) == water
+
+
+def test_a_run_of_layers_not_a_multiple_of_its_chunks_reads_with_plain_zarr(tmp_path):
+    alone, apart = tmp_path / "alone.zarr", tmp_path / "apart.zarr"
+    common = ["--size", "33", "--steps", "16", "--every", "8", "--backend", "cpu"]
+    subprocess.run(grainfall("run", "hourglass", *common, "--out", str(alone)), check=True,
+                   capture_output=True)  # fmt: skip
+    done = mpirun(3, *grainfall("run", "hourglass", *common, "--out", str(apart)))
+    assert done.returncode == 0, done.stderr
+    frames = zarr.open_group(str(apart), mode="r")["frames"]
+    assert frames.shape == (3, 33, 33, 33) and frames.chunks == (1, UNIT, 33, 33)
+    expected = open_run(alone)
+    for k in range(3):  # the edge chunk (layer 32 alone) is stored whole, as zarr reads it
+        assert np.array_equal(frames[k], expected.frame(k))
+        assert np.array_equal(open_run(apart).frame(k), expected.frame(k))
+    done = mpirun(2, *grainfall("run", "--resume", str(apart), "--steps", "24"))
+    assert done.returncode == 0, done.stderr
+    subprocess.run(grainfall("run", "--resume", str(alone), "--steps", "24"), check=True,
+                   capture_output=True)  # fmt: skip
+    assert np.array_equal(zarr.open_group(str(apart), mode="r")["frames"][-1],
+                          open_run(alone).frame(-1))  # fmt: skip

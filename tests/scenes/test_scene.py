@@ -109,6 +109,26 @@ hi = [8, 8, 2]
         ),
         (GOOD + "[colors]\n", r"unknown section\(s\) colors"),
         (
+            GOOD.replace("[grid]", "deep = " + "[" * 3000 + "]" * 3000 + "\n[grid]"),
+            r"bad.toml: arrays or tables nested deeper than a scene file needs",
+        ),
+        (
+            GOOD + "[[shapes]]\ntype = 'mix'\nmaterials = ['sand', 'void']\n"
+            "weights = [1, 1]\nlo = [0, 0, 0]\nhi = [8, 8, 8]\nseed = -1\n",
+            r"bad.toml: shapes\[1\].seed: expected an integer in 0..2\*\*63-1, got -1",
+        ),
+        (
+            "[grid]\nsize = [8, 8, 8]\n[[materials]]\nname = 'void'\nkind = 'void'\n"
+            "density = 1.2\n[[materials]]\nname = 'solid'\nkind = 'solid'\ndensity = 2500\n"
+            "[[materials]]\nname = 'mud'\nkind = 'granular'\ndensity = 1800\ncolor = 5\n",
+            r"bad.toml: material 'mud': color must be 3 or 4 integers in 0..255, got 5",
+        ),
+        (
+            GOOD + "[[emitters]]\nmaterial = 'sand'\nevery = 9223372036854775807\n"
+            "shape = { type = 'box', lo = [0, 0, 7], hi = [2, 2, 8] }\n",
+            r"emitters\[0\].every: expected an integer in 1..2\*\*62",
+        ),
+        (
             GOOD.replace("size = [8, 8, 8]", "size = [8, 8, 8]\nsized = 3"),
             r"bad.toml: unknown field\(s\) in \[grid\]: sized",
         ),

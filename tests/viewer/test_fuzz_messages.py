@@ -42,3 +42,29 @@ def test_any_message_is_a_command_or_a_bad_message(viewer, message):
         viewer.handle(command)
     except BadMessage:
         pass  # refused by the mode (seek in a live scene): still one clear reason
+
+
+header_text = (
+    st.text(max_size=30) | st.integers(-(2**70), 2**70).map(str)
+    | st.recursive(st.integers() | st.text(max_size=4), lambda inner: st.lists(inner, max_size=3)
+                   | st.dictionaries(st.sampled_from(["sand", "water", "x"]), inner, max_size=3),
+                   max_leaves=8).map(json.dumps)
+    | st.integers(1, 3000).map(lambda depth: "[" * depth + "]" * depth)
+)  # fmt: skip
+
+
+@settings(max_examples=1200, deadline=1000, derandomize=True, database=None)
+@given(st.none() | header_text, st.none() | header_text)
+def test_any_save_headers_are_a_step_and_totals_or_one_reason(viewer, step, totals):
+    from grainfall.core import MAX_STEP
+    from grainfall.viewer.server import _save_headers
+
+    headers = {k: v for k, v in (("X-Grainfall-Step", step), ("X-Grainfall-Totals", totals))
+               if v is not None}  # fmt: skip
+    try:
+        t, found = _save_headers(headers, viewer.materials)
+    except ValueError as exc:
+        assert str(exc).startswith(("X-Grainfall-Step", "X-Grainfall-Totals"))
+        assert "\n" not in str(exc)
+        return
+    assert 0 <= t <= MAX_STEP and set(found) <= set(viewer.materials.names)

@@ -48,6 +48,21 @@ def test_a_foreign_host_header_is_refused(serve):
     assert urllib.request.urlopen(url).status == 200
 
 
+def test_malformed_requests_get_400_and_one_line_in_the_log(serve, caplog):
+    import socket
+
+    _, url = serve(scenes.builtin("pile", 16))
+    port = int(url.rsplit(":", 1)[1].strip("/"))
+    for request in (b"GET / HTTP/1.1\r\n\r\n", b"GET / HTTP/1.1\r\nHost: a\r\nHost: b\r\n\r\n",
+                    b"GET /" + b"a" * 10_000 + b" HTTP/1.1\r\nHost: x\r\n\r\n"):  # fmt: skip
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as client:
+            client.sendall(request)
+            assert client.recv(64).startswith(b"HTTP/1.0 400 Bad Request")
+    lines = [r for r in caplog.records if "malformed request" in r.getMessage()]
+    assert len(lines) == 3 and not any(r.exc_info for r in caplog.records)
+    assert "Traceback" not in caplog.text
+
+
 async def frames_while_another_client_never_reads(url, seconds):
     async with aiohttp.ClientSession() as session:
         stuck = await session.ws_connect(ws_url(url))  # never reads a byte after this

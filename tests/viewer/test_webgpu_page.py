@@ -2,6 +2,8 @@
 adapter): bit for bit the reference backend, after steps and after painting, from the viewer's
 server and from a static site that `grainfall web` wrote; and a saved run played from files."""
 
+import json
+import os
 import socket
 import subprocess
 import sys
@@ -171,13 +173,21 @@ def test_writing_a_site_over_another_folder_is_refused(tmp_path, capsys):
     keep.mkdir()
     (keep / "mine.txt").write_text("keep me")
     assert main(["web", "pile", "--size", "16", "--out", str(keep), "--overwrite"]) == 2
-    assert "not a grainfall site" in capsys.readouterr().err
+    assert "not a site grainfall web wrote" in capsys.readouterr().err
+    (keep / "manifest.json").write_text('{"name": "another web app", "start_url": "/"}')
+    assert main(["web", "pile", "--size", "16", "--out", str(keep), "--overwrite"]) == 2
+    assert "not a site grainfall web wrote" in capsys.readouterr().err
     assert (keep / "mine.txt").read_text() == "keep me"
     site = tmp_path / "site"
     main(["web", "pile", "--size", "16", "--out", str(site)])
     assert main(["web", "pile", "--size", "16", "--out", str(site)]) == 2
     assert "--overwrite" in capsys.readouterr().err
-    assert main(["web", "pile", "--size", "16", "--out", str(site), "--overwrite"]) == 0
+    assert main(["web", "dam-break", "--size", "16", "--out", str(site), "--overwrite"]) == 0
+    assert json.loads((site / "scene.json").read_text())["name"] == "dam-break"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes", "site"]  # nothing hidden
+    mask = os.umask(0)
+    os.umask(mask)
+    assert site.stat().st_mode & 0o777 == 0o777 & ~mask  # a static host can read it
 
 
 def test_the_speed_limit_holds_the_pages_stepping(serve, page):
@@ -279,10 +289,36 @@ def test_bad_saves_are_refused_with_a_reason(saving_server):
     assert post(gzip.compress(b"\0" * (size * 50)))[1].startswith("the body holds 4097+")
     assert post(gzip.compress(b"\7" * size))[1].startswith("the saved grid holds material id 7")
     assert "X-Grainfall-Step" in post(good, step="-1")[1]
+    assert post(good, step=str(2**62 + 1)) == (400, "X-Grainfall-Step: expected a step in "
+                                               f"0..2**62, got '{2**62 + 1}'")  # fmt: skip
+    assert post(good, totals="[" * 4000 + "]" * 4000) == (400, "X-Grainfall-Totals: not JSON")
     assert "X-Grainfall-Totals" in post(good, totals='{"unobtainium": 3}')[1]
     assert post(good, origin="http://evil.example")[0] == 403
     assert not path.exists()
     assert post(good)[0] == 200 and post(good)[0] == 409  # the same step again
+
+
+def test_a_save_the_disk_refuses_is_a_409_with_the_reason(read_only, caplog):
+    import gzip
+    import urllib.request
+
+    folder, seal = read_only
+    seal()
+    server = ViewerServer(
+        Viewer(scenes.builtin("pile", 16), backend="cpu", save_to=folder / "page.zarr"),
+        "127.0.0.1", 0,
+    )  # fmt: skip
+    url = server.start_in_thread()
+    try:
+        body = gzip.compress(scenes.builtin("pile", 16).cells().tobytes())
+        request = urllib.request.Request(url + "save", data=body, headers={"X-Grainfall-Step": "5"})
+        with pytest.raises(urllib.error.HTTPError) as info:
+            urllib.request.urlopen(request)
+        assert info.value.code == 409
+        assert info.value.read().decode().startswith(f"the run {folder / 'page.zarr'} cannot be")
+    finally:
+        server.stop_thread()
+    assert "Traceback" not in caplog.text and "cannot be written" in caplog.text
 
 
 def small_repose_scene():

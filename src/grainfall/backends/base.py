@@ -16,6 +16,17 @@ from . import levelling
 from .levelling import pass_materials_in
 
 
+def check_region(region: object) -> None:
+    """Raise unless ``region`` is three slices ``(z, y, x)`` with steps of 1 (a reversed or
+    strided slice would write cells that the wake box of its corners misses)."""
+    if not (isinstance(region, tuple) and len(region) == 3
+            and all(isinstance(r, slice) for r in region)):  # fmt: skip
+        raise TypeError(f"a region is a tuple of 3 slices (z, y, x), got {region!r}")
+    for axis, r in zip("zyx", region, strict=True):
+        if r.step not in (None, 1):
+            raise ValueError(f"the region's {axis} slice {r} has step {r.step}: only steps of 1")
+
+
 def region_corners(shape, region) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
     """The inclusive corners ``(lo, hi)`` (z, y, x) of ``region`` (slices with steps of 1) of a
     grid of ``shape``, or None where it is empty."""

@@ -34,6 +34,19 @@ def _busy_and_total_ticks() -> tuple[int, int] | None:
     return sum(ticks) - idle, sum(ticks)
 
 
+def fixed_threads() -> int | None:
+    """The thread count ``GRAINFALL_THREADS`` fixes (None where it is unset), checked: an
+    integer from 1 to numba's thread count, else an :class:`~grainfall.errors.InputError`
+    (the command line checks it at start-up, before any work)."""
+    fixed = os.environ.get("GRAINFALL_THREADS")
+    if fixed is None:
+        return None
+    most = numba.config.NUMBA_NUM_THREADS
+    if not (fixed.isascii() and fixed.isdigit()) or not 1 <= int(fixed) <= most:
+        raise InputError(f"GRAINFALL_THREADS must be an integer in 1..{most}, got {fixed!r}")
+    return int(fixed)
+
+
 class CoreShare:
     """The cores that other processes leave to this one, re-measured every ``interval``
     seconds: all cores' busy time less this process's own CPU time, from ``/proc/stat``.
@@ -45,14 +58,8 @@ class CoreShare:
 
     def __init__(self, interval: float = 0.25) -> None:
         self.interval = interval
-        self.most = numba.config.NUMBA_NUM_THREADS
-        fixed = os.environ.get("GRAINFALL_THREADS")
-        if fixed is not None:
-            if not fixed.isdigit() or not 1 <= int(fixed) <= self.most:
-                raise InputError(
-                    f"GRAINFALL_THREADS must be an integer in 1..{self.most}, got {fixed!r}"
-                )
-            self.most = int(fixed)
+        fixed = fixed_threads()
+        self.most = numba.config.NUMBA_NUM_THREADS if fixed is None else fixed
         self._threads = self.most
         self._last = None if fixed is not None else self._sample()
 

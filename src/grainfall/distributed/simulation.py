@@ -8,6 +8,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .. import backends, rules
+from ..backends.base import check_region
 from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after, stretches
 from ..materials import MaterialTable, default
 from ..simulation import check_count, check_seed, counts
@@ -123,6 +124,7 @@ class DistributedSimulation:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps (collective)."""
         check_count("n", n)
+        check_count("the step after it", self.t + int(n))
         end = self.t + int(n)
         while self.t < end:
             # a stretch of steps between two exchanges: at most HALO - 1 (the layer beside
@@ -249,6 +251,7 @@ class DistributedSimulation:
     def get_region(self, region: tuple[slice, slice, slice]) -> np.ndarray:
         """A copy of the cells over ``(z, y, x)`` slices, gathered on every process
         (collective)."""
+        check_region(region)
         zs = range(self.shape[0])[region[0]]
         lo, hi = max(zs.start, self.part.lo), min(zs.stop, self.part.hi)
         sides = (len(range(n)[r]) for n, r in zip(self.shape[1:], region[1:], strict=True))
@@ -261,6 +264,7 @@ class DistributedSimulation:
     def set_region(self, region: tuple[slice, slice, slice], values: np.ndarray) -> None:
         """Write ``values`` over ``(z, y, x)`` slices (collective: every process passes the
         same values; each writes the layers it holds, halo included)."""
+        check_region(region)
         values = np.asarray(values)
         if values.dtype != np.uint8:
             raise TypeError(f"region values must have dtype uint8, got {values.dtype}")

@@ -30,6 +30,7 @@ as an empty grid), and :meth:`Run.check` lists every such frame.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import queue
@@ -45,19 +46,59 @@ from typing import Any
 
 import numpy as np
 
+from ..core import MAX_STEP
 from ..errors import GrainfallError, InputError
-from ..files import write_atomic
+from ..files import interrupted_copies, replace_folder, write_atomic
 from ..materials import MaterialTable, default
 from . import zstd
 
+try:
+    import fcntl
+except ImportError:  # Windows: runs are not locked there
+    fcntl = None
+
 FORMAT = 1
 _SENTINEL = object()
+_COMMIT = object()
 #: Longest time a written frame waits to be committed (made part of the array).
 COMMIT_SECONDS = 0.1
+#: About how long a run steps between two looks at whether it was asked to stop (Ctrl-C),
+#: however far apart its frames are.
+STRETCH_SECONDS = 0.25
 
 
 class RunError(GrainfallError, ValueError):
     """A run folder is missing, not a grainfall run, or inconsistent; the message says which."""
+
+
+class RunLock:
+    """The one writer's hold on a run folder: an exclusive ``flock`` on the folder itself,
+    which the system drops when the process ends, however it ends (a killed writer leaves no
+    stale lock). Readers take none."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fd: int | None = None
+        if fcntl is None:
+            return
+        try:
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        except OSError as exc:
+            raise RunError(f"{path}: cannot open the run: {exc.strerror}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise RunError(
+                f"{path}: another process is writing this run (a run has one writer at a "
+                "time): wait for it to end"
+            ) from None
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
 def _zarr():
@@ -122,13 +163,18 @@ class Run:
         for j in range(lo // depth, -(-hi // depth)):
             name = f"{k}.0.0.0" if count == 1 else f"{k}.{j}.0.0"
             layers = min(nz, (j + 1) * depth) - j * depth
-            parts.append(self._chunk(k, self.path / "frames" / name, expected and expected[j],
-                                     layers * ny * nx))  # fmt: skip
+            chunk = self._chunk(k, self.path / "frames" / name, expected and expected[j],
+                                (layers * ny * nx, depth * ny * nx))  # fmt: skip
+            parts.append(chunk[: layers * ny * nx])
         cells = np.concatenate(parts).reshape(-1, ny, nx)
         start = lo // depth * depth
         return cells[lo - start : hi - start].copy()
 
-    def _chunk(self, k: int, chunk: Path, checksum: int | None, size: int) -> np.ndarray:
+    def _chunk(self, k: int, chunk: Path, checksum: int | None, sizes: tuple[int, int]
+               ) -> np.ndarray:  # fmt: skip
+        """The bytes of one chunk file of frame ``k``, of one of ``sizes``: an edge chunk is
+        stored whole, as zarr pads it (runs written before grainfall padded it hold it
+        short)."""
         try:
             data = chunk.read_bytes()
         except FileNotFoundError:
@@ -141,7 +187,7 @@ class Run:
             raw = _decoder().decode(data)
         except Exception:  # numcodecs raises plain RuntimeErrors for corrupt input
             raise RunError(f"{self.path}: frame {k} is damaged (it does not decompress)") from None
-        if len(raw) != size:
+        if len(raw) not in sizes:
             raise RunError(f"{self.path}: frame {k} is damaged (it holds {len(raw)} bytes)")
         return np.frombuffer(raw, dtype=np.uint8)
 
@@ -177,22 +223,97 @@ def open_run(path: str | Path) -> Run:
     path = Path(path)
     zarr = _zarr()
     if not path.exists():
+        left = interrupted_copies(path)
+        if left:  # an --overwrite killed between its two renames (where they are two)
+            raise RunError(
+                f"{path}: no such run, but an interrupted --overwrite left its copies in "
+                f"{', '.join(map(str, left))} (.old: the run before, .new: the new one): "
+                f"rename the one to keep to {path}"
+            )
         raise RunError(f"{path}: no such run")
     try:
         group = zarr.open_group(str(path), mode="r")
         attrs = dict(group.attrs["grainfall"])
         frames = group["frames"]
+        frame_attrs = dict(frames.attrs)
     except Exception as exc:  # zarr raises many kinds for a folder that is not a store
         raise RunError(f"{path}: not a grainfall run ({type(exc).__name__}: {exc})") from None
-    steps = list(frames.attrs.get("steps", []))
-    totals = list(frames.attrs.get("source_totals", [{}] * len(steps)))
-    checksums = frames.attrs.get("checksums")
     if attrs.get("format") != FORMAT:
         raise RunError(f"{path}: run format {attrs.get('format')!r}, expected {FORMAT}")
-    if frames.shape[0] != len(steps) or (checksums is not None and len(checksums) != len(steps)):
-        raise RunError(f"{path}: {len(steps)} frame steps recorded but {frames.shape[0]} frames")
-    checksums = None if checksums is None else list(checksums)
+    _check_attrs(path, attrs, frames.shape)
+    steps, totals, checksums = _frame_attrs(path, frame_attrs, frames.shape[0])
     return Run(path, attrs, steps, totals, checksums, int(frames.chunks[1]))
+
+
+def _is_count(value: object, least: int = 0) -> bool:
+    """Whether ``value`` is a JSON integer (not a bool) from ``least`` up to
+    :data:`~grainfall.core.MAX_STEP`."""
+    return isinstance(value, int) and not isinstance(value, bool) and least <= value <= MAX_STEP
+
+
+def _check_attrs(path: Path, attrs: dict, shape: tuple[int, ...]) -> None:
+    """Refuse a run whose ``grainfall`` attributes lack a field a run relies on, or hold one
+    of the wrong type: a :class:`RunError` naming the field."""
+
+    def bad(field: str, expected: str) -> RunError:
+        found = attrs.get(field, "nothing")
+        return RunError(f"{path}: the run's field {field!r} is {found!r}, expected {expected}")
+
+    grid = attrs.get("grid")
+    if not (isinstance(grid, list) and len(grid) == 3 and all(_is_count(n, 1) for n in grid)):
+        raise bad("grid", "3 integers >= 1 (nz, ny, nx)")
+    if tuple(grid) != tuple(shape[1:]):
+        raise RunError(f"{path}: the run's field 'grid' is {grid}, but its frames are "
+                       f"{list(shape[1:])}")  # fmt: skip
+    try:
+        MaterialTable.from_dict(attrs.get("materials"))
+    except (ValueError, TypeError) as exc:
+        raise RunError(f"{path}: the run's field 'materials' is not a material table: {exc}"
+                       ) from None  # fmt: skip
+    if not (_is_count(attrs.get("seed")) and attrs["seed"] < 2**32):
+        raise bad("seed", "an integer in 0..2**32-1")
+    if not _is_count(attrs.get("every"), 1):
+        raise bad("every", "an integer in 1..2**62")
+    if not _is_count(attrs.get("steps")):  # a run the viewer saved at step 0 has 0
+        raise bad("steps", "an integer in 0..2**62")
+    if not isinstance(attrs.get("scene"), dict | None):
+        raise bad("scene", "a scene table or null")
+    for field in ("scene_name", "scene_dir", "backend", "version", "created"):
+        if field in attrs and not isinstance(attrs[field], str):
+            raise bad(field, "a string")
+
+
+def _frame_attrs(path: Path, attrs: dict, frames: int):
+    """The frames' ``steps``, ``source_totals`` and ``checksums``, checked: one per frame."""
+
+    def bad(field: str, expected: str) -> RunError:
+        return RunError(f"{path}: the frames' field {field!r} is not {expected}")
+
+    steps = attrs.get("steps", [])
+    if not (isinstance(steps, list) and all(_is_count(t) for t in steps)):
+        raise bad("steps", "a list of integers >= 0")
+    if any(a > b for a, b in itertools.pairwise(steps)):
+        raise bad("steps", "a list of steps in order")
+    if frames != len(steps):
+        raise RunError(f"{path}: {len(steps)} frame steps recorded but {frames} frames")
+    totals = attrs.get("source_totals", [{}] * len(steps))
+    if not (isinstance(totals, list) and len(totals) == len(steps) and all(
+        isinstance(d, dict) and all(isinstance(v, int) and not isinstance(v, bool)
+                                    for v in d.values()) for d in totals
+    )):  # fmt: skip
+        raise bad("source_totals", "a table of integers per frame")
+    checksums = attrs.get("checksums")
+    if checksums is not None:
+        if not (isinstance(checksums, list) and all(
+            _is_count(c) or (isinstance(c, list) and all(_is_count(x) for x in c))
+            for c in checksums
+        )):  # fmt: skip
+            raise bad("checksums", "a checksum (or a list of them) per frame")
+        if len(checksums) != len(steps):
+            raise RunError(f"{path}: {len(steps)} frame steps recorded but {len(checksums)} "
+                           "checksums")  # fmt: skip
+        checksums = list(checksums)
+    return list(steps), list(totals), checksums
 
 
 def update_attrs(path: str | Path, **changes: Any) -> None:
@@ -204,6 +325,41 @@ def update_attrs(path: str | Path, **changes: Any) -> None:
 def _stored_totals(totals: dict[str, int]) -> dict[str, int]:
     """A frame's source totals as a run stores them: the materials whose total is not 0."""
     return {name: int(v) for name, v in totals.items() if v}
+
+
+def resume_point(run: Run, from_frame: int | None) -> int:
+    """The frame a run resumes from (its last, or ``from_frame``), checked: in range and
+    intact (else an error naming the last good frame)."""
+    if not run.steps:
+        raise RunError(f"{run.path}: has no complete frame to resume from")
+    k = len(run) - 1 if from_frame is None else from_frame
+    if not 0 <= k < len(run):
+        raise RunError(f"{run.path}: --from-frame {k} is out of range (0..{len(run) - 1})")
+    try:
+        run.frame(k)
+    except RunError as exc:
+        good = run.last_good()
+        hint = "" if good is None else f"; resume from frame {good} with --from-frame {good}"
+        raise RunError(f"{exc}{hint}") from None
+    return k
+
+
+def drop_after(run: Run, k: int) -> None:
+    """Drop the frames of ``run`` after frame ``k``: one atomic metadata write (``run``
+    follows)."""
+    keep = k + 1
+    if keep >= len(run):
+        return
+    run.steps, run.source_totals = run.steps[:keep], run.source_totals[:keep]
+    if run.checksums is not None:
+        run.checksums = run.checksums[:keep]
+    meta_path = run.path / "frames" / "zarr.json"
+    meta = json.loads(meta_path.read_text())
+    meta["shape"][0] = keep
+    meta["attributes"].update(steps=run.steps, source_totals=run.source_totals)
+    if run.checksums is not None:
+        meta["attributes"]["checksums"] = run.checksums
+    write_atomic(meta_path, json.dumps(meta))
 
 
 class RunWriter:
@@ -225,8 +381,13 @@ class RunWriter:
         totals: list[dict],
         checksums: list | None,
         background: bool = True,
+        lock: RunLock | None = None,
     ) -> None:
+        """``lock``: the writer's hold on ``path`` (released by :meth:`close`); taken here
+        when None, unless ``background`` is false (a :class:`PartWriter`, whose rank 0
+        holds it)."""
         self.path = path
+        self._lock = lock if lock is not None or not background else RunLock(path)
         self._meta_path = path / "frames" / "zarr.json"
         self._meta = json.loads(self._meta_path.read_text())
         codecs = [c.get("name") for c in self._meta.get("codecs", [])]
@@ -237,6 +398,7 @@ class RunWriter:
             or encoding.get("configuration", {}).get("separator") != "."
             or self._meta["shape"][0] != len(steps)
         ):
+            self._release()
             raise RunError(f"{path}: frames are not stored the way grainfall writes them")
         self._encoder = zstd.Encoder()
         self.chunk_layers = int(self._meta["chunk_grid"]["configuration"]["chunk_shape"][1])
@@ -269,42 +431,58 @@ class RunWriter:
         With ``overwrite``, an existing run at ``path`` is replaced only once the new one has
         committed its first frame (it is built in a hidden folder beside it until then)."""
         path = Path(path)
-        build, replacing = cls._prepare(path, shape, attrs, materials, overwrite, 0)
-        writer = cls(build, [], [], [])
-        if first is not None:
-            t, cells, totals = first
-            writer._write_chunks(int(t), writer._encode(cells, 0), _stored_totals(totals))
-            writer._commit()
-        if replacing:
-            cls._replace(path, build)
-            writer._move_to(path)
+        build, old_lock = cls._prepare(path, shape, attrs, materials, overwrite, 0)
+        writer = cls(build, [], [], [], lock=RunLock(build))
+        try:
+            if first is not None:
+                t, cells, totals = first
+                writer._write_chunks(int(t), writer._encode(cells, 0), _stored_totals(totals))
+                writer._commit()
+            if old_lock is not None:
+                cls._replace(path, build, old_lock)
+                writer._move_to(path)
+        except BaseException as exc:
+            writer._release()
+            if old_lock is None or path.exists():  # else both copies stay, for the user
+                shutil.rmtree(build, ignore_errors=True)  # the new store only
+            if old_lock is not None:
+                old_lock.release()
+            if isinstance(exc, OSError):
+                raise RunError(f"{path}: cannot write the run's first frame: "
+                               f"{exc.strerror or exc}") from None  # fmt: skip
+            raise
         return writer
 
     @classmethod
     def _prepare(cls, path: Path, shape, attrs, materials, overwrite: bool, chunk_layers: int):
-        """Create the store where the new run is built: ``(folder, replacing)``, a hidden
-        folder beside ``path`` when it replaces a run there."""
-        replacing = path.exists()
-        if replacing:
+        """Create the store where the new run is built: ``(folder, old run's lock)``, a
+        hidden folder beside ``path`` and the hold on the run it replaces, if any (a run that
+        another process writes is never replaced)."""
+        old_lock = None
+        if path.exists():
             if not overwrite:
                 raise RunError(f"{path}: already exists (choose another --out, or --overwrite)")
             open_run(path)  # only ever replace something that is a grainfall run
-        build = path.with_name(f".{path.name}.new-{os.getpid()}") if replacing else path
+            old_lock = RunLock(path)
+        build = path.with_name(f".{path.name}.new-{os.getpid()}") if old_lock else path
         try:
-            if replacing and build.exists():
+            if old_lock and build.exists():
                 shutil.rmtree(build)
             cls._create_store(build, shape, attrs, materials, chunk_layers)
         except OSError as exc:
+            if old_lock:
+                old_lock.release()
             raise RunError(f"{path}: cannot create the run: {exc.strerror or exc}") from None
-        return build, replacing
+        return build, old_lock
 
     @staticmethod
-    def _replace(path: Path, build: Path) -> None:
-        """Put the new run ``build`` (with its first frame) in place of the one at ``path``."""
-        old = path.with_name(f".{path.name}.old-{os.getpid()}")
-        os.replace(path, old)
-        os.replace(build, path)
-        shutil.rmtree(old, ignore_errors=True)
+    def _replace(path: Path, build: Path, old_lock: RunLock) -> None:
+        """Put the new run ``build`` (with its first frame) in place of the one at ``path``,
+        in one step where the system allows (:func:`grainfall.files.replace_folder`)."""
+        try:
+            replace_folder(path, build, path.with_name(f".{path.name}.old-{os.getpid()}"))
+        finally:
+            old_lock.release()
 
     @staticmethod
     def _create_store(path: Path, shape, attrs, materials, chunk_layers: int = 0) -> None:
@@ -331,35 +509,31 @@ class RunWriter:
         )
 
     @classmethod
-    def resume(cls, path: str | Path, from_frame: int | None = None) -> tuple[RunWriter, Run]:
+    def resume(
+        cls, path: str | Path, from_frame: int | None = None,
+        before_dropping: Callable[[Run, int], Any] | None = None,
+    ) -> tuple[RunWriter, Run]:  # fmt: skip
         """Reopen a run to append to it after its last frame, or after ``from_frame`` (the
         frames after it are dropped). A missing or damaged frame to resume from is an error
-        that names the last good frame."""
+        that names the last good frame; a run that another process writes is refused.
+
+        ``before_dropping(run, k)`` runs once the run is checked and held, before anything
+        changes: whatever may still refuse the resume (the backend, the simulation built
+        from frame ``k``) belongs there, so that a refusal leaves the run as it was."""
         run = open_run(path)
-        if not run.steps:
-            raise RunError(f"{run.path}: has no complete frame to resume from")
-        k = len(run) - 1 if from_frame is None else from_frame
-        if not 0 <= k < len(run):
-            raise RunError(f"{run.path}: --from-frame {k} is out of range (0..{len(run) - 1})")
+        if not os.access(run.path / "frames", os.W_OK):
+            raise RunError(f"{run.path}: the run cannot be written (read-only?), so it cannot "
+                           "be resumed there: copy it to a folder that can")  # fmt: skip
+        lock = RunLock(run.path)
         try:
-            run.frame(k)
-        except RunError as exc:
-            good = run.last_good()
-            hint = "" if good is None else f"; resume from frame {good} with --from-frame {good}"
-            raise RunError(f"{exc}{hint}") from None
-        keep = k + 1
-        if keep < len(run):  # drop the later frames: one atomic metadata write
-            run.steps, run.source_totals = run.steps[:keep], run.source_totals[:keep]
-            if run.checksums is not None:
-                run.checksums = run.checksums[:keep]
-            meta_path = run.path / "frames" / "zarr.json"
-            meta = json.loads(meta_path.read_text())
-            meta["shape"][0] = keep
-            meta["attributes"].update(steps=run.steps, source_totals=run.source_totals)
-            if run.checksums is not None:
-                meta["attributes"]["checksums"] = run.checksums
-            write_atomic(meta_path, json.dumps(meta))
-        return cls(run.path, run.steps, run.source_totals, run.checksums), run
+            k = resume_point(run, from_frame)
+            if before_dropping is not None:
+                before_dropping(run, k)
+            drop_after(run, k)
+            return cls(run.path, run.steps, run.source_totals, run.checksums, lock=lock), run
+        except BaseException:
+            lock.release()
+            raise
 
     def append(self, t: int, cells: np.ndarray, source_totals: dict[str, int]) -> None:
         """Compress frame ``cells`` of step ``t`` and queue it for writing."""
@@ -370,10 +544,14 @@ class RunWriter:
         """The chunk files of ``cells``, grid layers from ``lo`` (a multiple of the chunk
         depth): chunk index -> compressed bytes."""
         depth = self.chunk_layers
-        return {
-            (lo + a) // depth: self._encoder.encode(np.ascontiguousarray(cells[a : a + depth]))
-            for a in range(0, len(cells), depth)
-        }
+        chunks = {}
+        for a in range(0, len(cells), depth):
+            chunk = np.ascontiguousarray(cells[a : a + depth])
+            if len(chunk) < depth and not self._single:  # zarr stores an edge chunk whole
+                chunk = np.concatenate([chunk, np.zeros((depth - len(chunk), *chunk.shape[1:]),
+                                                        dtype=chunk.dtype)])  # fmt: skip
+            chunks[(lo + a) // depth] = self._encoder.encode(chunk)
+        return chunks
 
     def _work(self) -> None:
         """Write chunks as they come; commit them at most every ``COMMIT_SECONDS``."""
@@ -384,18 +562,32 @@ class RunWriter:
                 item = self._queue.get(timeout=wait)
             except queue.Empty:
                 item = None  # time to commit what was written
+            asked = item[1] if isinstance(item, tuple) and item[0] is _COMMIT else None
             try:
-                if item is not None and item is not _SENTINEL and self._error is None:
-                    self._write_chunks(*item)
-                    pending = True
+                if item is not None and item is not _SENTINEL and asked is None:
+                    if self._error is None:
+                        self._write_chunks(*item)
+                        pending = True
                 due = time.monotonic() - last_commit >= COMMIT_SECONDS
-                if pending and (item is None or item is _SENTINEL or due) and self._error is None:
+                now = item is None or item is _SENTINEL or asked is not None or due
+                if pending and now and self._error is None:
                     self._commit()
                     pending, last_commit = False, time.monotonic()
             except BaseException as exc:  # reported to the stepping thread
                 self._error = exc
+            if asked is not None:
+                asked.set()
             if item is _SENTINEL:
                 return
+
+    def commit_now(self) -> None:
+        """Return once every frame appended so far is committed; a failure to write one is
+        raised here (a :class:`RunError`), not only at the next :meth:`append`."""
+        if self._thread.is_alive():
+            done = threading.Event()
+            self._queue.put((_COMMIT, done))
+            done.wait()
+        self._raise_if_failed()
 
     def _write_chunks(self, t: int, chunks: dict[int, bytes], totals: dict[str, int]) -> None:
         """Write the next frame's ``chunks`` (chunk index -> bytes) and note its step."""
@@ -437,11 +629,19 @@ class RunWriter:
         return list(self._steps)
 
     def close(self) -> None:
-        """Write every queued frame and stop the writer."""
-        if self._thread.is_alive():
-            self._queue.put(_SENTINEL)
-            self._thread.join()
+        """Write every queued frame, stop the writer and let the run go."""
+        try:
+            if self._thread.is_alive():
+                self._queue.put(_SENTINEL)
+                self._thread.join()
+        finally:
+            self._release()
         self._raise_if_failed()
+
+    def _release(self) -> None:
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def __enter__(self) -> RunWriter:
         return self
@@ -469,8 +669,10 @@ class PartWriter(RunWriter):
     calls): each writes the chunk files of its own layers, then rank 0, with every checksum
     gathered, commits the frame. A job killed at any moment keeps every committed frame."""
 
-    def __init__(self, path, steps, totals, checksums, comm=None, lo: int = 0) -> None:
-        super().__init__(path, steps, totals, checksums, background=False)
+    def __init__(self, path, steps, totals, checksums, comm=None, lo: int = 0,
+                 lock: RunLock | None = None) -> None:  # fmt: skip
+        """``lock``: rank 0's hold on the run (None on the other processes)."""
+        super().__init__(path, steps, totals, checksums, background=False, lock=lock)
         self.comm, self.lo = comm, lo
         if lo % self.chunk_layers:
             raise RunError(f"{path}: layer {lo} does not start a chunk of the run's frames")
@@ -481,13 +683,19 @@ class PartWriter(RunWriter):
         """:meth:`RunWriter.create` by every process, ``first`` being this process's part of
         the first frame, its layers from ``lo``, in chunks of ``chunk_layers``."""
         path = Path(path)
-        build, replacing = _on_root(
-            comm, lambda: cls._prepare(path, shape, attrs, materials, overwrite, chunk_layers)
-        )
-        writer = cls(build, [], [], [], comm, lo)
+        held: dict[str, RunLock | None] = {}
+
+        def prepare() -> tuple[Path, bool]:
+            build, held["old"] = cls._prepare(path, shape, attrs, materials, overwrite,
+                                              chunk_layers)  # fmt: skip
+            held["new"] = RunLock(build)
+            return build, held["old"] is not None
+
+        build, replacing = _on_root(comm, prepare)
+        writer = cls(build, [], [], [], comm, lo, lock=held.get("new"))
         writer.append(*first)
         if replacing:
-            _on_root(comm, lambda: cls._replace(path, build))
+            _on_root(comm, lambda: cls._replace(path, build, held["old"]))
             writer._move_to(path)
         return writer
 
@@ -556,8 +764,9 @@ def record(
     ``every`` steps and at the end as the run ``out``; what ``grainfall run`` does.
 
     ``overwrite`` replaces an existing run at ``out``, which is kept until the new one has
-    committed its first frame. ``stop`` is asked after every saved stretch of steps (Ctrl-C
-    handling, say); when it answers true the current step is saved and recording ends.
+    committed its first frame. ``stop`` is asked after every stretch of steps, about
+    :data:`STRETCH_SECONDS` apart whatever ``every`` is (Ctrl-C handling, say); when it
+    answers true the current step is saved and recording ends.
     With an MPI communicator ``comm`` (every process calls this alike), a scene runs as a
     :class:`~grainfall.distributed.DistributedSimulation` and each process writes its layers.
     """
@@ -641,20 +850,24 @@ def resume(
     if comm is not None:
         return _resume_distributed(path, steps, backend, from_frame, progress, stop, comm)
     total = _target(open_run(path), steps, from_frame)
-    writer, run = RunWriter.resume(path, from_frame)
-    try:
-        flows = _flows(run)
+    built = {}
+
+    def build(run: Run, k: int) -> None:  # before any change: a refusal changes nothing
         sim = Simulation(
-            run.frame(-1), run.materials, backend=backend, seed=run.attrs["seed"],
-            t=run.steps[-1], sources=flows.sources(),
+            run.frame(k), run.materials, backend=backend, seed=run.attrs["seed"],
+            t=run.steps[k], sources=_flows(run).sources(),
         )  # fmt: skip
+        sim.source_totals.update(run.source_totals[k])
+        built["sim"] = sim
+
+    writer, run = RunWriter.resume(path, from_frame, before_dropping=build)
+    try:
+        if total != run.attrs["steps"]:
+            update_attrs(run.path, steps=total)
     except BaseException:
         writer.close()
         raise
-    sim.source_totals.update(run.source_totals[-1])
-    if total != run.attrs["steps"]:
-        update_attrs(run.path, steps=total)
-    return _record_steps(sim, writer, total, run.attrs["every"], progress, stop)
+    return _record_steps(built["sim"], writer, total, run.attrs["every"], progress, stop)
 
 
 def _target(run: Run, steps: int | None, from_frame: int | None) -> int:
@@ -683,18 +896,13 @@ def _flows(run: Run):
 
 
 def _resume_distributed(path, steps, backend, from_frame, progress, stop, comm) -> Recording:
-    """:func:`resume` on every process of ``comm``: rank 0 checks the run and drops the
-    frames after the one resumed from; each process then reads its own layers of it."""
+    """:func:`resume` on every process of ``comm``: rank 0 checks and holds the run; every
+    process builds its part of the simulation from the frame resumed from; only then does
+    rank 0 drop the frames after it."""
+    from ..backends import resolve
     from ..distributed import DistributedSimulation
 
-    def check():
-        run = open_run(path)
-        total = _target(run, steps, from_frame)
-        RunWriter.resume(path, from_frame)[0].close()
-        if total != run.attrs["steps"]:
-            update_attrs(run.path, steps=total)
-        return total
-
+    resolve(backend)  # a backend missing here is refused before anything changes
     run = open_run(path)
     chunks = -(-run.shape[0] // run.chunk_layers)
     if comm.Get_size() > chunks:
@@ -703,23 +911,43 @@ def _resume_distributed(path, steps, backend, from_frame, progress, stop, comm) 
             f"layers (a run made by one process has one), so it resumes on at most {chunks} "
             f"process(es), not {comm.Get_size()}"
         )
-    total = _on_root(comm, check)
+    held: dict[str, RunLock] = {}
+
+    def check() -> tuple[int, int]:
+        checked = open_run(path)
+        held["lock"] = RunLock(checked.path)
+        return resume_point(checked, from_frame), _target(checked, steps, from_frame)
+
+    def change() -> None:
+        checked = open_run(path)
+        drop_after(checked, k)
+        if total != checked.attrs["steps"]:
+            update_attrs(checked.path, steps=total)
+
+    try:
+        k, total = _on_root(comm, check)
+        flows = _flows(run)
+        sim = DistributedSimulation(
+            run.shape, lambda lo, hi: run.layers(k, lo, hi), run.materials, backend=backend,
+            seed=run.attrs["seed"], t=run.steps[k],
+            sources=lambda lo, hi: flows.sources((lo, hi)), comm=comm, unit=run.chunk_layers,
+        )  # fmt: skip
+        sim.source_totals = run.source_totals[k]
+        _on_root(comm, change)
+    except BaseException:
+        if "lock" in held:
+            held["lock"].release()
+        raise
     run = open_run(path)
-    flows = _flows(run)
-    sim = DistributedSimulation(
-        run.shape, lambda lo, hi: run.layers(-1, lo, hi), run.materials, backend=backend,
-        seed=run.attrs["seed"], t=run.steps[-1], sources=lambda lo, hi: flows.sources((lo, hi)),
-        comm=comm, unit=run.chunk_layers,
-    )  # fmt: skip
-    sim.source_totals = run.source_totals[-1]
-    writer = PartWriter(run.path, run.steps, run.source_totals, run.checksums, comm, sim.part.lo)
+    writer = PartWriter(run.path, run.steps, run.source_totals, run.checksums, comm,
+                        sim.part.lo, lock=held.get("lock"))  # fmt: skip
     return _record_steps(sim, writer, total, run.attrs["every"], progress, stop)
 
 
 def _check_schedule(steps: int, every: int) -> None:
     for name, value in (("steps", steps), ("every", every)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise InputError(f"{name} must be an integer >= 1, got {value!r}")
+        if not _is_count(value, 1):
+            raise InputError(f"{name} must be an integer in 1..2**62, got {value!r}")
 
 
 def _version() -> str:
@@ -729,7 +957,9 @@ def _version() -> str:
 
 
 def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop) -> Recording:
-    """Step to ``total``, saving every ``every`` steps, at the end and when ``stop()``."""
+    """Step to ``total``, saving every ``every`` steps, at the end and when ``stop()``
+    (asked between stretches of steps, whose length follows the stepping's speed; the steps
+    are the same however they are cut)."""
     from tqdm import tqdm
 
     from ..simulation import Simulation
@@ -744,16 +974,24 @@ def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop
         with tqdm(
             total=total, initial=sim.t, unit="step", dynamic_ncols=True, disable=disable
         ) as bar:
+            stretch = 1  # steps between two questions to stop(): about STRETCH_SECONDS
             while sim.t < total and not stopped:
-                n = min(every - sim.t % every, total - sim.t)
+                n = min(stretch, every - sim.t % every, total - sim.t)
+                began = time.perf_counter()
                 sim.step(n)
+                took = time.perf_counter() - began
                 bar.update(n)
                 rate = bar.format_dict["rate"]
                 if rate:
                     bar.set_postfix_str(f"{rate * cells:.3g} cell updates/s", refresh=False)
                 stopped = bool(stop and stop())
-                if comm is not None:  # every process stops at the same step
-                    stopped = any(comm.allgather(stopped))
+                if comm is not None:  # every process stops at the same step, and agrees
+                    flags = comm.allgather((stopped, took))
+                    stopped, took = any(f for f, _ in flags), max(s for _, s in flags)
+                if took < STRETCH_SECONDS / 2 and n == stretch:
+                    stretch *= 2
+                elif took > 2 * STRETCH_SECONDS:
+                    stretch = max(1, stretch // 2)
                 if sim.t % every == 0 or sim.t == total or stopped:
                     frame = sim.cells if comm is None else sim.local_cells()
                     writer.append(sim.t, frame, sim.source_totals)

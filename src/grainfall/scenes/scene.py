@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core import MATERIAL_MASK, stretches
+from ..core import MATERIAL_MASK, MAX_STEP, stretches
 from ..files import write_atomic
 from ..materials import MaterialTable, default
 from ..simulation import Simulation
@@ -287,6 +287,9 @@ class Scene:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise SceneError(f"{path}: not valid TOML: {exc}") from None
+        except RecursionError:
+            raise SceneError(f"{path}: arrays or tables nested deeper than a scene file "
+                             "needs (the parser gives up)") from None  # fmt: skip
         return cls.from_dict(data, name=str(path), base_dir=path.parent)
 
 
@@ -344,8 +347,8 @@ def _flow_from_dict(data: object, where: str, base_dir: Path) -> Flow:
     if not isinstance(material, str):
         raise SceneError(f"{where}.material: expected a material name, got {material!r}")
     every = data.get("every", 1)
-    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
-        raise SceneError(f"{where}.every: expected an integer >= 1, got {every!r}")
+    if isinstance(every, bool) or not isinstance(every, int) or not 1 <= every <= MAX_STEP:
+        raise SceneError(f"{where}.every: expected an integer in 1..2**62, got {every!r}")
     shape_data = data.get("shape")
     if isinstance(shape_data, Mapping):
         shape_data = {"material": material, **shape_data}

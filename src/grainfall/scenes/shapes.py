@@ -227,6 +227,15 @@ class Mix(Shape):
     weights: tuple[float, ...] = ()
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        seed = self.seed
+        if (
+            not isinstance(seed, int | np.integer)
+            or isinstance(seed, bool)
+            or not (0 <= seed < 2**63)
+        ):
+            raise ValueError(f"a mix's seed must be an integer in 0..2**63-1, got {seed!r}")
+
     def bounds(self):
         return self.lo, self.hi
 
@@ -410,9 +419,9 @@ def _coerce(value: object, annotation: str, where: str) -> Any:
         if not _is_number(value):
             raise SceneError(f"{where}: expected a number, got {value!r}")
         return float(value)
-    if annotation == "int":
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise SceneError(f"{where}: expected an integer, got {value!r}")
+    if annotation == "int":  # a mix's seed, the one integer field of a shape
+        if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value < 2**63:
+            raise SceneError(f"{where}: expected an integer in 0..2**63-1, got {value!r}")
         return value
     if annotation in ("str", "str | None"):
         if not isinstance(value, str):

@@ -40,6 +40,7 @@ from ..backends.webgpu import quiet_words
 from ..backends.webgpu_passes import page_plan
 from ..core import MATERIAL_MASK
 from ..errors import InputError
+from ..files import make_folder_public, replace_folder
 from ..io.runs import Run
 from ..materials import MaterialTable
 from ..scenes import Scene
@@ -120,7 +121,8 @@ def run_files(
     damaged = run.check()
     if damaged:
         k, reason = damaged[0]
-        raise InputError(f"{run.path}: frame {k} is damaged ({reason}); repair or trim the run")
+        raise InputError(f"{run.path}: frame {k} is {reason}; only a run whose every frame "
+                         "reads back intact can be played on the web")  # fmt: skip
     for k in range(len(run)):
         yield f"frames/{k}.bin.gz", _gzip(run.frame(k) & MATERIAL_MASK)
         if progress:
@@ -153,8 +155,24 @@ def manifest(host: str, bundle: str | None, saves: bool = False) -> bytes:
     """``manifest.json``: who serves the page (``"server"`` or ``"static"``), which bundle
     (``"scene"``, ``"run"`` or None) lies beside it, and whether the server saves frames."""
     return json.dumps(
-        {"format": BUNDLE_FORMAT, "host": host, "bundle": bundle, "saves": saves}
-    ).encode()
+        {"generator": "grainfall", "format": BUNDLE_FORMAT, "host": host, "bundle": bundle,
+         "saves": saves}
+    ).encode()  # fmt: skip
+
+
+def _is_site(folder: Path) -> bool:
+    """Whether ``folder`` is a site :func:`write_site` wrote: its ``manifest.json`` is a
+    static grainfall manifest (one without ``generator``: from grainfall before it named
+    itself, with exactly the keys it wrote then)."""
+    try:
+        found = json.loads((folder / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return False
+    if not isinstance(found, dict) or found.get("host") != "static":
+        return False
+    if "generator" in found:
+        return found["generator"] == "grainfall"
+    return set(found) == {"format", "host", "bundle", "saves"}
 
 
 def write_site(
@@ -165,16 +183,19 @@ def write_site(
 ) -> Path:
     """Write the page, ``bundle``'s files (of ``kind`` ``"scene"`` or ``"run"``) and the
     manifest to the folder ``out``, built beside it and renamed into place, so a failure
-    leaves any folder there as it was. ``overwrite`` replaces an existing folder (only one
-    that a previous call wrote: it holds ``manifest.json``)."""
+    leaves any folder there as it was. ``overwrite`` replaces an existing folder only where
+    a previous call wrote it (its ``manifest.json`` says so)."""
     out = Path(out)
     if out.exists():
         if not overwrite:
             raise InputError(f"{out} exists; pass --overwrite to replace it")
-        if not (out / "manifest.json").is_file():
-            raise InputError(f"{out} exists and is not a grainfall site (no manifest.json)")
+        if not _is_site(out):
+            raise InputError(
+                f"{out} exists and is not a site grainfall web wrote (its manifest.json is "
+                "missing or not grainfall's): choose another --out"
+            )
     out.parent.mkdir(parents=True, exist_ok=True)
-    build = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))
+    build = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
     try:
         items = bundle.items() if isinstance(bundle, dict) else bundle
         for name, data in [*page_files().items(), *items]:
@@ -182,13 +203,9 @@ def write_site(
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(data)
         (build / "manifest.json").write_bytes(manifest("static", kind))
-        os.chmod(build, 0o755)  # mkdtemp makes it private; a static host must read it
+        make_folder_public(build)  # mkdtemp makes it private; a static host must read it
         if out.exists():
-            old = out.with_name(f".{out.name}-old")
-            shutil.rmtree(old, ignore_errors=True)
-            out.rename(old)
-            build.rename(out)
-            shutil.rmtree(old)
+            replace_folder(out, build, out.with_name(f".{out.name}.old-{os.getpid()}"))
         else:
             build.rename(out)
     except BaseException:

@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from ..backends import cores
-from ..core import MATERIAL_MASK, SOLID_ID, VOID_ID, check_grid
+from ..core import MATERIAL_MASK, MAX_STEP, SOLID_ID, VOID_ID, check_grid
 from ..errors import GrainfallError, InputError
 from ..io import zstd
 from ..io.runs import Run, RunError, RunWriter, run_attrs, update_attrs
@@ -65,6 +65,23 @@ from ..simulation import counts
 from . import bundle
 
 log = logging.getLogger("grainfall.viewer")
+
+
+class _MalformedRequests(logging.Filter):
+    """Turns aiohttp's traceback for a request it could not parse (no Host, a line over its
+    limit, bytes that are not HTTP) into one line: the client already got its 400."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        from aiohttp.http_exceptions import HttpProcessingError
+
+        error = record.exc_info[1] if record.exc_info else None
+        if isinstance(error, HttpProcessingError):
+            first = (str(error.message) or type(error).__name__).splitlines()[0][:200]
+            record.msg, record.args = "viewer: a malformed request: %s", (first,)
+            record.exc_info = record.exc_text = None
+            record.levelno, record.levelname = logging.WARNING, "WARNING"
+        return True
+
 
 MAX_MESSAGE = 1024
 MAX_RATE = 120.0  # messages per second a client may send (a burst of as many is allowed)
@@ -435,32 +452,45 @@ class LiveSource:
         the page. A step must come after the last saved one (a run goes forward)."""
         if self.save_to is None:
             return {"type": "error", "message": "this viewer saves nothing (start it with --out)"}
+        if not 0 <= t <= MAX_STEP:
+            raise SaveRefused(f"step {t} is beyond what a run holds (0..2**62)")
         with self._save_lock:
             if self._writer is None:
                 if self.save_to.exists():
                     raise SaveRefused(f"{self.save_to} exists: start the viewer with another --out")
                 attrs = run_attrs(self.scene.name, self.scene.to_dict(), self.scene.base_dir,
                                   self.seed, "viewer", SAVE_EVERY, t)  # fmt: skip
-                self._writer = RunWriter.create(
-                    self.save_to, self.shape, attrs, materials=self.materials,
-                    first=(t, cells, totals),
-                )  # fmt: skip
+                try:
+                    self._writer = RunWriter.create(
+                        self.save_to, self.shape, attrs, materials=self.materials,
+                        first=(t, cells, totals),
+                    )  # fmt: skip
+                except (RunError, OSError) as exc:
+                    raise SaveRefused(_write_failure(self.save_to, exc)) from None
             else:
                 last = self._last_saved
                 if t <= last:
                     raise SaveRefused(f"step {t} is not after step {last}, saved last: a run "
                                       "goes forward (reset, then step past it)")  # fmt: skip
-                self._writer.append(t, cells, totals)
+                try:
+                    self._writer.append(t, cells, totals)
+                    self._writer.commit_now()
+                except (RunError, OSError) as exc:
+                    raise SaveRefused(_write_failure(self.save_to, exc)) from None
             self._last_saved, self._saved = t, self._saved + 1
             return {"type": "saved", "step": t, "frame": self._saved - 1,
                     "path": str(self.save_to)}  # fmt: skip
 
     def _close_run(self) -> None:
-        """Commit the frames saved, and make the last one the run's target step."""
+        """Commit the frames saved, and make the last one the run's target step (a run
+        that could not be written keeps the frames committed before, with a warning)."""
         if self._writer is not None:
-            self._writer.close()
-            update_attrs(self.save_to, steps=self._last_saved)
-            self._writer = None
+            writer, self._writer = self._writer, None
+            try:
+                writer.close()
+                update_attrs(self.save_to, steps=self._last_saved)
+            except (RunError, OSError) as exc:
+                log.warning("viewer: %s", _write_failure(self.save_to, exc))
 
     def _reset(self) -> None:
         old = self.sim
@@ -468,6 +498,12 @@ class LiveSource:
         old.close()
         self._pending_steps = 0
         self.version += 1
+
+
+def _write_failure(path: Path, exc: BaseException) -> str:
+    """One line for a save that the disk refused."""
+    reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+    return f"the run {path} cannot be written: {reason}"
 
 
 class PlaybackSource:
@@ -715,15 +751,16 @@ def _header(magic: bytes, sequence: int, step: int, frame: int, shape) -> bytes:
 def _save_headers(headers, materials) -> tuple[int, dict[str, int]]:
     """The step and source totals of a save request, or ValueError naming what is wrong."""
     step = headers.get("X-Grainfall-Step", "")
-    if not step.isdigit() or len(step) > 19:
-        raise ValueError(f"X-Grainfall-Step: expected a step >= 0, got {step[:40]!r}")
+    if not (step.isascii() and step.isdigit()) or len(step) > 19 or int(step) > MAX_STEP:
+        raise ValueError(f"X-Grainfall-Step: expected a step in 0..2**62, got {step[:40]!r}")
     try:
         totals = json.loads(headers.get("X-Grainfall-Totals", "{}"))
-    except ValueError:
+    except (ValueError, RecursionError):  # nested deeper than the parser goes
         raise ValueError("X-Grainfall-Totals: not JSON") from None
     names = set(materials.names)
     if not isinstance(totals, dict) or not all(
-        k in names and isinstance(v, int) and not isinstance(v, bool) for k, v in totals.items()
+        k in names and isinstance(v, int) and not isinstance(v, bool) and abs(v) <= MAX_STEP
+        for k, v in totals.items()
     ):
         raise ValueError("X-Grainfall-Totals: expected counts (integers) by material name")
     return int(step), totals
@@ -863,6 +900,7 @@ class ViewerServer:
         try:
             reply = await loop.run_in_executor(None, self.viewer.source.save, t, cells, totals)
         except SaveRefused as exc:
+            log.warning("viewer: refused a save: %s", exc)
             return web.Response(status=409, text=str(exc))
         return web.json_response(reply)
 
@@ -870,6 +908,9 @@ class ViewerServer:
         """Start serving; returns the page's address."""
         from aiohttp import web
 
+        server_log = logging.getLogger("aiohttp.server")
+        if not any(isinstance(f, _MalformedRequests) for f in server_log.filters):
+            server_log.addFilter(_MalformedRequests())
         self._runner = web.AppRunner(self.app(), handle_signals=False, access_log=None)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
