@@ -375,7 +375,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             done = runs.record(
                 scene, out, total, every, backend=backend,
                 seed=args.seed or 0, overwrite=args.overwrite, stop=lambda: bool(stop),
-                comm=comm,
+                comm=comm, pictures=bool(args.png or args.video),
             )  # fmt: skip
     finally:
         for s, handler in previous.items():

@@ -35,6 +35,7 @@ import json
 import os
 import queue
 import shutil
+import sys
 import threading
 import time
 import zlib
@@ -758,6 +759,7 @@ def record(
     progress: bool = True,
     stop: Callable[[], bool] | None = None,
     comm=None,
+    pictures: bool = False,
 ) -> Recording:
     """Run ``source`` (a :class:`~grainfall.scenes.Scene`, or a
     :class:`~grainfall.Simulation` without sources) to step ``steps``, saving a frame every
@@ -769,6 +771,8 @@ def record(
     answers true the current step is saved and recording ends.
     With an MPI communicator ``comm`` (every process calls this alike), a scene runs as a
     :class:`~grainfall.distributed.DistributedSimulation` and each process writes its layers.
+    ``pictures``: pictures of the run follow (their kernels compile beside the run's on a
+    machine's first run, :mod:`grainfall.warmup`).
     """
     from ..scenes import Scene
     from ..simulation import Simulation
@@ -792,6 +796,7 @@ def record(
         raise InputError(f"record takes a Scene or a Simulation, got {type(source).__name__}")
     _check_schedule(steps, every)
     attrs = run_attrs(name, scene, scene_dir, sim.seed, sim.backend_name, every, steps)
+    warmup = _first_run_warmup(sim, pictures, progress) if comm is None else None
     if comm is None:
         writer = RunWriter.create(
             out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
@@ -805,7 +810,26 @@ def record(
             first=(sim.t, sim.local_cells(), sim.source_totals), comm=comm, lo=sim.part.lo,
             chunk_layers=UNIT,
         )  # fmt: skip
-    return _record_steps(sim, writer, steps, every, progress, stop)
+    return _record_steps(sim, writer, steps, every, progress, stop, warmup)
+
+
+def _first_run_warmup(sim, pictures: bool, progress: bool):
+    """On a machine's first cpu run, say so, and compile the kernels of the passes and the
+    pictures beside the run's own (a :class:`~grainfall.warmup.Warmup`; None otherwise)."""
+    from ..warmup import FIRST_RUN_SECONDS, Warmup, cold
+
+    if sim.backend_name != "cpu":
+        return None
+    present = {i for i, count in enumerate(sim.counts().values()) if count}
+    present |= {source.material for source in sim.sources if source.action == "emit"}
+    if not cold(sim.rules, present):
+        return None
+    if progress:
+        print(f"compiling the cpu kernels for this machine, once (about {FIRST_RUN_SECONDS} s;"
+              " later runs start at once)", file=sys.stderr, flush=True)  # fmt: skip
+    if os.environ.get("GRAINFALL_WARMUP") == "0":  # for measuring what the warm-up saves
+        return None
+    return Warmup(sim.materials.to_dict(), present, pictures)
 
 
 def run_attrs(
@@ -956,7 +980,8 @@ def _version() -> str:
     return __version__
 
 
-def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop) -> Recording:
+def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop,
+                  warmup=None) -> Recording:  # fmt: skip
     """Step to ``total``, saving every ``every`` steps, at the end and when ``stop()``
     (asked between stretches of steps, whose length follows the stepping's speed; the steps
     are the same however they are cut)."""
@@ -967,6 +992,8 @@ def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop
     try:
         # compile the backend's kernels on a tiny grid first: the time is the stepping's
         Simulation(np.zeros((2, 2, 2), np.uint8), sim.materials, backend=sim.backend_name).step(1)
+        if warmup is not None:
+            warmup.wait_for_passes()
         first, start, stopped = sim.t, time.perf_counter(), False
         cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
         comm = getattr(writer, "comm", None)
@@ -998,4 +1025,6 @@ def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop
         seconds = time.perf_counter() - start
     finally:
         writer.close()
+        if warmup is not None:
+            warmup.close()
     return Recording(writer.path, sim, first, seconds, stopped and sim.t < total)
