@@ -8,6 +8,7 @@ grainfall scenes                      # the built-in scenes
 grainfall info bowl.zarr
 grainfall render bowl.zarr --frames 0 5 10 --png moments.png
 grainfall export bowl.zarr --mesh bowl.glb --vox bowl.vox
+grainfall export bowl.zarr --vtk bowl-paraview   # a ParaView time series
 grainfall view pile                   # in the browser
 grainfall bench --sizes 32 64 128
 grainfall validate --quick            # the physics against the literature: report.md
@@ -166,12 +167,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_picture_options(render)
     render.set_defaults(func=cmd_render)
 
-    export = sub.add_parser("export", help="a frame as a mesh or a voxel file")
+    export = sub.add_parser(
+        "export", help="a frame as a mesh or a voxel file; every frame for ParaView"
+    )
     export.add_argument("run", type=Path)
     export.add_argument("--frame", type=FRAME, default=-1, help="which frame (the last)")
     export.add_argument("--mesh", type=Path, help="smooth surfaces: .glb, .ply, .obj or .stl")
     export.add_argument("--vox", type=Path, help="MagicaVoxel .vox")
     export.add_argument("--npy", type=Path, help="numpy .npy (uint8, (nz, ny, nx))")
+    export.add_argument(
+        "--vtk", type=Path, metavar="DIR",
+        help="every frame as a ParaView time series: DIR/RUN_K.vti and DIR/RUN.pvd",
+    )  # fmt: skip
     export.set_defaults(func=cmd_export)
 
     view = sub.add_parser("view", help="watch and play with a simulation in the browser")
@@ -432,9 +439,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     from .io import mesh, vox
 
-    targets = [t for t in (args.mesh, args.vox, args.npy) if t]
+    targets = [t for t in (args.mesh, args.vox, args.npy, args.vtk) if t]
     if not targets:
-        raise InputError("export needs --mesh FILE, --vox FILE or --npy FILE")
+        raise InputError("export needs --mesh FILE, --vox FILE, --npy FILE or --vtk DIR")
     if args.mesh and args.mesh.suffix.lower() not in mesh.FORMATS:
         raise InputError(
             f"--mesh {args.mesh}: unknown format {args.mesh.suffix!r} "
@@ -443,8 +450,10 @@ def cmd_export(args: argparse.Namespace) -> int:
     for flag, path, suffix in (("--vox", args.vox, ".vox"), ("--npy", args.npy, ".npy")):
         if path and path.suffix.lower() != suffix:
             raise InputError(f"{flag} {path}: the file name must end in {suffix}")
-    for flag in ("mesh", "vox", "npy"):
+    for flag in ("mesh", "vox", "npy", "vtk"):
         check_output_folder(f"--{flag}", getattr(args, flag))
+    if args.vtk and args.vtk.exists():
+        raise InputError(f"--vtk {args.vtk}: exists; choose a folder that does not")
     run = open_run(args.run)
     cells = run.frame(args.frame)
     step = run.steps[args.frame]
@@ -459,6 +468,20 @@ def cmd_export(args: argparse.Namespace) -> int:
         np.save(buffer, cells)
         write_atomic(args.npy, buffer.getvalue())
         print(f"wrote {args.npy} (step {step})")
+    if args.vtk:
+        from tqdm import tqdm
+
+        from .io import paraview
+
+        damaged = run.check()
+        if damaged:
+            k, reason = damaged[0]
+            raise InputError(f"{run.path}: frame {k} is {reason}; --vtk writes every frame")
+        with tqdm(total=len(run), unit="frame", desc="vtk", disable=None) as bar:
+            frames = ((run.steps[k], run.frame(k)) for k in range(len(run)))
+            index = paraview.write_series(args.vtk, frames, run.materials, run.path.stem,
+                                          progress=lambda k: bar.update(1))  # fmt: skip
+        print(f"wrote {index} and {len(run)} frames beside it: open it in ParaView")
     return 0
 
 

@@ -28,9 +28,6 @@ from ..errors import GrainfallError
 from ..files import write_atomic
 from ..materials import MaterialTable, default
 
-MAX_MODEL = 256
-
-
 #: Largest model along an axis (MagicaVoxel's limit) and largest grid a file may describe.
 MAX_MODEL = 256
 MAX_CELLS = 2**32
