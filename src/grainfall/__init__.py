@@ -25,6 +25,7 @@ _NAMES = {
     "MaterialTable": "materials",
     "Simulation": "simulation",
     "GrainfallError": "errors",
+    "show": "notebook",
 }
 _SUBMODULES = ("backends", "core", "errors", "materials", "rules", "scenes", "validate")
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from . import backends, rules
@@ -71,12 +73,19 @@ class Simulation:
                 raise ValueError(f"source material id {source.material} is not in the table")
         #: Net cells each material gained (emitters) or lost (drains, negative) so far.
         self.source_totals: dict[str, int] = {m.name: 0 for m in self.materials}
+        self._watchers: list[Callable[[Simulation], None]] = []
+        self._view = None  # its notebook view, made at the first show (grainfall.notebook)
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps (``n >= 0``)."""
         check_count("n", n)
         check_count("the step after it", self.t + int(n))
         n = int(n)
+        self._advance(n)
+        if n:
+            self._changed()
+
+    def _advance(self, n: int) -> None:
         if not self.sources:
             if n:
                 self._backend.run(self.t, n, self.seed)
@@ -111,6 +120,7 @@ class Simulation:
         if cells.shape != self.shape:
             raise ValueError(f"cells must keep the shape {self.shape}, got {cells.shape}")
         self._backend.set_cells(cells)
+        self._changed()
 
     def get_region(self, region: tuple[slice, slice, slice]) -> np.ndarray:
         """A copy of the cells over ``(z, y, x)`` slices (steps of 1)."""
@@ -126,6 +136,27 @@ class Simulation:
         if values.size and int((values & MATERIAL_MASK).max()) >= len(self.materials):
             raise ValueError("region values hold a material id beyond the table")
         self._backend.set_region(region, values)
+        self._changed()
+
+    def watch(self, callback: Callable[[Simulation], None]) -> Callable[[], None]:
+        """Call ``callback(self)`` after every change of the cells from here on (steps, and
+        writes of cells or regions), as a notebook view does; returns a function that stops
+        it."""
+        self._watchers.append(callback)
+        return lambda: self._watchers.remove(callback) if callback in self._watchers else None
+
+    def _changed(self) -> None:
+        for callback in list(self._watchers):
+            callback(self)
+
+    def _repr_mimebundle_(self, **kwargs) -> dict | tuple:
+        """In a notebook, a simulation shown as a cell's value is its live view
+        (:func:`grainfall.show`), where anywidget is installed; its text elsewhere."""
+        try:
+            from .notebook import show
+        except ImportError:  # anywidget missing: the text
+            return {"text/plain": repr(self)}
+        return show(self)._repr_mimebundle_(**kwargs)
 
     @property
     def awake_fraction(self) -> float:

@@ -7,13 +7,12 @@ import pytest
 
 import grainfall
 from grainfall import scenes
+from grainfall.viewer.brush import brush_region, paint
 from grainfall.viewer.server import (
     BadMessage,
     Viewer,
-    brush_region,
     encode_frame,
     encode_update,
-    paint,
 )
 
 

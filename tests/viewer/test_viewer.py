@@ -14,7 +14,8 @@ from grainfall import Simulation, scenes
 from grainfall.core import MATERIAL_MASK
 from grainfall.io.runs import RunWriter, open_run
 from grainfall.scenes import Box, Scene
-from grainfall.viewer.server import MAX_MESSAGE, brush_region
+from grainfall.viewer.brush import brush_region
+from grainfall.viewer.server import MAX_MESSAGE
 
 SAND = 4
 

@@ -18,7 +18,8 @@ from grainfall.cli import main
 from grainfall.core import MATERIAL_MASK
 from grainfall.io.runs import open_run
 from grainfall.materials import default
-from grainfall.viewer.server import Viewer, ViewerServer, brush_region, paint
+from grainfall.viewer.brush import brush_region, paint
+from grainfall.viewer.server import Viewer, ViewerServer
 
 NO_WEBGPU = "Object.defineProperty(navigator, 'gpu', { value: undefined })"
 

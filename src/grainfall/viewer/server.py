@@ -56,13 +56,14 @@ from typing import Any
 import numpy as np
 
 from ..backends import cores
-from ..core import MATERIAL_MASK, MAX_STEP, SOLID_ID, VOID_ID, check_grid
+from ..core import MATERIAL_MASK, MAX_STEP, check_grid
 from ..errors import GrainfallError, InputError
 from ..io import zstd
 from ..io.runs import Run, RunError, RunWriter, run_attrs, update_attrs
 from ..scenes import Scene
 from ..simulation import counts
 from . import bundle
+from .brush import brush_region, paint
 
 log = logging.getLogger("grainfall.viewer")
 
@@ -100,32 +101,6 @@ class BadMessage(GrainfallError, ValueError):
 
 class SaveRefused(GrainfallError, ValueError):
     """A save that cannot be made; the page is told why, and the connection stays."""
-
-
-def brush_region(shape: tuple[int, int, int], centre: tuple[int, int, int], radius: int):
-    """``(region, mask)``: the grid's ``(z, y, x)`` slices around ``centre`` (x, y, z) and the
-    cells of them within ``radius`` of it."""
-    x, y, z = centre
-    nz, ny, nx = shape
-    region = tuple(
-        slice(max(0, c - radius), min(n, c + radius + 1)) for c, n in ((z, nz), (y, ny), (x, nx))
-    )
-    zz, yy, xx = np.ogrid[region]
-    mask = (xx - x) ** 2 + (yy - y) ** 2 + (zz - z) ** 2 <= radius * radius
-    return region, mask
-
-
-def paint(block: np.ndarray, mask: np.ndarray, tool: str, material: int) -> int:
-    """Apply a brush to ``block`` in place; returns the cells changed. ``pour`` fills void
-    cells with ``material``, ``solid`` fills void cells with solid, ``erase`` voids all."""
-    ids = block & MATERIAL_MASK
-    if tool == "erase":
-        hit = mask & (ids != VOID_ID)
-        block[hit] = VOID_ID
-    else:
-        hit = mask & (ids == VOID_ID)
-        block[hit] = material if tool == "pour" else SOLID_ID
-    return int(np.count_nonzero(hit))
 
 
 @dataclass(eq=False)

@@ -1,4 +1,4 @@
-// The brush: the JavaScript twin of grainfall/viewer/server.py's brush_region and paint, so a
+// The brush: the JavaScript twin of grainfall/viewer/brush.py's brush_region and paint, so a
 // stroke painted on the page changes the cells a stroke sent to the server would.
 const VOID = 0, SOLID = 1;
 

@@ -11,7 +11,7 @@ import { Camera } from "./camera.js";
 import { wireControls } from "./controls.js";
 import { requestDevice } from "./gpu.js";
 import { LocalSource, loadScene } from "./local.js";
-import { pick } from "./pick.js";
+import { pick, strokeCentre } from "./pick.js";
 import { FilePlayback } from "./playback.js";
 import { Renderer, loadShaders } from "./render.js";
 import { StreamSource } from "./stream.js";
@@ -156,10 +156,8 @@ function strokeAt(event) {
   if (!state.cells) return null;
   const hit = pick(state.camera.frame(state.dims, canvas), canvas.getBoundingClientRect(), state.cells,
     state.dims, event.clientX, event.clientY);
-  if (!hit) return null;
-  const erase = state.tool === "erase";
-  const centre = hit.cell.map((c, i) => (erase ? c : c + hit.normal[i]));
-  if (centre.some((c, i) => c < 0 || c >= state.dims[i])) return null;
+  const centre = strokeCentre(hit, state.tool, state.dims);
+  if (!centre) return null;
   return { x: centre[0], y: centre[1], z: centre[2], radius: state.brush, tool: state.tool, material: state.material };
 }
 

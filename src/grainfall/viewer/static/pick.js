@@ -46,3 +46,11 @@ export function pick(frame, rect, cells, dims, clientX, clientY) {
   }
   return null;
 }
+
+// The cell a stroke at `hit` (from pick) is centred on: the cell beside the one hit for pour
+// and solid, the cell hit for erase; null where that lies off the grid.
+export function strokeCentre(hit, tool, dims) {
+  if (!hit) return null;
+  const centre = hit.cell.map((c, i) => (tool === "erase" ? c : c + hit.normal[i]));
+  return centre.some((c, i) => c < 0 || c >= dims[i]) ? null : centre;
+}
