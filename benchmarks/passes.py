@@ -130,7 +130,8 @@ def page_split(n: int, seconds: float) -> str:
     """The bowl on the page's WebGPU: the passes' share of the time, as :func:`split`."""
     from playwright.sync_api import sync_playwright
 
-    from grainfall.viewer.server import Viewer, ViewerServer
+    from grainfall.viewer.server import ViewerServer
+    from grainfall.viewer.viewer import Viewer
     from viewer import ARGS  # benchmarks/viewer.py: Debian's Chromium with WebGPU
 
     with sync_playwright() as p:

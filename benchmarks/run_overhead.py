@@ -1,5 +1,5 @@
 """Does saving a run slow stepping? The bowl scene, stepping alone against
-``grainfall.io.runs.record`` (what ``grainfall run`` does) saving a frame every 8 steps,
+``grainfall.recording.record`` (what ``grainfall run`` does) saving a frame every 8 steps,
 alternated, best of several repeats (noisy machine).
 
     python benchmarks/run_overhead.py [--size 128] [--steps 800] [--every 8] [--repeats 5]
@@ -15,8 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from grainfall import scenes
-from grainfall.io import runs
+from grainfall import recording, scenes
 
 
 def stepping_alone(size: int, steps: int, backend: str) -> float:
@@ -31,7 +30,7 @@ def stepping_and_saving(size: int, steps: int, every: int, backend: str, folder:
     """Steps per second of ``record``'s own timing (stepping and saving, start-up excluded)."""
     out = folder / "run.zarr"
     shutil.rmtree(out, ignore_errors=True)
-    done = runs.record(
+    done = recording.record(
         scenes.builtin("bowl", size), out, steps, every, backend=backend, progress=False
     )
     return steps / done.seconds

@@ -28,7 +28,8 @@ import aiohttp
 from playwright.sync_api import sync_playwright
 
 from grainfall import scenes
-from grainfall.viewer.server import Viewer, ViewerServer
+from grainfall.viewer.server import ViewerServer
+from grainfall.viewer.viewer import Viewer
 
 ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
         "--enable-unsafe-webgpu", "--disable-background-networking",

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, backends, distributed, scenes
+from . import __version__, backends, distributed, recording, scenes
 from .backends.cores import fixed_threads
 from .core import MAX_STEP
 from .errors import GrainfallError, InputError
@@ -365,7 +365,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             k = runs.resume_point(run, args.from_frame)  # a frame that cannot be read: refused
             total = args.steps or run.attrs["steps"]
             say(f"resuming {run.path} at step {run.steps[k]} of {total}{_on(comm)}")
-            done = runs.resume(
+            done = recording.resume(
                 args.resume, args.steps, args.backend, from_frame=args.from_frame,
                 stop=lambda: bool(stop), comm=comm,
             )  # fmt: skip
@@ -379,7 +379,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             total, every = args.steps or DEFAULT_STEPS, args.every or DEFAULT_EVERY
             nx, ny, nz = scene.size
             say(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {backend}{_on(comm)}")
-            done = runs.record(
+            done = recording.record(
                 scene, out, total, every, backend=backend,
                 seed=args.seed or 0, overwrite=args.overwrite, stop=lambda: bool(stop),
                 comm=comm, pictures=bool(args.png or args.video),
@@ -407,7 +407,7 @@ def _on(comm) -> str:
     return "" if comm is None else f", {comm.Get_size()} processes"
 
 
-def _summary(done: runs.Recording, say=print) -> None:
+def _summary(done: recording.Recording, say=print) -> None:
     sim, elapsed = done.sim, done.seconds
     steps = sim.t - done.first_step
     cells = sim.shape[0] * sim.shape[1] * sim.shape[2]

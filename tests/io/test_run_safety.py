@@ -10,9 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from grainfall import scenes
+from grainfall import recording, scenes
 from grainfall.cli import main
-from grainfall.io import runs
 from grainfall.io.runs import RunError, RunWriter, open_run
 
 
@@ -75,10 +74,12 @@ def test_overwrite_keeps_the_old_run_until_the_new_one_has_a_frame(run_path, mon
 
     monkeypatch.setattr(RunWriter, "_commit", broken_commit)
     with pytest.raises(RunError, match="cannot write the run's first frame: disk full"):
-        runs.record(scenes.builtin("pile", 16), run_path, 16, 8, overwrite=True, progress=False)
+        recording.record(
+            scenes.builtin("pile", 16), run_path, 16, 8, overwrite=True, progress=False
+        )
     assert np.array_equal(open_run(run_path).frame(-1), before)
     monkeypatch.undo()
-    runs.record(scenes.builtin("pile", 16), run_path, 16, 8, overwrite=True, progress=False)
+    recording.record(scenes.builtin("pile", 16), run_path, 16, 8, overwrite=True, progress=False)
     assert open_run(run_path).attrs["scene_name"] == "pile"
     assert sorted(p.name for p in run_path.parent.iterdir()) == ["hg.zarr"]  # nothing left over
 
@@ -197,7 +198,7 @@ def test_an_overwrite_swaps_the_runs_in_one_step(run_path, monkeypatch):
         return os.rename(src, dst)
 
     monkeypatch.setattr(os, "replace", no_two_step_rename)
-    runs.record(scenes.builtin("pile", 16), run_path, 16, 8, overwrite=True, progress=False)
+    recording.record(scenes.builtin("pile", 16), run_path, 16, 8, overwrite=True, progress=False)
     assert open_run(run_path).attrs["scene_name"] == "pile"
     assert sorted(p.name for p in run_path.parent.iterdir()) == ["hg.zarr"]
 

@@ -3,7 +3,8 @@ import os
 import pytest
 from pages import ARGS, CHROMIUM
 
-from grainfall.viewer.server import Viewer, ViewerServer
+from grainfall.viewer.server import ViewerServer
+from grainfall.viewer.viewer import Viewer
 
 
 @pytest.fixture

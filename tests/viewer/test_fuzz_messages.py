@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from grainfall import scenes
-from grainfall.viewer.server import BadMessage, Viewer
+from grainfall.viewer.viewer import BadMessage, Viewer
 
 KEYS = ["type", "n", "steps_per_second", "frame", "x", "y", "z", "radius", "material", "tool"]
 TYPES = ["pause", "play", "reset", "step", "speed", "seek", "paint", "launch"]

@@ -12,7 +12,7 @@ import pytest
 from grainfall import scenes
 from grainfall.cli import main
 from grainfall.io.runs import open_run
-from grainfall.viewer.server import MAX_PENDING_STEPS
+from grainfall.viewer.viewer import MAX_PENDING_STEPS
 
 
 def ws_url(url: str) -> str:

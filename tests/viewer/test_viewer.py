@@ -15,7 +15,7 @@ from grainfall.core import MATERIAL_MASK
 from grainfall.io.runs import RunWriter, open_run
 from grainfall.scenes import Box, Scene
 from grainfall.viewer.brush import brush_region
-from grainfall.viewer.server import MAX_MESSAGE
+from grainfall.viewer.viewer import MAX_MESSAGE
 
 SAND = 4
 

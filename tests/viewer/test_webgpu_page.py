@@ -19,7 +19,8 @@ from grainfall.core import MATERIAL_MASK
 from grainfall.io.runs import open_run
 from grainfall.materials import default
 from grainfall.viewer.brush import brush_region, paint
-from grainfall.viewer.server import Viewer, ViewerServer
+from grainfall.viewer.server import ViewerServer
+from grainfall.viewer.viewer import Viewer
 
 NO_WEBGPU = "Object.defineProperty(navigator, 'gpu', { value: undefined })"
 

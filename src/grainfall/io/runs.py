@@ -35,7 +35,6 @@ import json
 import os
 import queue
 import shutil
-import sys
 import threading
 import time
 import zlib
@@ -63,9 +62,6 @@ _SENTINEL = object()
 _COMMIT = object()
 #: Longest time a written frame waits to be committed (made part of the array).
 COMMIT_SECONDS = 0.1
-#: About how long a run steps between two looks at whether it was asked to stop (Ctrl-C),
-#: however far apart its frames are.
-STRETCH_SECONDS = 0.25
 
 
 class RunError(GrainfallError, ValueError):
@@ -651,7 +647,7 @@ class RunWriter:
         self.close()
 
 
-def _on_root(comm, work: Callable[[], Any]) -> Any:
+def on_root(comm, work: Callable[[], Any]) -> Any:
     """``work()`` on rank 0, its result (or its error, raised) on every process."""
     result = error = None
     if comm.Get_rank() == 0:
@@ -692,11 +688,11 @@ class PartWriter(RunWriter):
             held["new"] = RunLock(build)
             return build, held["old"] is not None
 
-        build, replacing = _on_root(comm, prepare)
+        build, replacing = on_root(comm, prepare)
         writer = cls(build, [], [], [], comm, lo, lock=held.get("new"))
         writer.append(*first)
         if replacing:
-            _on_root(comm, lambda: cls._replace(path, build, held["old"]))
+            on_root(comm, lambda: cls._replace(path, build, held["old"]))
             writer._move_to(path)
         return writer
 
@@ -722,114 +718,10 @@ class PartWriter(RunWriter):
                 self._checksums.append(checksums[0] if self._single else checksums)
             self._commit()
 
-        _on_root(self.comm, commit)
+        on_root(self.comm, commit)
 
     def close(self) -> None:
         """Nothing is queued: every frame is committed when :meth:`append` returns."""
-
-
-@dataclass
-class Recording:
-    """What :func:`record` or :func:`resume` did.
-
-    Attributes:
-        path: the run folder.
-        sim: the simulation, at its last step.
-        first_step: the step the stepping started from.
-        seconds: time spent stepping and saving (start-up excluded).
-        interrupted: ``stop`` ended it before its last step.
-    """
-
-    path: Path
-    sim: Any
-    first_step: int
-    seconds: float
-    interrupted: bool
-
-
-def record(
-    source: Any,
-    out: str | Path,
-    steps: int,
-    every: int = 25,
-    *,
-    backend: str = "auto",
-    seed: int = 0,
-    overwrite: bool = False,
-    progress: bool = True,
-    stop: Callable[[], bool] | None = None,
-    comm=None,
-    pictures: bool = False,
-) -> Recording:
-    """Run ``source`` (a :class:`~grainfall.scenes.Scene`, or a
-    :class:`~grainfall.Simulation` without sources) to step ``steps``, saving a frame every
-    ``every`` steps and at the end as the run ``out``; what ``grainfall run`` does.
-
-    ``overwrite`` replaces an existing run at ``out``, which is kept until the new one has
-    committed its first frame. ``stop`` is asked after every stretch of steps, about
-    :data:`STRETCH_SECONDS` apart whatever ``every`` is (Ctrl-C handling, say); when it
-    answers true the current step is saved and recording ends.
-    With an MPI communicator ``comm`` (every process calls this alike), a scene runs as a
-    :class:`~grainfall.distributed.DistributedSimulation` and each process writes its layers.
-    ``pictures``: pictures of the run follow (their kernels compile beside the run's on a
-    machine's first run, :mod:`grainfall.warmup`).
-    """
-    from ..scenes import Scene
-    from ..simulation import Simulation
-
-    if isinstance(source, Scene) and comm is not None:
-        from ..distributed import DistributedSimulation
-
-        sim = DistributedSimulation.from_scene(source, backend=backend, seed=seed, comm=comm)
-        scene, name, scene_dir = source.to_dict(), source.name, source.base_dir
-    elif isinstance(source, Scene):
-        sim = source.simulation(backend=backend, seed=seed)
-        scene, name, scene_dir = source.to_dict(), source.name, source.base_dir
-    elif isinstance(source, Simulation):
-        if source.sources:
-            raise InputError(
-                "a simulation with emitters or drains cannot be resumed from its run: "
-                "record its Scene instead"
-            )
-        sim, scene, name, scene_dir = source, None, "simulation", Path(".")
-    else:
-        raise InputError(f"record takes a Scene or a Simulation, got {type(source).__name__}")
-    _check_schedule(steps, every)
-    attrs = run_attrs(name, scene, scene_dir, sim.seed, sim.backend_name, every, steps)
-    warmup = _first_run_warmup(sim, pictures, progress) if comm is None else None
-    if comm is None:
-        writer = RunWriter.create(
-            out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
-            first=(sim.t, sim.cells, sim.source_totals),
-        )  # fmt: skip
-    else:
-        from ..distributed import UNIT
-
-        writer = PartWriter.create(
-            out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
-            first=(sim.t, sim.local_cells(), sim.source_totals), comm=comm, lo=sim.part.lo,
-            chunk_layers=UNIT,
-        )  # fmt: skip
-    return _record_steps(sim, writer, steps, every, progress, stop, warmup)
-
-
-def _first_run_warmup(sim, pictures: bool, progress: bool):
-    """On a machine's first cpu run, say so, and compile the kernels of the passes and the
-    pictures beside the run's own (a :class:`~grainfall.warmup.Warmup`; None otherwise)."""
-    from ..warmup import FIRST_RUN_SECONDS, Warmup, cold
-
-    if sim.backend_name != "cpu":
-        return None
-    present = {i for i, count in enumerate(sim.counts().values()) if count}
-    present |= {source.material for source in sim.sources if source.action == "emit"}
-    if not cold(sim.rules, present):
-        return None
-    if progress:
-        print(f"compiling the cpu kernels for this machine, once (about {FIRST_RUN_SECONDS} s;"
-              " later runs start at once)", file=sys.stderr, flush=True)  # fmt: skip
-    if os.environ.get("GRAINFALL_WARMUP") == "0":  # for measuring what the warm-up saves
-        return None
-    return Warmup(sim.materials.to_dict(), present, pictures)
 
 
 def run_attrs(
@@ -852,123 +744,8 @@ def run_attrs(
     }
 
 
-def resume(
-    path: str | Path,
-    steps: int | None = None,
-    backend: str = "auto",
-    *,
-    from_frame: int | None = None,
-    progress: bool = True,
-    stop: Callable[[], bool] | None = None,
-    comm=None,
-) -> Recording:
-    """Continue the run at ``path`` bit for bit from its last frame (or from ``from_frame``,
-    dropping the frames after it) to its target step, or to ``steps`` (which becomes the new
-    target; it must lie beyond the frame resumed from). The seed, the schedule of frames and
-    the emitters are the run's own; file paths of emitters resolve against the folder of the
-    scene the run was made from. With an MPI communicator ``comm``, every process resumes
-    its own layers (on any number of processes, whatever the run was made with, as far as
-    the run's chunks of layers allow)."""
-    from ..simulation import Simulation
-
-    if comm is not None:
-        return _resume_distributed(path, steps, backend, from_frame, progress, stop, comm)
-    total = _target(open_run(path), steps, from_frame)
-    built = {}
-
-    def build(run: Run, k: int) -> None:  # before any change: a refusal changes nothing
-        sim = Simulation(
-            run.frame(k), run.materials, backend=backend, seed=run.attrs["seed"],
-            t=run.steps[k], sources=_flows(run).sources(),
-        )  # fmt: skip
-        sim.source_totals.update(run.source_totals[k])
-        built["sim"] = sim
-
-    writer, run = RunWriter.resume(path, from_frame, before_dropping=build)
-    try:
-        if total != run.attrs["steps"]:
-            update_attrs(run.path, steps=total)
-    except BaseException:
-        writer.close()
-        raise
-    return _record_steps(built["sim"], writer, total, run.attrs["every"], progress, stop)
-
-
-def _target(run: Run, steps: int | None, from_frame: int | None) -> int:
-    """The step a resumed run goes to; checked against the frame it resumes from."""
-    k = -1 if from_frame is None else from_frame
-    resumed = run.steps[k] if run.steps and -len(run) <= k < len(run) else 0
-    total = run.attrs["steps"] if steps is None else steps
-    _check_schedule(total, run.attrs["every"])
-    if total < resumed:
-        raise InputError(
-            f"{run.path}: the frame resumed from is at step {resumed}, beyond --steps {total}"
-        )
-    return total
-
-
-def _flows(run: Run):
-    """The run's scene without its shapes (the frame holds the grid): its table, emitters
-    and drains."""
-    from ..scenes import Scene
-
-    scene = {k: v for k, v in (run.attrs.get("scene") or {}).items() if k != "shapes"}
-    scene.setdefault("grid", {"size": list(run.shape[::-1])})
-    return Scene.from_dict(
-        scene, name=str(run.path), base_dir=Path(run.attrs.get("scene_dir", "."))
-    )
-
-
-def _resume_distributed(path, steps, backend, from_frame, progress, stop, comm) -> Recording:
-    """:func:`resume` on every process of ``comm``: rank 0 checks and holds the run; every
-    process builds its part of the simulation from the frame resumed from; only then does
-    rank 0 drop the frames after it."""
-    from ..backends import resolve
-    from ..distributed import DistributedSimulation
-
-    resolve(backend)  # a backend missing here is refused before anything changes
-    run = open_run(path)
-    chunks = -(-run.shape[0] // run.chunk_layers)
-    if comm.Get_size() > chunks:
-        raise RunError(
-            f"{run.path}: its frames are stored in {chunks} chunk(s) of {run.chunk_layers} "
-            f"layers (a run made by one process has one), so it resumes on at most {chunks} "
-            f"process(es), not {comm.Get_size()}"
-        )
-    held: dict[str, RunLock] = {}
-
-    def check() -> tuple[int, int]:
-        checked = open_run(path)
-        held["lock"] = RunLock(checked.path)
-        return resume_point(checked, from_frame), _target(checked, steps, from_frame)
-
-    def change() -> None:
-        checked = open_run(path)
-        drop_after(checked, k)
-        if total != checked.attrs["steps"]:
-            update_attrs(checked.path, steps=total)
-
-    try:
-        k, total = _on_root(comm, check)
-        flows = _flows(run)
-        sim = DistributedSimulation(
-            run.shape, lambda lo, hi: run.layers(k, lo, hi), run.materials, backend=backend,
-            seed=run.attrs["seed"], t=run.steps[k],
-            sources=lambda lo, hi: flows.sources((lo, hi)), comm=comm, unit=run.chunk_layers,
-        )  # fmt: skip
-        sim.source_totals = run.source_totals[k]
-        _on_root(comm, change)
-    except BaseException:
-        if "lock" in held:
-            held["lock"].release()
-        raise
-    run = open_run(path)
-    writer = PartWriter(run.path, run.steps, run.source_totals, run.checksums, comm,
-                        sim.part.lo, lock=held.get("lock"))  # fmt: skip
-    return _record_steps(sim, writer, total, run.attrs["every"], progress, stop)
-
-
-def _check_schedule(steps: int, every: int) -> None:
+def check_schedule(steps: int, every: int) -> None:
+    """Refuse a schedule of frames (``every``) up to a target (``steps``) outside 1..2**62."""
     for name, value in (("steps", steps), ("every", every)):
         if not _is_count(value, 1):
             raise InputError(f"{name} must be an integer in 1..2**62, got {value!r}")
@@ -978,53 +755,3 @@ def _version() -> str:
     from .. import __version__
 
     return __version__
-
-
-def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop,
-                  warmup=None) -> Recording:  # fmt: skip
-    """Step to ``total``, saving every ``every`` steps, at the end and when ``stop()``
-    (asked between stretches of steps, whose length follows the stepping's speed; the steps
-    are the same however they are cut)."""
-    from tqdm import tqdm
-
-    from ..simulation import Simulation
-
-    try:
-        # compile the backend's kernels on a tiny grid first: the time is the stepping's
-        Simulation(np.zeros((2, 2, 2), np.uint8), sim.materials, backend=sim.backend_name).step(1)
-        if warmup is not None:
-            warmup.wait_for_passes()
-        first, start, stopped = sim.t, time.perf_counter(), False
-        cells = sim.shape[0] * sim.shape[1] * sim.shape[2]
-        comm = getattr(writer, "comm", None)
-        disable = None if progress and (comm is None or comm.Get_rank() == 0) else True
-        with tqdm(
-            total=total, initial=sim.t, unit="step", dynamic_ncols=True, disable=disable
-        ) as bar:
-            stretch = 1  # steps between two questions to stop(): about STRETCH_SECONDS
-            while sim.t < total and not stopped:
-                n = min(stretch, every - sim.t % every, total - sim.t)
-                began = time.perf_counter()
-                sim.step(n)
-                took = time.perf_counter() - began
-                bar.update(n)
-                rate = bar.format_dict["rate"]
-                if rate:
-                    bar.set_postfix_str(f"{rate * cells:.3g} cell updates/s", refresh=False)
-                stopped = bool(stop and stop())
-                if comm is not None:  # every process stops at the same step, and agrees
-                    flags = comm.allgather((stopped, took))
-                    stopped, took = any(f for f, _ in flags), max(s for _, s in flags)
-                if took < STRETCH_SECONDS / 2 and n == stretch:
-                    stretch *= 2
-                elif took > 2 * STRETCH_SECONDS:
-                    stretch = max(1, stretch // 2)
-                if sim.t % every == 0 or sim.t == total or stopped:
-                    frame = sim.cells if comm is None else sim.local_cells()
-                    writer.append(sim.t, frame, sim.source_totals)
-        seconds = time.perf_counter() - start
-    finally:
-        writer.close()
-        if warmup is not None:
-            warmup.close()
-    return Recording(writer.path, sim, first, seconds, stopped and sim.t < total)

@@ -1,5 +1,6 @@
 // Streaming mode: the server steps (or plays a saved run) and sends frames over a WebSocket;
-// the page sends commands back (grainfall/viewer/server.py documents the messages).
+// the page sends commands back (grainfall/viewer/viewer.py documents the messages, wire.py
+// the frames).
 import { decodeZstd } from "./zstd.js";
 
 const HEADER = 32;
