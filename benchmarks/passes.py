@@ -30,12 +30,13 @@ import numpy as np
 
 import grainfall
 from grainfall import backends, scenes
+from grainfall.backends.layered import LayeredBackend
 from grainfall.core import padded_shape
 
 
 def _sync_cost(backend) -> float:
     """Seconds one wait costs on ``backend`` with nothing queued (zero on the host)."""
-    if not isinstance(backend, backends.base.LayeredBackend):
+    if not isinstance(backend, LayeredBackend):
         return 0.0
     backend.wait()
     start = time.perf_counter()
@@ -51,7 +52,7 @@ def split(name: str, n: int, steps: int, backend: str) -> dict:
     engine = sim._backend
     wait = _sync_cost(engine)
     spent = {"blocks": 0.0, "passes": 0.0}
-    run_blocks, level = engine.run_blocks, engine.level
+    run_blocks, passes = engine.run_blocks, engine.passes
 
     def timed(part, work):
         def run(*args):
@@ -62,7 +63,7 @@ def split(name: str, n: int, steps: int, backend: str) -> dict:
 
         return run
 
-    engine.run_blocks, engine.level = timed("blocks", run_blocks), timed("passes", level)
+    engine.run_blocks, engine.passes = timed("blocks", run_blocks), timed("passes", passes)
     sim.step(8)  # compiles, and the grid's first write is behind
     spent.update(blocks=0.0, passes=0.0)
     cells0, control0, t0 = sim.traffic.cells, sim.traffic.control, sim.t

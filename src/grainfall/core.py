@@ -20,6 +20,8 @@ Everything here is shared by every backend and is the data contract of ``docs/de
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
 MATERIAL_BITS = 3
@@ -138,6 +140,14 @@ def levels_after(t: int) -> bool:
     return (t + 1) % LEVEL_EVERY == 0
 
 
+def stretch_end(t: int, end: int, periods: Iterable[int] = ()) -> int:
+    """The one schedule of every stepper: stepping from step ``t`` towards ``end``, the step
+    at which to stop and act: ``end``, or sooner the first ``s > t`` that a period ``p``
+    divides (something acts after step ``s - 1``: the passes with ``LEVEL_EVERY``, a source
+    with its ``every``). The page's ``simulation.js`` repeats it as ``stretchEnd``."""
+    return min([end, *(t + p - t % p for p in periods)])
+
+
 def segments(t: int, n: int) -> list[tuple[int, int, bool]]:
     """Steps ``t .. t+n-1`` cut at the levelling passes: ``(first step, steps, level after)``.
 
@@ -146,7 +156,7 @@ def segments(t: int, n: int) -> list[tuple[int, int, bool]]:
     out = []
     end = t + n
     while t < end:
-        stop = min(end, t + LEVEL_EVERY - t % LEVEL_EVERY)
+        stop = stretch_end(t, end, (LEVEL_EVERY,))
         out.append((t, stop - t, levels_after(stop - 1)))
         t = stop
     return out
@@ -252,6 +262,14 @@ def jet_bits(h):
     """The 16 bits of a cell hash ``h`` (int or uint32 array) compared with :data:`JET_ACCEPT`:
     ``mix32(h) & 0xFFFF``, independent of the bits that order the cells."""
     return mix32(h) & 0xFFFF
+
+
+def jet_pushed(h, drop):
+    """The jet rule: whether an open exit (over a cell its fluid displaces) with cell hash
+    ``h`` takes the fluid of a source ``drop`` cells above it; ints or arrays. Pressure grows
+    with the drop, up to :data:`JET_HEAD` (``passes.wgsl`` and the numba and cuda kernels
+    compare the same :data:`JET_ACCEPT`)."""
+    return jet_bits(h) < JET_ACCEPT[np.clip(drop, 0, JET_HEAD)]
 
 
 def _symmetry_gather(s: int) -> list[int]:

@@ -65,6 +65,7 @@ from .core import (
     SLIDE_REACH,
     SLIDE_SLACK,
     THRESHOLD_SHIFT,
+    material_counts,
 )
 from .files import write_atomic
 from .materials import Kind, MaterialTable
@@ -161,6 +162,15 @@ class Rules:
         out = np.empty(self.table.size, dtype=np.bool_)
         _fill_quiet(out, self.table, self.radix, self.weights)
         return out
+
+    def pass_materials_in(self, cells: np.ndarray) -> frozenset[int]:
+        """The ids of the materials in ``cells`` (``uint8``, any shape) that the levelling or
+        the sliding pass moves."""
+        movers = [f.material for f in self.levelling] + [s.material for s in self.sliding]
+        if not movers:
+            return frozenset()
+        present = material_counts(cells)
+        return frozenset(m for m in movers if present[m])
 
 
 def cache_dir() -> Path:

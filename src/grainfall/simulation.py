@@ -8,7 +8,7 @@ import numpy as np
 
 from . import backends, rules
 from .backends.base import check_region
-from .core import MATERIAL_MASK, MAX_STEP, check_grid, material_counts
+from .core import MATERIAL_MASK, MAX_STEP, check_grid, material_counts, stretch_end
 from .errors import InputError
 from .materials import MaterialTable, default
 from .sources import Source
@@ -92,13 +92,14 @@ class Simulation:
                 self.t += n
             return
         end = self.t + n
+        periods = [s.every for s in self.sources]
         while self.t < end:
             # run to the next step after which a source acts, then apply those that do
-            ahead = min(s.every - self.t % s.every for s in self.sources)
-            chunk = min(ahead, end - self.t)
+            stop = stretch_end(self.t, end, periods)
             # a source that acts next reads its region, which waits for the steps anyway
-            self._backend.run(self.t, chunk, self.seed, wait=chunk < ahead)
-            self.t += chunk
+            acts = any(stop % p == 0 for p in periods)
+            self._backend.run(self.t, stop - self.t, self.seed, wait=not acts)
+            self.t = stop
             for source in self.sources:
                 if self.t % source.every == 0:
                     self._apply(source)

@@ -41,7 +41,7 @@ def _kernels(rules, present: set[int]) -> list:
 
     kernels = [cpu._run_sparse, zstd._encode_parts]
     if any(fluid.material in present for fluid in rules.levelling):
-        kernels.append(levelling._level)
+        kernels.append(levelling.level_fluid)
     if any(grain.material in present for grain in rules.sliding):
         kernels.append(sliding._scan_moves)
     return kernels
@@ -99,7 +99,7 @@ def _compile(table: dict, present: list[int], pictures: bool, passes_ready) -> N
         if compiled.levelling or compiled.sliding:
             rng = np.random.default_rng(0)
             cells = rng.choice(np.array(present, dtype=np.uint8), size=(8, 8, 8))
-            CpuBackend(cells, compiled).level(3, 0)
+            CpuBackend(cells, compiled).passes(3, 0)
     finally:
         passes_ready.set()
     if pictures:

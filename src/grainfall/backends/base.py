@@ -12,8 +12,6 @@ import numpy as np
 from ..core import segments
 from ..errors import GrainfallError
 from ..rules import Rules
-from . import levelling
-from .levelling import pass_materials_in
 
 
 def check_region(region: object) -> None:
@@ -124,7 +122,7 @@ class Backend(abc.ABC):
             for first, count, then_level in segments(t, n):
                 self.run_blocks(first, count, seed)
                 if then_level:
-                    self.level(first + count - 1, seed)
+                    self.passes(first + count - 1, seed)
         if wait:
             self.wait()
 
@@ -142,13 +140,15 @@ class Backend(abc.ABC):
         backend may return before they are done: :meth:`wait`)."""
 
     @abc.abstractmethod
-    def level(self, t: int, seed: int) -> None:
-        """The levelling pass after step ``t``."""
+    def passes(self, t: int, seed: int) -> None:
+        """The passes after step ``t`` (one in ``LEVEL_EVERY``): the levelling pass of each
+        fluid, then the sliding pass, as :func:`grainfall.backends.reference.passes`
+        specifies."""
 
     def _note_written(self, values: np.ndarray, whole: bool) -> None:
         """Keep :attr:`pass_materials` true to the grid after ``values`` were written to it
         (``whole``: they are the whole grid)."""
-        written = pass_materials_in(values, self._rules)
+        written = self._rules.pass_materials_in(values)
         self.pass_materials = written if whole else self.pass_materials | written
 
     @abc.abstractmethod
@@ -193,84 +193,4 @@ class Backend(abc.ABC):
         changed = edit(block)
         if changed:
             self.set_region(region, block)
-        return changed
-
-
-class LayeredBackend(Backend):
-    """A backend whose grid lives on a device and moves to and from the host a layer at a
-    time: regions (sources, the brush) copy only the layers they span, and where the passes
-    run on the host (:mod:`grainfall.backends.levelling`), they write back only the layers
-    they changed."""
-
-    @abc.abstractmethod
-    def _read_layers(self, lo: int, hi: int) -> np.ndarray:
-        """Grid layers ``lo .. hi - 1``: ``uint8``, ``(hi - lo, ny, nx)``."""
-
-    @abc.abstractmethod
-    def _write_layers(self, layers: np.ndarray, z: int) -> None:
-        """Write ``layers`` (``uint8``, ``(k, ny, nx)``) as grid layers ``z .. z + k - 1``."""
-
-    def get_cells(self) -> np.ndarray:
-        return np.ascontiguousarray(self._read_layers(0, self._shape[0]))
-
-    def level(self, t: int, seed: int) -> None:
-        if not self._pass_needed():
-            return
-        cells = self.get_cells()
-        # the map of changed bricks serves the sliding pass alone (it costs a device read)
-        slides = any(s.material in self.pass_materials for s in self._rules.sliding)
-        awake = self._awake_bricks() if slides else None
-        result = levelling.level(cells, self._rules, t, seed, awake, self.pass_materials)
-        moved = result.moved
-        if moved.size:
-            lo, hi = int(moved[:, 0].min()), int(moved[:, 0].max()) + 1
-            self._write_layers(cells[lo:hi], lo)
-        self._after_pass(result)
-
-    def _pass_needed(self) -> bool:
-        """Whether the levelling pass can change anything now (a backend that knows that
-        nothing changed since a settled pass says no)."""
-        return True
-
-    def _awake_bricks(self) -> np.ndarray | None:
-        """The bricks changed lately (:func:`grainfall.backends.levelling.level`'s ``awake``),
-        where the backend tracks them."""
-        return None
-
-    def _after_pass(self, result: levelling.PassResult) -> None:
-        """Called with what each levelling pass did."""
-
-    def _written(self, lo: tuple[int, int, int], hi: tuple[int, int, int]) -> None:
-        """Called after cells ``lo .. hi`` (inclusive corners, (z, y, x)) were written."""
-
-    def _layer_span(self, region) -> tuple[int, int, tuple[slice, slice, slice]]:
-        """The layers ``lo .. hi - 1`` that ``region`` spans, and the region within them."""
-        zs = range(self._shape[0])[region[0]]
-        lo, hi = (zs.start, zs.stop) if len(zs) else (0, 0)
-        return lo, hi, (slice(0, hi - lo), region[1], region[2])
-
-    def get_region(self, region):
-        lo, hi, local = self._layer_span(region)
-        return self._read_layers(lo, hi)[local].copy()
-
-    def set_region(self, region, values, layers: np.ndarray | None = None):
-        """(``layers``: the layers the region spans as they are now, where the caller holds
-        them.)"""
-        lo, hi, local = self._layer_span(region)
-        if hi > lo:
-            layers = (self._read_layers(lo, hi) if layers is None else layers).copy()
-            layers[local] = values
-            self._write_layers(layers, lo)
-            corners = region_corners(self._shape, region)
-            if corners:
-                self._written(*corners)
-        self._note_written(np.asarray(values), whole=False)
-
-    def edit_region(self, region, edit):
-        lo, hi, local = self._layer_span(region)
-        layers = self._read_layers(lo, hi).copy()  # once: the write below needs them too
-        block = layers[local].copy()
-        changed = edit(block)
-        if changed:
-            self.set_region(region, block, layers=layers)
         return changed

@@ -13,12 +13,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..core import OFFSETS, SOLID_ID, SYMMETRIES, padded_shape
+from ..core import IDENTITY, OFFSETS, SOLID_ID, SYMMETRIES, THRESHOLD_SHIFT, padded_shape
 from ..rules import Rules
-from . import cores, levelling
+from . import cores, host_passes
 from .base import Backend, block_layer_origin, region_corners
 from .bricks import BRICK, BRICK_SHIFT, CALM_STEPS, brick_counts, bricks_box, bricks_of
 from .hashing import mix32 as _mix32
+from .hashing import step_key as _step_key
 
 _OFFSETS = np.array(OFFSETS, dtype=np.int64)
 _REPEAT_BYTE = 0x0101010101010101
@@ -77,7 +78,7 @@ def _step_blocks(
         for p in range(8):
             index += (v[p] & 7) * weights[s, p]
         entry = np.int64(table[index])
-        if entry != 0o76543210 and ((h >> 8) & 0xFF) >= (entry >> 24):
+        if entry != IDENTITY and ((h >> 8) & 0xFF) >= (entry >> THRESHOLD_SHIFT):
             sym = symmetries[s]
             o0 = v[sym[(entry >> 0) & 7]]
             o1 = v[sym[(entry >> 3) & 7]]
@@ -113,7 +114,7 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
     for i in range(n):
         t = t0 + i
         oz, oy, ox = offsets[t % 8, 0], offsets[t % 8, 1], offsets[t % 8, 2]
-        key = _mix32(_mix32((seed & 0xFFFFFFFF) ^ 0x9E3779B9) ^ (t & 0xFFFFFFFF))
+        key = _step_key(t, seed)
         nbz, nby, nbx = (nz + oz + 1) // 2, (ny + oy + 1) // 2, (nx + ox + 1) // 2
         for r in numba.prange(nbz * nby):
             jz, jy = r // nby, r % nby
@@ -173,7 +174,7 @@ def _run_sparse(
             break  # every block is quiet and nothing changed: later steps change nothing
         t = t0 + i
         oz, oy, ox = offsets[t % 8, 0], offsets[t % 8, 1], offsets[t % 8, 2]
-        key = _mix32(_mix32((seed & 0xFFFFFFFF) ^ 0x9E3779B9) ^ (t & 0xFFFFFFFF))
+        key = _step_key(t, seed)
         nbz, nby, nbx = (nz + oz + 1) // 2, (ny + oy + 1) // 2, (nx + ox + 1) // 2
         for jz in numba.prange(nbz):  # a block layer each: allocations once per layer
             v = np.empty(8, dtype=np.uint8)
@@ -363,12 +364,12 @@ class CpuBackend(Backend):
         # every brick asleep (quiet, unchanged since) and the passes found nothing to move
         return self.sparse and self._awake == 0 and self._pass_settled
 
-    def level(self, t: int, seed: int) -> None:
+    def passes(self, t: int, seed: int) -> None:
         if self.sparse and self._pass_settled:
             return
         numba.set_num_threads(cores.share().threads())
         awake = self._bricks[0] if self.sparse else None
-        result = levelling.level(self._interior(), self._rules, t, seed, awake, self.pass_materials)
+        result = host_passes.run(self._interior(), self._rules, t, seed, awake, self.pass_materials)
         if self.sparse:
             if result.moved.size:
                 self._wake(bricks_of(result.moved))

@@ -22,11 +22,12 @@ from __future__ import annotations
 import numpy as np
 from numba import config, cuda
 
-from ..core import SOLID_ID, SYMMETRIES, offset, step_key
+from ..core import IDENTITY, SOLID_ID, SYMMETRIES, THRESHOLD_SHIFT, offset, step_key
 from ..rules import Rules
 from . import hashing
-from .base import BackendUnavailable, LayeredBackend, block_layer_origin
+from .base import BackendUnavailable, block_layer_origin
 from .cuda_passes import CudaPasses
+from .layered import LayeredBackend
 from .passes import Layout
 
 _INSTALL_HINT = (
@@ -66,7 +67,7 @@ def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, we
     for p in range(8):
         index += (v[p] & 7) * weights[s, p]
     entry = np.int64(table[index])
-    if entry == 0o76543210 or ((h >> 8) & 0xFF) < (entry >> 24):
+    if entry == IDENTITY or ((h >> 8) & 0xFF) < (entry >> THRESHOLD_SHIFT):
         return
     out = cuda.local.array(8, dtype=np.uint8)
     for c in range(8):
@@ -136,9 +137,9 @@ class CudaBackend(LayeredBackend):
     def wait(self) -> None:
         cuda.synchronize()
 
-    def level(self, t: int, seed: int) -> None:
+    def passes(self, t: int, seed: int) -> None:
         if self._passes is None:
-            super().level(t, seed)  # on the host
+            super().passes(t, seed)  # on the host
         else:
             self._passes.run(t, seed, self.pass_materials)
 

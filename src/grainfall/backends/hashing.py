@@ -1,13 +1,13 @@
-""":func:`grainfall.core.mix32`, :func:`grainfall.core.cell_hash` and the levelling pass's
-:func:`grainfall.core.permute` for numba kernels (on int64 values holding uint32s), shared by
-the cpu backend and the host passes; the cuda backend compiles the same Python source for the
-device."""
+""":func:`grainfall.core.mix32`, :func:`~grainfall.core.step_key`,
+:func:`~grainfall.core.cell_hash` and the levelling pass's :func:`~grainfall.core.permute` for
+numba kernels (on int64 values holding uint32s), shared by the cpu backend and the host passes;
+the cuda backend compiles the same Python source for the device."""
 
 from __future__ import annotations
 
 import numba
 
-from ..core import PERMUTE_MULTIPLIERS
+from ..core import GOLDEN, PERMUTE_MULTIPLIERS
 
 _ODD_0, _ODD_1 = PERMUTE_MULTIPLIERS  # numba takes module globals as constants
 
@@ -21,6 +21,12 @@ def mix32(x):
     x = (x * 0x846CA68B) & 0xFFFFFFFF
     x ^= x >> 16
     return x
+
+
+@numba.njit(cache=True, inline="always")
+def step_key(t, seed):
+    """:func:`grainfall.core.step_key` on int64 values."""
+    return mix32(mix32((seed & 0xFFFFFFFF) ^ GOLDEN) ^ (t & 0xFFFFFFFF))
 
 
 @numba.njit(cache=True, inline="always")

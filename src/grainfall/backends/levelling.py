@@ -1,7 +1,7 @@
 """The levelling pass in numba, for the backends that run it on the host (the cpu backend,
 and a GPU backend whose grid is too large for its device passes).
 
-It computes exactly what :func:`grainfall.backends.reference.level` specifies, in time that
+It computes exactly what :func:`grainfall.backends.reference.level_fluid` specifies, in time that
 grows with the fluid's runs and surfaces rather than with the grid:
 
 1. two parallel scans find, per row ``(z, y)``, the runs along x of the fluid and of the
@@ -18,17 +18,9 @@ grows with the fluid's runs and surfaces rather than with the grid:
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Collection
-from dataclasses import dataclass
-
 import numba
 import numpy as np
 
-from ..core import JET_ACCEPT, level_key, material_counts
-from ..rules import Rules
-from . import sliding
-from .bricks import bricks_of
 from .hashing import cell_hash as _cell_hash
 from .hashing import class_key, mix32, permute
 
@@ -285,7 +277,7 @@ def _offsets(counts):
 
 
 @numba.njit(cache=True)
-def _level(view, material, displaces, key, jet_accept):
+def level_fluid(view, material, displaces, key, jet_accept):
     """Level one fluid's bodies in ``view`` (uint8, (nz, ny, nx)) in place.
 
     Returns ``(live, moved)``: ``live`` when some body had a source above an exit (the pass
@@ -409,73 +401,3 @@ def _by_owner(flat, owner, ny, nx, nz, key, highest_first):
             order[a + permute(r, b - a, k)] = by_key[a + r]
         a = b
     return order
-
-
-@dataclass(frozen=True)
-class PassResult:
-    """What one levelling pass did.
-
-    Attributes:
-        moved: ``(k, 3)`` int64 ``(z, y, x)`` of the cells it swapped (each move is 2 cells).
-        settled: no body of any fluid had a source above an exit and no grain slid, so the
-            passes moved nothing and move nothing, whatever their keys, until some cell
-            changes.
-    """
-
-    moved: np.ndarray
-    settled: bool
-
-
-def level(
-    view: np.ndarray,
-    rules: Rules,
-    t: int,
-    seed: int,
-    awake: np.ndarray | None = None,
-    present: Collection[int] | None = None,
-) -> PassResult:
-    """The levelling pass after step ``t`` on ``view`` (uint8, (nz, ny, nx)), in place, and
-    the sliding pass after it (:mod:`grainfall.backends.sliding`).
-
-    ``view`` may be a strided view (such as a padded grid's interior). ``awake``: a sparse
-    backend's map of the bricks changed lately (``uint8``, :func:`~grainfall.backends.bricks.
-    brick_counts` of the grid), which spares the sliding pass the grains far from them; None
-    looks at every grain. ``present``: the ids of the materials the grid holds, where the
-    caller knows them (a pass over a material that is absent is skipped). The result is the
-    same.
-    """
-    if present is not None:
-        rules = dataclasses.replace(
-            rules,
-            levelling=tuple(f for f in rules.levelling if f.material in present),
-            sliding=tuple(s for s in rules.sliding if s.material in present),
-        )
-    key = level_key(t, seed)
-    nz, ny, nx = view.shape
-    settled = True
-    moved = []
-    for fluid in rules.levelling:
-        target = view[::-1] if fluid.rises else view
-        live, flat = _level(
-            target, np.int64(fluid.material), fluid.displaces, np.int64(key), JET_ACCEPT
-        )
-        settled &= not live
-        z, y, x = np.unravel_index(flat, (nz, ny, nx))
-        moved.append(np.stack([nz - 1 - z if fluid.rises else z, y, x], axis=1))
-    if awake is not None and rules.sliding:  # the grains beside the fluids' moves look again
-        awake = awake.copy()
-        for cells in moved:
-            awake[bricks_of(cells)] = 1
-    slid = sliding.fast_slide(view, rules, t, seed, awake)  # the grains with an angle of repose
-    settled &= not slid.size
-    cells = np.concatenate([*moved, slid])
-    return PassResult(cells.astype(np.int64, copy=False), settled)
-
-
-def pass_materials_in(cells: np.ndarray, rules: Rules) -> frozenset[int]:
-    """The ids of the materials in ``cells`` that the levelling or the sliding pass moves."""
-    movers = [f.material for f in rules.levelling] + [s.material for s in rules.sliding]
-    if not movers:
-        return frozenset()
-    present = material_counts(cells)
-    return frozenset(m for m in movers if present[m])

@@ -14,7 +14,7 @@ backend has a twin of each). This module is what those executors share:
 * the constants of the buffers' layouts, which :mod:`grainfall.backends.shaders` writes into
   the WGSL.
 
-The results equal :func:`grainfall.backends.reference.level` bit for bit. A pass per
+The results equal :func:`grainfall.backends.reference.passes` bit for bit. A pass per
 material: on a fluid, it first finds the work set (bricks within one of a brick that may
 hold the fluid) and does nothing more when the fluid found no move at its last pass and no
 brick of the set changed since; the sliding pass looks only at grains near bricks awake or

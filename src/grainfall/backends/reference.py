@@ -52,8 +52,6 @@ from scipy import ndimage
 
 from ..core import (
     INVERSE_SYMMETRIES,
-    JET_ACCEPT,
-    JET_HEAD,
     MATERIAL_MASK,
     PERM_MASK,
     SOLID_ID,
@@ -62,7 +60,7 @@ from ..core import (
     block_hash,
     cell_hash,
     class_places,
-    jet_bits,
+    jet_pushed,
     level_key,
     levels_after,
     offset,
@@ -78,7 +76,7 @@ _FACES = ndimage.generate_binary_structure(3, 1)  # 6-connectivity
 def step(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
     """Step ``t`` of ``cells`` (``uint8``, ``(nz, ny, nx)``); returns a new array."""
     cells = block_step(cells, rules, t, seed)
-    return level(cells, rules, t, seed) if levels_after(t) else cells
+    return passes(cells, rules, t, seed) if levels_after(t) else cells
 
 
 def block_step(
@@ -114,8 +112,9 @@ def block_step(
     return np.ascontiguousarray(out[o[0] : o[0] + nz, o[1] : o[1] + ny, o[2] : o[2] + nx])
 
 
-def level(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
-    """The levelling pass after step ``t`` (module docstring); returns a new array."""
+def passes(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
+    """The passes after step ``t`` (module docstring): the levelling pass of each fluid, then
+    the sliding pass; returns a new array."""
     out = cells.copy()
     key = level_key(t, seed)
     for fluid in rules.levelling:
@@ -160,8 +159,7 @@ def level_fluid(view: np.ndarray, fluid: Levelling, key: int) -> None:
     z_exit, i_exit, h_exit = z_exit[keep_exit], i_exit[keep_exit], h_exit[keep_exit]
     over_open = np.zeros_like(body)
     over_open[1:] = open_[:-1]
-    drop = np.minimum(z_src - z_exit, JET_HEAD)
-    pushed = jet_bits(h_exit) < JET_ACCEPT[np.maximum(drop, 0)]
+    pushed = jet_pushed(h_exit, z_src - z_exit)
     moves = (z_src > z_exit) & (~over_open.ravel()[i_exit] | pushed)
     a, b = np.unravel_index(i_src[moves], view.shape), np.unravel_index(i_exit[moves], view.shape)
     view[a], view[b] = view[b], view[a]
@@ -224,8 +222,8 @@ class ReferenceBackend(Backend):
         for i in range(t, t + n):
             self._cells = block_step(self._cells, self._rules, i, seed, self._jz_origin)
 
-    def level(self, t: int, seed: int) -> None:
-        self._cells = level(self._cells, self._rules, t, seed)
+    def passes(self, t: int, seed: int) -> None:
+        self._cells = passes(self._cells, self._rules, t, seed)
 
     def get_cells(self) -> np.ndarray:
         return self._cells.copy()

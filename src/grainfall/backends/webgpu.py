@@ -14,7 +14,7 @@ storage binding (``max-storage-buffer-binding-size``, 128 MiB on lavapipe) is cu
 of whole layers, one buffer each; each slab also holds a copy of the next slab's first layer,
 which is refreshed before a step whose blocks cross the cut and copied back after it. Such a
 grid, and one whose pass buffers would not fit a binding, runs the passes on the host
-(:mod:`grainfall.backends.levelling`) and reads the grid back for each.
+(:mod:`grainfall.backends.host_passes`) and reads the grid back for each.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ import numpy as np
 
 from ..core import SOLID_ID, SYMMETRIES, offset, padded_shape, step_key
 from ..rules import Rules
-from . import levelling, shaders
-from .base import BackendUnavailable, LayeredBackend, block_layer_origin
+from . import shaders
+from .base import BackendUnavailable, block_layer_origin
 from .bricks import (
     AWAKE,
     CHANGED_SHIFT,
@@ -41,6 +41,8 @@ from .bricks import (
     bricks_of,
     holds,
 )
+from .host_passes import PassResult
+from .layered import LayeredBackend
 from .passes import Layout
 from .webgpu_passes import DevicePasses
 
@@ -503,9 +505,9 @@ class WgpuBackend(LayeredBackend):
             self.traffic.control += box.nbytes
             self._submit_brick_passes(wake=int(np.prod(size)))
 
-    def level(self, t: int, seed: int) -> None:
+    def passes(self, t: int, seed: int) -> None:
         if self._passes is None:
-            super().level(t, seed)  # on the host
+            super().passes(t, seed)  # on the host
             return
         encoder = self.device.create_command_encoder()
         self._passes.encode(encoder, t, seed, self.pass_materials)
@@ -515,7 +517,7 @@ class WgpuBackend(LayeredBackend):
             compute.end()
         self.device.queue.submit([encoder.finish()])
 
-    def _after_pass(self, result: levelling.PassResult) -> None:
+    def _after_pass(self, result: PassResult) -> None:
         if self.sparse and result.moved.size:  # the host passes' moves wake their bricks
             states = self._brick_states()
             states[bricks_of(result.moved)] |= MARKED | (0xFF << HOLDS_SHIFT)

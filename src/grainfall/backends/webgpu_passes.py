@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core import padded_shape
+from ..core import SOLID_ID, padded_shape
 from . import passes, shaders
 from .passes import ARGS_WORDS, CTRL_LEVEL_KEY, CTRL_LIVE_OF, PARAMS, START, Layout
 
@@ -144,6 +144,7 @@ def page_plan(rules, shape: tuple[int, int, int]) -> dict:
     table, _ = passes.tables(rules)
     return {
         "padded": list(padded),
+        "pad": SOLID_ID,  # what the border around the grid holds
         "words_per_row": padded[2] // 4,
         "grid": layout.grid_words(padded[2] // 4, padded[1], rules.radix).tolist(),
         "bricks": layout.bricks,

@@ -1,4 +1,4 @@
-"""The levelling pass of :func:`grainfall.backends.reference.level` on a grid cut into slabs.
+"""The levelling pass of :func:`grainfall.backends.reference.level_fluid` on a grid cut into slabs.
 
 Each process holds its own layers. A body of fluid may reach across many of them, and its
 sources and exits are paired in one order over the whole body, so the pass is exact only if
@@ -38,13 +38,11 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..core import (
-    JET_ACCEPT,
-    JET_HEAD,
     MATERIAL_MASK,
     SOLID_ID,
     cell_hash,
     class_places,
-    jet_bits,
+    jet_pushed,
     level_key,
     material_counts,
     stretches,
@@ -507,8 +505,7 @@ def _level_fluid(slab: Slab, part, parts, nz, fluid: Levelling, key: int, comm) 
     e_move = source_z > e_z
     # the exit's process decides: an open exit (over a displaceable cell) takes a jet only
     # when its hash passes the threshold of the drop
-    drop = np.minimum(source_z - e_z, JET_HEAD)
-    pushed = jet_bits(e_h.astype(np.uint32)) < JET_ACCEPT[np.maximum(drop, 0)]
+    pushed = jet_pushed(e_h.astype(np.uint32), source_z - e_z)
     approved = e_move & (~e_open | pushed)
 
     size = comm.Get_size()

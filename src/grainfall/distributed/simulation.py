@@ -9,7 +9,7 @@ import numpy as np
 
 from .. import backends, rules
 from ..backends.base import check_region
-from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after, stretches
+from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after, stretch_end, stretches
 from ..materials import MaterialTable, default
 from ..simulation import check_count, check_seed, counts
 from ..sources import Source
@@ -129,11 +129,8 @@ class DistributedSimulation:
         while self.t < end:
             # a stretch of steps between two exchanges: at most HALO - 1 (the layer beside
             # the owned ones stays exact for the levelling pass), ending at a pass or a source
-            stretch = min(end - self.t, HALO - 1)
-            if self._fluid:
-                stretch = min(stretch, LEVEL_EVERY - self.t % LEVEL_EVERY)
-            for every in self._every:
-                stretch = min(stretch, every - self.t % every)
+            periods = [LEVEL_EVERY, *self._every] if self._fluid else self._every
+            stretch = stretch_end(self.t, min(end, self.t + HALO - 1), periods) - self.t
             self._backend.run_blocks(self.t, stretch, self.seed)
             self._backend.wait()
             self.t += stretch

@@ -61,6 +61,8 @@ def contract() -> dict:
         "level_salt": core.LEVEL_SALT,
         "level_every": core.LEVEL_EVERY,
         "slide_salt": core.SLIDE_SALT,
+        "void": core.VOID_ID,
+        "solid": core.SOLID_ID,
     }
 
 

@@ -7,7 +7,6 @@
 import { levelKey, slideKey, stepKey } from "./hash.js";
 
 const WORKGROUP = 64;
-const SOLID = 1;
 const STEPS_PER_SUBMIT = 256;
 
 // A WebGPU device with the adapter's largest storage bindings, or null where the browser has
@@ -241,7 +240,7 @@ export class GpuGrid {
   writeLayers(layers, z) {
     const [nx, ny] = this.dims;
     const k = layers.length / (nx * ny);
-    const padded = new Uint8Array(k * this.layerBytes).fill(SOLID);
+    const padded = new Uint8Array(k * this.layerBytes).fill(this.gpu.pad);
     const rowBytes = this.padded[2];
     for (let i = 0; i < k; i++) {
       for (let y = 0; y < ny; y++) {
@@ -267,7 +266,7 @@ export class GpuGrid {
   }
 
   setCells(cells) {
-    const solid = new Uint8Array(this.layerBytes).fill(SOLID);
+    const solid = new Uint8Array(this.layerBytes).fill(this.gpu.pad);
     this.device.queue.writeBuffer(this.cells, 0, solid);
     this.device.queue.writeBuffer(this.cells, (this.padded[0] - 1) * this.layerBytes, solid);
     this.writeLayers(cells, 0);

@@ -5,7 +5,13 @@
 // the grid equals the reference backend's, bit for bit.
 import { GpuGrid } from "./gpu.js";
 
-const VOID = 0;
+// The step at which stepping from t towards end stops to act (core.stretch_end): end, or
+// sooner the first step s > t that a period divides (the passes, a source).
+function stretchEnd(t, end, periods) {
+  let stop = end;
+  for (const p of periods) stop = Math.min(stop, t + p - (t % p));
+  return stop;
+}
 
 // scene.json of a bundle (grainfall/viewer/bundle.py) and its decoded files.
 export class PageSimulation {
@@ -50,9 +56,9 @@ export class PageSimulation {
     const end = this.t + n;
     const every = this.contract.level_every;
     while (this.t < end) {
-      let stop = end;
-      if (this.present.size) stop = Math.min(stop, this.t + every - (this.t % every));
-      for (const s of this.sources) stop = Math.min(stop, this.t + s.every - (this.t % s.every));
+      const periods = this.sources.map((s) => s.every);
+      if (this.present.size) periods.push(every);
+      const stop = stretchEnd(this.t, end, periods);
       await this.timed("blocks", () => this.grid.runBlocks(this.t, stop - this.t, this.seed, this.contract));
       const last = stop - 1;
       this.t = stop;
@@ -73,12 +79,13 @@ export class PageSimulation {
   }
 
   async apply(source) {
-    const wanted = source.action === "emit" ? VOID : source.material;
+    const empty = this.contract.void;
+    const wanted = source.action === "emit" ? empty : source.material;
     const changed = await this.editRegion(source.region, (block) => {
       let n = 0;
       for (let i = 0; i < block.length; i++) {
         if (source.mask[i] && (block[i] & 7) === wanted) {
-          block[i] = source.action === "emit" ? source.material : VOID;
+          block[i] = source.action === "emit" ? source.material : empty;
           n += 1;
         }
       }

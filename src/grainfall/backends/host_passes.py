@@ -1,0 +1,83 @@
+"""The passes on the host: what runs after every ``LEVEL_EVERY``-th block step where a
+backend keeps its grid in host memory (the cpu backend, and a GPU backend whose grid is too
+large for its device passes). :func:`run` runs the levelling pass of each fluid
+(:mod:`grainfall.backends.levelling`) and then the sliding pass of the grains with an angle of
+repose (:mod:`grainfall.backends.sliding`), and equals
+:func:`grainfall.backends.reference.passes`, their specification, bit for bit. On a device,
+:mod:`grainfall.backends.passes` is the same as a program of kernels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Collection
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core import JET_ACCEPT, level_key
+from ..rules import Rules
+from . import levelling, sliding
+from .bricks import bricks_of
+
+
+@dataclass(frozen=True)
+class PassResult:
+    """What one round of the passes did.
+
+    Attributes:
+        moved: ``(k, 3)`` int64 ``(z, y, x)`` of the cells it swapped (each move is 2 cells).
+        settled: no body of any fluid had a source above an exit and no grain slid, so the
+            passes moved nothing and move nothing, whatever their keys, until some cell
+            changes.
+    """
+
+    moved: np.ndarray
+    settled: bool
+
+
+def run(
+    view: np.ndarray,
+    rules: Rules,
+    t: int,
+    seed: int,
+    awake: np.ndarray | None = None,
+    present: Collection[int] | None = None,
+) -> PassResult:
+    """The passes after step ``t`` on ``view`` (uint8, (nz, ny, nx)), in place: the levelling
+    pass of each fluid (:mod:`grainfall.backends.levelling`), then the sliding pass
+    (:mod:`grainfall.backends.sliding`).
+
+    ``view`` may be a strided view (such as a padded grid's interior). ``awake``: a sparse
+    backend's map of the bricks changed lately (``uint8``, :func:`~grainfall.backends.bricks.
+    brick_counts` of the grid), which spares the sliding pass the grains far from them; None
+    looks at every grain. ``present``: the ids of the materials the grid holds, where the
+    caller knows them (a pass over a material that is absent is skipped). The result is the
+    same.
+    """
+    if present is not None:
+        rules = dataclasses.replace(
+            rules,
+            levelling=tuple(f for f in rules.levelling if f.material in present),
+            sliding=tuple(s for s in rules.sliding if s.material in present),
+        )
+    key = level_key(t, seed)
+    nz, ny, nx = view.shape
+    settled = True
+    moved = []
+    for fluid in rules.levelling:
+        target = view[::-1] if fluid.rises else view
+        live, flat = levelling.level_fluid(
+            target, np.int64(fluid.material), fluid.displaces, np.int64(key), JET_ACCEPT
+        )
+        settled &= not live
+        z, y, x = np.unravel_index(flat, (nz, ny, nx))
+        moved.append(np.stack([nz - 1 - z if fluid.rises else z, y, x], axis=1))
+    if awake is not None and rules.sliding:  # the grains beside the fluids' moves look again
+        awake = awake.copy()
+        for cells in moved:
+            awake[bricks_of(cells)] = 1
+    slid = sliding.fast_slide(view, rules, t, seed, awake)  # the grains with an angle of repose
+    settled &= not slid.size
+    cells = np.concatenate([*moved, slid])
+    return PassResult(cells.astype(np.int64, copy=False), settled)
