@@ -56,7 +56,7 @@ _Z_BITS = 24
 
 
 @dataclass(frozen=True)
-class Slab:
+class OwnedLayers:
     """A process's owned layers as the pass reads and writes them, a stretch at a time (never
     all at once: the grid stays in its backend).
 
@@ -72,7 +72,7 @@ class Slab:
     write: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
-def present(slab: Slab, comm) -> np.ndarray:
+def present(slab: OwnedLayers, comm) -> np.ndarray:
     """Per material id, whether the whole grid holds it: bool, ``(8,)`` (collective; the
     passes keep every count, so it holds for all of them)."""
     _, ny, nx = slab.read(0, 1).shape
@@ -80,7 +80,7 @@ def present(slab: Slab, comm) -> np.ndarray:
     return comm.allreduce(tally) > 0
 
 
-def level(slab: Slab, part: Part, parts: list[Part], nz: int, rules: Rules,
+def level(slab: OwnedLayers, part: Part, parts: list[Part], nz: int, rules: Rules,
           present: np.ndarray, t: int, seed: int, comm) -> None:  # fmt: skip
     """The levelling pass after step ``t`` over this process's owned layers; ``present``: as
     :func:`present` gives. Collective over ``comm``."""
@@ -122,7 +122,7 @@ class _Frame:
         return self.ranks[np.searchsorted(self.starts, z, side="right") - 1]
 
 
-def _swap(comm, frame: _Frame, to_below: np.ndarray, to_above: np.ndarray, fill):
+def _trade_edge_layers(comm, frame: _Frame, to_below: np.ndarray, to_above: np.ndarray, fill):
     """Send a layer to each frame neighbour and get theirs: ``(from_below, from_above)``;
     ``fill`` where there is no neighbour (the grid's floor or ceiling)."""
     mpi = _mpi()
@@ -209,7 +209,7 @@ class _Order:
         return self.z[entry]
 
 
-def _ordered(body, z, y, x, key: int, highest_first: bool):
+def _sorted_by_body_and_height(body, z, y, x, key: int, highest_first: bool):
     """Cells ``(body, z, y, x)`` sorted by body and height (they come in C order, which the
     sort keeps within a height): ``(order, hash, place within its body and height)``
     (:func:`~grainfall.core.class_places`)."""
@@ -369,174 +369,219 @@ def _per_name(names: np.ndarray, values: np.ndarray, reduce, comm) -> Callable:
     return lookup
 
 
-def _level_fluid(slab: Slab, part, parts, nz, fluid: Levelling, key: int, comm) -> None:
-    frame = _Frame(part, parts, nz, fluid.rises)
-    m = slab.layers
+def _level_fluid(slab: OwnedLayers, part, parts, nz, fluid: Levelling, key: int, comm) -> None:
+    """One fluid's levelling pass over this process's owned layers (collective)."""
+    run = _FluidPass(slab, _Frame(part, parts, nz, fluid.rises), fluid, comm)
+    run.label_bodies()
+    sources, exits = run.candidates()
+    run.move(*run.places(sources, exits, key))
 
-    def read(a: int, b: int) -> np.ndarray:
+
+class _FluidPass:
+    """The stages of one fluid's pass on one process (the module docstring's steps), in the
+    fluid's frame. Sources are ``(body, z, y, x)`` and exits ``(body, z, y, x, open)``: arrays
+    of names, frame coordinates (``z`` of the whole grid) and, for an exit, whether it lies
+    over a cell the fluid displaces."""
+
+    def __init__(self, slab: OwnedLayers, frame: _Frame, fluid: Levelling, comm) -> None:
+        self.slab, self.frame, self.fluid, self.comm = slab, frame, fluid, comm
+        m = slab.layers
+        first, last = self.read(0, 1)[0], self.read(m - 1, m)[0]
+        self.rows, self.layer = first.shape, first.size
+        self.below_layer, self.above_layer = _trade_edge_layers(comm, frame, first, last, SOLID_ID)
+        self.spans = list(stretches(0, m, self.layer))
+
+    # --- the slab in the fluid's frame ----------------------------------------------------
+
+    def read(self, a: int, b: int) -> np.ndarray:
         """Frame layers ``a .. b - 1`` of the slab (a gas sees them upside down)."""
-        return slab.read(m - b, m - a)[::-1] if fluid.rises else slab.read(a, b)
+        m = self.slab.layers
+        return self.slab.read(m - b, m - a)[::-1] if self.fluid.rises else self.slab.read(a, b)
 
-    def physical(z: np.ndarray) -> np.ndarray:
+    def physical(self, z: np.ndarray) -> np.ndarray:
         """The slab's layers of frame layers ``z`` (counted from the slab's first)."""
-        return m - 1 - z if fluid.rises else z
+        return self.slab.layers - 1 - z if self.fluid.rises else z
 
-    first, last = read(0, 1)[0], read(m - 1, m)[0]
-    layer = first.size
-    below_layer, above_layer = _swap(comm, frame, first, last, SOLID_ID)
-    spans = list(stretches(0, m, layer))
-
-    def around(a: int, b: int):
+    def around(self, a: int, b: int):
         """Materials of layers ``a .. b - 1`` and of the layers just under and over them."""
-        cells = read(max(a - 1, 0), min(b + 1, m))
-        under = cells[0] if a > 0 else below_layer
-        over = cells[-1] if b < m else above_layer
+        m = self.slab.layers
+        cells = self.read(max(a - 1, 0), min(b + 1, m))
+        under = cells[0] if a > 0 else self.below_layer
+        over = cells[-1] if b < m else self.above_layer
         mid = cells[(1 if a > 0 else 0) : len(cells) - (1 if b < m else 0)]
         return mid & MATERIAL_MASK, under & MATERIAL_MASK, over & MATERIAL_MASK
 
-    def values_at(z: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    def values_at(self, z: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
         """The cells at frame layers ``z`` (of the slab), rows ``y``, columns ``x``."""
         out = np.empty(z.size, dtype=np.uint8)
-        for a, b in spans:
+        for a, b in self.spans:
             here = np.flatnonzero((z >= a) & (z < b))
             if here.size:
-                out[here] = read(a, b)[z[here] - a, y[here], x[here]]
+                out[here] = self.read(a, b)[z[here] - a, y[here], x[here]]
         return out
 
-    # 1. bodies, a stretch of layers at a time: components named by their first cell, joined
-    # across the faces between stretches and between slabs; which of them rest (on the
-    # floor, or on what is neither the fluid nor displaced). Only the names of each
-    # stretch's roots and the slab's two faces are kept: each stretch is labelled again in 3.
-    provisional, pairs, resting_names = [], [], []
-    slab_bottom = previous_top = None
-    for a, b in spans:
-        material, under, _ = around(a, b)
-        roots = _roots(material, fluid.material)
-        base = (frame.z0 + a) * layer
-        provisional.append(base + np.unique(roots[roots >= 0]))
-        names = np.where(roots >= 0, base + roots, _NONE)
-        bottom = names[:layer].reshape(first.shape)
-        if previous_top is None:
-            slab_bottom = bottom
-        else:  # touching the stretch below
-            touching = (bottom != _NONE) & (previous_top != _NONE)
-            pairs.append(_pairs(bottom[touching], previous_top[touching]))
-        previous_top = names[-layer:].reshape(first.shape)
-        resting_names.append(base + _resting_roots(material, under, roots, fluid.material,
-                                                   fluid.displaces))  # fmt: skip
-    from_below, from_above = _swap(comm, frame, slab_bottom, previous_top, _NONE)
-    touching = (slab_bottom != _NONE) & (from_below != _NONE)
-    pairs.append(_pairs(slab_bottom[touching], from_below[touching]))
-    resolve = _join(_gather(comm, np.unique(np.concatenate(pairs), axis=0)))
-    resting = np.unique(_gather(comm, np.unique(resolve(np.concatenate(resting_names)))))
-    from_below, from_above = resolve(from_below), resolve(from_above)
+    # --- 1, 2: bodies, and which rest -----------------------------------------------------
 
-    def rests(n):
-        at = np.minimum(np.searchsorted(resting, n), max(resting.size - 1, 0))
-        return (resting[at] == n) if resting.size else np.zeros(n.shape, dtype=bool)
+    def label_bodies(self) -> None:
+        """Bodies, a stretch of layers at a time: components named by their first cell,
+        joined across the faces between stretches and between slabs; which of them rest (on
+        the floor, or on what is neither the fluid nor displaced). Only the names of each
+        stretch's roots and the slab's two faces are kept: :meth:`named` labels a stretch
+        again."""
+        fluid, layer = self.fluid, self.layer
+        self.provisional, pairs, resting_names = [], [], []
+        slab_bottom = previous_top = None
+        for a, b in self.spans:
+            material, under, _ = self.around(a, b)
+            roots = _roots(material, fluid.material)
+            base = (self.frame.z0 + a) * layer
+            self.provisional.append(base + np.unique(roots[roots >= 0]))
+            names = np.where(roots >= 0, base + roots, _NONE)
+            bottom = names[:layer].reshape(self.rows)
+            if previous_top is None:
+                slab_bottom = bottom
+            else:  # touching the stretch below
+                touching = (bottom != _NONE) & (previous_top != _NONE)
+                pairs.append(_pairs(bottom[touching], previous_top[touching]))
+            previous_top = names[-layer:].reshape(self.rows)
+            resting_names.append(base + _resting_roots(material, under, roots, fluid.material,
+                                                       fluid.displaces))  # fmt: skip
+        from_below, from_above = _trade_edge_layers(
+            self.comm, self.frame, slab_bottom, previous_top, _NONE
+        )
+        touching = (slab_bottom != _NONE) & (from_below != _NONE)
+        pairs.append(_pairs(slab_bottom[touching], from_below[touching]))
+        self.resolve = _join(_gather(self.comm, np.unique(np.concatenate(pairs), axis=0)))
+        resting = _gather(self.comm, np.unique(self.resolve(np.concatenate(resting_names))))
+        self.resting = np.unique(resting)
+        self.from_below, self.from_above = self.resolve(from_below), self.resolve(from_above)
 
-    def named(i: int):
+    def rests(self, names: np.ndarray) -> np.ndarray:
+        """Whether the bodies ``names`` rest: bool, the shape of ``names``."""
+        resting = self.resting
+        if not resting.size:
+            return np.zeros(names.shape, dtype=bool)
+        return resting[np.minimum(np.searchsorted(resting, names), resting.size - 1)] == names
+
+    def named(self, i: int):
         """Stretch ``i``: materials around it, its cells' names (``_NONE`` off the fluid)
         and whether each lies in a resting body."""
-        material, under, over = around(*spans[i])
-        roots = _roots(material, fluid.material)
-        base = (frame.z0 + spans[i][0]) * layer
+        material, under, over = self.around(*self.spans[i])
+        roots = _roots(material, self.fluid.material)
+        base = (self.frame.z0 + self.spans[i][0]) * self.layer
+        provisional = self.provisional[i]
         name_of = np.full(roots.size + 1, _NONE, dtype=np.int64)  # by root; the last: none
         rests_of = np.zeros(roots.size + 1, dtype=bool)
-        name_of[provisional[i] - base] = resolve(provisional[i])
-        rests_of[provisional[i] - base] = rests(name_of[provisional[i] - base])
+        name_of[provisional - base] = self.resolve(provisional)
+        rests_of[provisional - base] = self.rests(name_of[provisional - base])
         return material, under, over, name_of[roots], rests_of[roots]
 
-    # 2. sources and exits, a stretch at a time, in C order; the next stretch is labelled one
-    # ahead, for the names over this one's top layer
-    found = []
-    below_names, ahead = from_below, named(0)
-    for i, (a, _) in enumerate(spans):
-        material, under, over, names, rest_cells = ahead
-        ahead = named(i + 1) if i + 1 < len(spans) else None
-        above_names = ahead[3][:layer] if ahead else from_above.ravel()
-        parts = _candidates(material, under, over, names, below_names.ravel(), above_names,
-                            rest_cells, fluid.material, fluid.displaces)  # fmt: skip
-        found.append((a, parts))
-        below_names = names[-layer:]
+    # --- 3: sources and exits ---------------------------------------------------------------
 
-    def coordinates(a: int, flat: np.ndarray):
-        z, rest = np.divmod(flat, layer)
-        return z + a + frame.z0, rest // first.shape[1], rest % first.shape[1]
+    def candidates(self):
+        """``(sources, exits)``, a stretch at a time, in C order (the next stretch is named
+        one ahead, for the names over this one's top layer); only exits of resting bodies
+        below their highest source, and sources above their body's lowest exit, can move
+        (whole heights of a body: the order of the rest stays)."""
+        layer, fluid = self.layer, self.fluid
+        found = []
+        below_names, ahead = self.from_below, self.named(0)
+        for i, (a, _) in enumerate(self.spans):
+            material, under, over, names, rest_cells = ahead
+            ahead = self.named(i + 1) if i + 1 < len(self.spans) else None
+            above_names = ahead[3][:layer] if ahead else self.from_above.ravel()
+            parts = _candidates(material, under, over, names, below_names.ravel(), above_names,
+                                rest_cells, fluid.material, fluid.displaces)  # fmt: skip
+            found.append((a, parts))
+            below_names = names[-layer:]
 
-    s_z, s_y, s_x = (np.concatenate(c) for c in zip(*(coordinates(a, p[0]) for a, p in found),
-                                                      strict=True))  # fmt: skip
-    e_z, e_y, e_x = (np.concatenate(c) for c in zip(*(coordinates(a, p[2]) for a, p in found),
-                                                      strict=True))  # fmt: skip
-    s_body = np.concatenate([p[1] for _, p in found])
-    e_body = np.concatenate([p[3] for _, p in found])
-    e_open = np.concatenate([p[4] for _, p in found])
-    # only exits of resting bodies below their highest source, and sources above their
-    # body's lowest exit, can move (whole heights of a body: the order of the rest stays)
-    keep = rests(e_body)
-    e_body, e_z, e_y, e_x, e_open = (v[keep] for v in (e_body, e_z, e_y, e_x, e_open))
-    top = _per_name(s_body, s_z, np.maximum, comm)
-    keep = e_z < top(e_body)
-    e_body, e_z, e_y, e_x, e_open = (v[keep] for v in (e_body, e_z, e_y, e_x, e_open))
-    lowest = _per_name(e_body, e_z, np.minimum, comm)
-    keep = s_z > lowest(s_body)
-    s_body, s_z, s_y, s_x = (v[keep] for v in (s_body, s_z, s_y, s_x))
+        def coordinates(column: int):
+            z, y, x = [], [], []
+            for a, parts in found:
+                layers, rest = np.divmod(parts[column], layer)
+                z.append(layers + a + self.frame.z0)
+                y.append(rest // self.rows[1])
+                x.append(rest % self.rows[1])
+            return np.concatenate(z), np.concatenate(y), np.concatenate(x)
 
-    # 3. each cell's place in its body's order
-    order, _, s_within = _ordered(s_body, s_z, s_y, s_x, key, True)
-    s_body, s_z, s_y, s_x = s_body[order], s_z[order], s_y[order], s_x[order]
-    order, e_h, e_within = _ordered(e_body, e_z, e_y, e_x, key, False)
-    e_body, e_z, e_y, e_x, e_open = (a[order] for a in (e_body, e_z, e_y, e_x, e_open))
-    src = _Order(_gather(comm, _table(s_body, s_z)), highest_first=True)
-    ext = _Order(_gather(comm, _table(e_body, e_z)), highest_first=False)
-    s_k = src.before(s_body, s_z) + s_within
-    e_k = ext.before(e_body, e_z) + e_within
+        s_z, s_y, s_x = coordinates(0)
+        e_z, e_y, e_x = coordinates(2)
+        s_body = np.concatenate([p[1] for _, p in found])
+        e_body = np.concatenate([p[3] for _, p in found])
+        e_open = np.concatenate([p[4] for _, p in found])
+        exits = _select(self.rests(e_body), e_body, e_z, e_y, e_x, e_open)
+        top = _per_name(s_body, s_z, np.maximum, self.comm)
+        exits = _select(exits[1] < top(exits[0]), *exits)
+        lowest = _per_name(exits[0], exits[1], np.minimum, self.comm)
+        sources = _select(s_z > lowest(s_body), s_body, s_z, s_y, s_x)
+        return sources, exits
 
-    # 4. pairs: the k-th source and the k-th exit of a body, while the source lies higher
-    s_pair = s_k < ext.totals(s_body)
-    s_body, s_z, s_y, s_x, s_k = s_body[s_pair], s_z[s_pair], s_y[s_pair], s_x[s_pair], s_k[s_pair]
-    partner_z = ext.height_of(s_body, s_k)
-    s_move = s_z > partner_z
-    e_pair = e_k < src.totals(e_body)
-    e_body, e_z, e_y, e_x, e_h, e_k, e_open = (
-        a[e_pair] for a in (e_body, e_z, e_y, e_x, e_h, e_k, e_open)
-    )  # fmt: skip
-    source_z = src.height_of(e_body, e_k)
-    e_move = source_z > e_z
-    # the exit's process decides: an open exit (over a displaceable cell) takes a jet only
-    # when its hash passes the threshold of the drop
-    pushed = jet_pushed(e_h.astype(np.uint32), source_z - e_z)
-    approved = e_move & (~e_open | pushed)
+    # --- 4: places in each body's order -----------------------------------------------------
 
-    size = comm.Get_size()
-    s_sel = np.flatnonzero(s_move)
-    s_peer = frame.owner(partner_z[s_sel])
-    e_sel = np.flatnonzero(e_move)
-    e_peer = frame.owner(source_z[e_sel])
-    outgoing, s_groups, e_groups = [], [], []
-    for peer in range(size):
-        s_mine = s_sel[s_peer == peer]
-        s_mine = s_mine[np.lexsort((s_k[s_mine], s_body[s_mine]))]
-        e_mine = e_sel[e_peer == peer]
-        e_mine = e_mine[np.lexsort((e_k[e_mine], e_body[e_mine]))]
-        s_values = values_at(s_z[s_mine] - frame.z0, s_y[s_mine], s_x[s_mine])
-        e_values = values_at(e_z[e_mine] - frame.z0, e_y[e_mine], e_x[e_mine])
-        outgoing.append((s_values, e_values, approved[e_mine]))
-        s_groups.append(s_mine)
-        e_groups.append(e_mine)
-    incoming = comm.alltoall(outgoing)
-    moves = []  # (frame layer, y, x, new cell) of the cells written here
-    for peer in range(size):
-        # from the peer: its sources' cells for my exits, its exits' cells and verdicts for
-        # my sources, each in the (body, k) order both sides sorted by
-        their_sources, their_exits, their_verdicts = incoming[peer]
-        s_mine, e_mine = s_groups[peer], e_groups[peer]
-        take = their_verdicts.astype(bool)
-        at = s_mine[take]
-        moves.append((s_z[at], s_y[at], s_x[at], their_exits[take]))
-        keep = approved[e_mine]
-        at = e_mine[keep]
-        moves.append((e_z[at], e_y[at], e_x[at], their_sources[keep]))
-    z, y, x, values = (np.concatenate(c) for c in zip(*moves, strict=True))
-    if z.size:
-        slab.write(physical(z - frame.z0), y, x, values.astype(np.uint8))
+    def places(self, sources, exits, key: int):
+        """Each candidate's place in its body's order: ``(sources, s_k, exits, e_k, e_h,
+        src, ext)``, the candidates sorted by body and height, their places, the exits'
+        hashes and both orders' tables."""
+        order, _, s_within = _sorted_by_body_and_height(*sources, key, True)
+        sources = tuple(v[order] for v in sources)
+        order, e_h, e_within = _sorted_by_body_and_height(*exits[:4], key, False)
+        exits = tuple(v[order] for v in exits)
+        src = _Order(_gather(self.comm, _table(sources[0], sources[1])), highest_first=True)
+        ext = _Order(_gather(self.comm, _table(exits[0], exits[1])), highest_first=False)
+        s_k = src.before(sources[0], sources[1]) + s_within
+        e_k = ext.before(exits[0], exits[1]) + e_within
+        return sources, s_k, exits, e_k, e_h, src, ext
+
+    # --- 5: pairs, and the cells they trade -------------------------------------------------
+
+    def move(self, sources, s_k, exits, e_k, e_h, src: _Order, ext: _Order) -> None:
+        """Pair the k-th source and the k-th exit of a body while the source lies higher;
+        the exit's process decides (an open exit, over a displaceable cell, takes a jet only
+        when its hash passes the threshold of the drop); one all-to-all carries each side's
+        cell to the other, and each process writes the cells it owns."""
+        frame = self.frame
+        s_pair = s_k < ext.totals(sources[0])
+        (s_body, s_z, s_y, s_x), s_k = _select(s_pair, *sources), s_k[s_pair]
+        partner_z = ext.height_of(s_body, s_k)
+        s_move = s_z > partner_z
+        e_pair = e_k < src.totals(exits[0])
+        e_body, e_z, e_y, e_x, e_open, e_h, e_k = _select(e_pair, *exits, e_h, e_k)
+        source_z = src.height_of(e_body, e_k)
+        e_move = source_z > e_z
+        approved = e_move & (~e_open | jet_pushed(e_h.astype(np.uint32), source_z - e_z))
+
+        s_sel = np.flatnonzero(s_move)
+        s_peer = frame.owner(partner_z[s_sel])
+        e_sel = np.flatnonzero(e_move)
+        e_peer = frame.owner(source_z[e_sel])
+        outgoing, s_groups, e_groups = [], [], []
+        for peer in range(self.comm.Get_size()):
+            s_mine = s_sel[s_peer == peer]
+            s_mine = s_mine[np.lexsort((s_k[s_mine], s_body[s_mine]))]
+            e_mine = e_sel[e_peer == peer]
+            e_mine = e_mine[np.lexsort((e_k[e_mine], e_body[e_mine]))]
+            s_values = self.values_at(s_z[s_mine] - frame.z0, s_y[s_mine], s_x[s_mine])
+            e_values = self.values_at(e_z[e_mine] - frame.z0, e_y[e_mine], e_x[e_mine])
+            outgoing.append((s_values, e_values, approved[e_mine]))
+            s_groups.append(s_mine)
+            e_groups.append(e_mine)
+        incoming = self.comm.alltoall(outgoing)
+        moves = []  # (frame layer, y, x, new cell) of the cells written here
+        for peer, (their_sources, their_exits, their_verdicts) in enumerate(incoming):
+            # from the peer: its sources' cells for my exits, its exits' cells and verdicts
+            # for my sources, each in the (body, k) order both sides sorted by
+            s_mine, e_mine = s_groups[peer], e_groups[peer]
+            take = their_verdicts.astype(bool)
+            at = s_mine[take]
+            moves.append((s_z[at], s_y[at], s_x[at], their_exits[take]))
+            keep = approved[e_mine]
+            at = e_mine[keep]
+            moves.append((e_z[at], e_y[at], e_x[at], their_sources[keep]))
+        z, y, x, values = (np.concatenate(c) for c in zip(*moves, strict=True))
+        if z.size:
+            self.slab.write(self.physical(z - frame.z0), y, x, values.astype(np.uint8))
+
+
+def _select(keep: np.ndarray, *columns: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The rows ``keep`` (a mask or indices) of each of ``columns``."""
+    return tuple(c[keep] for c in columns)

@@ -167,7 +167,7 @@ class DistributedSimulation:
                 block[zs - box[0].start, ys - box[1].start, xs - box[2].start] = values[here]
                 self._backend.set_region(region, block)
 
-        slab = levelling.Slab(own.stop - own.start, read, write)
+        slab = levelling.OwnedLayers(own.stop - own.start, read, write)
         present = levelling.present(slab, self.comm)
         levelling.level(slab, self.part, self.parts, self.shape[0], self.rules, present, t,
                         self.seed, self.comm)  # fmt: skip

@@ -24,11 +24,11 @@ import numpy as np
 from ..backends import sliding
 from ..core import slide_key, stretches
 from ..rules import Rules, Sliding
-from .levelling import Slab
+from .levelling import OwnedLayers
 from .parts import Part
 
 
-def slide(slab: Slab, part: Part, nz: int, rules: Rules, present: np.ndarray, t: int,
+def slide(slab: OwnedLayers, part: Part, nz: int, rules: Rules, present: np.ndarray, t: int,
           seed: int, comm) -> None:  # fmt: skip
     """The sliding pass after step ``t`` over this process's owned layers (after the
     levelling pass); ``present``: as :func:`grainfall.distributed.levelling.present` gives.
@@ -39,7 +39,7 @@ def slide(slab: Slab, part: Part, nz: int, rules: Rules, present: np.ndarray, t:
             _slide_material(slab, part, nz, material, key, comm)
 
 
-def _slide_material(slab: Slab, part: Part, nz: int, material: Sliding, key: int,
+def _slide_material(slab: OwnedLayers, part: Part, nz: int, material: Sliding, key: int,
                     comm) -> None:  # fmt: skip
     from mpi4py import MPI
 
