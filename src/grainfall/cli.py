@@ -179,6 +179,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--vtk", type=Path, metavar="DIR",
         help="every frame as a ParaView time series: DIR/RUN_K.vti and DIR/RUN.pvd",
     )  # fmt: skip
+    export.add_argument(
+        "--mesh-sequence", type=Path, metavar="DIR",
+        help="every frame as coloured surface meshes for Blender: DIR/MATERIAL/RUN_K.ply",
+    )  # fmt: skip
     export.set_defaults(func=cmd_export)
 
     view = sub.add_parser("view", help="watch and play with a simulation in the browser")
@@ -437,11 +441,15 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from .io import mesh, vox
+    from tqdm import tqdm
 
-    targets = [t for t in (args.mesh, args.vox, args.npy, args.vtk) if t]
+    from .io import mesh, paraview, vox
+
+    targets = [t for t in (args.mesh, args.vox, args.npy, args.vtk, args.mesh_sequence) if t]
     if not targets:
-        raise InputError("export needs --mesh FILE, --vox FILE, --npy FILE or --vtk DIR")
+        raise InputError(
+            "export needs --mesh FILE, --vox FILE, --npy FILE, --vtk DIR or --mesh-sequence DIR"
+        )
     if args.mesh and args.mesh.suffix.lower() not in mesh.FORMATS:
         raise InputError(
             f"--mesh {args.mesh}: unknown format {args.mesh.suffix!r} "
@@ -450,13 +458,23 @@ def cmd_export(args: argparse.Namespace) -> int:
     for flag, path, suffix in (("--vox", args.vox, ".vox"), ("--npy", args.npy, ".npy")):
         if path and path.suffix.lower() != suffix:
             raise InputError(f"{flag} {path}: the file name must end in {suffix}")
-    for flag in ("mesh", "vox", "npy", "vtk"):
-        check_output_folder(f"--{flag}", getattr(args, flag))
-    if args.vtk and args.vtk.exists():
-        raise InputError(f"--vtk {args.vtk}: exists; choose a folder that does not")
+    for flag in ("mesh", "vox", "npy", "vtk", "mesh_sequence"):
+        check_output_folder(f"--{flag.replace('_', '-')}", getattr(args, flag))
+    for flag, folder in (("--vtk", args.vtk), ("--mesh-sequence", args.mesh_sequence)):
+        if folder and folder.exists():
+            raise InputError(f"{flag} {folder}: exists; choose a folder that does not")
     run = open_run(args.run)
     cells = run.frame(args.frame)
     step = run.steps[args.frame]
+    series = [
+        (args.vtk, paraview.write_series, "open it in ParaView"),
+        (args.mesh_sequence, mesh.write_sequence, "a folder of PLY files per material"),
+    ]
+    series = [(folder, write, what) for folder, write, what in series if folder]
+    damaged = run.check() if series else []
+    if damaged:
+        k, reason = damaged[0]
+        raise InputError(f"{run.path}: frame {k} is {reason}; {series[0][0]} needs every frame")
     if args.mesh:
         count = mesh.export(args.mesh, cells, run.materials)
         print(f"wrote {args.mesh}: {count} meshes (step {step})")
@@ -468,20 +486,12 @@ def cmd_export(args: argparse.Namespace) -> int:
         np.save(buffer, cells)
         write_atomic(args.npy, buffer.getvalue())
         print(f"wrote {args.npy} (step {step})")
-    if args.vtk:
-        from tqdm import tqdm
-
-        from .io import paraview
-
-        damaged = run.check()
-        if damaged:
-            k, reason = damaged[0]
-            raise InputError(f"{run.path}: frame {k} is {reason}; --vtk writes every frame")
-        with tqdm(total=len(run), unit="frame", desc="vtk", disable=None) as bar:
+    for folder, write, what in series:
+        with tqdm(total=len(run), unit="frame", desc=folder.name, disable=None) as bar:
             frames = ((run.steps[k], run.frame(k)) for k in range(len(run)))
-            index = paraview.write_series(args.vtk, frames, run.materials, run.path.stem,
-                                          progress=lambda k: bar.update(1))  # fmt: skip
-        print(f"wrote {index} and {len(run)} frames beside it: open it in ParaView")
+            index = write(folder, frames, run.materials, run.path.stem,
+                          progress=lambda k: bar.update(1))  # fmt: skip
+        print(f"wrote {index} and {len(run)} frames beside it: {what}")
     return 0
 
 

@@ -12,7 +12,10 @@ import shutil
 import sys
 import tempfile
 import threading
+from collections.abc import Iterator
 from pathlib import Path
+
+from .errors import InputError
 
 _UMASK_LOCK = threading.Lock()
 #: ``renameat2``'s flag that swaps two paths in one step (Linux 3.15+).
@@ -49,6 +52,27 @@ def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def new_folder(folder: str | os.PathLike, what: str) -> Iterator[Path]:
+    """Build a folder that must not exist yet: the block fills the temporary folder it is
+    given, beside ``folder``, which is renamed into place when the block ends, or removed if
+    it raises, so a failure leaves nothing half written. ``what`` names the folder in the
+    one-line errors (``--vtk out``, say)."""
+    folder = Path(folder)
+    if folder.exists():
+        raise InputError(f"{what}: exists; choose a folder that does not")
+    if not folder.parent.is_dir():
+        raise InputError(f"{what}: the folder {folder.parent} does not exist")
+    build = Path(tempfile.mkdtemp(prefix=f".{folder.name}.new-", dir=folder.parent))
+    try:
+        yield build
+        make_folder_public(build)
+        build.rename(folder)
+    except BaseException:
+        shutil.rmtree(build, ignore_errors=True)
         raise
 
 

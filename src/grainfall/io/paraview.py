@@ -12,8 +12,6 @@ per id). The arrays are appended raw and zlib-compressed, as VTK's own writer st
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 import zlib
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -22,8 +20,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from ..core import MATERIAL_MASK
-from ..errors import InputError
-from ..files import make_folder_public
+from ..files import new_folder
 from ..materials import MaterialTable
 
 #: Bytes of one compressed block of an array (VTK's readers take any size).
@@ -104,12 +101,7 @@ def write_series(
     it, so a failure leaves nothing half written; it must not exist yet. ``progress(k)``
     after each frame. Returns the ``.pvd``'s path."""
     folder = Path(folder)
-    if folder.exists():
-        raise InputError(f"--vtk {folder}: exists; choose a folder that does not")
-    if not folder.parent.is_dir():
-        raise InputError(f"--vtk {folder}: the folder {folder.parent} does not exist")
-    build = Path(tempfile.mkdtemp(prefix=f".{folder.name}.new-", dir=folder.parent))
-    try:
+    with new_folder(folder, f"--vtk {folder}") as build:
         listed = []
         for k, (step, cells) in enumerate(frames):
             file = f"{name}_{k:05d}.vti"
@@ -118,9 +110,4 @@ def write_series(
             if progress is not None:
                 progress(k)
         (build / f"{name}.pvd").write_text(pvd(listed))
-        make_folder_public(build)
-        build.rename(folder)
-    except BaseException:
-        shutil.rmtree(build, ignore_errors=True)
-        raise
     return folder / f"{name}.pvd"
