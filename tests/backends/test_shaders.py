@@ -1,4 +1,4 @@
-"""The shaders take every constant they share with Python from Python."""
+"""The shaders take every constant and uniform struct they share with Python from Python."""
 
 import re
 from importlib.resources import files
@@ -21,6 +21,10 @@ def test_every_shared_constant_is_generated_and_typed_nowhere_else(name):
     )
     typed = set(re.findall(r"^(?:const|var<private>) (\w+)", raw, flags=re.M))
     assert not typed & set(shaders.constants()), "a generated constant typed in WGSL"
+    for struct, fields in shaders.structs().items():
+        declared = re.search(rf"^struct {struct} \{{\n(.*?)^\}}", source, flags=re.M | re.S)
+        assert re.findall(r"(\w+): u32,", declared.group(1)) == list(fields)
+        assert f"struct {struct} " not in raw, "a generated struct typed in WGSL"
 
 
 def test_an_unknown_shader_is_refused():

@@ -4,25 +4,6 @@
 // Cells are stored padded (a layer of solid cells on every side, rows rounded up to a
 // multiple of 8 cells) and packed 4 to a u32 word, cell x in byte x % 4 of word x / 4.
 
-struct Grid {
-    nbrz: u32,          // bricks along z, y, x
-    nbry: u32,
-    nbrx: u32,
-    nz: u32,            // cells along z, y, x (unpadded)
-    ny: u32,
-    nx: u32,
-    words_per_row: u32,
-    rows_per_layer: u32,
-    radix: u32,         // of the transition table's index
-    hist_at: u32,       // passes: where the radix sort's histograms start in `scratch`
-    list_at: u32,       // passes: where the list of bricks of a pass starts in `scratch`
-    tiles: u32,         // passes: the most radix tiles a sort may need
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
-    pad3: u32,
-}
-
 fn mix32(x0: u32) -> u32 {
     var x = x0;
     x ^= x >> 16u;

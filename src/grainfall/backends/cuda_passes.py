@@ -35,6 +35,7 @@ from .passes import (
     CTRL_SLIDE_KEY,
     CTRL_SOURCES,
     EXIT,
+    GRID,
     MOVE,
     PARAMS,
     RADIX_TILE,
@@ -60,11 +61,14 @@ _FIELD = 0x7FFF
 _TOP_SHIFT = 15
 _INDEX = 0x3FFFFFFF
 _U32 = 0xFFFFFFFF
-# PassParams and Grid fields (passes.PARAMS; Layout.grid_words)
+# where the kernels find the fields of PassParams (P) and Grid (G)
 (_MATERIAL, _RISES, _TABLE, _SHIFT, _SRC, _DST, _BITS_Z, _BITS_BODY, _BELOW, _EVERY_BRICK,
- _ALWAYS) = range(11)  # fmt: skip
-_NBRZ, _NBRY, _NBRX, _NZ, _NY, _NX, _HIST_AT, _LIST_AT = 0, 1, 2, 3, 4, 5, 9, 10
-assert PARAMS[_ALWAYS] == "always" and PARAMS[_BITS_BODY] == "bits_body"
+ _ALWAYS) = (PARAMS.index(name) for name in (
+    "material", "rises", "table", "shift", "src", "dst", "bits_z", "bits_body", "below",
+    "every_brick", "always"))  # fmt: skip
+_NBRZ, _NBRY, _NBRX, _NZ, _NY, _NX, _HIST_AT, _LIST_AT = (
+    GRID.index(name) for name in ("nbrz", "nbry", "nbrx", "nz", "ny", "nx", "hist_at", "list_at")
+)
 
 
 def _u32(x):

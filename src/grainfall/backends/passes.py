@@ -62,10 +62,24 @@ WIN = 1 << 31
 MAX_CELLS = MOVE
 MAX_LAYERS = 0x7FFE
 
-#: The fields of ``passes.wgsl``'s PassParams, in order (16 u32).
+#: The fields of ``passes.wgsl``'s ``PassParams`` uniform (16 u32, declared by
+#: :mod:`grainfall.backends.shaders`): the material of the pass and whether it rises (a gas's
+#: frame is the grid upside down), where its record starts in ``tables``, a radix pass's first
+#: key bit, input and output in ``lists``, the key bits of a height and of a body, how many
+#: bricks under a changed brick the sliding grains read, ``every_brick`` (no record of what
+#: changed: every brick counts as changed) and ``always`` (list_args dispatches the list even
+#: when nothing is needed).
 PARAMS = (
     "material", "rises", "table", "shift", "src", "dst", "bits_z", "bits_body", "below",
     "every_brick", "always", "pad0", "pad1", "pad2", "pad3", "pad4",
+)  # fmt: skip
+#: The fields of ``common.wgsl``'s ``Grid`` uniform (16 u32): bricks along z, y, x; cells
+#: along z, y, x (unpadded); the padded layout's words per row and rows per layer; the radix
+#: of the transition table's index; where the radix sort's histograms and the list of bricks
+#: start in ``scratch``, and the most radix tiles a sort may need (the passes').
+GRID = (
+    "nbrz", "nbry", "nbrx", "nz", "ny", "nx", "words_per_row", "rows_per_layer", "radix",
+    "hist_at", "list_at", "tiles", "pad0", "pad1", "pad2", "pad3",
 )  # fmt: skip
 WORKGROUP = 64
 
@@ -139,10 +153,13 @@ class Layout:
     def grid_words(self, words_per_row: int, rows_per_layer: int, radix: int) -> np.ndarray:
         """The ``Grid`` uniform of ``common.wgsl``: uint32, ``(16,)``."""
         nz, ny, nx = self.shape
-        counts = brick_counts(self.shape)
-        words = [*counts, nz, ny, nx, words_per_row, rows_per_layer, radix, self.hist_at,
-                 self.list_at, self.tiles, 0, 0, 0, 0]  # fmt: skip
-        return np.array(words, dtype=np.uint32)
+        nbrz, nbry, nbrx = brick_counts(self.shape)
+        values = {
+            "nbrz": nbrz, "nbry": nbry, "nbrx": nbrx, "nz": nz, "ny": ny, "nx": nx,
+            "words_per_row": words_per_row, "rows_per_layer": rows_per_layer, "radix": radix,
+            "hist_at": self.hist_at, "list_at": self.list_at, "tiles": self.tiles,
+        }  # fmt: skip
+        return np.array([values.get(name, 0) for name in GRID], dtype=np.uint32)
 
     def fits(self, binding_bytes: int) -> str | None:
         """Why the passes cannot run on a device whose storage bindings hold ``binding_bytes``

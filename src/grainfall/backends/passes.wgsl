@@ -24,25 +24,6 @@
 //   sl_args, sl_resolve      per listed grain the waits and the contests: winners get WIN
 //   sl_swap                  each winner swaps with its target
 
-struct PassParams {
-    material: u32,
-    rises: u32,        // a gas: its frame is the grid upside down
-    table: u32,        // where the material's record starts in `tables`
-    shift: u32,        // the radix pass's first key bit
-    src: u32,          // the radix pass's input in `lists` (words)
-    dst: u32,          // its output
-    bits_z: u32,       // key bits of a height, and of a body
-    bits_body: u32,
-    below: u32,        // sliding: how many bricks under a changed brick its grains read
-    every_brick: u32,  // 1: no record of what changed: every brick counts as changed
-    always: u32,       // list_args: dispatch the list even when nothing is needed
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
-    pad3: u32,
-    pad4: u32,
-}
-
 @group(0) @binding(0) var<uniform> P: PassParams;
 @group(0) @binding(1) var<storage, read_write> cells: array<atomic<u32>>;
 // per cell (in the pass's frame): a label while a fluid levels, a move while grains slide

@@ -18,25 +18,6 @@
 // `finish` sizes the next step's dispatches (a workgroup per entry), so a settled grid
 // dispatches nothing.
 
-struct Params {
-    key: u32,          // step_key(t, seed)
-    ox: u32,
-    oy: u32,
-    oz: u32,
-    parity: u32,       // which words: w = stride * i + parity
-    jz_first: u32,     // first block layer of this slab
-    nbz: u32,          // block layers in this slab
-    nby: u32,
-    x_last: u32,       // largest first-cell x of a block (padded coordinates)
-    words_per_row: u32,
-    rows_per_layer: u32,
-    layer_first: u32,  // padded z of the slab's first stored layer
-    words_per_pass: u32,
-    stride: u32,
-    sparse: u32,       // 1: skip invocations in sleeping bricks, offset by the box of `control`
-    jz_origin: u32,    // block layers below the grid's first (a part of a larger grid)
-}
-
 @group(0) @binding(0) var<uniform> P: Params;
 @group(0) @binding(1) var<storage, read_write> cells: array<u32>;
 @group(0) @binding(2) var<storage, read> table: array<u32>;

@@ -51,11 +51,7 @@ _INSTALL_HINT = (
     "Mesa's software driver works: apt-get install mesa-vulkan-drivers libvulkan1"
 )
 #: Fields of the Params struct of step.wgsl, in order (16 u32: 64 bytes).
-_PARAMS = (
-    "key", "ox", "oy", "oz", "parity", "jz_first", "nbz", "nby", "x_last", "words_per_row",
-    "rows_per_layer", "layer_first", "words_per_pass", "stride", "sparse", "jz_origin",
-)  # fmt: skip
-_PARAMS_BYTES = 4 * len(_PARAMS)
+_PARAMS_BYTES = 4 * len(shaders.STEP_PARAMS)
 _WORKGROUP = 64
 _STEPS_PER_SUBMIT = 512
 
@@ -336,7 +332,7 @@ class WgpuBackend(LayeredBackend):
                     "layer_first": slab.first, "words_per_pass": words_per_pass,
                     "stride": stride, "sparse": int(self.sparse), "jz_origin": self._jz_origin,
                 }  # fmt: skip
-                params = [fields.get(name, 0) for name in _PARAMS]
+                params = [fields.get(name, 0) for name in shaders.STEP_PARAMS]
                 groups = (-(-words_per_pass // _WORKGROUP), nby, jz_end - jz_first)
                 yield i, params, groups
 

@@ -146,6 +146,7 @@ def page_plan(rules, shape: tuple[int, int, int]) -> dict:
         "padded": list(padded),
         "pad": SOLID_ID,  # what the border around the grid holds
         "words_per_row": padded[2] // 4,
+        "step_params": list(shaders.STEP_PARAMS),  # the fields of a dispatch's Params
         "grid": layout.grid_words(padded[2] // 4, padded[1], rules.radix).tolist(),
         "bricks": layout.bricks,
         "brick_rows": layout.brick_rows,

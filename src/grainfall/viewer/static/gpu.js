@@ -143,8 +143,9 @@ export class GpuGrid {
     }
   }
 
-  // The dispatches of step t: its params (16 u32) per pass over the words (webgpu.py,
-  // _dispatches, for one slab).
+  // The dispatches of step t: its params (the fields of step.wgsl's Params, in the order of
+  // the bundle's gpu.step_params) per pass over the words (webgpu.py, _dispatches, for one
+  // slab).
   dispatches(t, seed, contract) {
     const [nx, ny, nz] = this.dims;
     const [oz, oy, ox] = contract.offsets[t % 8];
@@ -153,8 +154,12 @@ export class GpuGrid {
     const wordsPerRow = this.gpu.words_per_row;
     // odd block origins (ox = 0) straddle words: even words, then odd words
     const passes = ox === 0 ? [[2, 0], [2, 1]] : [[1, 0]];
-    return passes.map(([stride, parity]) => new Uint32Array([key, ox, oy, oz, parity, 0, nbz, nby, nx, wordsPerRow,
-      this.padded[1], 0, Math.floor(wordsPerRow / stride), stride, 1, 0]));
+    return passes.map(([stride, parity]) => {
+      const fields = { key, ox, oy, oz, parity, jz_first: 0, nbz, nby, x_last: nx,
+        words_per_row: wordsPerRow, rows_per_layer: this.padded[1], layer_first: 0,
+        words_per_pass: Math.floor(wordsPerRow / stride), stride, sparse: 1, jz_origin: 0 };
+      return new Uint32Array(this.gpu.step_params.map((name) => fields[name] ?? 0));
+    });
   }
 
   // Submit the block steps t .. t + n - 1 (returns before the GPU has done them).
