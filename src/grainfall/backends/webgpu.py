@@ -35,22 +35,19 @@ from .bricks import (
     AWAKE,
     CHANGED_SHIFT,
     HOLDS_SHIFT,
-    MARKED,
-    brick_counts,
-    bricks_box,
-    bricks_of,
     holds,
 )
 from .host_passes import PassResult
 from .layered import LayeredBackend
 from .passes import Layout
+from .webgpu_bricks import DeviceBricks
 from .webgpu_passes import DevicePasses
 
 _INSTALL_HINT = (
     "install a GPU driver with Vulkan, Metal or DX12 support; on Linux without a GPU, "
     "Mesa's software driver works: apt-get install mesa-vulkan-drivers libvulkan1"
 )
-#: Fields of the Params struct of step.wgsl, in order (16 u32: 64 bytes).
+#: Bytes of a dispatch's Params (step.wgsl; shaders.STEP_PARAMS).
 _PARAMS_BYTES = 4 * len(shaders.STEP_PARAMS)
 _WORKGROUP = 64
 _STEPS_PER_SUBMIT = 512
@@ -137,13 +134,6 @@ def is_software(adapter) -> bool:
     return adapter.info["adapter_type"].upper() == "CPU"
 
 
-def quiet_words(rules: Rules) -> np.ndarray:
-    """:attr:`~grainfall.rules.Rules.quiet` as ``step.wgsl`` reads it: bit ``i`` of the
-    table's entry ``i``, little-endian, in uint32 words."""
-    bits = np.packbits(rules.quiet, bitorder="little")
-    return np.concatenate([bits, np.zeros(-bits.size % 4, np.uint8)]).view(np.uint32)
-
-
 @dataclass(frozen=True)
 class Slab:
     """Padded layers ``[first, last]`` in one buffer; it owns the blocks whose lower layer is
@@ -228,8 +218,12 @@ class WgpuBackend(LayeredBackend):
         consts = np.concatenate([SYMMETRIES.ravel(), weights.ravel()]).astype(np.uint32)
         self._consts = self.device.create_buffer_with_data(data=consts, usage=usage.STORAGE)
         self.sparse = sparse and len(self.slabs) == 1
-        self._make_bricks(rules)
-        self._pipeline, self._layout = self._make_pipeline()
+        module = self.device.create_shader_module(code=shaders.source("step.wgsl"))
+        self._bricks = DeviceBricks(
+            wgpu, self.device, module, rules, self._shape, self._words_per_row,
+            self._padded[1], self._buffers[0], len(self.slabs) == 1, self.sparse, self.traffic,
+        )  # fmt: skip
+        self._pipeline, self._layout = self._make_pipeline(module)
         self._params = None
         self._params_capacity = 0
         self._queued = 0  # steps submitted since the last wait
@@ -239,8 +233,8 @@ class WgpuBackend(LayeredBackend):
         self._passes = None
         if self.host_passes is None and (rules.levelling or rules.sliding):
             self._passes = DevicePasses(
-                wgpu, self.device, rules, self._shape, self._buffers[0], self._bricks,
-                self._grid_sizes, self.traffic, every_brick=not self.sparse,
+                wgpu, self.device, rules, self._shape, self._buffers[0], self._bricks.bricks,
+                self._bricks.grid, self.traffic, every_brick=not self.sparse,
             )  # fmt: skip
         self._resting = False  # at the last wait: nothing awake, no fluid live, no write since
         self.set_cells(cells)
@@ -250,28 +244,8 @@ class WgpuBackend(LayeredBackend):
             return "the grid is cut into slabs"
         return Layout(self._shape).fits(binding_bytes)
 
-    def _make_bricks(self, rules: Rules) -> None:
-        """The buffers of sparse stepping and the brick states of the passes (see step.wgsl);
-        tiny stand-ins for a grid of several slabs."""
-        usage = self._wgpu.BufferUsage
-        counts = brick_counts(self._shape)
-        self._brick_count = int(np.prod(counts)) if len(self.slabs) == 1 else 1
-        grid = Layout(self._shape).grid_words(self._words_per_row, self._padded[1], rules.radix)
-        self._grid_sizes = self.device.create_buffer_with_data(data=grid, usage=usage.UNIFORM)
-        self._bricks = self.device.create_buffer(
-            size=4 * self._brick_words(),
-            usage=usage.STORAGE | usage.COPY_SRC | usage.COPY_DST,
-        )
-        self._control = self.device.create_buffer(
-            size=12 * 4, usage=usage.STORAGE | usage.INDIRECT | usage.COPY_DST | usage.COPY_SRC
-        )
-        bits = quiet_words(rules) if self.sparse else np.zeros(1, np.uint32)
-        self._quiet = self.device.create_buffer_with_data(data=bits, usage=usage.STORAGE)
-        self._brick_groups = None  # bind groups of the brick passes, made on first use
-
-    def _make_pipeline(self):
+    def _make_pipeline(self, module):
         wgpu = self._wgpu
-        module = self.device.create_shader_module(code=shaders.source("step.wgsl"))
         storage = wgpu.BufferBindingType
         stage = wgpu.ShaderStage.COMPUTE
         layout = self.device.create_bind_group_layout(
@@ -297,14 +271,6 @@ class WgpuBackend(LayeredBackend):
             layout=self.device.create_pipeline_layout(bind_group_layouts=[layout]),
             compute={"module": module, "entry_point": "step_sparse" if self.sparse else "step"},
         )
-        if self.sparse:
-            self._brick_passes = [
-                self.device.create_compute_pipeline(
-                    layout=self._wgpu.AutoLayoutMode.auto,
-                    compute={"module": module, "entry_point": entry},
-                )
-                for entry in ("settle", "plan", "finish", "wake", "wake_marked")
-            ]
         return pipeline, layout
 
     # --- stepping --------------------------------------------------------------------------
@@ -380,12 +346,12 @@ class WgpuBackend(LayeredBackend):
             for i, _, (gx, gy, gz) in dispatches:
                 compute.set_bind_group(0, groups[i], [record * stride])
                 if self.sparse:  # a workgroup per entry of the list that `plan` made
-                    compute.dispatch_workgroups_indirect(self._control, 0)
+                    compute.dispatch_workgroups_indirect(self._bricks.control, 0)
                 else:
                     compute.dispatch_workgroups(gx, gy, gz)
                 record += 1
             if self.sparse:
-                self._encode_brick_passes(compute, settle=True)
+                self._bricks.encode(compute, settle=True)
             compute.end()
             for i, slab in enumerate(self.slabs[:-1]):
                 if slab.last in cuts:  # the blocks across the cut wrote slab i's copy
@@ -424,9 +390,9 @@ class WgpuBackend(LayeredBackend):
                         {"binding": 1, "resource": {"buffer": buffer}},
                         {"binding": 2, "resource": {"buffer": self._table}},
                         {"binding": 3, "resource": {"buffer": self._consts}},
-                        {"binding": 4, "resource": {"buffer": self._bricks}},
-                        {"binding": 5, "resource": {"buffer": self._control}},
-                        {"binding": 8, "resource": {"buffer": self._grid_sizes}},
+                        {"binding": 4, "resource": {"buffer": self._bricks.bricks}},
+                        {"binding": 5, "resource": {"buffer": self._bricks.control}},
+                        {"binding": 8, "resource": {"buffer": self._bricks.grid}},
                     ],
                 )
                 for buffer in self._buffers
@@ -435,71 +401,10 @@ class WgpuBackend(LayeredBackend):
 
     # --- sparse stepping -------------------------------------------------------------------
 
-    def _brick_words(self) -> int:
-        """u32 words of the bricks buffer (``Layout.brick_words``; a stand-in for slabs)."""
-        return Layout(self._shape).brick_words if len(self.slabs) == 1 else 16
-
-    def _encode_brick_passes(self, compute, settle: bool = False, wake: int = 0,
-                             marked: bool = False) -> None:  # fmt: skip
-        """Encode ``settle`` (with ``settle``), ``wake`` (over ``wake`` bricks) or
-        ``wake_marked`` (with ``marked``), then ``plan`` and ``finish``, into a compute pass."""
-        if self._brick_groups is None:
-            resources = {
-                1: self._buffers[0], 4: self._bricks, 6: self._quiet, 7: self._control,
-                8: self._grid_sizes,
-            }  # fmt: skip
-            used = ((1, 4, 6, 8), (4, 8), (4, 7, 8), (1, 4, 8), (4, 8))
-            self._brick_groups = [
-                self.device.create_bind_group(
-                    layout=pipeline.get_bind_group_layout(0),
-                    entries=[{"binding": b, "resource": {"buffer": resources[b]}} for b in bound],
-                )
-                for pipeline, bound in zip(self._brick_passes, used, strict=True)
-            ]
-        nbrz, nbry, _ = brick_counts(self._shape)
-        per_row = -(-(nbrz * nbry) // _WORKGROUP)
-        per_brick = -(-self._brick_count // _WORKGROUP)
-        settle_pass, plan_pass, finish_pass, wake_pass, wake_marked_pass = range(5)
-        order = [(settle_pass, per_brick)] if settle else []
-        order += [(wake_pass, -(-wake // _WORKGROUP))] if wake else []
-        order += [(wake_marked_pass, per_brick)] if marked else []
-        for k, size in [*order, (plan_pass, per_row), (finish_pass, 1)]:
-            compute.set_pipeline(self._brick_passes[k])
-            compute.set_bind_group(0, self._brick_groups[k])
-            compute.dispatch_workgroups(size)
-
-    def _brick_states(self) -> np.ndarray:
-        """Each brick's state word (uint32, (nbrz, nbry, nbrx); grainfall.backends.bricks)."""
-        raw = self.device.queue.read_buffer(self._bricks, 0, 4 * self._brick_count)
-        self.traffic.control += 4 * self._brick_count
-        return np.frombuffer(raw, dtype=np.uint32).reshape(brick_counts(self._shape)).copy()
-
-    def _set_brick_states(self, states: np.ndarray) -> None:
-        """Write every brick's state, and plan the next step from the awake ones."""
-        self.device.queue.write_buffer(self._bricks, 0, states.astype(np.uint32))
-        counters = np.zeros(1, dtype=np.uint32)  # the length of the list being made
-        self.device.queue.write_buffer(self._bricks, 4 * self._brick_count, counters)
-        self.traffic.control += states.nbytes + counters.nbytes
-        self._submit_brick_passes()
-
-    def _submit_brick_passes(self, wake: int = 0, marked: bool = False) -> None:
-        """Wake ``wake`` bricks (the box the host wrote) or the marked ones, then plan the
-        next step."""
-        encoder = self.device.create_command_encoder()
-        compute = encoder.begin_compute_pass()
-        self._encode_brick_passes(compute, wake=wake, marked=marked)
-        compute.end()
-        self.device.queue.submit([encoder.finish()])
-
     def _written(self, lo, hi):
         self._resting = False
-        if self.sparse:  # on the device: no round trip for a source's region
-            bricks = bricks_box(lo, hi)
-            first, size = [s.start for s in bricks], [s.stop - s.start for s in bricks]
-            box = np.array([*first, *size], dtype=np.uint32)
-            self.device.queue.write_buffer(self._bricks, 4 * (self._brick_count + 1), box)
-            self.traffic.control += box.nbytes
-            self._submit_brick_passes(wake=int(np.prod(size)))
+        if self.sparse:
+            self._bricks.wake_box(lo, hi)
 
     def passes(self, t: int, seed: int) -> None:
         if self._passes is None:
@@ -509,22 +414,16 @@ class WgpuBackend(LayeredBackend):
         self._passes.encode(encoder, t, seed, self.pass_materials)
         if self.sparse:  # the bricks the pass changed wake, and the next step is planned
             compute = encoder.begin_compute_pass()
-            self._encode_brick_passes(compute, marked=True)
+            self._bricks.encode(compute, marked=True)
             compute.end()
         self.device.queue.submit([encoder.finish()])
 
     def _after_pass(self, result: PassResult) -> None:
         if self.sparse and result.moved.size:  # the host passes' moves wake their bricks
-            states = self._brick_states()
-            states[bricks_of(result.moved)] |= MARKED | (0xFF << HOLDS_SHIFT)
-            self.device.queue.write_buffer(self._bricks, 0, states)
-            self.traffic.control += states.nbytes
-            self._submit_brick_passes(marked=True)
+            self._bricks.mark(result.moved)
 
     def _awake_bricks(self) -> np.ndarray | None:
-        if not self.sparse:
-            return None
-        return ((self._brick_states() & (AWAKE | MARKED)) != 0).astype(np.uint8)
+        return self._bricks.changed_lately() if self.sparse else None
 
     def _at_rest(self) -> bool:
         return self._resting
@@ -532,13 +431,11 @@ class WgpuBackend(LayeredBackend):
     @property
     def activity_bytes(self) -> int:
         """Bytes of the activity map on the device (0 without ``sparse``)."""
-        return 4 * self._brick_words() if self.sparse else 0
+        return 4 * self._bricks.words if self.sparse else 0
 
     @property
     def awake_fraction(self) -> float:
-        if not self.sparse:
-            return 1.0
-        return float(np.count_nonzero(self._brick_states() & AWAKE)) / self._brick_count
+        return self._bricks.awake_fraction() if self.sparse else 1.0
 
     def _sync(self) -> None:
         """Wait for submitted work, reading back what says whether the grid is at rest (a
@@ -549,11 +446,10 @@ class WgpuBackend(LayeredBackend):
             self.device.queue.read_buffer(self._buffers[0], 0, 4)
             self.traffic.control += 4
             return
-        awake_rows = np.frombuffer(self.device.queue.read_buffer(self._control, 12, 4), np.uint32)
+        awake_rows = self._bricks.awake_rows()
         live = self._passes.live()
-        self.traffic.control += 4
         fluids = {f.material for f in self._rules.levelling} & self.pass_materials
-        self._resting = awake_rows[0] == 0 and not any(live[m] for m in fluids)
+        self._resting = awake_rows == 0 and not any(live[m] for m in fluids)
 
     # --- cells in and out ------------------------------------------------------------------
 
@@ -583,21 +479,13 @@ class WgpuBackend(LayeredBackend):
         if self._passes is not None:
             self._passes.close()
             self._passes = None
-        for buffer in (
-            *self._buffers,
-            self._table,
-            self._consts,
-            self._params,
-            *self._sparse_buffers(),
-        ):
+        for buffer in (*self._buffers, self._table, self._consts, self._params):
             if buffer is not None:
                 buffer.destroy()
+        if self._bricks is not None:
+            self._bricks.close()
         self._buffers, self._table, self._consts, self._params = [], None, None, None
-        self._bricks = self._control = self._quiet = self._grid_sizes = None
-        self._groups = self._brick_groups = None
-
-    def _sparse_buffers(self):
-        return (self._bricks, self._control, self._quiet, self._grid_sizes)
+        self._bricks = self._groups = None
 
     def set_cells(self, cells: np.ndarray) -> None:
         nz, ny, nx = self._shape
@@ -608,7 +496,7 @@ class WgpuBackend(LayeredBackend):
         self._resting = False
         if self.sparse:  # every brick awake, changed, and holding what it holds
             states = AWAKE | (0xFF << CHANGED_SHIFT) | (holds(cells) << HOLDS_SHIFT)
-            self._set_brick_states(states.astype(np.uint32))
+            self._bricks.set_states(states.astype(np.uint32))
 
     def _write_layers(self, layers: np.ndarray, z: int) -> None:
         """Write grid layers ``z .. z + len(layers) - 1`` (uint8, (k, ny, nx))."""

@@ -36,7 +36,7 @@ import numpy as np
 
 from .. import core, rules
 from ..backends import shaders
-from ..backends.webgpu import quiet_words
+from ..backends.webgpu_bricks import quiet_words
 from ..backends.webgpu_passes import page_plan
 from ..core import MATERIAL_MASK
 from ..errors import InputError
