@@ -1,4 +1,5 @@
-"""The shaders take every constant and uniform struct they share with Python from Python."""
+"""The shaders take every constant, uniform struct and binding number they share with Python
+from Python."""
 
 import re
 from importlib.resources import files
@@ -25,6 +26,10 @@ def test_every_shared_constant_is_generated_and_typed_nowhere_else(name):
         declared = re.search(rf"^struct {struct} \{{\n(.*?)^\}}", source, flags=re.M | re.S)
         assert re.findall(r"(\w+): u32,", declared.group(1)) == list(fields)
         assert f"struct {struct} " not in raw, "a generated struct typed in WGSL"
+    for number, binding in enumerate(shaders.BINDINGS[name]):
+        assert f"const BINDING_{binding.upper()}: u32 = {number}u;" in source
+        assert re.search(rf"@binding\(BINDING_{binding.upper()}\) var(<[^>]*>)? {binding}:", raw)
+    assert not re.search(r"@binding\(\d", raw), "a binding numbered in WGSL"
 
 
 def test_an_unknown_shader_is_refused():

@@ -24,23 +24,23 @@
 //   sl_args, sl_resolve      per listed grain the waits and the contests: winners get WIN
 //   sl_swap                  each winner swaps with its target
 
-@group(0) @binding(0) var<uniform> P: PassParams;
-@group(0) @binding(1) var<storage, read_write> cells: array<atomic<u32>>;
+@group(0) @binding(BINDING_P) var<uniform> P: PassParams;
+@group(0) @binding(BINDING_CELLS) var<storage, read_write> cells: array<atomic<u32>>;
 // per cell (in the pass's frame): a label while a fluid levels, a move while grains slide
-@group(0) @binding(2) var<storage, read_write> labels: array<atomic<u32>>;
+@group(0) @binding(BINDING_LABELS) var<storage, read_write> labels: array<atomic<u32>>;
 // two lists of cells, `cells_count` words each: the candidates and the sort's other half
-@group(0) @binding(3) var<storage, read_write> lists: array<u32>;
+@group(0) @binding(BINDING_LISTS) var<storage, read_write> lists: array<u32>;
 // control words (CTRL_*), per row the counts of sources and exits (ROWS_AT), the radix
 // histograms (G.hist_at), the list of bricks (G.list_at)
-@group(0) @binding(4) var<storage, read_write> scratch: array<atomic<u32>>;
-@group(0) @binding(5) var<storage, read_write> bricks: array<atomic<u32>>;
+@group(0) @binding(BINDING_SCRATCH) var<storage, read_write> scratch: array<atomic<u32>>;
+@group(0) @binding(BINDING_BRICKS) var<storage, read_write> bricks: array<atomic<u32>>;
 // per material of the passes its record: levelling: displaces[8], JET_ACCEPT; sliding:
 // enters[8], limits[8][8], steepest distances[8][8], steepness ranks[8][8], dy[8], dx[8]
-@group(0) @binding(6) var<storage, read> tables: array<u32>;
+@group(0) @binding(BINDING_TABLES) var<storage, read> tables: array<u32>;
 // workgroup counts of indirect dispatches, 3 words each (ARGS_*): list_args and lv_scan
 // write them; no kernel dispatched from them binds this buffer
-@group(0) @binding(7) var<storage, read_write> args: array<u32>;
-@group(0) @binding(8) var<uniform> G: Grid;
+@group(0) @binding(BINDING_ARGS) var<storage, read_write> args: array<u32>;
+@group(0) @binding(BINDING_G) var<uniform> G: Grid;
 
 const NONE: u32 = 0xFFFFFFFFu;
 const FIELD: u32 = 0x7FFFu;         // a height field of a root's word

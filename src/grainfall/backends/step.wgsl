@@ -18,23 +18,23 @@
 // `finish` sizes the next step's dispatches (a workgroup per entry), so a settled grid
 // dispatches nothing.
 
-@group(0) @binding(0) var<uniform> P: Params;
-@group(0) @binding(1) var<storage, read_write> cells: array<u32>;
-@group(0) @binding(2) var<storage, read> table: array<u32>;
+@group(0) @binding(BINDING_P) var<uniform> P: Params;
+@group(0) @binding(BINDING_CELLS) var<storage, read_write> cells: array<u32>;
+@group(0) @binding(BINDING_TABLE) var<storage, read> table: array<u32>;
 // [0, 64): SYMMETRIES[s][c] at 8 * s + c; [64, 128): base-radix weight of physical cell p
 // under symmetry s at 64 + 8 * s + p.
-@group(0) @binding(3) var<storage, read> consts: array<u32>;
+@group(0) @binding(BINDING_CONSTS) var<storage, read> consts: array<u32>;
 
 // [0, nb): per brick, its state word (grainfall/backends/bricks.py: AWAKE, MARKED, the calm
 // steps, what changed and what it may hold); nb: the length of the list being made;
 // nb + 1 .. nb + 6: the first brick (z, y, x) and the brick counts of a box for `wake`;
 // nb + 7 ..: the list, 2 words an entry.
-@group(0) @binding(4) var<storage, read_write> bricks: array<atomic<u32>>;
+@group(0) @binding(BINDING_BRICKS) var<storage, read_write> bricks: array<atomic<u32>>;
 // [0, 3): workgroup counts of the next step's dispatches; 3: the length of its list.
-@group(0) @binding(5) var<storage, read> control: array<u32>;
-@group(0) @binding(6) var<storage, read> quiet: array<u32>;  // bit i: Rules.quiet[i]
-@group(0) @binding(7) var<storage, read_write> control_out: array<u32>;
-@group(0) @binding(8) var<uniform> G: Grid;
+@group(0) @binding(BINDING_CONTROL) var<storage, read> control: array<u32>;
+@group(0) @binding(BINDING_QUIET) var<storage, read> quiet: array<u32>;  // bit i: Rules.quiet[i]
+@group(0) @binding(BINDING_CONTROL_OUT) var<storage, read_write> control_out: array<u32>;
+@group(0) @binding(BINDING_G) var<uniform> G: Grid;
 
 const NONE: u32 = 0xFFFFFFFFu;
 const REPEAT: u32 = 0x01010101u;

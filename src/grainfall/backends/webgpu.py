@@ -49,6 +49,7 @@ _INSTALL_HINT = (
 )
 #: Bytes of a dispatch's Params (step.wgsl; shaders.STEP_PARAMS).
 _PARAMS_BYTES = 4 * len(shaders.STEP_PARAMS)
+_binding = functools.partial(shaders.binding, "step.wgsl")
 _WORKGROUP = 64
 _STEPS_PER_SUBMIT = 512
 
@@ -248,23 +249,16 @@ class WgpuBackend(LayeredBackend):
         wgpu = self._wgpu
         storage = wgpu.BufferBindingType
         stage = wgpu.ShaderStage.COMPUTE
+        read = storage.read_only_storage
+        kinds = {"cells": storage.storage, "table": read, "consts": read,
+                 "bricks": storage.storage, "control": read, "G": storage.uniform}  # fmt: skip
+        params = {"type": storage.uniform, "has_dynamic_offset": True,
+                  "min_binding_size": _PARAMS_BYTES}  # fmt: skip
         layout = self.device.create_bind_group_layout(
-            entries=[
-                {
-                    "binding": 0,
-                    "visibility": stage,
-                    "buffer": {
-                        "type": storage.uniform,
-                        "has_dynamic_offset": True,
-                        "min_binding_size": _PARAMS_BYTES,
-                    },
-                },
-                {"binding": 1, "visibility": stage, "buffer": {"type": storage.storage}},
-                {"binding": 2, "visibility": stage, "buffer": {"type": storage.read_only_storage}},
-                {"binding": 3, "visibility": stage, "buffer": {"type": storage.read_only_storage}},
-                {"binding": 4, "visibility": stage, "buffer": {"type": storage.storage}},
-                {"binding": 5, "visibility": stage, "buffer": {"type": storage.read_only_storage}},
-                {"binding": 8, "visibility": stage, "buffer": {"type": storage.uniform}},
+            entries=[{"binding": _binding("P"), "visibility": stage, "buffer": params}]
+            + [
+                {"binding": _binding(name), "visibility": stage, "buffer": {"type": kind}}
+                for name, kind in kinds.items()
             ]
         )
         pipeline = self.device.create_compute_pipeline(
@@ -375,27 +369,19 @@ class WgpuBackend(LayeredBackend):
 
     def _bind_groups(self):
         if self._groups is None:
+            params = {"buffer": self._params, "offset": 0, "size": _PARAMS_BYTES}
+            shared = {"table": self._table, "consts": self._consts, "bricks": self._bricks.bricks,
+                      "control": self._bricks.control, "G": self._bricks.grid}  # fmt: skip
             self._groups = [
                 self.device.create_bind_group(
                     layout=self._layout,
-                    entries=[
-                        {
-                            "binding": 0,
-                            "resource": {
-                                "buffer": self._params,
-                                "offset": 0,
-                                "size": _PARAMS_BYTES,
-                            },
-                        },
-                        {"binding": 1, "resource": {"buffer": buffer}},
-                        {"binding": 2, "resource": {"buffer": self._table}},
-                        {"binding": 3, "resource": {"buffer": self._consts}},
-                        {"binding": 4, "resource": {"buffer": self._bricks.bricks}},
-                        {"binding": 5, "resource": {"buffer": self._bricks.control}},
-                        {"binding": 8, "resource": {"buffer": self._bricks.grid}},
+                    entries=[{"binding": _binding("P"), "resource": params}]
+                    + [
+                        {"binding": _binding(name), "resource": {"buffer": buffer}}
+                        for name, buffer in {"cells": cells, **shared}.items()
                     ],
                 )
-                for buffer in self._buffers
+                for cells in self._buffers
             ]
         return self._groups
 

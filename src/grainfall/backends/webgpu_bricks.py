@@ -18,15 +18,16 @@ from ..rules import Rules
 from .base import Traffic
 from .bricks import AWAKE, HOLDS_SHIFT, MARKED, brick_counts, bricks_box, bricks_of
 from .passes import Layout
+from .shaders import binding
 
 #: The brick passes of ``step.wgsl``, in the order of :attr:`DeviceBricks._passes`, with the
-#: bindings each uses.
+#: bindings each uses (``shaders.BINDINGS``; ``control_out`` is the ``control`` buffer).
 PASSES = {
-    "settle": (1, 4, 6, 8),
-    "plan": (4, 8),
-    "finish": (4, 7, 8),
-    "wake": (1, 4, 8),
-    "wake_marked": (4, 8),
+    "settle": ("cells", "bricks", "quiet", "G"),
+    "plan": ("bricks", "G"),
+    "finish": ("bricks", "control_out", "G"),
+    "wake": ("cells", "bricks", "G"),
+    "wake_marked": ("bricks", "G"),
 }
 _WORKGROUP = 64
 
@@ -62,7 +63,8 @@ class DeviceBricks:
         self.quiet = device.create_buffer_with_data(data=bits, usage=usage.STORAGE)
         self._passes = []
         if sparse:
-            resources = {1: cells, 4: self.bricks, 6: self.quiet, 7: self.control, 8: self.grid}
+            resources = {"cells": cells, "bricks": self.bricks, "quiet": self.quiet,
+                         "control_out": self.control, "G": self.grid}  # fmt: skip
             for entry, bound in PASSES.items():
                 pipeline = device.create_compute_pipeline(
                     layout=wgpu.AutoLayoutMode.auto,
@@ -70,7 +72,10 @@ class DeviceBricks:
                 )
                 group = device.create_bind_group(
                     layout=pipeline.get_bind_group_layout(0),
-                    entries=[{"binding": b, "resource": {"buffer": resources[b]}} for b in bound],
+                    entries=[
+                        {"binding": binding("step.wgsl", b), "resource": {"buffer": resources[b]}}
+                        for b in bound
+                    ],
                 )
                 self._passes.append((pipeline, group))
 

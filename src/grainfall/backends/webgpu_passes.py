@@ -8,13 +8,17 @@ learns of it (whether a fluid may still move) it reads in :meth:`DevicePasses.li
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..core import SOLID_ID, padded_shape
 from . import passes, shaders
 from .passes import ARGS_WORDS, CTRL_LEVEL_KEY, CTRL_LIVE_OF, PARAMS, START, Layout
+from .webgpu_bricks import PASSES as BRICK_PASSES
 
 _PARAMS_BYTES = 4 * len(PARAMS)
+_binding = functools.partial(shaders.binding, "passes.wgsl")
 
 
 class DevicePasses:
@@ -39,16 +43,16 @@ class DevicePasses:
 
         table, _ = passes.tables(rules)
         self._buffers = {
-            1: cells,
-            2: words(layout.labels),
-            3: words(layout.lists),
-            4: words(layout.scratch),
-            5: bricks,
-            6: device.create_buffer_with_data(data=table, usage=usage.STORAGE),
-            7: device.create_buffer(size=4 * ARGS_WORDS, usage=storage | usage.INDIRECT),
-            8: grid,
+            "cells": cells,
+            "labels": words(layout.labels),
+            "lists": words(layout.lists),
+            "scratch": words(layout.scratch),
+            "bricks": bricks,
+            "tables": device.create_buffer_with_data(data=table, usage=usage.STORAGE),
+            "args": device.create_buffer(size=4 * ARGS_WORDS, usage=storage | usage.INDIRECT),
+            "G": grid,
         }
-        self._owned = [self._buffers[k] for k in (2, 3, 4, 6, 7)]
+        self._owned = [self._buffers[k] for k in ("labels", "lists", "scratch", "tables", "args")]
         self.program = passes.program(rules, shape, every_brick)
         self._layouts = {writes: self._bind_layout(writes) for writes in (False, True)}
         module = device.create_shader_module(code=shaders.source("passes.wgsl"))
@@ -77,25 +81,27 @@ class DevicePasses:
         kernel dispatched from ``args`` may not bind it)."""
         types = self._wgpu.BufferBindingType
         stage = self._wgpu.ShaderStage.COMPUTE
-        entries = [{"binding": 0, "visibility": stage, "buffer": {"type": types.uniform,
+        entries = [{"binding": _binding("P"), "visibility": stage, "buffer": {"type": types.uniform,
                     "has_dynamic_offset": True, "min_binding_size": _PARAMS_BYTES}}]  # fmt: skip
-        for binding in range(1, 9):
-            if binding == 7 and not writes_args:
+        for name in self._buffers:
+            if name == "args" and not writes_args:
                 continue
-            kind = {6: types.read_only_storage, 8: types.uniform}.get(binding, types.storage)
-            entries.append({"binding": binding, "visibility": stage, "buffer": {"type": kind}})
+            kind = {"tables": types.read_only_storage, "G": types.uniform}.get(name, types.storage)
+            entries.append(
+                {"binding": _binding(name), "visibility": stage, "buffer": {"type": kind}}
+            )
         return self.device.create_bind_group_layout(entries=entries)
 
     def _bind_groups(self):
         if self._groups is None:
             self._groups = {}
             for writes, layout in self._layouts.items():
-                entries = [{"binding": 0, "resource": {"buffer": self._params, "offset": 0,
-                            "size": _PARAMS_BYTES}}]  # fmt: skip
+                entries = [{"binding": _binding("P"), "resource": {"buffer": self._params,
+                            "offset": 0, "size": _PARAMS_BYTES}}]  # fmt: skip
                 entries += [
-                    {"binding": b, "resource": {"buffer": buffer}}
-                    for b, buffer in self._buffers.items()
-                    if b != 7 or writes
+                    {"binding": _binding(name), "resource": {"buffer": buffer}}
+                    for name, buffer in self._buffers.items()
+                    if name != "args" or writes
                 ]
                 self._groups[writes] = self.device.create_bind_group(layout=layout, entries=entries)
         return self._groups
@@ -103,7 +109,9 @@ class DevicePasses:
     def encode(self, encoder, t: int, seed: int, present) -> None:
         """Encode the pass after step ``t`` over the materials ``present`` into ``encoder``
         (its keys are written to the queue now)."""
-        self.device.queue.write_buffer(self._buffers[4], 4 * CTRL_LEVEL_KEY, passes.keys(t, seed))
+        self.device.queue.write_buffer(
+            self._buffers["scratch"], 4 * CTRL_LEVEL_KEY, passes.keys(t, seed)
+        )
         self._traffic.control += 8
         groups = self._bind_groups()
         work = [(0, START)]
@@ -119,13 +127,13 @@ class DevicePasses:
             if dispatch.indirect is None:
                 compute.dispatch_workgroups(*dispatch.size)
             else:
-                compute.dispatch_workgroups_indirect(self._buffers[7], 4 * dispatch.indirect)
+                compute.dispatch_workgroups_indirect(self._buffers["args"], 4 * dispatch.indirect)
         compute.end()
 
     def live(self) -> np.ndarray:
         """Per material id, whether its last levelling pass found a source above an exit (so
         the next one may move it): bool, ``(8,)``. Read back: call it at a wait."""
-        raw = self.device.queue.read_buffer(self._buffers[4], 4 * CTRL_LIVE_OF, 32)
+        raw = self.device.queue.read_buffer(self._buffers["scratch"], 4 * CTRL_LIVE_OF, 32)
         self._traffic.control += 32
         return np.frombuffer(raw, dtype=np.uint32) != 0
 
@@ -147,6 +155,11 @@ def page_plan(rules, shape: tuple[int, int, int]) -> dict:
         "pad": SOLID_ID,  # what the border around the grid holds
         "words_per_row": padded[2] // 4,
         "step_params": list(shaders.STEP_PARAMS),  # the fields of a dispatch's Params
+        "bindings": {
+            shader.split(".")[0]: {n: i for i, n in enumerate(names)}
+            for shader, names in shaders.BINDINGS.items()
+        },
+        "brick_passes": {name: list(bound) for name, bound in BRICK_PASSES.items()},
         "grid": layout.grid_words(padded[2] // 4, padded[1], rules.radix).tolist(),
         "bricks": layout.bricks,
         "brick_rows": layout.brick_rows,

@@ -24,7 +24,7 @@ export async function requestDevice() {
 
 export class GpuGrid {
   // dims: [nx, ny, nz]; shaders: {step, passes} (WGSL); gpu: the bundle's "gpu" section;
-  // table: Uint32Array; consts: the 128 u32 of step.wgsl's binding 3; quiet: Uint32Array.
+  // table: Uint32Array; consts: the 128 u32 of step.wgsl's consts binding; quiet: Uint32Array.
   constructor(device, shaders, dims, gpu, table, consts, quiet) {
     const [nx, ny, nz] = dims;
     this.device = device;
@@ -72,39 +72,43 @@ export class GpuGrid {
 
   makePipelines(shaders) {
     const device = this.device;
+    // binding numbers by name, from the bundle (shaders.BINDINGS)
+    const { step: S, passes: Q } = this.gpu.bindings;
     const entry = (binding, type, extra = {}) => ({ binding, visibility: GPUShaderStage.COMPUTE, buffer: { type, ...extra } });
-    const params = (words) => entry(0, "uniform", { hasDynamicOffset: true, minBindingSize: 4 * words });
+    const params = (binding, words) => entry(binding, "uniform", { hasDynamicOffset: true, minBindingSize: 4 * words });
     const bound = (binding, buffer, size) => ({ binding, resource: { buffer, ...(size ? { size } : {}) } });
     const step = device.createShaderModule({ code: shaders.step });
     this.stepLayout = device.createBindGroupLayout({
-      entries: [params(this.gpu.params), entry(1, "storage"), entry(2, "read-only-storage"), entry(3, "read-only-storage"),
-        entry(4, "storage"), entry(5, "read-only-storage"), entry(8, "uniform")],
+      entries: [params(S.P, this.gpu.params), entry(S.cells, "storage"), entry(S.table, "read-only-storage"),
+        entry(S.consts, "read-only-storage"), entry(S.bricks, "storage"), entry(S.control, "read-only-storage"),
+        entry(S.G, "uniform")],
     });
     this.stepPipeline = device.createComputePipeline({
       layout: device.createPipelineLayout({ bindGroupLayouts: [this.stepLayout] }),
       compute: { module: step, entryPoint: "step_sparse" },
     });
-    // the brick passes of sparse stepping, each with the bindings it uses (webgpu.py)
-    const used = { settle: [1, 4, 6, 8], plan: [4, 8], finish: [4, 7, 8], wake: [1, 4, 8], wake_marked: [4, 8] };
-    const resources = { 1: this.cells, 4: this.bricks, 6: this.quiet, 7: this.control, 8: this.gridSizes };
+    // the brick passes of sparse stepping, each with the bindings it uses (webgpu_bricks.py)
+    const resources = { cells: this.cells, bricks: this.bricks, quiet: this.quiet, control_out: this.control, G: this.gridSizes };
     this.brickPasses = {};
-    for (const [name, bindings] of Object.entries(used)) {
+    for (const [name, bindings] of Object.entries(this.gpu.brick_passes)) {
       const pipeline = device.createComputePipeline({ layout: "auto", compute: { module: step, entryPoint: name } });
-      const group = device.createBindGroup({ layout: pipeline.getBindGroupLayout(0), entries: bindings.map((b) => bound(b, resources[b])) });
+      const group = device.createBindGroup({ layout: pipeline.getBindGroupLayout(0), entries: bindings.map((b) => bound(S[b], resources[b])) });
       this.brickPasses[name] = [pipeline, group];
     }
     // the passes: every binding of passes.wgsl, `args` only for the kernels that write it
     const passes = device.createShaderModule({ code: shaders.passes });
-    const passBuffers = { 1: this.cells, 2: this.labels, 3: this.lists, 4: this.scratch, 5: this.bricks, 6: this.tables, 7: this.args, 8: this.gridSizes };
+    const passBuffers = { cells: this.cells, labels: this.labels, lists: this.lists, scratch: this.scratch, bricks: this.bricks,
+      tables: this.tables, args: this.args, G: this.gridSizes };
+    const kinds = { tables: "read-only-storage", G: "uniform" };
     this.passLayouts = [false, true].map((writesArgs) => device.createBindGroupLayout({
-      entries: [params(this.gpu.params), ...[1, 2, 3, 4, 5, 6, 7, 8].filter((b) => b !== 7 || writesArgs)
-        .map((b) => entry(b, b === 6 ? "read-only-storage" : b === 8 ? "uniform" : "storage"))],
+      entries: [params(Q.P, this.gpu.params), ...Object.keys(passBuffers).filter((name) => name !== "args" || writesArgs)
+        .map((name) => entry(Q[name], kinds[name] ?? "storage"))],
     }));
     this.passBuffers = passBuffers;
-    const first = bound(0, this.passParams, 4 * this.gpu.params);
+    const first = bound(Q.P, this.passParams, 4 * this.gpu.params);
     this.passGroups = this.passLayouts.map((layout, writesArgs) => device.createBindGroup({
-      layout, entries: [first, ...Object.entries(passBuffers).filter(([b]) => b !== "7" || writesArgs)
-        .map(([b, buffer]) => bound(Number(b), buffer))],
+      layout, entries: [first, ...Object.entries(passBuffers).filter(([name]) => name !== "args" || writesArgs)
+        .map(([name, buffer]) => bound(Q[name], buffer))],
     }));
     this.passPipelines = {};
     for (const d of this.program) {
@@ -123,10 +127,11 @@ export class GpuGrid {
     if (this.params) this.params.destroy();
     this.params = this.device.createBuffer({ size, usage: GPUBufferUsage.UNIFORM | GPUBufferUsage.COPY_DST });
     const bound = (binding, buffer, bytes) => ({ binding, resource: { buffer, ...(bytes ? { size: bytes } : {}) } });
+    const S = this.gpu.bindings.step;
     this.stepGroup = this.device.createBindGroup({
       layout: this.stepLayout,
-      entries: [bound(0, this.params, 4 * this.gpu.params), bound(1, this.cells), bound(2, this.table),
-        bound(3, this.consts), bound(4, this.bricks), bound(5, this.control), bound(8, this.gridSizes)],
+      entries: [bound(S.P, this.params, 4 * this.gpu.params), bound(S.cells, this.cells), bound(S.table, this.table),
+        bound(S.consts, this.consts), bound(S.bricks, this.bricks), bound(S.control, this.control), bound(S.G, this.gridSizes)],
     });
   }
 
