@@ -168,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.set_defaults(func=cmd_render)
 
     export = sub.add_parser(
-        "export", help="a frame as a mesh or a voxel file; every frame for ParaView"
+        "export", help="a frame as a mesh or a voxel file; every frame for ParaView or Blender"
     )
     export.add_argument("run", type=Path)
     export.add_argument("--frame", type=FRAME, default=-1, help="which frame (the last)")

@@ -85,7 +85,8 @@ def _grow(a, size):
 
 
 @numba.njit(cache=True, inline="always")
-def _find(parent, a):
+def find_root(parent, a):
+    """The root of ``a`` in the union-find forest ``parent`` (int64), halving the path."""
     while parent[a] != a:
         parent[a] = parent[parent[a]]
         a = parent[a]
@@ -99,7 +100,7 @@ def _join_rows(parent, first, x0, x1, ra, rb):
     j, j_end = first[0, rb], first[0, rb + 1]
     while i < i_end and j < j_end:
         if x0[0, i] < x1[0, j] and x0[0, j] < x1[0, i]:
-            a, b = _find(parent, i), _find(parent, j)
+            a, b = find_root(parent, i), find_root(parent, j)
             if a < b:
                 parent[b] = a
             elif b < a:
@@ -146,7 +147,7 @@ def _bodies(nz, ny, first, x0, x1):
         if r >= ny:
             _join_rows(parent, first, x0, x1, r, r - ny)
     for i in range(n):
-        parent[i] = _find(parent, i)
+        parent[i] = find_root(parent, i)
     resting = np.zeros(n, dtype=np.bool_)
     holed = np.zeros(n, dtype=np.bool_)
     top = np.full(n, -1, dtype=np.int64)

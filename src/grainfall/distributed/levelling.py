@@ -37,6 +37,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from ..backends.levelling import find_root
 from ..core import (
     MATERIAL_MASK,
     SOLID_ID,
@@ -228,14 +229,6 @@ def _table(body: np.ndarray, z: np.ndarray) -> np.ndarray:
     return np.stack([body[starts], z[starts], counts], axis=1).astype(np.int64)
 
 
-@numba.njit(cache=True, inline="always")
-def _find(parent, i):
-    while parent[i] != i:
-        parent[i] = parent[parent[i]]
-        i = parent[i]
-    return i
-
-
 @numba.njit(cache=True)
 def _roots(material, fluid):
     """Per cell of ``material`` (``uint8``, ``(k, ny, nx)``) its component's root among the
@@ -251,12 +244,12 @@ def _roots(material, fluid):
         x, y = i % nx, (i // nx) % ny
         for j, beside in ((i - 1, x > 0), (i - nx, y > 0), (i - ny * nx, i >= ny * nx)):
             if beside and flat[j] == fluid:
-                a, b = _find(parent, i), _find(parent, j)
+                a, b = find_root(parent, i), find_root(parent, j)
                 if a != b:  # the larger root under the smaller: a root is the first cell
                     parent[max(a, b)] = min(a, b)
     for i in range(flat.size):
         if parent[i] >= 0:
-            parent[i] = _find(parent, i)
+            parent[i] = find_root(parent, i)
     return parent
 
 
