@@ -419,8 +419,8 @@ class _FluidPass:
         """Bodies, a stretch of layers at a time: components named by their first cell,
         joined across the faces between stretches and between slabs; which of them rest (on
         the floor, or on what is neither the fluid nor displaced). Only the names of each
-        stretch's roots and the slab's two faces are kept: :meth:`named` labels a stretch
-        again."""
+        stretch's roots and the slab's two faces are kept, and the last stretch's labels:
+        :meth:`named` labels any other stretch again."""
         fluid, layer = self.fluid, self.layer
         self.provisional, pairs, resting_names = [], [], []
         slab_bottom = previous_top = None
@@ -428,7 +428,8 @@ class _FluidPass:
             material, under, _ = self.around(a, b)
             roots = _roots(material, fluid.material)
             base = (self.frame.z0 + a) * layer
-            self.provisional.append(base + np.unique(roots[roots >= 0]))
+            # a component's root is its own root: the roots in order, without a sort
+            self.provisional.append(base + np.flatnonzero(roots == np.arange(roots.size)))
             names = np.where(roots >= 0, base + roots, _NONE)
             bottom = names[:layer].reshape(self.rows)
             if previous_top is None:
@@ -439,6 +440,7 @@ class _FluidPass:
             previous_top = names[-layer:].reshape(self.rows)
             resting_names.append(base + _resting_roots(material, under, roots, fluid.material,
                                                        fluid.displaces))  # fmt: skip
+        self._last = (len(self.spans) - 1, roots)  # a slab of one stretch is labelled once
         from_below, from_above = _trade_edge_layers(
             self.comm, self.frame, slab_bottom, previous_top, _NONE
         )
@@ -460,7 +462,9 @@ class _FluidPass:
         """Stretch ``i``: materials around it, its cells' names (``_NONE`` off the fluid)
         and whether each lies in a resting body."""
         material, under, over = self.around(*self.spans[i])
-        roots = _roots(material, self.fluid.material)
+        last, roots = self._last
+        if i != last:
+            roots = _roots(material, self.fluid.material)
         base = (self.frame.z0 + self.spans[i][0]) * self.layer
         provisional = self.provisional[i]
         name_of = np.full(roots.size + 1, _NONE, dtype=np.int64)  # by root; the last: none
