@@ -1,6 +1,6 @@
-"""The notebook view in a real JupyterLab, driven by Debian's headless Chromium: it draws,
-follows a step run from Python, and a stroke painted in it shows in Python; and the example
-notebook runs top to bottom in a kernel (nbclient)."""
+"""The notebook view in a real JupyterLab and a real Notebook 7, driven by Debian's headless
+Chromium: it draws, follows a step run from Python, and a stroke painted in it shows in
+Python; and the example notebook runs top to bottom in a kernel (nbclient)."""
 
 import json
 import os
@@ -33,9 +33,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def lab(tmp_path):
-    """A JupyterLab server on a free port over ``tmp_path``: its base URL."""
+#: The front ends the view is tested in: the server's module, and where it opens a notebook.
+FRONT_ENDS = {"jupyterlab": "lab/tree/{}", "notebook": "notebooks/{}"}
+
+
+@pytest.fixture(params=sorted(FRONT_ENDS))
+def jupyter(request, tmp_path):
+    """A JupyterLab or Notebook 7 server on a free port over ``tmp_path``: ``(its base URL,
+    the address of a notebook there, given its name)``."""
     port = free_port()
     settings = tmp_path / ".settings"
     news = settings / "@jupyterlab" / "apputils-extension" / "notification.jupyterlab-settings"
@@ -44,12 +49,12 @@ def lab(tmp_path):
     env = dict(os.environ, JUPYTER_CONFIG_DIR=str(tmp_path / ".config"),
                JUPYTER_RUNTIME_DIR=str(tmp_path / ".runtime"),
                JUPYTERLAB_SETTINGS_DIR=str(settings))  # fmt: skip
+    log = (tmp_path / "server.log").open("w")  # a file: a pipe nobody reads would fill and stall it
     server = subprocess.Popen(
-        [sys.executable, "-m", "jupyterlab", "--no-browser", "--ServerApp.ip=127.0.0.1",
+        [sys.executable, "-m", request.param, "--no-browser", "--ServerApp.ip=127.0.0.1",
          f"--ServerApp.port={port}", f"--ServerApp.token={TOKEN}", "--ServerApp.allow_root=True",
-         f"--ServerApp.root_dir={tmp_path}",
-         "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+         f"--ServerApp.root_dir={tmp_path}"],
+        env=env, stdout=log, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     url = f"http://127.0.0.1:{port}/"
     deadline = time.monotonic() + 120
@@ -58,11 +63,37 @@ def lab(tmp_path):
             urllib.request.urlopen(f"{url}api/status?token={TOKEN}", timeout=2)
             break
         except OSError:
-            assert server.poll() is None and time.monotonic() < deadline, server.stderr.read()
+            alive = server.poll() is None and time.monotonic() < deadline
+            assert alive, (tmp_path / "server.log").read_text()[-4000:]
             time.sleep(0.3)
-    yield url
+    yield url, lambda name: f"{url}{FRONT_ENDS[request.param].format(name)}?token={TOKEN}"
     server.terminate()
     server.wait(timeout=30)
+    log.close()
+
+
+@pytest.fixture
+def page(browser):
+    """A fresh page; the test fails if a script on it raised, but for an error thrown inside
+    the front end's own bundle (Notebook 7.7 throws one while it loads its settings, with or
+    without the view), which a user meets without grainfall too."""
+    page = browser.new_page(viewport={"width": 900, "height": 600})
+    errors = []
+    page.on("pageerror", errors.append)
+    yield page
+    page.close()
+    front_end = re.compile(r"^\s*at .*/static/(notebook|lab)/[\w.]+\.js")
+    frames = [(e.stack or "").splitlines()[1:2] for e in errors]
+    ours = [str(e) for e, top in zip(errors, frames, strict=True)
+            if not (top and front_end.match(top[0]))]  # fmt: skip
+    assert not ours, ours
+
+
+def kernel_idle(url: str) -> bool:
+    """Whether the server has a kernel for a notebook, and it waits for work."""
+    with urllib.request.urlopen(f"{url}api/sessions?token={TOKEN}", timeout=5) as answer:
+        sessions = json.load(answer)
+    return bool(sessions) and all(s["kernel"]["execution_state"] == "idle" for s in sessions)
 
 
 def write_notebook(path, sources):
@@ -103,17 +134,21 @@ def colour_pixels(png: bytes, rgb) -> int:
     return int(hue.all(1).sum())
 
 
-def test_the_view_draws_follows_a_step_and_paints_into_python(lab, tmp_path, page, output_dir):
+def test_the_view_draws_follows_a_step_and_paints_into_python(jupyter, tmp_path, page,
+                                                              output_dir):  # fmt: skip
     write_notebook(tmp_path / "view.ipynb", [
         "import grainfall\nfrom grainfall import scenes\n"
         "sim = scenes.builtin('pile', 32).simulation(backend='cpu')\nsim",
         "sim.step(80)\nprint('at', sim.t)",
         "print('sand', sim.counts()['sand'])",
     ])  # fmt: skip
-    page.goto(f"{lab}lab/tree/view.ipynb?token={TOKEN}")
+    url, address = jupyter
+    page.goto(address("view.ipynb"))
     page.wait_for_selector(".jp-Notebook .jp-Cell", timeout=120_000)
-    wait_for(page, "document.querySelector('.jp-Notebook-ExecutionIndicator')?.dataset.status "
-             "=== 'idle'", timeout=120)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not kernel_idle(url):
+        assert time.monotonic() < deadline, "the notebook's kernel did not start"
+        time.sleep(0.3)
     run_cell(page, 0, output_dir)
     wait_for(page, "document.querySelector('.grainfall-view')?.dataset.drawn > 0", timeout=120)
     view = page.locator(".grainfall-view")
@@ -123,14 +158,16 @@ def test_the_view_draws_follows_a_step_and_paints_into_python(lab, tmp_path, pag
     wait_for(page, "document.querySelector('.grainfall-view').dataset.drawn > 1")
     sand = scenes.builtin("pile", 32).materials["sand"].color
     assert colour_pixels(view.locator("canvas").screenshot(), sand) > 300, "no sand in the view"
-    page.screenshot(path=output_dir / "notebook.png")
+    page.screenshot(path=output_dir / f"{output_dir.name.split('[')[-1].rstrip(']')}.png")
     frames = int(view.get_attribute("data-frames"))
     view.locator(".grainfall-tool").select_option("pour")
     view.locator(".grainfall-material").select_option(label="sand")
     box = view.locator("canvas").bounding_box()
     page.mouse.click(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.6)
     wait_for(page, f"document.querySelector('.grainfall-view').dataset.frames > {frames}")
-    out = run_cell(page, 2, output_dir).locator(".jp-OutputArea-output").inner_text()
+    printed = run_cell(page, 2, output_dir).locator(".jp-OutputArea-output", has_text="sand")
+    printed.wait_for(timeout=30_000)  # the output may show a moment after the prompt's number
+    out = printed.inner_text()
     unpainted = scenes.builtin("pile", 32).simulation(backend="cpu")
     unpainted.step(80)
     assert int(out.split()[1]) > unpainted.counts()["sand"]  # the stroke poured sand
