@@ -20,10 +20,13 @@ from importlib import resources
 import numpy as np
 import traitlets
 
+from .core import MATERIAL_MASK
 from .errors import InputError
 from .io.runs import Run
 from .simulation import Simulation
 from .viewer.brush import brush_region, paint
+from .viewer.bundle import materials_json
+from .viewer.wire import changed_runs
 
 try:
     import anywidget
@@ -81,18 +84,15 @@ class View(anywidget.AnyWidget):
 
     def _push(self, cells: np.ndarray, step: int, whole: bool = False) -> None:
         """Send what changed since the last grid sent (every layer at first, or ``whole``)."""
+        cells = cells & MATERIAL_MASK  # the view draws material ids, as the streaming page
         if self._sent is None or whole:
             runs, data = None, cells
         else:
-            changed = np.flatnonzero((cells != self._sent).any(axis=(1, 2)))
-            if not changed.size:
+            runs = [[lo, hi] for lo, hi in changed_runs(self._sent, cells)]
+            if not runs:
                 self.step = step
                 return
-            cuts = np.flatnonzero(np.diff(changed) > 1)
-            starts = np.r_[changed[0], changed[cuts + 1]]
-            ends = np.r_[changed[cuts], changed[-1]] + 1
-            runs = [[int(a), int(b)] for a, b in zip(starts, ends, strict=True)]
-            data = np.concatenate([cells[a:b] for a, b in runs])
+            data = np.concatenate([cells[lo:hi] for lo, hi in runs])
         self._sent = cells
         self.step = step
         self.send({"type": "frame", "step": int(step), "runs": runs},
@@ -136,8 +136,7 @@ class View(anywidget.AnyWidget):
 
 def _info(source: Simulation | Run) -> dict:
     nz, ny, nx = source.shape
-    materials = [{"id": i, "name": m.name, "color": list(m.color)}
-                 for i, m in enumerate(source.materials)]  # fmt: skip
+    materials = materials_json(source.materials)
     if isinstance(source, Simulation):
         return {"grid": [nx, ny, nz], "materials": materials, "mode": "live"}
     return {"grid": [nx, ny, nz], "materials": materials, "mode": "playback",

@@ -34,7 +34,7 @@ def encode_update(
     client holds; None or another shape: a full frame)."""
     if base is None or base.shape != cells.shape:
         return encode_frame(sequence, step, frame, cells)
-    runs = _changed_runs(base, cells)
+    runs = changed_runs(base, cells)
     delta = _header(b"GFD1", sequence, step, frame, cells.shape)
     delta += struct.pack(f"<I{2 * len(runs)}I", len(runs), *(z for run in runs for z in run))
     if runs:  # else the grid is as the client has it: the delta is the header alone
@@ -52,7 +52,7 @@ _SMALL_DELTA = 1024
 _RUN_GAP = 4
 
 
-def _changed_runs(base: np.ndarray, cells: np.ndarray) -> list[tuple[int, int]]:
+def changed_runs(base: np.ndarray, cells: np.ndarray) -> list[tuple[int, int]]:
     """The runs ``(lo, hi)`` of layers in which ``cells`` differ from ``base``, compared a word
     at a time; runs less than :data:`_RUN_GAP` layers apart are joined."""
     nz = cells.shape[0]
