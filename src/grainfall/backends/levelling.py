@@ -5,15 +5,21 @@ It computes exactly what :func:`grainfall.backends.reference.level_fluid` specif
 grows with the fluid's runs and surfaces rather than with the grid:
 
 1. two parallel scans find, per row ``(z, y)``, the runs along x of the fluid and of the
-   cells it displaces (*open* runs);
+   cells it displaces (*open* runs: :func:`runs`);
 2. fluid runs are joined into bodies with union-find (a body's root is its first run in C
    order, which is the reference's numbering), row by row against the rows at ``y - 1`` and
-   ``z - 1``; whether a body rests, its highest source and whether it can move at all come
-   from cutting each run with the runs of the rows under and over it;
+   ``z - 1`` (:func:`join_runs`); whether a body rests, its highest source and whether it
+   can move at all come from cutting each run with the runs of the rows under and over it,
+   in parallel over rows (:func:`body_facts`);
 3. per row in parallel, its open runs cut with the fluid runs beside them give the exits
-   (below their body's highest source), and its fluid runs cut with the open runs over them
-   the sources (above their body's lowest exit), in C order; only those can move, so only
-   those are put in order (:func:`_by_owner`) and paired.
+   (below their body's highest source: :func:`exits`), and its fluid runs cut with the open
+   runs over them the sources (above their body's lowest exit: :func:`sources`), in C order;
+   only those can move, so only those are put in order (:func:`_by_owner`, a counting sort
+   by body) and paired.
+
+The stages take a range of layers and labels per run, so a distributed run applies them to
+a stretch of layers with the layers beside it, its bodies named across processes
+(:mod:`grainfall.distributed.levelling`).
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ from .hashing import cell_hash as _cell_hash
 from .hashing import class_key, mix32, permute
 
 _NONE = np.int64(1) << 62
+#: Rows one thread takes at a time in the scans that need room for a row.
+_ROWS_AT_ONCE = 16
 
 
 @numba.njit(cache=True, parallel=True)
@@ -78,10 +86,24 @@ def _fill_runs(view, material, displaces, first, x0, x1):
 
 
 @numba.njit(cache=True)
-def _grow(a, size):
-    out = np.empty(size, dtype=a.dtype)
-    out[: a.size] = a
-    return out
+def runs(view, material, displaces):
+    """The runs along x of every row ``r = z * ny + y`` of ``view`` (uint8, ``(nz, ny, nx)``):
+    ``(first, x0, x1)``, int64; kind 0 the fluid's, kind 1 the cells it displaces (*open*
+    runs); row ``r``'s runs of a kind are ``first[kind, r] .. first[kind, r + 1] - 1``, each
+    the cells ``x0[kind, i] .. x1[kind, i] - 1``, in C order."""
+    nz, ny, _ = view.shape
+    rows = nz * ny
+    counts = np.empty((2, rows), dtype=np.int64)
+    _count_rows(view, material, displaces, counts)
+    first = np.zeros((2, rows + 1), dtype=np.int64)
+    for kind in range(2):
+        for r in range(rows):
+            first[kind, r + 1] = first[kind, r] + counts[kind, r]
+    n_runs = max(first[0, rows], first[1, rows])
+    x0 = np.empty((2, n_runs), dtype=np.int64)
+    x1 = np.empty((2, n_runs), dtype=np.int64)
+    _fill_runs(view, material, displaces, first, x0, x1)
+    return first, x0, x1
 
 
 @numba.njit(cache=True, inline="always")
@@ -128,16 +150,11 @@ def _covered(first, x0, x1, r, kind, j, a, b):
 
 
 @numba.njit(cache=True)
-def _bodies(nz, ny, first, x0, x1):
-    """Per fluid run, its body's root (the body's first run in C order, the reference's
-    numbering); per root, its body's highest source, or -1 where the body cannot move (it
-    does not rest, or it is one cell thick and has no opening under it)."""
-    rows = nz * ny
+def join_runs(ny, first, x0, x1):
+    """Per fluid run (of :func:`runs`), the root of its body among the 6-connected runs of
+    the view: the body's first run in C order (the reference's numbering), int64."""
+    rows = first.shape[1] - 1
     n = first[0, rows]
-    run_row = np.empty(n, dtype=np.int64)
-    for r in range(rows):
-        for i in range(first[0, r], first[0, r + 1]):
-            run_row[i] = r
     parent = np.arange(n)
     for r in range(rows):
         if first[0, r] == first[0, r + 1]:
@@ -148,11 +165,20 @@ def _bodies(nz, ny, first, x0, x1):
             _join_rows(parent, first, x0, x1, r, r - ny)
     for i in range(n):
         parent[i] = find_root(parent, i)
-    resting = np.zeros(n, dtype=np.bool_)
-    holed = np.zeros(n, dtype=np.bool_)
-    top = np.full(n, -1, dtype=np.int64)
-    deepest = np.zeros(n, dtype=np.int64)
-    for r in range(rows):
+    return parent
+
+
+_RESTS, _HOLED, _UNDER_OPEN = 1, 2, 4
+
+
+@numba.njit(cache=True, parallel=True)
+def _run_facts(ny, first, x0, x1, z_lo, z_hi, facts):
+    """Per fluid run of layers ``z_lo .. z_hi - 1``, in parallel over rows, the bits of
+    ``facts``: ``_RESTS`` (on the view's floor, or on what is neither the fluid nor open),
+    ``_HOLED`` (an open cell under it), ``_UNDER_OPEN`` (an open cell over it)."""
+    nz = (first.shape[1] - 1) // ny
+    for q in numba.prange((z_hi - z_lo) * ny):
+        r = z_lo * ny + q
         z = r // ny
         # the runs of the rows under and over this one, each walked once along x
         under_open = under_fluid = over_open = 0
@@ -161,33 +187,73 @@ def _bodies(nz, ny, first, x0, x1):
         if z + 1 < nz:
             over_open = first[1, r + ny]
         for i in range(first[0, r], first[0, r + 1]):
-            root = parent[i]
             a, b = x0[0, i], x1[0, i]
-            deepest[root] = z  # runs come in C order: the last one is the highest
+            bits = 0
             if z == 0:
-                resting[root] = True
+                bits |= _RESTS
             else:  # what lies under the run: the fluid, displaced cells, or what it rests on
                 opening, under_open = _covered(first, x0, x1, r - ny, 1, under_open, a, b)
                 fluid, under_fluid = _covered(first, x0, x1, r - ny, 0, under_fluid, a, b)
-                holed[root] |= opening > 0
-                resting[root] |= opening + fluid < b - a
+                if opening > 0:
+                    bits |= _HOLED
+                if opening + fluid < b - a:
+                    bits |= _RESTS
             if z + 1 < nz:
                 sources, over_open = _covered(first, x0, x1, r + ny, 1, over_open, a, b)
                 if sources > 0:
-                    top[root] = max(top[root], z)
-    for root in range(n):
-        if parent[root] == root:
-            z_first = run_row[root] // ny
-            if not (resting[root] and (deepest[root] > z_first or holed[root])):
-                top[root] = -1
+                    bits |= _UNDER_OPEN
+            facts[i] = bits
+
+
+@numba.njit(cache=True)
+def body_facts(ny, first, x0, x1, parent, z_lo, z_hi):
+    """What the runs of layers ``z_lo .. z_hi - 1`` say of their bodies, per root (the
+    entries of other runs are unused): ``(resting, holed, top, deepest)``: whether a run
+    rests (on the view's floor at ``z = 0``, or on what is neither the fluid nor open),
+    whether an open cell lies under one, the highest layer under an open cell (-1: none) and
+    the highest layer. Layers outside the range (a neighbour's, beside a stretch) are read
+    only as what lies under and over these."""
+    n = first[0, first.shape[1] - 1]
+    facts = np.zeros(n, dtype=np.uint8)
+    _run_facts(ny, first, x0, x1, z_lo, z_hi, facts)
+    resting = np.zeros(n, dtype=np.bool_)
+    holed = np.zeros(n, dtype=np.bool_)
+    top = np.full(n, -1, dtype=np.int64)
+    deepest = np.zeros(n, dtype=np.int64)
+    for r in range(z_lo * ny, z_hi * ny):
+        z = r // ny
+        for i in range(first[0, r], first[0, r + 1]):
+            root, bits = parent[i], facts[i]
+            deepest[root] = max(deepest[root], z)
+            resting[root] |= (bits & _RESTS) != 0
+            holed[root] |= (bits & _HOLED) != 0
+            if bits & _UNDER_OPEN:
+                top[root] = max(top[root], z)
+    return resting, holed, top, deepest
+
+
+@numba.njit(cache=True)
+def _bodies(ny, first, x0, x1):
+    """Per fluid run, its body's root; per root, its body's highest source, or -1 where the
+    body cannot move (it does not rest, or it is one cell thick and has no opening under
+    it)."""
+    parent = join_runs(ny, first, x0, x1)
+    nz = (first.shape[1] - 1) // ny
+    resting, holed, top, deepest = body_facts(ny, first, x0, x1, parent, 0, nz)
+    for r in range(nz * ny):
+        for root in range(first[0, r], first[0, r + 1]):
+            if parent[root] == root:
+                z_first = r // ny
+                if not (resting[root] and (deepest[root] > z_first or holed[root])):
+                    top[root] = -1
     return parent, top
 
 
 @numba.njit(cache=True, inline="always")
-def _nearer(owner_at, first, x0, x1, parent, r, rr, grow):
+def _nearer(owner_at, limit_at, first, x0, x1, label, under, r, rr, grow):
     """For each displaced cell of row ``r`` beside a fluid run of row ``rr`` (the same row:
     ``grow`` 1, the cells before and after its runs), the lower of its owner so far and the
-    run's root (in ``owner_at``, by x)."""
+    run's label (in ``owner_at``, by x), and that owner's ``under`` (in ``limit_at``)."""
     j, j_end = first[1, r], first[1, r + 1]
     for i in range(first[0, rr], first[0, rr + 1]):
         a, b = x0[0, i] - grow, x1[0, i] + grow
@@ -196,63 +262,80 @@ def _nearer(owner_at, first, x0, x1, parent, r, rr, grow):
         k = j
         while k < j_end and x0[1, k] < b:
             for x in range(max(a, x0[1, k]), min(b, x1[1, k])):
-                owner_at[x] = min(owner_at[x], parent[i])
+                if label[i] < owner_at[x]:
+                    owner_at[x], limit_at[x] = label[i], under[i]
             k += 1
 
 
 @numba.njit(cache=True, parallel=True)
-def _row_exits(first, x0, x1, parent, top, nz, ny, nx, offsets, flat, owner, counts):
-    """Per row: the number of its exits that can take a source into ``counts``, or with
-    ``offsets`` not empty, the exits themselves, in order along x, from ``offsets[r]`` on in
-    ``flat`` (C-order index) and ``owner`` (the body's root).
+def _row_exits(first, x0, x1, label, under, shape, z_lo, z_hi, offsets, flat, owner, counts):
+    """Per row of layers ``z_lo .. z_hi - 1`` of a view of ``shape``: the number of its exits
+    that can take a source into ``counts``, or with ``offsets`` not empty, the exits
+    themselves, in order along x, from ``offsets[r]`` on in ``flat`` (C-order index) and
+    ``owner`` (the body's label).
 
-    An exit is a displaced cell beside the fluid; its owner is the lowest root among the
-    bodies beside it (of every body beside it, resting or not), and it counts when that body
-    can move and its highest source lies above the exit. The displaced runs of the row are
-    cut with the fluid runs beside them (the row's own, one cell on, and those of the rows
-    beside it and above and below it)."""
+    An exit is a displaced cell beside the fluid; its owner is the lowest label among the
+    bodies beside it (of every body beside it, resting or not), and it counts when it lies
+    under its owner's ``under`` (per run, the same for every run of a body). The displaced
+    runs of the row are cut with the fluid runs beside them (the row's own, one cell on, and
+    those of the rows beside it and above and below it)."""
+    _, ny, nx = shape
     fill = offsets.size > 0
-    for r in numba.prange(nz * ny):
-        if first[1, r] == first[1, r + 1] or (fill and counts[r] == 0):
-            counts[r] = 0
-            continue
+    rows = (z_hi - z_lo) * ny
+    for c in numba.prange((rows + _ROWS_AT_ONCE - 1) // _ROWS_AT_ONCE):
+        owner_at = np.empty(nx, dtype=np.int64)  # once per group of rows, not per row
+        limit_at = np.empty(nx, dtype=np.int64)
+        for q in range(c * _ROWS_AT_ONCE, min(rows, (c + 1) * _ROWS_AT_ONCE)):
+            _row_exits_of(first, x0, x1, label, under, shape, z_lo * ny + q, offsets, flat,
+                          owner, counts, fill, owner_at, limit_at)  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _row_exits_of(first, x0, x1, label, under, shape, r, offsets, flat, owner, counts, fill,
+                  owner_at, limit_at):  # fmt: skip
+    """Row ``r`` of :func:`_row_exits`, with room for a row's owners and limits."""
+    nz, ny, nx = shape
+    if first[1, r] == first[1, r + 1] or (fill and counts[r] == 0):
+        counts[r] = 0
+    else:
         z, y = r // ny, r % ny
-        owner_at = np.full(nx, _NONE, dtype=np.int64)
-        _nearer(owner_at, first, x0, x1, parent, r, r, 1)
+        owner_at[:] = _NONE
+        _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r, 1)
         if y > 0:
-            _nearer(owner_at, first, x0, x1, parent, r, r - 1, 0)
+            _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r - 1, 0)
         if y + 1 < ny:
-            _nearer(owner_at, first, x0, x1, parent, r, r + 1, 0)
+            _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r + 1, 0)
         if z > 0:
-            _nearer(owner_at, first, x0, x1, parent, r, r - ny, 0)
+            _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r - ny, 0)
         if z + 1 < nz:
-            _nearer(owner_at, first, x0, x1, parent, r, r + ny, 0)
+            _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r + ny, 0)
         n = 0
         for j in range(first[1, r], first[1, r + 1]):
             for x in range(x0[1, j], x1[1, j]):
-                best = owner_at[x]
-                if best != _NONE and z < top[best]:
+                if owner_at[x] != _NONE and z < limit_at[x]:
                     if fill:
                         flat[offsets[r] + n] = r * nx + x
-                        owner[offsets[r] + n] = best
+                        owner[offsets[r] + n] = owner_at[x]
                     n += 1
         counts[r] = n
 
 
 @numba.njit(cache=True, parallel=True)
-def _row_sources(first, x0, x1, parent, top, lowest, nz, ny, nx, offsets, flat, owner, counts):
-    """Per row: the sources that can move (cells of a body that can move, under a displaced
-    cell, above the body's lowest exit), counted or written as :func:`_row_exits` does."""
+def _row_sources(first, x0, x1, label, over, shape, z_lo, z_hi, offsets, flat, owner, counts):
+    """Per row of layers ``z_lo .. z_hi - 1``: the sources that can move (cells of the fluid
+    under a displaced cell, above their run's ``over``: per run, the same for every run of a
+    body), counted or written as :func:`_row_exits` does."""
+    nz, ny, nx = shape
     fill = offsets.size > 0
-    for r in numba.prange(nz * ny):
+    for q in numba.prange((z_hi - z_lo) * ny):
+        r = z_lo * ny + q
         z = r // ny
         if z + 1 >= nz or first[1, r + ny] == first[1, r + ny + 1] or (fill and counts[r] == 0):
             counts[r] = 0
             continue
         n = 0
         for i in range(first[0, r], first[0, r + 1]):
-            root = parent[i]
-            if top[root] < 0 or z <= lowest[root]:
+            if z <= over[i]:
                 continue
             a, b = x0[0, i], x1[0, i]
             j = first[1, r + ny]
@@ -260,7 +343,7 @@ def _row_sources(first, x0, x1, parent, top, lowest, nz, ny, nx, offsets, flat, 
                 for x in range(max(a, x0[1, j]), min(b, x1[1, j])):
                     if fill:
                         flat[offsets[r] + n] = r * nx + x
-                        owner[offsets[r] + n] = root
+                        owner[offsets[r] + n] = label[i]
                     n += 1
                 j += 1
         counts[r] = n
@@ -278,6 +361,39 @@ def _offsets(counts):
 
 
 @numba.njit(cache=True)
+def exits(first, x0, x1, label, under, shape, z_lo, z_hi):
+    """The exits of layers ``z_lo .. z_hi - 1`` of a view of ``shape`` that lie under their
+    owner's ``under`` (both per fluid run: its body's label and a height), in C order:
+    ``(flat, owner)``, int64 (flat: C-order index in the view; owner: the least label among
+    the bodies beside the exit)."""
+    nz, ny, _ = shape
+    none = np.empty(0, dtype=np.int64)
+    per_row = np.zeros(nz * ny, dtype=np.int64)
+    _row_exits(first, x0, x1, label, under, shape, z_lo, z_hi, none, none, none, per_row)
+    offsets, n = _offsets(per_row)
+    flat, owner = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    if n:
+        _row_exits(first, x0, x1, label, under, shape, z_lo, z_hi, offsets, flat, owner, per_row)
+    return flat, owner
+
+
+@numba.njit(cache=True)
+def sources(first, x0, x1, label, over, shape, z_lo, z_hi):
+    """The sources of layers ``z_lo .. z_hi - 1`` above their run's ``over``, in C order:
+    ``(flat, owner)`` as :func:`exits` gives."""
+    nz, ny, _ = shape
+    none = np.empty(0, dtype=np.int64)
+    per_row = np.zeros(nz * ny, dtype=np.int64)
+    _row_sources(first, x0, x1, label, over, shape, z_lo, z_hi, none, none, none, per_row)
+    offsets, n = _offsets(per_row)
+    flat, owner = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    if n:
+        _row_sources(first, x0, x1, label, over, shape, z_lo, z_hi, offsets, flat, owner,
+                     per_row)  # fmt: skip
+    return flat, owner
+
+
+@numba.njit(cache=True)
 def level_fluid(view, material, displaces, key, jet_accept):
     """Level one fluid's bodies in ``view`` (uint8, (nz, ny, nx)) in place.
 
@@ -287,42 +403,24 @@ def level_fluid(view, material, displaces, key, jet_accept):
     nz, ny, nx = view.shape
     rows = nz * ny
     none = np.empty(0, dtype=np.int64)
-    counts = np.empty((2, rows), dtype=np.int64)
-    _count_rows(view, material, displaces, counts)
-    first = np.zeros((2, rows + 1), dtype=np.int64)
-    for kind in range(2):
-        for r in range(rows):
-            first[kind, r + 1] = first[kind, r] + counts[kind, r]
-    n_runs = max(first[0, rows], first[1, rows])
+    first, x0, x1 = runs(view, material, displaces)
     if first[0, rows] == 0 or first[1, rows] == 0:
         return False, none
-    x0 = np.empty((2, n_runs), dtype=np.int64)
-    x1 = np.empty((2, n_runs), dtype=np.int64)
-    _fill_runs(view, material, displaces, first, x0, x1)
-    parent, top = _bodies(nz, ny, first, x0, x1)
+    parent, top = _bodies(ny, first, x0, x1)
 
     # the exits below their body's highest source, the lowest exit of each body, and the
-    # sources above it; each in C order (counted per row, then written where they go)
-    per_row = np.empty(rows, dtype=np.int64)
-    _row_exits(first, x0, x1, parent, top, nz, ny, nx, none, none, none, per_row)
-    offsets, n_exits = _offsets(per_row)
-    if n_exits == 0:
+    # sources above it; each in C order
+    exit_flat, exit_owner = exits(first, x0, x1, parent, top[parent], view.shape, 0, nz)
+    if exit_flat.size == 0:
         return False, none
-    exit_flat, exit_owner = np.empty(n_exits, dtype=np.int64), np.empty(n_exits, dtype=np.int64)
-    _row_exits(first, x0, x1, parent, top, nz, ny, nx, offsets, exit_flat, exit_owner, per_row)
     lowest = np.full(parent.size, nz, dtype=np.int64)
-    for k in range(n_exits):
+    for k in range(exit_flat.size):
         lowest[exit_owner[k]] = min(lowest[exit_owner[k]], exit_flat[k] // (ny * nx))
-    _row_sources(first, x0, x1, parent, top, lowest, nz, ny, nx, none, none, none, per_row)
-    offsets, n_src = _offsets(per_row)
-    if n_src == 0:
+    src_flat, src_owner = sources(first, x0, x1, parent, lowest[parent], view.shape, 0, nz)
+    if src_flat.size == 0:
         return False, none
-    src_flat, src_owner = np.empty(n_src, dtype=np.int64), np.empty(n_src, dtype=np.int64)
-    _row_sources(first, x0, x1, parent, top, lowest, nz, ny, nx, offsets, src_flat, src_owner,
-                 per_row)  # fmt: skip
-
-    src = _by_owner(src_flat, src_owner, ny, nx, nz, key, True)
-    ext = _by_owner(exit_flat, exit_owner, ny, nx, nz, key, False)
+    src = _by_owner(src_flat, src_owner, ny, nx, key, True, parent.size)
+    ext = _by_owner(exit_flat, exit_owner, ny, nx, key, False, parent.size)
     return _pair_and_swap(view, displaces, key, jet_accept, src_flat, src_owner, src,
                           exit_flat, exit_owner, ext)  # fmt: skip
 
@@ -381,23 +479,45 @@ def _pair_and_swap(view, displaces, key, jet_accept, src_flat, src_owner, src, e
 
 
 @numba.njit(cache=True)
-def _by_owner(flat, owner, ny, nx, nz, key, highest_first):
-    """Order of the cells ``flat`` (C order, ascending) by owner, height, then, within one
-    height of one owner, :func:`~grainfall.core.permute` of their C-order numbers."""
-    size = flat.size
-    sort_key = np.empty(size, dtype=np.int64)
+def _by_owner(flat, owner, ny, nx, key, highest_first, n_owners):
+    """Order of the cells ``flat`` (C order, ascending) by owner (below ``n_owners``),
+    height (highest first, or lowest), then, within one height of one owner,
+    :func:`~grainfall.core.permute` of their C-order numbers.
+
+    The cells come in C order, so by height already: the layers are walked in the order
+    asked (C order within each), and a stable counting sort by owner keeps it."""
+    size, layer = flat.size, ny * nx
+    by_height = np.empty(size, dtype=np.int64)
+    if highest_first:
+        at, b = 0, size
+        while b > 0:  # the last layer's cells first
+            a = b - 1
+            while a > 0 and flat[a - 1] // layer == flat[b - 1] // layer:
+                a -= 1
+            for i in range(a, b):
+                by_height[at] = i
+                at += 1
+            b = a
+    else:
+        by_height[:] = np.arange(size)
+    start = np.zeros(n_owners + 1, dtype=np.int64)
     for i in range(size):
-        z = flat[i] // (ny * nx)
-        sort_key[i] = owner[i] * nz + ((nz - 1 - z) if highest_first else z)
-    by_key = np.argsort(sort_key, kind="mergesort")  # stable: C order within a height
+        start[owner[i] + 1] += 1
+    for o in range(n_owners):
+        start[o + 1] += start[o]
+    by_key = np.empty(size, dtype=np.int64)
+    for i in by_height:
+        by_key[start[owner[i]]] = i
+        start[owner[i]] += 1
     order = np.empty(size, dtype=np.int64)
     exits = 0 if highest_first else 1
     a = 0
     while a < size:
+        o, z = owner[by_key[a]], flat[by_key[a]] // layer
         b = a + 1
-        while b < size and sort_key[by_key[b]] == sort_key[by_key[a]]:
+        while b < size and owner[by_key[b]] == o and flat[by_key[b]] // layer == z:
             b += 1
-        k = class_key(key, flat[by_key[a]] // (ny * nx), exits)
+        k = class_key(key, z, exits)
         for r in range(b - a):
             order[a + permute(r, b - a, k)] = by_key[a + r]
         a = b

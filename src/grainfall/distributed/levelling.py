@@ -5,19 +5,19 @@ sources and exits are paired in one order over the whole body, so the pass is ex
 every process agrees on what the whole grid would say. Per fluid (in the fluid's frame: a gas
 sees the grid upside down):
 
-1. each process labels the bodies within its layers, a stretch of layers at a time
-   (:func:`grainfall.core.stretches`; union-find in numba, every link to the smaller index,
-   so a component's root is its first cell); a component's provisional name is the flat
-   index (C order, whole grid) of that cell. The layers beside a slab come from its
-   neighbours, and the names of their bodies at the shared face; every process gathers the
-   pairs of names that touch across faces between stretches and slabs and joins them (the
-   same union on every process). A body's name is then its first cell in C order: the
+1. each process labels the bodies within its layers a stretch of layers at a time
+   (:func:`grainfall.core.stretches`), each stretch with the layer under and over it, by the
+   single-process pass's own stages (:mod:`grainfall.backends.levelling`: runs along x,
+   joined by union-find); a piece's provisional name is the flat index (C order, whole grid)
+   of its first cell. The layers beside a slab come from its neighbours; where two stretches
+   (or two slabs) name the same cells, the pairs of names are gathered and joined (the same
+   union on every process). A body's name is then its first cell in C order: the
    reference's numbering;
-2. which bodies rest is gathered the same way (a short list of names);
-3. one numba pass per stretch finds the sources (cells of a resting body under a displaced
-   cell) and the exits (displaced cells beside a body, owned by the lowest name beside them)
-   in C order; a body's highest source and then its lowest exit are gathered, and only the
-   exits below the one and the sources above the other can move (the host pass's filter);
+2. which bodies rest, and each body's highest source, are gathered the same way (per name);
+3. the single-process stages find, per stretch, the exits below their body's highest source
+   (displaced cells beside a body, owned by the lowest name beside them) and the sources
+   (cells of a resting body under a displaced cell) in C order, with the bodies' names as
+   their labels; a body's lowest exit is gathered, and only the sources above it can move;
 4. every layer belongs to one process, so the count of each body's sources and exits at each
    height (gathered: a body-by-height table) gives every cell its place in its body's order:
    the sources above it, then its place within its own height (a keyed shuffle of the C order,
@@ -31,13 +31,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from ..backends.levelling import find_root
+from ..backends import levelling as host
 from ..core import (
     MATERIAL_MASK,
     SOLID_ID,
@@ -52,6 +53,9 @@ from ..rules import Levelling, Rules
 from .parts import Part
 
 _NONE = np.int64(1) << 62
+#: The labels of stretches that one fluid's pass keeps between its two walks over them (the
+#: last stretch's are kept whatever their size).
+_KEEP_BYTES = 48 << 20
 #: Bits for a height in the keys of :class:`_Order` (grids up to 2**23 layers).
 _Z_BITS = 24
 
@@ -123,20 +127,23 @@ class _Frame:
         return self.ranks[np.searchsorted(self.starts, z, side="right") - 1]
 
 
-def _trade_edge_layers(comm, frame: _Frame, to_below: np.ndarray, to_above: np.ndarray, fill):
-    """Send a layer to each frame neighbour and get theirs: ``(from_below, from_above)``;
-    ``fill`` where there is no neighbour (the grid's floor or ceiling)."""
+def _send(comm, frame: _Frame, layers: np.ndarray, up: bool, fill) -> np.ndarray:
+    """Send ``layers`` to the frame neighbour above (``up``) or below, and get that of the
+    other one (of the same shape); ``fill`` where there is none (the grid's floor or
+    ceiling)."""
     mpi = _mpi()
-    got = []
-    for send, dest, source in ((to_above, frame.above, frame.below),
-                               (to_below, frame.below, frame.above)):  # fmt: skip
-        recv = np.full_like(send, fill)
-        comm.Sendrecv(
-            np.ascontiguousarray(send), dest=mpi.PROC_NULL if dest is None else dest,
-            recvbuf=recv, source=mpi.PROC_NULL if source is None else source,
-        )  # fmt: skip
-        got.append(recv)
-    return got[0], got[1]
+    dest, source = (frame.above, frame.below) if up else (frame.below, frame.above)
+    recv = np.full_like(layers, fill)
+    comm.Sendrecv(
+        np.ascontiguousarray(layers), dest=mpi.PROC_NULL if dest is None else dest,
+        recvbuf=recv, source=mpi.PROC_NULL if source is None else source,
+    )  # fmt: skip
+    return recv
+
+
+def _trade_edge_layers(comm, frame: _Frame, to_below: np.ndarray, to_above: np.ndarray, fill):
+    """Send a layer to each frame neighbour and get theirs: ``(from_below, from_above)``."""
+    return _send(comm, frame, to_above, True, fill), _send(comm, frame, to_below, False, fill)
 
 
 def _join(pairs: np.ndarray):
@@ -163,8 +170,20 @@ def _join(pairs: np.ndarray):
 
 
 def _pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The distinct pairs ``(a[i], b[i])`` of names that touch across a face: ``(k, 2)``."""
-    return np.unique(np.stack([a, b], axis=1), axis=0)
+    """The distinct pairs ``(a[i], b[i])`` of two namings of the same cells of a layer, where
+    both name a body: ``(k, 2)``."""
+    joined = (a != _NONE) & (b != _NONE) & (a != b)
+    return _distinct(np.stack([a[joined], b[joined]], axis=1))
+
+
+def _distinct(pairs: np.ndarray) -> np.ndarray:
+    """The distinct rows of ``pairs`` (``(k, 2)`` int64), sorted (``np.unique(axis=0)``
+    without its structured copy)."""
+    if not pairs.size:
+        return pairs.reshape(0, 2)
+    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    new = np.r_[True, (np.diff(pairs[:, 0]) != 0) | (np.diff(pairs[:, 1]) != 0)]
+    return pairs[new]
 
 
 def _gather(comm, local: np.ndarray) -> np.ndarray:
@@ -229,111 +248,50 @@ def _table(body: np.ndarray, z: np.ndarray) -> np.ndarray:
     return np.stack([body[starts], z[starts], counts], axis=1).astype(np.int64)
 
 
-@numba.njit(cache=True)
-def _roots(material, fluid):
-    """Per cell of ``material`` (``uint8``, ``(k, ny, nx)``) its component's root among the
-    6-connected cells of ``fluid`` (the component's first cell, a flat index), -1 elsewhere:
-    int64, flat."""
-    _, ny, nx = material.shape
-    flat = material.ravel()
-    parent = np.full(flat.size, -1, dtype=np.int64)
-    for i in range(flat.size):
-        if flat[i] != fluid:
-            continue
-        parent[i] = i
-        x, y = i % nx, (i // nx) % ny
-        for j, beside in ((i - 1, x > 0), (i - nx, y > 0), (i - ny * nx, i >= ny * nx)):
-            if beside and flat[j] == fluid:
-                a, b = find_root(parent, i), find_root(parent, j)
-                if a != b:  # the larger root under the smaller: a root is the first cell
-                    parent[max(a, b)] = min(a, b)
-    for i in range(flat.size):
-        if parent[i] >= 0:
-            parent[i] = find_root(parent, i)
-    return parent
+class _Labelled(NamedTuple):
+    """A stretch of layers with the layer under and over it (frame layers ``a - 1 .. b``),
+    its fluid's runs and bodies as the single-process pass finds them
+    (:func:`grainfall.backends.levelling.runs`, :func:`~grainfall.backends.levelling.join_runs`),
+    and per fluid run its body's provisional name: the flat index of the body's first cell
+    (C order, whole grid) within this view."""
+
+    view: np.ndarray
+    first: np.ndarray
+    x0: np.ndarray
+    x1: np.ndarray
+    parent: np.ndarray
+    provisional: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        """The bytes its arrays hold."""
+        return sum(a.nbytes for a in self)
+
+    def roots(self) -> np.ndarray:
+        """The runs that are their body's root, in C order."""
+        return np.flatnonzero(self.parent == np.arange(self.parent.size))
+
+    def per_run(self, roots: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Per run, the value of its root (``values`` per :meth:`roots`)."""
+        of_root = np.empty(self.parent.size, dtype=values.dtype)
+        of_root[roots] = values
+        return of_root[self.parent]
+
+    def layer_names(self, z: int, names: np.ndarray) -> np.ndarray:
+        """Per cell of view layer ``z`` the ``names`` (per run) of its run, ``_NONE`` off the
+        fluid: int64, flat ``(ny * nx)``."""
+        _, ny, nx = self.view.shape
+        return _layer_names(self.first, self.x0, self.x1, names, z, ny, nx)
 
 
 @numba.njit(cache=True)
-def _resting_roots(material, under, roots, fluid, displaces):
-    """The roots (sorted) of the components that rest on something: a cell over what is
-    neither the fluid nor displaced (``under``: the layer under the first one)."""
-    _, ny, nx = material.shape
-    layer = ny * nx
-    m, below = material.ravel(), under.ravel()
-    rests = np.zeros(roots.size, dtype=np.bool_)
-    for i in range(roots.size):
-        if roots[i] < 0:
-            continue
-        support = below[i] if i < layer else m[i - layer]
-        if support != fluid and not displaces[support]:
-            rests[roots[i]] = True
-    return np.flatnonzero(rests)
-
-
-@numba.njit(cache=True, parallel=True)
-def _candidates(material, under, over, names, under_names, over_names, rests, fluid, displaces):
-    """Sources (the cells of a resting body, ``rests`` per cell, under a displaced cell) and
-    exits (displaced cells beside a body: the lowest name beside them owns them) of a stretch,
-    in C order: ``(source flat indices, source names, exit flat indices, exit owners, exit
-    over a displaced cell)``; ``under``/``over`` and their names: the layers beside it. In
-    parallel over layers, each into room for a whole layer, then packed."""
-    k, ny, nx = material.shape
-    layer = ny * nx
-    m, below_layer, above_layer = material.ravel(), under.ravel(), over.ravel()
-    sources = np.empty(m.size, dtype=np.int64)
-    source_names = np.empty(m.size, dtype=np.int64)
-    exits = np.empty(m.size, dtype=np.int64)
-    owners = np.empty(m.size, dtype=np.int64)
-    over_open = np.empty(m.size, dtype=np.bool_)
-    counts = np.zeros((k, 2), dtype=np.int64)
-    for z in numba.prange(k):
-        n_src = n_exit = z * layer
-        for i in range(z * layer, (z + 1) * layer):
-            y, x = (i // nx) % ny, i % nx
-            above = above_layer[i % layer] if z == k - 1 else m[i + layer]
-            if m[i] == fluid:
-                if rests[i] and displaces[above]:
-                    sources[n_src], source_names[n_src] = i, names[i]
-                    n_src += 1
-                continue
-            if not displaces[m[i]]:
-                continue
-            owner = _NONE
-            if x > 0:
-                owner = min(owner, names[i - 1])
-            if x + 1 < nx:
-                owner = min(owner, names[i + 1])
-            if y > 0:
-                owner = min(owner, names[i - nx])
-            if y + 1 < ny:
-                owner = min(owner, names[i + nx])
-            owner = min(owner, under_names[i % layer] if z == 0 else names[i - layer])
-            owner = min(owner, over_names[i % layer] if z == k - 1 else names[i + layer])
-            if owner != _NONE:
-                below = below_layer[i % layer] if z == 0 else m[i - layer]
-                exits[n_exit], owners[n_exit], over_open[n_exit] = i, owner, displaces[below]
-                n_exit += 1
-        counts[z, 0], counts[z, 1] = n_src - z * layer, n_exit - z * layer
-    total_src, total_exit = counts[:, 0].sum(), counts[:, 1].sum()
-    out = (np.empty(total_src, np.int64), np.empty(total_src, np.int64),
-           np.empty(total_exit, np.int64), np.empty(total_exit, np.int64),
-           np.empty(total_exit, np.bool_))  # fmt: skip
-    at_src = at_exit = 0
-    for z in range(k):
-        for j in range(counts[z, 0]):
-            out[0][at_src + j], out[1][at_src + j] = (
-                sources[z * layer + j],
-                source_names[z * layer + j],
-            )
-        for j in range(counts[z, 1]):
-            e = z * layer + j
-            out[2][at_exit + j], out[3][at_exit + j], out[4][at_exit + j] = (
-                exits[e],
-                owners[e],
-                over_open[e],
-            )
-        at_src += counts[z, 0]
-        at_exit += counts[z, 1]
+def _layer_names(first, x0, x1, names, z, ny, nx):
+    out = np.full(ny * nx, _NONE, dtype=np.int64)
+    for y in range(ny):
+        r = z * ny + y
+        for i in range(first[0, r], first[0, r + 1]):
+            for x in range(x0[0, i], x1[0, i]):
+                out[y * nx + x] = names[i]
     return out
 
 
@@ -415,41 +373,58 @@ class _FluidPass:
 
     # --- 1, 2: bodies, and which rest -----------------------------------------------------
 
+    def labelled(self, i: int) -> _Labelled:
+        """Stretch ``i`` with the layers under and over it, labelled as one view."""
+        a, b = self.spans[i]
+        material, under, over = self.around(a, b)
+        view = np.concatenate([under[None], material, over[None]])
+        first, x0, x1 = host.runs(view, self.fluid.material, self.fluid.displaces)
+        parent = host.join_runs(self.rows[0], first, x0, x1)
+        run_row = np.repeat(np.arange(first.shape[1] - 1), np.diff(first[0]))
+        base = (self.frame.z0 + a - 1) * self.layer  # the view's first cell
+        provisional = base + run_row[parent] * self.rows[1] + x0[0, parent]
+        return _Labelled(view, first, x0, x1, parent, provisional)
+
+    def body_names(self, s: _Labelled) -> tuple[np.ndarray, np.ndarray]:
+        """Per fluid run of ``s``: its body's name and whether the body rests."""
+        roots = s.roots()
+        names = self.resolve(s.provisional[roots])
+        return s.per_run(roots, names), s.per_run(roots, self.rests(names))
+
     def label_bodies(self) -> None:
-        """Bodies, a stretch of layers at a time: components named by their first cell,
-        joined across the faces between stretches and between slabs; which of them rest (on
-        the floor, or on what is neither the fluid nor displaced). Only the names of each
-        stretch's roots and the slab's two faces are kept, and the last stretch's labels:
-        :meth:`named` labels any other stretch again."""
-        fluid, layer = self.fluid, self.layer
-        self.provisional, pairs, resting_names = [], [], []
-        slab_bottom = previous_top = None
-        for a, b in self.spans:
-            material, under, _ = self.around(a, b)
-            roots = _roots(material, fluid.material)
-            base = (self.frame.z0 + a) * layer
-            # a component's root is its own root: the roots in order, without a sort
-            self.provisional.append(base + np.flatnonzero(roots == np.arange(roots.size)))
-            names = np.where(roots >= 0, base + roots, _NONE)
-            bottom = names[:layer].reshape(self.rows)
-            if previous_top is None:
-                slab_bottom = bottom
-            else:  # touching the stretch below
-                touching = (bottom != _NONE) & (previous_top != _NONE)
-                pairs.append(_pairs(bottom[touching], previous_top[touching]))
-            previous_top = names[-layer:].reshape(self.rows)
-            resting_names.append(base + _resting_roots(material, under, roots, fluid.material,
-                                                       fluid.displaces))  # fmt: skip
-        self._last = (len(self.spans) - 1, roots)  # a slab of one stretch is labelled once
-        from_below, from_above = _trade_edge_layers(
-            self.comm, self.frame, slab_bottom, previous_top, _NONE
-        )
-        touching = (slab_bottom != _NONE) & (from_below != _NONE)
-        pairs.append(_pairs(slab_bottom[touching], from_below[touching]))
-        self.resolve = _join(_gather(self.comm, np.unique(np.concatenate(pairs), axis=0)))
-        resting = _gather(self.comm, np.unique(self.resolve(np.concatenate(resting_names))))
-        self.resting = np.unique(resting)
-        self.from_below, self.from_above = self.resolve(from_below), self.resolve(from_above)
+        """Bodies, a stretch of layers at a time, each with the layers beside it (so its
+        exits see the bodies over and under it): pieces named by their first cell, joined
+        where two stretches, or two slabs, name the same cells (a stretch's layer beside
+        it is its neighbour's own); which of them rest (on the floor, or on what is
+        neither the fluid nor displaced). Only the names of resting pieces and of the faces
+        are kept, and the labels of the last stretch and of as many others as
+        ``_KEEP_BYTES`` holds: :meth:`candidates` labels any other stretch again."""
+        pairs, pieces, self.kept, kept_bytes = [], [], {}, 0
+        below = slab_bottom = None  # (own top, over it) of the stretch below; this slab's
+        for i, (a, b) in enumerate(self.spans):
+            s = self.labelled(i)
+            k = b - a
+            faces = [s.layer_names(z, s.provisional) for z in (0, 1, k, k + 1)]
+            if below is None:
+                slab_bottom = faces[:2]
+            else:
+                pairs += [_pairs(faces[0], below[0]), _pairs(faces[1], below[1])]
+            below = faces[2:]
+            rests, _, top, _ = host.body_facts(self.rows[0], s.first, s.x0, s.x1, s.parent, 1,
+                                               k + 1)  # fmt: skip
+            roots = s.roots()
+            top = np.where(top[roots] >= 0, top[roots] + self.frame.z0 + a - 1, -1)
+            pieces.append((s.provisional[roots], rests[roots], top))
+            if i == len(self.spans) - 1 or kept_bytes + s.nbytes <= _KEEP_BYTES:
+                self.kept[i] = s
+                kept_bytes += s.nbytes
+        from_below = _send(self.comm, self.frame, np.stack(below), True, _NONE)
+        pairs += [_pairs(slab_bottom[0], from_below[0]), _pairs(slab_bottom[1], from_below[1])]
+        self.resolve = _join(_gather(self.comm, _distinct(np.concatenate(pairs))))
+        names, rests, top = (np.concatenate(c) for c in zip(*pieces, strict=True))
+        names = self.resolve(names)
+        self.resting = np.unique(_gather(self.comm, np.unique(names[rests])))
+        self.top = _per_name(names, top, np.maximum, self.comm)
 
     def rests(self, names: np.ndarray) -> np.ndarray:
         """Whether the bodies ``names`` rest: bool, the shape of ``names``."""
@@ -458,57 +433,34 @@ class _FluidPass:
             return np.zeros(names.shape, dtype=bool)
         return resting[np.minimum(np.searchsorted(resting, names), resting.size - 1)] == names
 
-    def named(self, i: int):
-        """Stretch ``i``: materials around it, its cells' names (``_NONE`` off the fluid)
-        and whether each lies in a resting body."""
-        material, under, over = self.around(*self.spans[i])
-        last, roots = self._last
-        if i != last:
-            roots = _roots(material, self.fluid.material)
-        base = (self.frame.z0 + self.spans[i][0]) * self.layer
-        provisional = self.provisional[i]
-        name_of = np.full(roots.size + 1, _NONE, dtype=np.int64)  # by root; the last: none
-        rests_of = np.zeros(roots.size + 1, dtype=bool)
-        name_of[provisional - base] = self.resolve(provisional)
-        rests_of[provisional - base] = self.rests(name_of[provisional - base])
-        return material, under, over, name_of[roots], rests_of[roots]
-
     # --- 3: sources and exits ---------------------------------------------------------------
 
     def candidates(self):
-        """``(sources, exits)``, a stretch at a time, in C order (the next stretch is named
-        one ahead, for the names over this one's top layer); only exits of resting bodies
-        below their highest source, and sources above their body's lowest exit, can move
-        (whole heights of a body: the order of the rest stays)."""
-        layer, fluid = self.layer, self.fluid
-        found = []
-        below_names, ahead = self.from_below, self.named(0)
-        for i, (a, _) in enumerate(self.spans):
-            material, under, over, names, rest_cells = ahead
-            ahead = self.named(i + 1) if i + 1 < len(self.spans) else None
-            above_names = ahead[3][:layer] if ahead else self.from_above.ravel()
-            parts = _candidates(material, under, over, names, below_names.ravel(), above_names,
-                                rest_cells, fluid.material, fluid.displaces)  # fmt: skip
-            found.append((a, parts))
-            below_names = names[-layer:]
-
-        def coordinates(column: int):
-            z, y, x = [], [], []
-            for a, parts in found:
-                layers, rest = np.divmod(parts[column], layer)
-                z.append(layers + a + self.frame.z0)
-                y.append(rest // self.rows[1])
-                x.append(rest % self.rows[1])
-            return np.concatenate(z), np.concatenate(y), np.concatenate(x)
-
-        s_z, s_y, s_x = coordinates(0)
-        e_z, e_y, e_x = coordinates(2)
-        s_body = np.concatenate([p[1] for _, p in found])
-        e_body = np.concatenate([p[3] for _, p in found])
-        e_open = np.concatenate([p[4] for _, p in found])
-        exits = _select(self.rests(e_body), e_body, e_z, e_y, e_x, e_open)
-        top = _per_name(s_body, s_z, np.maximum, self.comm)
-        exits = _select(exits[1] < top(exits[0]), *exits)
+        """``(sources, exits)`` of resting bodies, a stretch at a time, in C order, found by
+        the single-process pass's stages (:func:`grainfall.backends.levelling.exits`,
+        :func:`~grainfall.backends.levelling.sources`) with the bodies' names as labels; only
+        exits below their body's highest source, and sources above their body's lowest exit,
+        can move (whole heights of a body: the order of the rest stays)."""
+        layer, nx, fluid = self.layer, self.rows[1], self.fluid
+        anywhere = np.int64(1) << 40  # farther than any layer
+        found_sources, found_exits = [], []
+        for i, (a, b) in enumerate(self.spans):
+            s = self.kept.pop(i) if i in self.kept else self.labelled(i)
+            k, origin = b - a, self.frame.z0 + a - 1  # the view's first layer in the frame
+            names, rests = self.body_names(s)
+            top = self.top(names)
+            under = np.where(rests & (top >= 0), top - origin, -1)
+            over = np.where(rests, -1, anywhere)
+            e_flat, e_body = host.exits(s.first, s.x0, s.x1, names, under, s.view.shape, 1, k + 1)
+            s_flat, s_body = host.sources(s.first, s.x0, s.x1, names, over, s.view.shape, 1,
+                                          k + 1)  # fmt: skip
+            e_open = fluid.displaces[s.view.ravel()[e_flat - layer]]
+            for found, flat, extra in ((found_sources, s_flat, (s_body,)),
+                                       (found_exits, e_flat, (e_body, e_open))):  # fmt: skip
+                z, rest = np.divmod(flat, layer)
+                found.append((extra[0], z + origin, rest // nx, rest % nx, *extra[1:]))
+        exits = tuple(np.concatenate(c) for c in zip(*found_exits, strict=True))
+        s_body, s_z, s_y, s_x = (np.concatenate(c) for c in zip(*found_sources, strict=True))
         lowest = _per_name(exits[0], exits[1], np.minimum, self.comm)
         sources = _select(s_z > lowest(s_body), s_body, s_z, s_y, s_x)
         return sources, exits
