@@ -160,7 +160,7 @@ def _run_sparse(
     would have woken their bricks): skipping it changes nothing.
     """
     nz, ny, nx = shape[0], shape[1], shape[2]
-    awake, calm, marks = bricks[0], bricks[1], bricks[2]
+    awake, marks = bricks[0], bricks[2]
     nbrz, nbry, nbrx = awake.shape
     row_marked = np.zeros((nbrz, nbry), dtype=np.uint8)
     row_awake = np.empty((nbrz, nbry), dtype=np.uint8)
@@ -190,83 +190,93 @@ def _run_sparse(
                 z, y = z0 + 1, y0 + 1  # padded
                 rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
                 row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
-                # runs of bricks along x awake in the block row's brick rows: the blocks with a
-                # cell in them (with ox = 1, blocks straddle bricks: the run takes one more);
-                # where a brick row is all awake, the whole row is one run
-                full = row_awake[bza, bya] == ALL_AWAKE or row_awake[bza, byb] == ALL_AWAKE
-                full |= row_awake[bzb, bya] == ALL_AWAKE or row_awake[bzb, byb] == ALL_AWAKE
-                bx = 0
-                if full:
-                    _step_blocks(
-                        rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
-                        row_marks, nx,
-                    )  # fmt: skip
-                    bx = nbrx
-                while bx < nbrx:
-                    here = awake[bza, bya, bx] | awake[bza, byb, bx] | awake[bzb, bya, bx]
-                    if not (here | awake[bzb, byb, bx]):
-                        bx += 1
-                        continue
-                    end = bx + 1
-                    while end < nbrx and (
-                        awake[bza, bya, end]
-                        | awake[bza, byb, end]
-                        | awake[bzb, bya, end]
-                        | awake[bzb, byb, end]
-                    ):
-                        end += 1
-                    lo, hi = bx * (BRICK // 2), min(nbx, end * (BRICK // 2) + ox)
-                    _step_blocks(
-                        rows,
-                        row_words,
-                        1 - ox,
-                        lo,
-                        hi,
-                        ky,
-                        v,
-                        table,
-                        symmetries,
-                        weights,
-                        row_marks,
-                        nx,
-                    )
-                    bx = end
-                # mark the bricks of the row's changed blocks
-                for bz in range(bza, bzb + 1):
-                    for by in range(bya, byb + 1):
-                        # write only what is not set yet: the other threads read these lines
-                        for bx in range(nbrx):
-                            if row_marks[bx] and not marks[bz, by, bx]:
-                                marks[bz, by, bx] = 1
-                                row_marked[bz, by] = 1
-                row_marks[:] = 0
+                bricks_rows = (bza, bzb, bya, byb)
+                _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights,
+                                 row_marks, nx, awake, row_awake, bricks_rows)  # fmt: skip
+                _mark_bricks(marks, row_marked, row_marks, bricks_rows)
         n_awake = 0
         changed_here = 0
         for r in numba.prange(nbrz * nbry):
             bz, by = r // nbry, r % nbry
-            if not (row_awake[bz, by] | row_marked[bz, by]):
-                continue
-            row_marked[bz, by] = 0
-            row_any = 0
-            for bx in range(nbrx):
-                if marks[bz, by, bx]:
-                    marks[bz, by, bx] = 0
-                    awake[bz, by, bx] = 1
-                    calm[bz, by, bx] = 0
-                    changed_here += 1
-                elif awake[bz, by, bx]:
-                    calm[bz, by, bx] += 1
-                    if calm[bz, by, bx] >= CALM_STEPS:
-                        if _brick_is_quiet(grid, shape, bz, by, bx, quiet, weights[0]):
-                            awake[bz, by, bx] = 0
-                        else:
-                            calm[bz, by, bx] = 0
-                row_any += awake[bz, by, bx]
-            row_awake[bz, by] = ALL_AWAKE if row_any == nbrx else min(row_any, 1)
-            n_awake += row_any
+            if row_awake[bz, by] | row_marked[bz, by]:
+                row_marked[bz, by] = 0
+                woken, row_any = _settle_brick_row(grid, shape, bz, by, bricks, quiet, weights[0])
+                row_awake[bz, by] = ALL_AWAKE if row_any == nbrx else min(row_any, 1)
+                n_awake += row_any
+                changed_here += woken
         if changed_here:
             any_change = True
     return n_awake, any_change
+
+
+@numba.njit(cache=True, inline="always")
+def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights, row_marks,
+                     nx, awake, row_awake, bricks_rows):  # fmt: skip
+    """Step the blocks of one block row that have a cell in an awake brick: runs of bricks
+    along x awake in the block row's brick rows ``bricks_rows`` (``(bza, bzb, bya, byb)``;
+    with ``ox = 1`` blocks straddle bricks, so a run takes one more block), or the whole row
+    where one of those brick rows is all awake."""
+    bza, bzb, bya, byb = bricks_rows
+    nbrx = awake.shape[2]
+    full = row_awake[bza, bya] == ALL_AWAKE or row_awake[bza, byb] == ALL_AWAKE
+    full |= row_awake[bzb, bya] == ALL_AWAKE or row_awake[bzb, byb] == ALL_AWAKE
+    if full:
+        _step_blocks(rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
+                     row_marks, nx)  # fmt: skip
+        return
+    bx = 0
+    while bx < nbrx:
+        if not (awake[bza, bya, bx] | awake[bza, byb, bx] | awake[bzb, bya, bx]
+                | awake[bzb, byb, bx]):  # fmt: skip
+            bx += 1
+            continue
+        end = bx + 1
+        while end < nbrx and (awake[bza, bya, end] | awake[bza, byb, end]
+                              | awake[bzb, bya, end] | awake[bzb, byb, end]):  # fmt: skip
+            end += 1
+        lo, hi = bx * (BRICK // 2), min(nbx, end * (BRICK // 2) + ox)
+        _step_blocks(rows, row_words, 1 - ox, lo, hi, ky, v, table, symmetries, weights,
+                     row_marks, nx)  # fmt: skip
+        bx = end
+
+
+@numba.njit(cache=True)
+def _mark_bricks(marks, row_marked, row_marks, bricks_rows):
+    """Mark, in the brick rows ``bricks_rows``, the bricks of a block row's changed blocks
+    (``row_marks``, by brick along x), then clear ``row_marks``."""
+    bza, bzb, bya, byb = bricks_rows
+    for bz in range(bza, bzb + 1):
+        for by in range(bya, byb + 1):
+            # write only what is not set yet: the other threads read these lines
+            for bx in range(row_marks.size):
+                if row_marks[bx] and not marks[bz, by, bx]:
+                    marks[bz, by, bx] = 1
+                    row_marked[bz, by] = 1
+    row_marks[:] = 0
+
+
+@numba.njit(cache=True)
+def _settle_brick_row(grid, shape, bz, by, bricks, quiet, quiet_weight):
+    """After a step, the bricks of brick row ``(bz, by)``: a marked brick wakes, an awake one
+    unmarked for ``CALM_STEPS`` steps is checked and sleeps if quiet. Returns ``(woken, awake)``:
+    the bricks marked, the bricks awake after it."""
+    awake, calm, marks = bricks[0], bricks[1], bricks[2]
+    woken = row_any = 0
+    for bx in range(awake.shape[2]):
+        if marks[bz, by, bx]:
+            marks[bz, by, bx] = 0
+            awake[bz, by, bx] = 1
+            calm[bz, by, bx] = 0
+            woken += 1
+        elif awake[bz, by, bx]:
+            calm[bz, by, bx] += 1
+            if calm[bz, by, bx] >= CALM_STEPS:
+                if _brick_is_quiet(grid, shape, bz, by, bx, quiet, quiet_weight):
+                    awake[bz, by, bx] = 0
+                else:
+                    calm[bz, by, bx] = 0
+        row_any += awake[bz, by, bx]
+    return woken, row_any
 
 
 @numba.njit(cache=True)
