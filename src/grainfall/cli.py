@@ -133,12 +133,27 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``grainfall`` command line: one sub-command per task, each added by its own
+    function."""
     parser = OneLineParser(
         prog="grainfall", description="Sand, liquids and gases in 3D with a block automaton."
     )
     parser.add_argument("--version", action="version", version=f"grainfall {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_run_command(sub)
+    _add_render_command(sub)
+    _add_export_command(sub)
+    _add_view_command(sub)
+    _add_web_command(sub)
+    _add_scenes_command(sub)
+    _add_info_command(sub)
+    _add_validate_command(sub)
+    _add_bench_command(sub)
+    return parser
 
+
+def _add_run_command(sub) -> None:
+    """The ``run`` command's arguments."""
     run = sub.add_parser("run", help="run a scene and save it as a run (zarr)")
     run.add_argument(
         "scene", nargs="?", default="bowl", help="a built-in scene or a .toml file (bowl)"
@@ -158,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_picture_options(run)
     run.set_defaults(func=cmd_run)
 
+
+def _add_render_command(sub) -> None:
+    """The ``render`` command's arguments."""
     render = sub.add_parser("render", help="pictures of a saved run: a PNG of a frame, an MP4")
     render.add_argument("run", type=Path)
     render.add_argument("--frame", type=FRAME, default=-1, help="frame for --png (the last)")
@@ -167,6 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_picture_options(render)
     render.set_defaults(func=cmd_render)
 
+
+def _add_export_command(sub) -> None:
+    """The ``export`` command's arguments."""
     export = sub.add_parser(
         "export", help="a frame as a mesh or a voxel file; every frame for ParaView or Blender"
     )
@@ -185,6 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     export.set_defaults(func=cmd_export)
 
+
+def _add_view_command(sub) -> None:
+    """The ``view`` command's arguments."""
     view = sub.add_parser("view", help="watch and play with a simulation in the browser")
     view.add_argument("scene", nargs="?", default="bowl", help="a built-in scene, .toml or run")
     view.add_argument("--size", type=SIZE, help="size of a built-in scene")
@@ -201,6 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     view.set_defaults(func=cmd_view)
 
+
+def _add_web_command(sub) -> None:
+    """The ``web`` command's arguments."""
     web = sub.add_parser(
         "web", help="a static site that steps a scene in the browser, or plays back a run"
     )
@@ -211,6 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
     web.add_argument("--overwrite", action="store_true", help="replace a site written before")
     web.set_defaults(func=cmd_web)
 
+
+def _add_scenes_command(sub) -> None:
+    """The ``scenes`` command's arguments."""
     sc = sub.add_parser("scenes", help="list the built-in scenes")
     sc.add_argument(
         "--write", type=Path, metavar="DIR", help="also write each one as DIR/NAME.toml"
@@ -218,10 +248,16 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--size", type=SIZE, help="size of the written scenes (their defaults)")
     sc.set_defaults(func=cmd_scenes)
 
+
+def _add_info_command(sub) -> None:
+    """The ``info`` command's arguments."""
     info = sub.add_parser("info", help="describe a saved run")
     info.add_argument("run", type=Path)
     info.set_defaults(func=cmd_info)
 
+
+def _add_validate_command(sub) -> None:
+    """The ``validate`` command's arguments."""
     validate = sub.add_parser(
         "validate", help="measure the physics against the literature and write a report"
     )
@@ -237,6 +273,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     validate.set_defaults(func=cmd_validate)
 
+
+def _add_bench_command(sub) -> None:
+    """The ``bench`` command's arguments."""
     bench = sub.add_parser("bench", help="the paper's benchmark: steps/s against grid size")
     bench.add_argument("--sizes", type=SIZE, nargs="+", default=[32, 48, 64, 96, 128, 192, 256])
     bench.add_argument("--trials", type=integer(1, 1000), default=3)
@@ -246,7 +285,6 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--backend", default="auto")
     bench.add_argument("--out", type=Path, default=Path("bench"), help="folder for CSV and PNG")
     bench.set_defaults(func=cmd_bench)
-    return parser
 
 
 def add_picture_options(parser: argparse.ArgumentParser) -> None:
