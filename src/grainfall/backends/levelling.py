@@ -14,8 +14,8 @@ grows with the fluid's runs and surfaces rather than with the grid:
 3. per row in parallel, its open runs cut with the fluid runs beside them give the exits
    (below their body's highest source: :func:`exits`), and its fluid runs cut with the open
    runs over them the sources (above their body's lowest exit: :func:`sources`), in C order;
-   only those can move, so only those are put in order (:func:`_by_owner`, a counting sort
-   by body) and paired.
+   only those can move, so only those are put in order (a counting sort by body) and
+   paired, and the pairs' moves decided (:func:`moves`), then swapped.
 
 The stages take a range of layers and labels per run, so a distributed run applies them to
 a stretch of layers with the layers beside it, its bodies named across processes
@@ -419,22 +419,41 @@ def level_fluid(view, material, displaces, key, jet_accept):
     src_flat, src_owner = sources(first, x0, x1, parent, lowest[parent], view.shape, 0, nz)
     if src_flat.size == 0:
         return False, none
-    src = _by_owner(src_flat, src_owner, ny, nx, key, True, parent.size)
-    ext = _by_owner(exit_flat, exit_owner, ny, nx, key, False, parent.size)
-    return _pair_and_swap(view, displaces, key, jet_accept, src_flat, src_owner, src,
-                          exit_flat, exit_owner, ext)  # fmt: skip
+    exit_open = _open_under(view, exit_flat, displaces)
+    live, move_src, move_exit = moves(src_flat, src_owner, exit_flat, exit_owner, exit_open, ny,
+                                      nx, key, jet_accept, parent.size)  # fmt: skip
+    return live, _swap(view, move_src, move_exit)
 
 
 @numba.njit(cache=True)
-def _pair_and_swap(view, displaces, key, jet_accept, src_flat, src_owner, src, exit_flat,
-                   exit_owner, ext):  # fmt: skip
-    """Pair the k-th source of each body (``src``: their order) with its k-th exit while the
-    source lies higher, decide every move on the grid as the pass found it, then swap."""
+def _open_under(view, flat, displaces):
+    """Per cell ``flat`` of ``view``, whether the cell under it is one the fluid displaces
+    (under the floor: no)."""
     _, ny, nx = view.shape
+    out = np.zeros(flat.size, dtype=np.bool_)
+    for i in range(flat.size):
+        z, y, x = flat[i] // (ny * nx), (flat[i] // nx) % ny, flat[i] % nx
+        out[i] = z > 0 and displaces[view[z - 1, y, x] & 7]
+    return out
+
+
+@numba.njit(cache=True)
+def moves(src_flat, src_owner, exit_flat, exit_owner, exit_open, ny, nx, key, jet_accept,
+          n_owners):  # fmt: skip
+    """The moves of the sources and exits that can move (flat C-order indices, ascending, of
+    a grid of rows ``(ny, nx)`` whose layers are the grid's: the keys depend on them; owners
+    below ``n_owners``; ``exit_open``: whether the cell under an exit is displaced): each
+    body's sources (highest first) and exits (lowest first) in order
+    (:func:`_by_owner`), the k-th source paired with the k-th exit while it lies higher, and
+    a move into an open exit (a jet) kept when its cell hash passes ``jet_accept`` of the
+    drop. Returns ``(live, move_src, move_exit)``: whether some source lay above its exit,
+    and the pairs that move."""
+    src = _by_owner(src_flat, src_owner, ny, nx, key, True, n_owners)
+    ext = _by_owner(exit_flat, exit_owner, ny, nx, key, False, n_owners)
     n_src, n_exits = src.size, ext.size
     move_src = np.empty(min(n_src, n_exits), dtype=np.int64)
     move_exit = np.empty(min(n_src, n_exits), dtype=np.int64)
-    moves = 0
+    moved = 0
     live = False
     i = j = 0
     while i < n_src and j < n_exits:
@@ -457,17 +476,24 @@ def _pair_and_swap(view, displaces, key, jet_accept, src_flat, src_owner, src, e
             if zs <= ze:
                 break
             live = True
-            ye, xe = (fe // nx) % ny, fe % nx
-            if ze > 0 and displaces[view[ze - 1, ye, xe] & 7]:  # an open exit: a jet
+            if exit_open[ext[j + k]]:  # an open exit: a jet
+                ye, xe = (fe // nx) % ny, fe % nx
                 bits = mix32(_cell_hash(ze, ye, xe, key)) & 0xFFFF
                 if bits >= jet_accept[min(zs - ze, jet_accept.size - 1)]:
                     continue
-            move_src[moves] = fs
-            move_exit[moves] = fe
-            moves += 1
+            move_src[moved] = fs
+            move_exit[moved] = fe
+            moved += 1
         i, j = i_end, j_end
-    moved = np.empty(2 * moves, dtype=np.int64)
-    for k in range(moves):
+    return live, move_src[:moved], move_exit[:moved]
+
+
+@numba.njit(cache=True)
+def _swap(view, move_src, move_exit):
+    """Swap the cells of each pair in ``view``; returns their flat indices (int64)."""
+    _, ny, nx = view.shape
+    moved = np.empty(2 * move_src.size, dtype=np.int64)
+    for k in range(move_src.size):
         fs, fe = move_src[k], move_exit[k]
         zs, ys, xs = fs // (ny * nx), (fs // nx) % ny, fs % nx
         ze, ye, xe = fe // (ny * nx), (fe // nx) % ny, fe % nx
@@ -475,7 +501,7 @@ def _pair_and_swap(view, displaces, key, jet_accept, src_flat, src_owner, src, e
         view[zs, ys, xs] = view[ze, ye, xe]
         view[ze, ye, xe] = v
         moved[2 * k], moved[2 * k + 1] = fs, fe
-    return live, moved
+    return moved
 
 
 @numba.njit(cache=True)

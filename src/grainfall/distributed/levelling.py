@@ -17,14 +17,19 @@ sees the grid upside down):
 3. the single-process stages find, per stretch, the exits below their body's highest source
    (displaced cells beside a body, owned by the lowest name beside them) and the sources
    (cells of a resting body under a displaced cell) in C order, with the bodies' names as
-   their labels; a body's lowest exit is gathered, and only the sources above it can move;
-4. every layer belongs to one process, so the count of each body's sources and exits at each
+   their labels;
+4. a body whose cells all lie in one process's layers (it touches no slab face: the pairs
+   of names across the faces say which do) is ordered, paired and moved there by the
+   single-process stage (:func:`grainfall.backends.levelling.moves`), its keys and hashes
+   taken from the whole grid's layers; at one process, every body is such a one;
+5. for the others, a body's lowest exit is gathered, and only the sources above it can move;
+   every layer belongs to one process, so the count of each body's sources and exits at each
    height (gathered: a body-by-height table) gives every cell its place in its body's order:
    the sources above it, then its place within its own height (a keyed shuffle of the C order,
-   :func:`~grainfall.core.class_places`);
-5. the ``i``-th source and the ``i``-th exit of a body are paired; both processes find the
-   pair from the tables, the exit's process decides whether the move happens (the jet rule
-   needs the cell under the exit), and one all-to-all carries each side's cell to the other.
+   :func:`~grainfall.core.class_places`); the ``i``-th source and the ``i``-th exit of a
+   body are paired; both processes find the pair from the tables, the exit's process decides
+   whether the move happens (the jet rule needs the cell under the exit), and one all-to-all
+   carries each side's cell to the other.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..backends import levelling as host
 from ..core import (
+    JET_ACCEPT,
     MATERIAL_MASK,
     SOLID_ID,
     cell_hash,
@@ -172,8 +178,8 @@ def _join(pairs: np.ndarray):
 def _pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The distinct pairs ``(a[i], b[i])`` of two namings of the same cells of a layer, where
     both name a body: ``(k, 2)``."""
-    joined = (a != _NONE) & (b != _NONE) & (a != b)
-    return _distinct(np.stack([a[joined], b[joined]], axis=1))
+    named = (a != _NONE) & (b != _NONE)
+    return _distinct(np.stack([a[named], b[named]], axis=1))
 
 
 def _distinct(pairs: np.ndarray) -> np.ndarray:
@@ -325,7 +331,19 @@ def _level_fluid(slab: OwnedLayers, part, parts, nz, fluid: Levelling, key: int,
     run = _FluidPass(slab, _Frame(part, parts, nz, fluid.rises), fluid, comm)
     run.label_bodies()
     sources, exits = run.candidates()
-    run.move(*run.places(sources, exits, key))
+    # a body within this process's layers is ordered and paired here, as one process would;
+    # the others with what every process holding part of them found
+    crossing_sources, crossing_exits = run.crosses(sources[0]), run.crosses(exits[0])
+    local_sources, local_exits = (
+        _select(~crossing_sources, *sources),
+        _select(~crossing_exits, *exits),
+    )
+    run.move_local(local_sources, local_exits, key)
+    if run.crossing.size:  # the same on every process
+        sources, exits = _select(crossing_sources, *sources), _select(crossing_exits, *exits)
+        lowest = _per_name(exits[0], exits[1], np.minimum, comm)
+        sources = _select(sources[1] > lowest(sources[0]), *sources)
+        run.move(*run.places(sources, exits, key))
 
 
 class _FluidPass:
@@ -342,7 +360,7 @@ class _FluidPass:
         self.below_layer, self.above_layer = _trade_edge_layers(comm, frame, first, last, SOLID_ID)
         self.spans = list(stretches(0, m, self.layer))
 
-    # --- the slab in the fluid's frame ----------------------------------------------------
+    # --- the slab in the fluid's frame --------------------------------------------------------
 
     def read(self, a: int, b: int) -> np.ndarray:
         """Frame layers ``a .. b - 1`` of the slab (a gas sees them upside down)."""
@@ -371,7 +389,7 @@ class _FluidPass:
                 out[here] = self.read(a, b)[z[here] - a, y[here], x[here]]
         return out
 
-    # --- 1, 2: bodies, and which rest -----------------------------------------------------
+    # --- 1, 2: bodies, and which rest ---------------------------------------------------------
 
     def labelled(self, i: int) -> _Labelled:
         """Stretch ``i`` with the layers under and over it, labelled as one view."""
@@ -399,7 +417,7 @@ class _FluidPass:
         neither the fluid nor displaced). Only the names of resting pieces and of the faces
         are kept, and the labels of the last stretch and of as many others as
         ``_KEEP_BYTES`` holds: :meth:`candidates` labels any other stretch again."""
-        pairs, pieces, self.kept, kept_bytes = [], [], {}, 0
+        pairs, pieces, self.kept, kept_bytes = [np.empty((0, 2), np.int64)], [], {}, 0
         below = slab_bottom = None  # (own top, over it) of the stretch below; this slab's
         for i, (a, b) in enumerate(self.spans):
             s = self.labelled(i)
@@ -419,12 +437,24 @@ class _FluidPass:
                 self.kept[i] = s
                 kept_bytes += s.nbytes
         from_below = _send(self.comm, self.frame, np.stack(below), True, _NONE)
-        pairs += [_pairs(slab_bottom[0], from_below[0]), _pairs(slab_bottom[1], from_below[1])]
-        self.resolve = _join(_gather(self.comm, _distinct(np.concatenate(pairs))))
+        across = [_pairs(slab_bottom[0], from_below[0]), _pairs(slab_bottom[1], from_below[1])]
+        across = _gather(self.comm, _distinct(np.concatenate(across)))
+        self.resolve = _join(np.concatenate([_gather(self.comm, _distinct(np.concatenate(pairs))),
+                                             across]))  # fmt: skip
+        # the bodies with cells in two processes (or in a process's layers beside its own)
+        self.crossing = np.unique(self.resolve(across.ravel()))
         names, rests, top = (np.concatenate(c) for c in zip(*pieces, strict=True))
         names = self.resolve(names)
         self.resting = np.unique(_gather(self.comm, np.unique(names[rests])))
         self.top = _per_name(names, top, np.maximum, self.comm)
+
+    def crosses(self, names: np.ndarray) -> np.ndarray:
+        """Whether the bodies ``names`` have cells in two processes: bool."""
+        crossing = self.crossing
+        if not crossing.size:
+            return np.zeros(names.shape, dtype=bool)
+        at = np.minimum(np.searchsorted(crossing, names), crossing.size - 1)
+        return crossing[at] == names
 
     def rests(self, names: np.ndarray) -> np.ndarray:
         """Whether the bodies ``names`` rest: bool, the shape of ``names``."""
@@ -433,14 +463,15 @@ class _FluidPass:
             return np.zeros(names.shape, dtype=bool)
         return resting[np.minimum(np.searchsorted(resting, names), resting.size - 1)] == names
 
-    # --- 3: sources and exits ---------------------------------------------------------------
+    # --- 3: sources and exits -----------------------------------------------------------------
 
     def candidates(self):
         """``(sources, exits)`` of resting bodies, a stretch at a time, in C order, found by
         the single-process pass's stages (:func:`grainfall.backends.levelling.exits`,
         :func:`~grainfall.backends.levelling.sources`) with the bodies' names as labels; only
-        exits below their body's highest source, and sources above their body's lowest exit,
-        can move (whole heights of a body: the order of the rest stays)."""
+        exits below their body's highest source can move (and of the sources, only those
+        above their body's lowest exit: whole heights of a body, so the order of the rest
+        stays)."""
         layer, nx, fluid = self.layer, self.rows[1], self.fluid
         anywhere = np.int64(1) << 40  # farther than any layer
         found_sources, found_exits = [], []
@@ -461,11 +492,38 @@ class _FluidPass:
                 found.append((extra[0], z + origin, rest // nx, rest % nx, *extra[1:]))
         exits = tuple(np.concatenate(c) for c in zip(*found_exits, strict=True))
         s_body, s_z, s_y, s_x = (np.concatenate(c) for c in zip(*found_sources, strict=True))
-        lowest = _per_name(exits[0], exits[1], np.minimum, self.comm)
-        sources = _select(s_z > lowest(s_body), s_body, s_z, s_y, s_x)
-        return sources, exits
+        return (s_body, s_z, s_y, s_x), exits
 
-    # --- 4: places in each body's order -----------------------------------------------------
+    # --- 4: the bodies within this process ----------------------------------------------------
+
+    def move_local(self, sources, exits, key: int) -> None:
+        """Order, pair and move the candidates of bodies within this process's layers as
+        the single-process pass does (:func:`grainfall.backends.levelling.moves`: their
+        keys and hashes take frame layers, which are the whole grid's)."""
+        s_body, s_z, s_y, s_x = sources
+        e_body, e_z, e_y, e_x, e_open = exits
+        if not (s_body.size and e_body.size):
+            return
+        ny, nx = self.rows
+        bodies = np.unique(e_body)  # a dense label per body, in the order of the names
+        e_label = np.searchsorted(bodies, e_body)
+        s_label = np.minimum(np.searchsorted(bodies, s_body), bodies.size - 1)
+        lowest = np.full(bodies.size, np.iinfo(np.int64).max)
+        np.minimum.at(lowest, e_label, e_z)
+        keep = (bodies[s_label] == s_body) & (s_z > lowest[s_label])
+        s_flat = ((s_z * ny + s_y) * nx + s_x)[keep]
+        e_flat = (e_z * ny + e_y) * nx + e_x
+        _, move_src, move_exit = host.moves(s_flat, s_label[keep], e_flat, e_label, e_open, ny,
+                                            nx, key, JET_ACCEPT, bodies.size)  # fmt: skip
+        if not move_src.size:
+            return
+        z, rest = np.divmod(np.concatenate([move_src, move_exit]), ny * nx)
+        z, y, x = z - self.frame.z0, rest // nx, rest % nx
+        values = self.values_at(z, y, x)
+        half = move_src.size  # each side takes the other's cell
+        self.slab.write(self.physical(z), y, x, np.concatenate([values[half:], values[:half]]))
+
+    # --- 5: places in each body's order, for the others ---------------------------------------
 
     def places(self, sources, exits, key: int):
         """Each candidate's place in its body's order: ``(sources, s_k, exits, e_k, e_h,
@@ -481,7 +539,7 @@ class _FluidPass:
         e_k = ext.before(exits[0], exits[1]) + e_within
         return sources, s_k, exits, e_k, e_h, src, ext
 
-    # --- 5: pairs, and the cells they trade -------------------------------------------------
+    # --- 5: pairs, and the cells they trade ---------------------------------------------------
 
     def move(self, sources, s_k, exits, e_k, e_h, src: _Order, ext: _Order) -> None:
         """Pair the k-th source and the k-th exit of a body while the source lies higher;
