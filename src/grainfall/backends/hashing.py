@@ -1,13 +1,14 @@
 """:func:`grainfall.core.mix32`, :func:`~grainfall.core.step_key`,
-:func:`~grainfall.core.cell_hash` and the levelling pass's :func:`~grainfall.core.permute` for
-numba kernels (on int64 values holding uint32s), shared by the cpu backend and the host passes;
-the cuda backend compiles the same Python source for the device."""
+:func:`~grainfall.core.cell_hash` and the levelling pass's :func:`~grainfall.core.permute` and
+:func:`~grainfall.core.jet_pushed` for numba kernels (on int64 values holding uint32s), shared
+by the cpu backend and the host passes; the cuda backend compiles the same Python source for
+the device."""
 
 from __future__ import annotations
 
 import numba
 
-from ..core import GOLDEN, PERMUTE_MULTIPLIERS
+from ..core import GOLDEN, JET_ACCEPT, JET_HEAD, PERMUTE_MULTIPLIERS
 
 _ODD_0, _ODD_1 = PERMUTE_MULTIPLIERS  # numba takes module globals as constants
 
@@ -62,3 +63,9 @@ def permute(r, n, key):
 def class_key(key, z, exits):
     """:func:`grainfall.core.class_key`."""
     return mix32(key ^ mix32((z << 1) | exits))
+
+
+@numba.njit(cache=True, inline="always")
+def jet_pushed(h, drop):
+    """:func:`grainfall.core.jet_pushed` of one exit (``drop`` >= 0)."""
+    return (mix32(h) & 0xFFFF) < JET_ACCEPT[min(drop, JET_HEAD)]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import JET_ACCEPT, level_key
+from ..core import level_key
 from ..rules import Rules
 from . import levelling, sliding
 from .bricks import bricks_of
@@ -68,7 +68,7 @@ def run(
     for fluid in rules.levelling:
         target = view[::-1] if fluid.rises else view
         live, flat = levelling.level_fluid(
-            target, np.int64(fluid.material), fluid.displaces, np.int64(key), JET_ACCEPT
+            target, np.int64(fluid.material), fluid.displaces, np.int64(key)
         )
         settled &= not live
         z, y, x = np.unravel_index(flat, (nz, ny, nx))

@@ -28,7 +28,7 @@ import numba
 import numpy as np
 
 from .hashing import cell_hash as _cell_hash
-from .hashing import class_key, mix32, permute
+from .hashing import class_key, jet_pushed, permute
 
 _NONE = np.int64(1) << 62
 #: Rows one thread takes at a time in the scans that need room for a row.
@@ -394,7 +394,7 @@ def sources(first, x0, x1, label, over, shape, z_lo, z_hi):
 
 
 @numba.njit(cache=True)
-def level_fluid(view, material, displaces, key, jet_accept):
+def level_fluid(view, material, displaces, key):
     """Level one fluid's bodies in ``view`` (uint8, (nz, ny, nx)) in place.
 
     Returns ``(live, moved)``: ``live`` when some body had a source above an exit (the pass
@@ -421,7 +421,7 @@ def level_fluid(view, material, displaces, key, jet_accept):
         return False, none
     exit_open = _open_under(view, exit_flat, displaces)
     live, move_src, move_exit = moves(src_flat, src_owner, exit_flat, exit_owner, exit_open, ny,
-                                      nx, key, jet_accept, parent.size)  # fmt: skip
+                                      nx, key, parent.size)  # fmt: skip
     return live, _swap(view, move_src, move_exit)
 
 
@@ -438,16 +438,15 @@ def _open_under(view, flat, displaces):
 
 
 @numba.njit(cache=True)
-def moves(src_flat, src_owner, exit_flat, exit_owner, exit_open, ny, nx, key, jet_accept,
-          n_owners):  # fmt: skip
+def moves(src_flat, src_owner, exit_flat, exit_owner, exit_open, ny, nx, key, n_owners):
     """The moves of the sources and exits that can move (flat C-order indices, ascending, of
     a grid of rows ``(ny, nx)`` whose layers are the grid's: the keys depend on them; owners
     below ``n_owners``; ``exit_open``: whether the cell under an exit is displaced): each
-    body's sources (highest first) and exits (lowest first) in order
-    (:func:`_by_owner`), the k-th source paired with the k-th exit while it lies higher, and
-    a move into an open exit (a jet) kept when its cell hash passes ``jet_accept`` of the
-    drop. Returns ``(live, move_src, move_exit)``: whether some source lay above its exit,
-    and the pairs that move."""
+    body's sources (highest first) and exits (lowest first) in order (:func:`_by_owner`),
+    the k-th source paired with the k-th exit while it lies higher, and a move into an open
+    exit (a jet) kept by the jet rule (:func:`~grainfall.core.jet_pushed`). Returns ``(live,
+    move_src, move_exit)``: whether some source lay above its exit, and the pairs that
+    move."""
     src = _by_owner(src_flat, src_owner, ny, nx, key, True, n_owners)
     ext = _by_owner(exit_flat, exit_owner, ny, nx, key, False, n_owners)
     n_src, n_exits = src.size, ext.size
@@ -478,8 +477,7 @@ def moves(src_flat, src_owner, exit_flat, exit_owner, exit_open, ny, nx, key, je
             live = True
             if exit_open[ext[j + k]]:  # an open exit: a jet
                 ye, xe = (fe // nx) % ny, fe % nx
-                bits = mix32(_cell_hash(ze, ye, xe, key)) & 0xFFFF
-                if bits >= jet_accept[min(zs - ze, jet_accept.size - 1)]:
+                if not jet_pushed(_cell_hash(ze, ye, xe, key), zs - ze):
                     continue
             move_src[moved] = fs
             move_exit[moved] = fe

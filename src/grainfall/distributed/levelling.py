@@ -45,7 +45,6 @@ from scipy.sparse.csgraph import connected_components
 
 from ..backends import levelling as host
 from ..core import (
-    JET_ACCEPT,
     MATERIAL_MASK,
     SOLID_ID,
     cell_hash,
@@ -514,7 +513,7 @@ class _FluidPass:
         s_flat = ((s_z * ny + s_y) * nx + s_x)[keep]
         e_flat = (e_z * ny + e_y) * nx + e_x
         _, move_src, move_exit = host.moves(s_flat, s_label[keep], e_flat, e_label, e_open, ny,
-                                            nx, key, JET_ACCEPT, bodies.size)  # fmt: skip
+                                            nx, key, bodies.size)  # fmt: skip
         if not move_src.size:
             return
         z, rest = np.divmod(np.concatenate([move_src, move_exit]), ny * nx)
