@@ -366,30 +366,36 @@ def exits(first, x0, x1, label, under, shape, z_lo, z_hi):
     owner's ``under`` (both per fluid run: its body's label and a height), in C order:
     ``(flat, owner)``, int64 (flat: C-order index in the view; owner: the least label among
     the bodies beside the exit)."""
-    nz, ny, _ = shape
-    none = np.empty(0, dtype=np.int64)
-    per_row = np.zeros(nz * ny, dtype=np.int64)
-    _row_exits(first, x0, x1, label, under, shape, z_lo, z_hi, none, none, none, per_row)
-    offsets, n = _offsets(per_row)
-    flat, owner = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-    if n:
-        _row_exits(first, x0, x1, label, under, shape, z_lo, z_hi, offsets, flat, owner, per_row)
-    return flat, owner
+    return _packed(True, first, x0, x1, label, under, shape, z_lo, z_hi)
 
 
 @numba.njit(cache=True)
 def sources(first, x0, x1, label, over, shape, z_lo, z_hi):
     """The sources of layers ``z_lo .. z_hi - 1`` above their run's ``over``, in C order:
     ``(flat, owner)`` as :func:`exits` gives."""
+    return _packed(False, first, x0, x1, label, over, shape, z_lo, z_hi)
+
+
+@numba.njit(cache=True)
+def _packed(of_exits, first, x0, x1, label, limit, shape, z_lo, z_hi):
+    """:func:`_row_exits` (``of_exits``) or :func:`_row_sources` counted per row, then
+    written where each row's entries go."""
     nz, ny, _ = shape
     none = np.empty(0, dtype=np.int64)
     per_row = np.zeros(nz * ny, dtype=np.int64)
-    _row_sources(first, x0, x1, label, over, shape, z_lo, z_hi, none, none, none, per_row)
-    offsets, n = _offsets(per_row)
-    flat, owner = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-    if n:
-        _row_sources(first, x0, x1, label, over, shape, z_lo, z_hi, offsets, flat, owner,
-                     per_row)  # fmt: skip
+    flat = owner = offsets = none
+    for fill in range(2):
+        if fill:
+            offsets, n = _offsets(per_row)
+            if n == 0:
+                break
+            flat, owner = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        if of_exits:
+            _row_exits(first, x0, x1, label, limit, shape, z_lo, z_hi, offsets, flat, owner,
+                       per_row)  # fmt: skip
+        else:
+            _row_sources(first, x0, x1, label, limit, shape, z_lo, z_hi, offsets, flat, owner,
+                         per_row)  # fmt: skip
     return flat, owner
 
 
