@@ -60,7 +60,7 @@ from .parts import Part
 _NONE = np.int64(1) << 62
 #: The labels of stretches that one fluid's pass keeps between its two walks over them (the
 #: last stretch's are kept whatever their size).
-_KEEP_BYTES = 48 << 20
+_KEEP_BYTES = 16 << 20
 #: Bits for a height in the keys of :class:`_Order` (grids up to 2**23 layers).
 _Z_BITS = 24
 
