@@ -300,11 +300,14 @@ def _layer_names(first, x0, x1, names, z, ny, nx):
     return out
 
 
-def _per_name(names: np.ndarray, values: np.ndarray, reduce, comm) -> Callable:
+def _per_name(names: np.ndarray, values: np.ndarray, reduce, comm, shared=None) -> Callable:
     """A function giving, for names, the ``reduce`` (``np.maximum`` or ``np.minimum``) of the
     values every process found for them (collective; -1, or ``_NONE`` for a minimum, for a
-    name none found)."""
+    name none found). Only the names that ``shared`` marks (bool, the shape of ``names``;
+    None: all) are gathered: the others are this process's bodies alone."""
     fill = -1 if reduce is np.maximum else _NONE
+    if shared is None:
+        shared = np.ones(names.shape, dtype=bool)
 
     def reduced(names, values):
         keys, at = np.unique(names, return_inverse=True)
@@ -312,9 +315,13 @@ def _per_name(names: np.ndarray, values: np.ndarray, reduce, comm) -> Callable:
         reduce.at(best, at, values)
         return keys, best
 
-    keys, best = reduced(names, values)  # here first: one pair per body to gather
+    keys, best = reduced(names[shared], values[shared])  # here first: one pair per body
     pairs = _gather(comm, np.stack([keys, best], axis=1).reshape(-1, 2))
     keys, best = reduced(pairs[:, 0], pairs[:, 1])
+    own_keys, own_best = reduced(names[~shared], values[~shared])
+    keys, best = np.concatenate([keys, own_keys]), np.concatenate([best, own_best])
+    order = np.argsort(keys, kind="stable")
+    keys, best = keys[order], best[order]
 
     def lookup(queried: np.ndarray) -> np.ndarray:
         if not keys.size:
@@ -435,17 +442,27 @@ class _FluidPass:
             if i == len(self.spans) - 1 or kept_bytes + s.nbytes <= _KEEP_BYTES:
                 self.kept[i] = s
                 kept_bytes += s.nbytes
-        from_below = _send(self.comm, self.frame, np.stack(below), True, _NONE)
-        across = [_pairs(slab_bottom[0], from_below[0]), _pairs(slab_bottom[1], from_below[1])]
+        # this process's bodies first; then those that reach past its layers, joined by the
+        # pairs of names at the slab faces, which are all that is gathered
+        self._within = _join(_distinct(np.concatenate(pairs)))
+        from_below = _send(self.comm, self.frame, np.stack([self._within(f) for f in below]),
+                           True, _NONE)  # fmt: skip
+        bottom = [self._within(f) for f in slab_bottom]
+        across = [_pairs(bottom[0], from_below[0]), _pairs(bottom[1], from_below[1])]
         across = _gather(self.comm, _distinct(np.concatenate(across)))
-        self.resolve = _join(np.concatenate([_gather(self.comm, _distinct(np.concatenate(pairs))),
-                                             across]))  # fmt: skip
-        # the bodies with cells in two processes (or in a process's layers beside its own)
-        self.crossing = np.unique(self.resolve(across.ravel()))
+        self._between = _join(across)
+        self.crossing = np.unique(self._between(across.ravel()))
         names, rests, top = (np.concatenate(c) for c in zip(*pieces, strict=True))
         names = self.resolve(names)
-        self.resting = np.unique(_gather(self.comm, np.unique(names[rests])))
-        self.top = _per_name(names, top, np.maximum, self.comm)
+        shared = self.crosses(names)
+        own_resting = np.unique(names[rests & ~shared])
+        shared_resting = _gather(self.comm, np.unique(names[rests & shared]))
+        self.resting = np.union1d(own_resting, shared_resting)
+        self.top = _per_name(names, top, np.maximum, self.comm, shared)
+
+    def resolve(self, names: np.ndarray) -> np.ndarray:
+        """The bodies' names (their first cells) of provisional names ``names``."""
+        return self._between(self._within(names))
 
     def crosses(self, names: np.ndarray) -> np.ndarray:
         """Whether the bodies ``names`` have cells in two processes: bool."""
