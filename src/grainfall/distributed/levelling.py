@@ -10,10 +10,11 @@ sees the grid upside down):
    single-process pass's own stages (:mod:`grainfall.backends.levelling`: runs along x,
    joined by union-find); a piece's provisional name is the flat index (C order, whole grid)
    of its first cell. The layers beside a slab come from its neighbours; where two stretches
-   (or two slabs) name the same cells, the pairs of names are gathered and joined (the same
-   union on every process). A body's name is then its first cell in C order: the
-   reference's numbering;
-2. which bodies rest, and each body's highest source, are gathered the same way (per name);
+   name the same cells, the pairs of names are joined (each process its own), and where two
+   slabs do, the pairs are gathered and joined (the same union on every process). A body's
+   name is then its first cell in C order: the reference's numbering;
+2. whether a body rests, and its highest source, are known to the process that holds it;
+   those of the bodies that touch a slab face are gathered (per name);
 3. the single-process stages find, per stretch, the exits below their body's highest source
    (displaced cells beside a body, owned by the lowest name beside them) and the sources
    (cells of a resting body under a displaced cell) in C order, with the bodies' names as
