@@ -8,9 +8,10 @@ the passes, each measured on the very cells the other produced, so that ``blocks
 asleep as a staircase, a heap without an angle stands at 45 degrees). A GPU backend is
 waited for after each part, and the cost of one such wait (timed on an idle queue) is taken
 off each part. Also, per scene and backend: the bytes that moved between host and device per
-step (grid cells, against what its sources' regions allow, and control words), and, with
-``passes=False`` for comparison, the block rules alone (``MaterialTable.without_repose()``,
-the paper's rules).
+step (grid cells, against what its sources' regions allow, and control words), the steps per
+second of that run (on a GPU backend slower than a plain run's: every part is waited for),
+and, with ``passes=False`` for comparison, the block rules alone
+(``MaterialTable.without_repose()``, the paper's rules).
 
 Then the sorted ``layers`` (run until every brick sleeps): steps/s with sparse stepping
 against every block stepped, on the cpu backend; and the page on the browser's WebGPU
@@ -47,7 +48,8 @@ def _sync_cost(backend) -> float:
 
 def split(name: str, n: int, steps: int, backend: str) -> dict:
     """One run of built-in ``name`` at size ``n`` for ``steps`` steps from step 0: seconds in
-    the block steps and in the passes, and the bytes moved per step after the first pass."""
+    the block steps and in the passes, the steps per second (on a GPU backend each part is
+    waited for), and the bytes moved per step after the first pass."""
     sim = scenes.builtin(name, n).simulation(backend=backend)
     engine = sim._backend
     wait = _sync_cost(engine)
@@ -67,7 +69,9 @@ def split(name: str, n: int, steps: int, backend: str) -> dict:
     sim.step(8)  # compiles, and the grid's first write is behind
     spent.update(blocks=0.0, passes=0.0)
     cells0, control0, t0 = sim.traffic.cells, sim.traffic.control, sim.t
+    start = time.perf_counter()
     sim.step(steps - 8)
+    elapsed = time.perf_counter() - start
     _, ny, nx = padded_shape(sim.shape)
     allowed = sum(
         (sim.t // s.every - t0 // s.every) * 2 * len(range(sim.shape[0])[s.region[0]]) * ny * nx
@@ -76,6 +80,7 @@ def split(name: str, n: int, steps: int, backend: str) -> dict:
     sim.close()
     return {
         **spent,
+        "steps_per_s": (steps - 8) / elapsed,
         "cells_per_step": (sim.traffic.cells - cells0) / (sim.t - t0),
         "allowed_per_step": allowed / (sim.t - t0),
         "control_per_step": (sim.traffic.control - control0) / (sim.t - t0),
@@ -174,10 +179,11 @@ def main() -> None:
     print(f"grainfall {grainfall.__version__}; backends {', '.join(chosen)}\n")
     print("1. the passes' cost: block steps / (block steps + passes), one run from step 0;")
     print("   bytes between host and device per step after the first pass: cells (what the")
-    print("   sources' regions allow) and control; the block rules alone (the paper's rules)\n")
+    print("   sources' regions allow) and control; steps/s with the default rules (each part")
+    print("   waited for on a GPU) and with the block rules alone (the paper's rules)\n")
     header = (f"   {'backend':<8}{'scene':<11}{'n':>4}{'steps':>6}{'blocks s':>10}"
               f"{'passes s':>10}{'ratio':>7}{'cells B/step':>18}{'control B/step':>16}"
-              f"{'paper steps/s':>15}")  # fmt: skip
+              f"{'steps/s':>9}{'paper steps/s':>15}")  # fmt: skip
     print(header)
     for backend in chosen:
         steps = args.steps if backend == "cpu" else args.gpu_steps
@@ -189,7 +195,7 @@ def main() -> None:
                 cells = f"{r['cells_per_step']:.0f} ({r['allowed_per_step']:.0f})"
                 print(f"   {backend:<8}{name:<11}{n:>4}{steps:>6}{r['blocks']:>10.3f}"
                       f"{r['passes']:>10.3f}{ratio:>7.2f}{cells:>18}{r['control_per_step']:>16.0f}"
-                      f"{paper:>15.1f}")  # fmt: skip
+                      f"{r['steps_per_s']:>9.1f}{paper:>15.1f}")  # fmt: skip
     print("\n2. the sorted `layers` asleep: cpu, steps/s sparse / dense")
     for n in args.layers_sizes:
         sparse, dense, t = sorted_layers(n)
