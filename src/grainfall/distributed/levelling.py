@@ -410,11 +410,17 @@ class _FluidPass:
         provisional = base + run_row[parent] * self.rows[1] + x0[0, parent]
         return _Labelled(view, first, x0, x1, parent, provisional)
 
-    def body_names(self, s: _Labelled) -> tuple[np.ndarray, np.ndarray]:
-        """Per fluid run of ``s``: its body's name and whether the body rests."""
+    def bodies_of(self, s: _Labelled, origin: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per fluid run of ``s`` (whose first layer is frame layer ``origin``): its body's
+        name, the height under which the body's exits count (in the view's layers; -1 where
+        the body does not rest or has no source) and over which its sources do (-1 where it
+        rests, else beyond every layer); each found once per body's root, not per run."""
         roots = s.roots()
         names = self.resolve(s.provisional[roots])
-        return s.per_run(roots, names), s.per_run(roots, self.rests(names))
+        rests, top = self.rests(names), self.top(names)
+        under = np.where(rests & (top >= 0), top - origin, -1)
+        over = np.where(rests, -1, np.int64(1) << 40)
+        return s.per_run(roots, names), s.per_run(roots, under), s.per_run(roots, over)
 
     def label_bodies(self) -> None:
         """Bodies, a stretch of layers at a time, each with the layers beside it (so its
@@ -490,15 +496,11 @@ class _FluidPass:
         above their body's lowest exit: whole heights of a body, so the order of the rest
         stays)."""
         layer, nx, fluid = self.layer, self.rows[1], self.fluid
-        anywhere = np.int64(1) << 40  # farther than any layer
         found_sources, found_exits = [], []
         for i, (a, b) in enumerate(self.spans):
             s = self.kept.pop(i) if i in self.kept else self.labelled(i)
             k, origin = b - a, self.frame.z0 + a - 1  # the view's first layer in the frame
-            names, rests = self.body_names(s)
-            top = self.top(names)
-            under = np.where(rests & (top >= 0), top - origin, -1)
-            over = np.where(rests, -1, anywhere)
+            names, under, over = self.bodies_of(s, origin)
             e_flat, e_body = host.exits(s.first, s.x0, s.x1, names, under, s.view.shape, 1, k + 1)
             s_flat, s_body = host.sources(s.first, s.x0, s.x1, names, over, s.view.shape, 1,
                                           k + 1)  # fmt: skip
