@@ -4,7 +4,9 @@
 says where) when the grid, the counts or the emitters' totals differ from a single process's run
 of the same scene on the cpu backend (itself equal to the reference: the backend suite).
 ``STRETCH`` lowers the cells that scenes and the levelling pass handle at once
-(``grainfall.core.STRETCH_CELLS``), so that small grids go through many stretches too.
+(``grainfall.core.STRETCH_CELLS``), so that small grids go through many stretches too, and
+has the levelling pass keep no stretch's labels but the last one's between its two walks
+over them (it labels the others again, as it does on large parts).
 """
 
 import sys
@@ -13,7 +15,7 @@ import numpy as np
 from mpi4py import MPI
 
 from grainfall import core, scenes
-from grainfall.distributed import DistributedSimulation
+from grainfall.distributed import DistributedSimulation, levelling
 from grainfall.materials import Kind, Material, default
 from grainfall.scenes import Box, Flow, Scene
 
@@ -62,6 +64,7 @@ def main() -> int:
     size, steps, seed = int(size), int(steps), int(seed)
     if len(sys.argv) > 6:
         core.STRETCH_CELLS = int(sys.argv[6])
+        levelling._KEEP_BYTES = 0
     made = {"flows": flows, "heaps": heaps}
     scene = made[name](size) if name in made else scenes.builtin(name, size)
     comm = MPI.COMM_WORLD
