@@ -290,7 +290,7 @@ def _row_exits(first, x0, x1, label, under, shape, z_lo, z_hi, offsets, flat, ow
                           owner, counts, fill, owner_at, limit_at)  # fmt: skip
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _row_exits_of(first, x0, x1, label, under, shape, r, offsets, flat, owner, counts, fill,
                   owner_at, limit_at):  # fmt: skip
     """Row ``r`` of :func:`_row_exits`, with room for a row's owners and limits."""
@@ -529,7 +529,8 @@ def _by_owner(flat, owner, ny, nx, key, highest_first, n_owners):
                 at += 1
             b = a
     else:
-        by_height[:] = np.arange(size)
+        for i in range(size):
+            by_height[i] = i
     start = np.zeros(n_owners + 1, dtype=np.int64)
     for i in range(size):
         start[owner[i] + 1] += 1
