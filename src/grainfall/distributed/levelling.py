@@ -341,11 +341,7 @@ def _level_fluid(slab: OwnedLayers, part, parts, nz, fluid: Levelling, key: int,
     # a body within this process's layers is ordered and paired here, as one process would;
     # the others with what every process holding part of them found
     crossing_sources, crossing_exits = run.crosses(sources[0]), run.crosses(exits[0])
-    local_sources, local_exits = (
-        _select(~crossing_sources, *sources),
-        _select(~crossing_exits, *exits),
-    )
-    run.move_local(local_sources, local_exits, key)
+    run.move_local(_select(~crossing_sources, *sources), _select(~crossing_exits, *exits), key)
     if run.crossing.size:  # the same on every process
         sources, exits = _select(crossing_sources, *sources), _select(crossing_exits, *exits)
         lowest = _per_name(exits[0], exits[1], np.minimum, comm)
