@@ -55,6 +55,50 @@ OFFSETS = (
     (1, 0, 1),
 )
 
+#: Momentum (``MaterialTable.momentum``): a grain or liquid cell keeps its fall in an aux byte
+#: (:data:`AUX_DTYPE`, one per cell, beside the grid) that travels with it: its *fall age*
+#: ``a`` (steps since it began to fall, at most :data:`FALL_AGE_MAX`) and its *balance* ``b``,
+#: the cells of fall it is owed (1), or has moved ahead of (-1), or neither (0), as
+#: ``a + FALL_AGES * (b if b >= 0 else 2)`` (:func:`fall_byte`; 0: at rest). A cell of age
+#: ``a`` has fallen ``a**2 // (2 * FALL_AGE_MAX)`` cells give or take one, so gravity is
+#: ``1 / FALL_AGE_MAX`` cell per step squared, and a cell reaches the lattice's top speed, one
+#: cell per step, after ``FALL_AGE_MAX`` steps and ``FALL_AGE_MAX / 2`` cells of fall.
+FALL_AGE_MAX = 80
+FALL_AGES = FALL_AGE_MAX + 1
+AUX_DTYPE = np.uint8
+_FALLEN = np.arange(FALL_AGE_MAX + 2) ** 2 // (2 * FALL_AGE_MAX)  # by age: cells fallen
+#: ``FALL_GAIN[a]``: the cells of fall a cell gains as its age goes from ``a`` to ``a + 1``
+#: (0 or 1; 1 at the top speed, ``a = FALL_AGE_MAX``). ``uint8``, ``FALL_AGES``.
+FALL_GAIN = np.append(np.diff(_FALLEN)[:FALL_AGE_MAX], 1).astype(np.uint8)
+del _FALLEN
+
+
+def fall_state(aux):
+    """``(age, balance)`` of aux bytes (ints, or int arrays) of movers: see :data:`FALL_AGES`
+    (a byte beyond the code's range counts as balance -1)."""
+    code = np.minimum(aux // FALL_AGES, 2)
+    return aux % FALL_AGES, np.where(code == 2, -1, code)
+
+
+def fall_byte(age, balance):
+    """The aux byte of a mover of fall ``age`` and ``balance`` (clipped to -1..1), the
+    inverse of :func:`fall_state`."""
+    balance = np.clip(balance, -1, 1)
+    return age + FALL_AGES * np.where(balance < 0, 2, balance)
+
+
+def widen(cells: np.ndarray, aux: np.ndarray) -> np.ndarray:
+    """A grid and its aux bytes (both ``uint8``, ``(nz, ny, nx)``) as one ``uint16`` grid,
+    each cell's aux byte in its high byte: how the reference and the cuda backend keep them,
+    so that moving a cell moves its byte."""
+    return cells.astype(np.uint16) | aux.astype(np.uint16) << 8
+
+
+def split(wide: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of :func:`widen`: ``(cells, aux)``, both ``uint8``."""
+    return (wide & 0xFF).astype(np.uint8), (wide >> 8).astype(AUX_DTYPE)
+
+
 #: The levelling pass runs after every step ``t`` with ``(t + 1) % LEVEL_EVERY == 0``.
 LEVEL_EVERY = 4
 #: The head (in cells) at which the levelling pass pushes fluid into an open exit (one with a

@@ -122,14 +122,23 @@ def _is_real(value: object) -> bool:
 
 @dataclass(frozen=True)
 class MaterialTable:
-    """An immutable, validated sequence of at most 8 materials; a material's id is its index."""
+    """An immutable, validated sequence of at most 8 materials; a material's id is its index.
+
+    ``momentum``: falling grains and liquids accelerate (gravity ``1 / FALL_AGE_MAX`` cell per
+    step squared, up to one cell per step), each keeping its fall in a byte beside the grid
+    (:data:`grainfall.core.FALL_AGE_MAX`, :mod:`grainfall.backends.reference`). Off, every
+    falling cell moves one cell per step from the start, as in the seed paper.
+    """
 
     materials: tuple[Material, ...]
+    momentum: bool = False
     _ids: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         mats = tuple(self.materials)
         object.__setattr__(self, "materials", mats)
+        if not isinstance(self.momentum, bool):
+            raise TypeError(f"momentum must be True or False, got {self.momentum!r}")
         if not all(isinstance(m, Material) for m in mats):
             raise TypeError("a material table holds Material objects only")
         if len(mats) > MAX_MATERIALS:
@@ -193,16 +202,35 @@ class MaterialTable:
 
     def with_material(self, material: Material) -> MaterialTable:
         """A new table with ``material`` appended (its id is ``len(self)``)."""
-        return MaterialTable((*self.materials, material))
+        return MaterialTable((*self.materials, material), self.momentum)
 
     def without_repose(self) -> MaterialTable:
         """A new table whose granular materials have no angle of repose: they topple in the
         block rules and heap at the lattice's slopes (45 degrees along the axes, 35.3 along
         the diagonals), with no sliding pass to run."""
-        return MaterialTable(tuple(dataclasses.replace(m, repose=None) for m in self.materials))
+        return MaterialTable(
+            tuple(dataclasses.replace(m, repose=None) for m in self.materials), self.momentum
+        )
+
+    def with_momentum(self) -> MaterialTable:
+        """A new table whose falling grains and liquids accelerate (:attr:`momentum`)."""
+        return dataclasses.replace(self, momentum=True)
+
+    def without_momentum(self) -> MaterialTable:
+        """A new table whose falling cells move one cell per step from the start (the seed
+        paper's rules)."""
+        return dataclasses.replace(self, momentum=False)
+
+    @property
+    def has_aux(self) -> bool:
+        """Whether a grid of this table carries an aux byte per cell beside it (momentum)."""
+        return self.momentum
 
     def to_dict(self) -> dict:
-        return {"materials": [m.to_dict() for m in self.materials]}
+        return {
+            "materials": [m.to_dict() for m in self.materials],
+            **({"momentum": True} if self.momentum else {}),
+        }
 
     @classmethod
     def from_dict(cls, data: Mapping) -> MaterialTable:
@@ -210,6 +238,11 @@ class MaterialTable:
         entries = data.get("materials") if isinstance(data, Mapping) else None
         if not isinstance(entries, list):
             raise ValueError("a material table needs a 'materials' list")
+        momentum = data.get("momentum", False)
+        if not isinstance(momentum, bool):
+            raise ValueError(
+                f"a material table's 'momentum' must be true or false, got {momentum!r}"
+            )
         mats = []
         for i, entry in enumerate(entries):
             if not isinstance(entry, Mapping):
@@ -221,7 +254,7 @@ class MaterialTable:
             if missing:
                 raise ValueError(f"materials[{i}]: missing field(s) {', '.join(sorted(missing))}")
             mats.append(Material(**entry))
-        return cls(tuple(mats))
+        return cls(tuple(mats), momentum)
 
 
 VOID = Material("void", Kind.VOID, 1.2, (0, 0, 0, 0))

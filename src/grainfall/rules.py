@@ -116,6 +116,23 @@ class Sliding:
 
 
 @dataclass(frozen=True, eq=False)
+class Momentum:
+    """How the block steps treat falling cells of a table with momentum (``MaterialTable.
+    momentum``; :mod:`grainfall.backends.reference` specifies it).
+
+    Attributes:
+        movers: ``bool`` array of shape ``(8,)``: the materials that keep a fall (granular and
+            liquid).
+        sinks_into: ``bool`` array of shape ``(8, 8)``: ``sinks_into[m, n]`` when a cell of
+            mover ``m`` over a cell of ``n`` falls into it (``n`` void, or a liquid or gas
+            lighter than ``m``).
+    """
+
+    movers: np.ndarray
+    sinks_into: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class Rules:
     """A compiled transition table.
 
@@ -128,6 +145,7 @@ class Rules:
         levelling: the fluids of the levelling pass, in the order it treats them (by id).
         sliding: the granular materials with an angle of repose, which the sliding pass
             moves after the levelling pass (by id).
+        momentum: how falling cells accelerate, or None (a table without momentum).
     """
 
     materials: MaterialTable
@@ -136,6 +154,7 @@ class Rules:
     key: str
     levelling: tuple[Levelling, ...] = ()
     sliding: tuple[Sliding, ...] = ()
+    momentum: Momentum | None = None
 
     def index(self, block_materials) -> int:
         """Index of a block state given its 8 material ids in cell order."""
@@ -208,18 +227,21 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
         raise TypeError(f"materials must be a MaterialTable, got {type(materials).__name__}")
     radix = MAX_MATERIALS if full else len(materials)
     key = rules_key(materials, radix)
-    angles = tuple(m.repose for m in materials)
-    if cache and (key, angles) in _memory_cache:
-        return _memory_cache[key, angles]
+    shaping = (tuple(m.repose for m in materials), materials.momentum)  # beside the table
+    if cache and (key, shaping) in _memory_cache:
+        return _memory_cache[key, shaping]
     path = cache_dir() / f"rules-{key}.npy"
     table = _load_cached(path, radix) if cache else None
     if table is None:
         table = compile_table(materials, radix)
         if cache:
             _save_cached(path, table)
-    rules = Rules(materials, radix, table, key, levelling_of(materials), sliding_of(materials))
+    rules = Rules(
+        materials, radix, table, key, levelling_of(materials), sliding_of(materials),
+        momentum_of(materials),
+    )  # fmt: skip
     if cache:
-        _memory_cache[key, angles] = rules
+        _memory_cache[key, shaping] = rules
     return rules
 
 
@@ -265,10 +287,7 @@ def sliding_of(materials: MaterialTable) -> tuple[Sliding, ...]:
     for i, m in enumerate(materials):
         if m.repose is None:
             continue
-        enters = np.zeros(MAX_MATERIALS, dtype=np.bool_)
-        for j, other in enumerate(materials):
-            fluid = other.kind in (Kind.VOID, Kind.LIQUID, Kind.GAS)
-            enters[j] = fluid and other.density < m.density
+        enters = _sinks_into(materials, m)
         slope = math.tan(math.radians(m.repose))
         limits = np.empty((len(SLIDE_DIRECTIONS), SLIDE_REACH), dtype=np.int64)
         for d, (dy, dx) in enumerate(SLIDE_DIRECTIONS):
@@ -280,6 +299,30 @@ def sliding_of(materials: MaterialTable) -> tuple[Sliding, ...]:
                 limits[d, k - 1] = math.floor(rise + slack)
         out.append(Sliding(i, enters, limits))
     return tuple(out)
+
+
+def momentum_of(materials: MaterialTable) -> Momentum | None:
+    """What the block steps of a table with momentum need (None without): its movers, and
+    what each falls into."""
+    if not materials.momentum:
+        return None
+    movers = np.zeros(MAX_MATERIALS, dtype=np.bool_)
+    sinks_into = np.zeros((MAX_MATERIALS, MAX_MATERIALS), dtype=np.bool_)
+    for i, m in enumerate(materials):
+        if m.kind in (Kind.GRANULAR, Kind.LIQUID):
+            movers[i] = True
+            sinks_into[i] = _sinks_into(materials, m)
+    return Momentum(movers, sinks_into)
+
+
+def _sinks_into(materials: MaterialTable, mover) -> np.ndarray:
+    """``out[j]`` when a cell of ``mover`` falls into (or sinks through) a cell of material
+    ``j``: the void, and liquids and gases lighter than it. ``bool``, ``(8,)``."""
+    out = np.zeros(MAX_MATERIALS, dtype=np.bool_)
+    for j, other in enumerate(materials):
+        fluid = other.kind in (Kind.VOID, Kind.LIQUID, Kind.GAS)
+        out[j] = fluid and other.density < mover.density
+    return out
 
 
 def _load_cached(path: Path, radix: int) -> np.ndarray | None:

@@ -8,7 +8,7 @@ import numpy as np
 
 from . import backends, rules
 from .backends.base import check_region
-from .core import MATERIAL_MASK, MAX_STEP, check_grid, material_counts, stretch_end
+from .core import AUX_DTYPE, MATERIAL_MASK, MAX_STEP, check_grid, material_counts, stretch_end
 from .errors import InputError
 from .materials import MaterialTable, default
 from .sources import Source
@@ -34,6 +34,10 @@ class Simulation:
             change are skipped until a cell near them changes or is written (the cpu
             backend; the others step every block). The result is the same either way;
             ``False`` steps every block, for comparison.
+        aux: with a table with momentum (``MaterialTable.momentum``), the cells' aux bytes
+            (``uint8``, the grid's shape: each falling cell's fall, :mod:`grainfall.backends.
+            reference`) to start from, as a saved run holds them; zeros (every cell at rest)
+            if None. A table without momentum has none.
 
     >>> import grainfall
     >>> sim = grainfall.Simulation(grainfall.scenes.bowl(16), backend="cpu")
@@ -51,6 +55,7 @@ class Simulation:
         t: int = 0,
         sources: tuple[Source, ...] | list[Source] = (),
         sparse: bool = True,
+        aux: np.ndarray | None = None,
     ) -> None:
         self.materials = default() if materials is None else materials
         if not isinstance(self.materials, MaterialTable):
@@ -63,9 +68,14 @@ class Simulation:
         self.seed = int(seed)
         self.t = int(t)
         self.rules = rules.compile(self.materials)
-        backend_class = backends.resolve(backend)
+        has_aux = self.materials.has_aux
+        if aux is not None:
+            aux = check_aux(aux, cells.shape, has_aux)
+        backend_class = backends.resolve(backend, aux=has_aux)
         self.backend_name = backend_class.name
         self._backend = backend_class(cells, self.rules, sparse=bool(sparse))
+        if aux is not None:
+            self._backend.set_aux(aux)
         self.shape: tuple[int, int, int] = cells.shape
         self.sources = tuple(sources)
         for source in self.sources:
@@ -121,6 +131,18 @@ class Simulation:
         if cells.shape != self.shape:
             raise ValueError(f"cells must keep the shape {self.shape}, got {cells.shape}")
         self._backend.set_cells(cells)
+        self._changed()
+
+    @property
+    def aux(self) -> np.ndarray | None:
+        """A copy of the cells' aux bytes (``uint8``, ``(nz, ny, nx)``: with momentum, each
+        cell's fall), or None for a table without them. A cell written anew (by
+        :attr:`cells`, :meth:`set_region` or a source) starts at 0, at rest."""
+        return self._backend.get_aux() if self.materials.has_aux else None
+
+    @aux.setter
+    def aux(self, aux: np.ndarray) -> None:
+        self._backend.set_aux(check_aux(aux, self.shape, self.materials.has_aux))
         self._changed()
 
     def get_region(self, region: tuple[slice, slice, slice]) -> np.ndarray:
@@ -199,6 +221,19 @@ def counts(cells: np.ndarray, materials: MaterialTable) -> dict[str, int]:
     """Cells of each material of ``materials`` in ``cells``, by name."""
     tally = material_counts(cells)
     return {m.name: int(tally[i]) for i, m in enumerate(materials)}
+
+
+def check_aux(aux: object, shape: tuple[int, ...], has_aux: bool) -> np.ndarray:
+    """``aux`` as aux bytes of a grid of ``shape``, or raise naming what is wrong."""
+    if not has_aux:
+        raise InputError("this material table has no aux bytes (only a table with momentum has)")
+    aux = np.asarray(aux)
+    if aux.dtype != AUX_DTYPE or aux.shape != tuple(shape):
+        raise InputError(
+            f"aux must be a uint8 array of the grid's shape {tuple(shape)}, "
+            f"got {aux.dtype} {aux.shape}"
+        )
+    return aux
 
 
 def check_seed(seed: object) -> None:

@@ -15,6 +15,32 @@ The block step, for the blocks of partition offset ``offset(t)``:
    threshold, gather the logical cells through the entry's permutation;
 6. put the cells back in physical order and strip the padding.
 
+With momentum (``MaterialTable.momentum``), each cell carries an aux byte (:data:`~grainfall.
+core.AUX_DTYPE`) beside it, which every move (of a block step or of a pass) takes with it; the
+reference keeps a cell and its aux byte as one ``uint16`` (:func:`~grainfall.core.widen`),
+so a move is one assignment. A mover's (``Rules.momentum``: grains and liquids) aux byte is its
+fall (:func:`~grainfall.core.fall_state`): age ``a`` and balance ``b``, with ``g0 =
+FALL_GAIN[a]`` and ``g1 = FALL_GAIN[min(a + 1, FALL_AGE_MAX)]``. In step 5 every block first
+*falls*, for each mover in its upper half:
+
+* over a cell it sinks into, it is *falling*: owed ``o = b + g0``, it is *free* when ``o >= 1``,
+  or ``o == 0`` and ``g1 == 1`` (it would be owed a cell next step, when it will lie in a
+  block's lower half and cannot fall: it moves a cell ahead instead); then it ages one step
+  (``a + 1``, at most ``FALL_AGE_MAX``) with balance ``o``. Otherwise it is *held*: the look-up
+  sees it as a solid, so it stays, and it ages the two steps until it can fall again, balance
+  ``o + g1``;
+* over a mover that is falling too (age ``a'`` above 0), it is *carried*: it stays, pushes
+  the cell under it on (that one's age becomes ``max(a, a')``), and ages two steps from that
+  age, balance ``min(o + g1, 1)``: a column falls as one, as fast as its fastest cell;
+* over anything else it has landed: age and balance 0.
+
+The block then looks up its entry with its held cells as solids; its cells move with their
+falls, and a mover that the permutation takes from the upper half of the block to the lower
+spends a cell of its balance (a byte keeps it clipped to -1..1; the movers' lower cells and
+every other cell keep their bytes as they were). So a cell released at rest waits 12 steps,
+then falls ``a**2 // (2 * FALL_AGE_MAX)`` cells by age ``a``, give or take one, and from age
+``FALL_AGE_MAX`` one cell per step.
+
 The levelling pass gives liquids hydrostatics, which no rule inside a 2x2x2 block can: a
 column released in a tank spreads to a level surface, and water in a U-tube stands at one
 height on both sides. For each fluid of ``rules.levelling`` in turn (by id), on the grid as the
@@ -51,6 +77,8 @@ import numpy as np
 from scipy import ndimage
 
 from ..core import (
+    FALL_AGE_MAX,
+    FALL_GAIN,
     INVERSE_SYMMETRIES,
     MATERIAL_MASK,
     PERM_MASK,
@@ -60,21 +88,29 @@ from ..core import (
     block_hash,
     cell_hash,
     class_places,
+    fall_byte,
+    fall_state,
     jet_pushed,
     level_key,
     levels_after,
     offset,
+    split,
+    widen,
 )
 from ..rules import Levelling, Rules
 from . import sliding
 from .base import Backend, block_layer_origin
 
 _CELLS = np.arange(8)
+_UPPER = _CELLS >= 4
+_BELOW = np.where(_UPPER, _CELLS - 4, _CELLS)  # the cell under an upper cell
+_UPPER_OF = np.where(_UPPER, _CELLS, _CELLS + 4)  # the cell over a lower cell
 _FACES = ndimage.generate_binary_structure(3, 1)  # 6-connectivity
 
 
 def step(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
-    """Step ``t`` of ``cells`` (``uint8``, ``(nz, ny, nx)``); returns a new array."""
+    """Step ``t`` of ``cells`` (``uint8``, ``(nz, ny, nx)``; with momentum, ``uint16`` from
+    :func:`~grainfall.core.widen`); returns a new array."""
     cells = block_step(cells, rules, t, seed)
     return passes(cells, rules, t, seed) if levels_after(t) else cells
 
@@ -99,17 +135,51 @@ def block_step(
     random_byte = (h >> 8) & 0xFF
 
     logical = np.take_along_axis(blocks, SYMMETRIES[symmetry], axis=1)
-    index = ((logical & MATERIAL_MASK).astype(np.int64) * rules.radix**_CELLS).sum(axis=1)
-    entry = rules.table[index]
-    src = ((entry[:, None] & PERM_MASK) >> (3 * _CELLS).astype(np.uint32)) & 7
-    moved = np.take_along_axis(logical, src.astype(np.int64), axis=1)
-    accepted = random_byte >= (entry >> THRESHOLD_SHIFT)
-    logical = np.where(accepted[:, None], moved, logical)
+    material = (logical & MATERIAL_MASK).astype(np.int64)
+    if rules.momentum is not None:
+        age, balance, held = _fall(logical, material, rules)
+        material = np.where(held, SOLID_ID, material)  # what the look-up sees
+    entry = rules.table[(material * rules.radix**_CELLS).sum(axis=1)]
+    src = (((entry[:, None] & PERM_MASK) >> (3 * _CELLS).astype(np.uint32)) & 7).astype(np.int64)
+    accepted = (random_byte >= (entry >> THRESHOLD_SHIFT))[:, None]
+    logical = np.where(accepted, np.take_along_axis(logical, src, axis=1), logical)
+    if rules.momentum is not None:
+        age, balance = (np.where(accepted, np.take_along_axis(a, src, axis=1), a)
+                        for a in (age, balance))  # fmt: skip
+        balance = balance - (accepted & ~_UPPER & (src >= 4))  # came down: a cell spent
+        mover = rules.momentum.movers[logical & MATERIAL_MASK]
+        falls = np.where(mover, fall_byte(age, balance), logical >> 8)
+        logical = (logical & 0xFF) | (falls << 8).astype(np.uint16)
     physical = np.take_along_axis(logical, INVERSE_SYMMETRIES[symmetry], axis=1)
 
     out = physical.reshape(bz, by, bx, 2, 2, 2).transpose(0, 3, 1, 4, 2, 5)
     out = out.reshape(padded.shape)
     return np.ascontiguousarray(out[o[0] : o[0] + nz, o[1] : o[1] + ny, o[2] : o[2] + nx])
+
+
+def _fall(logical, material, rules: Rules):
+    """The fall of momentum (module docstring) in blocks of ``logical`` cells (``uint16``,
+    ``(blocks, 8)``, aux bytes high) of ``material`` ids: ``(age, balance, held)``, each
+    ``(blocks, 8)``, the cells' falls after it (meaningful for movers) and the held cells."""
+    momentum = rules.momentum
+    age, balance = fall_state((logical >> 8).astype(np.int64))
+    owed = balance + FALL_GAIN[age]
+    then = FALL_GAIN[np.minimum(age + 1, FALL_AGE_MAX)]
+    upper = _UPPER & momentum.movers[material]
+    below = material[:, _BELOW]
+    falling = upper & momentum.sinks_into[material, below]
+    free = falling & ((owed >= 1) | ((owed == 0) & (then == 1)))
+    held = falling & ~free
+    carried = upper & ~falling & momentum.movers[below] & (age[:, _BELOW] > 0)
+    pushed = np.where(carried, np.maximum(age, age[:, _BELOW]), 0)[:, _UPPER_OF]
+    age = np.where(~_UPPER & (pushed > 0), np.maximum(age, pushed), age)  # the carriers' lows
+    once = np.minimum(age + 1, FALL_AGE_MAX)
+    twice = np.minimum(np.where(carried, age[:, _BELOW], age) + 2, FALL_AGE_MAX)
+    age = np.select([free, held | carried, upper], [once, twice, 0], age)
+    balance = np.select(
+        [free, held, carried, upper], [owed, owed + then, np.minimum(owed + then, 1), 0], balance
+    )
+    return age, balance, held
 
 
 def passes(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
@@ -206,6 +276,7 @@ class ReferenceBackend(Backend):
     """Plain numpy, one step at a time; slow, exact, and the definition of exact."""
 
     name = "reference"
+    carries_aux = True
 
     @classmethod
     def probe(cls, automatic: bool = False) -> str:
@@ -216,6 +287,8 @@ class ReferenceBackend(Backend):
     ) -> None:
         self._jz_origin = block_layer_origin(z_origin)
         self._rules = rules
+        # with momentum, each cell and its aux byte as one uint16 (widen): moves carry both
+        self._cells = np.zeros(cells.shape, np.uint16 if rules.momentum else np.uint8)
         self.set_cells(cells)
 
     def run_blocks(self, t: int, n: int, seed: int) -> None:
@@ -226,15 +299,28 @@ class ReferenceBackend(Backend):
         self._cells = passes(self._cells, self._rules, t, seed)
 
     def get_cells(self) -> np.ndarray:
-        return self._cells.copy()
+        return (self._cells & 0xFF).astype(np.uint8)
 
     def set_cells(self, cells: np.ndarray) -> None:
-        self._cells = cells.copy()
+        self.set_region((slice(None),) * 3, cells)
         self._note_written(cells, whole=True)
 
+    def get_aux(self) -> np.ndarray:
+        if self._rules.momentum is None:
+            return super().get_aux()
+        return split(self._cells)[1]
+
+    def set_aux(self, aux: np.ndarray) -> None:
+        if self._rules.momentum is None:
+            super().set_aux(aux)
+        self._cells = widen(self.get_cells(), aux)
+
     def get_region(self, region):
-        return self._cells[region].copy()
+        return (self._cells[region] & 0xFF).astype(np.uint8)
 
     def set_region(self, region, values):
-        self._cells[region] = values
+        # a cell written anew starts with aux 0 (at rest); one written unchanged keeps it
+        old = self._cells[region]
+        kept = np.where((old & 0xFF) == values, old, 0)
+        self._cells[region] = (kept & ~np.uint16(0xFF)) | values
         self._note_written(np.asarray(values), whole=False)

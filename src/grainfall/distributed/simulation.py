@@ -10,6 +10,7 @@ import numpy as np
 from .. import backends, rules
 from ..backends.base import check_region
 from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after, stretch_end, stretches
+from ..errors import InputError
 from ..materials import MaterialTable, default
 from ..simulation import check_count, check_seed, counts
 from ..sources import Source
@@ -64,6 +65,11 @@ class DistributedSimulation:
         comm=None,
         unit: int = UNIT,
     ) -> None:
+        if materials is not None and materials.has_aux:
+            raise InputError(
+                "a distributed run does not step momentum's aux bytes yet: run a table with "
+                "momentum in one process (backend 'cpu' or 'cuda')"
+            )
         if comm is None:
             from mpi4py import MPI
 
