@@ -13,8 +13,18 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..core import IDENTITY, OFFSETS, SOLID_ID, SYMMETRIES, THRESHOLD_SHIFT, padded_shape
-from ..rules import Rules
+from ..core import (
+    FALL_AGE_MAX,
+    FALL_AGES,
+    FALL_GAIN,
+    IDENTITY,
+    OFFSETS,
+    SOLID_ID,
+    SYMMETRIES,
+    THRESHOLD_SHIFT,
+    padded_shape,
+)
+from ..rules import Momentum, Rules
 from . import cores, host_passes
 from .base import Backend, block_layer_origin, region_corners
 from .bricks import BRICK, BRICK_SHIFT, CALM_STEPS, brick_counts, bricks_box, bricks_of
@@ -28,17 +38,22 @@ ALL_AWAKE = 2  # a row of bricks along x with every brick awake (1: some)
 
 @numba.njit(cache=True, inline="always")
 def _step_blocks(
-    rows, words, x_first, jx_lo, jx_hi, ky, v, table, symmetries, weights, marks, x_last
+    rows, words, x_first, jx_lo, jx_hi, ky, v, table, symmetries, weights, marks, x_last, fall
 ):
     """Step blocks ``jx_lo .. jx_hi - 1`` of one block row.
 
     ``rows`` and ``words`` are the row's 4 grid rows ``(z, y), (z, y+1), (z+1, y),
     (z+1, y+1)`` as uint8 cells and as int64 words; ``v`` is scratch for 8 cells. Where
     ``marks`` (uint8, one per brick along x) is not empty, a block that changes marks the
-    bricks along x that its cells lie in (``x_last``: the grid's nx).
+    bricks along x that its cells lie in (``x_last``: the grid's nx). ``fall``
+    (:func:`_fall_rows`): the same rows of the aux bytes and what momentum needs, or empty
+    rows for a table without momentum.
     """
     row0, row1, row2, row3 = rows
     word0, word1, word2, word3 = words
+    aux_rows, aux_words, va, fa, fb, scratch, movers, sinks, gain = fall
+    aux0, aux1, aux2, aux3 = aux_rows
+    has_aux = aux0.size > 0
     jx = jx_lo
     checked_word, uniform_word = -1, False
     while jx < jx_hi:
@@ -50,14 +65,19 @@ def _step_blocks(
             uniform_word = (
                 a == word1[w] and a == word2[w] and a == word3[w] and a == (a & 0xFF) * _REPEAT_BYTE
             )
+            if has_aux and uniform_word:  # and no fall to end in it
+                uniform_word = (
+                    aux_words[0][w] | aux_words[1][w] | aux_words[2][w] | aux_words[3][w]
+                ) == 0
         if uniform_word:
             if x <= 8 * w + 6:
                 jx = (8 * w + 8 - x_first) // 2  # first block that reaches the next word
                 continue
             b = row0[x]
             if row0[x + 1] == b and row1[x + 1] == b and row2[x + 1] == b and row3[x + 1] == b:
-                jx += 1
-                continue
+                if not has_aux or (aux0[x + 1] | aux1[x + 1] | aux2[x + 1] | aux3[x + 1]) == 0:
+                    jx += 1
+                    continue
         v[0], v[1], v[2], v[3] = row0[x], row0[x + 1], row1[x], row1[x + 1]
         v[4], v[5], v[6], v[7] = row2[x], row2[x + 1], row3[x], row3[x + 1]
         b = v[0]
@@ -69,14 +89,20 @@ def _step_blocks(
             and v[5] == b
             and v[6] == b
             and v[7] == b
+            and not (has_aux and movers[b & 7])  # a uniform block of movers may end falls
         ):
             jx += 1
             continue
         h = _mix32(ky ^ jx)
         s = h & 7
+        held = 0
+        if has_aux:
+            va[0], va[1], va[2], va[3] = aux0[x], aux0[x + 1], aux1[x], aux1[x + 1]
+            va[4], va[5], va[6], va[7] = aux2[x], aux2[x + 1], aux3[x], aux3[x + 1]
+            held = _age_falls(v, va, fa, fb, movers, sinks, gain)
         index = 0
         for p in range(8):
-            index += (v[p] & 7) * weights[s, p]
+            index += (SOLID_ID if (held >> p) & 1 else v[p] & 7) * weights[s, p]
         entry = np.int64(table[index])
         if entry != IDENTITY and ((h >> 8) & 0xFF) >= (entry >> THRESHOLD_SHIFT):
             sym = symmetries[s]
@@ -88,6 +114,9 @@ def _step_blocks(
             o5 = v[sym[(entry >> 15) & 7]]
             o6 = v[sym[(entry >> 18) & 7]]
             o7 = v[sym[(entry >> 21) & 7]]
+            if has_aux:
+                _permute_falls(fa, fb, entry, sym, scratch)
+                _permute_cells(va, entry, sym)
             # logical cell c goes to physical cell sym[c]
             v[sym[0]], v[sym[1]], v[sym[2]], v[sym[3]] = o0, o1, o2, o3
             v[sym[4]], v[sym[5]], v[sym[6]], v[sym[7]] = o4, o5, o6, o7
@@ -96,18 +125,92 @@ def _step_blocks(
             if marks.size:  # the bricks of its cells: interior x - 1 and x
                 marks[max(x - 1, 0) >> BRICK_SHIFT] = 1
                 marks[min(x, x_last - 1) >> BRICK_SHIFT] = 1
+        if has_aux:
+            _store_falls(v, va, fa, fb, movers)
+            if marks.size and (
+                aux0[x] != va[0] or aux0[x + 1] != va[1] or aux1[x] != va[2]
+                or aux1[x + 1] != va[3] or aux2[x] != va[4] or aux2[x + 1] != va[5]
+                or aux3[x] != va[6] or aux3[x + 1] != va[7]
+            ):  # fmt: skip
+                marks[max(x - 1, 0) >> BRICK_SHIFT] = 1  # a fall changed: its bricks stay awake
+                marks[min(x, x_last - 1) >> BRICK_SHIFT] = 1
+            aux0[x], aux0[x + 1], aux1[x], aux1[x + 1] = va[0], va[1], va[2], va[3]
+            aux2[x], aux2[x + 1], aux3[x], aux3[x + 1] = va[4], va[5], va[6], va[7]
         jx += 1
 
 
+@numba.njit(cache=True, inline="always")
+def _age_falls(v, va, fa, fb, movers, sinks, gain):
+    """The fall of momentum (:mod:`grainfall.backends.reference`) in one block (cells ``v``,
+    aux bytes ``va``, physical order): the falls after it in ``fa`` (age) and ``fb``
+    (balance); returns the held cells as a bit mask by physical cell."""
+    for p in range(8):
+        code = min(va[p] // FALL_AGES, 2)
+        fa[p], fb[p] = va[p] % FALL_AGES, -1 if code == 2 else code
+    held = 0
+    for p in range(4, 8):
+        m = v[p] & 7
+        if not movers[m]:
+            continue
+        age, under = fa[p], v[p - 4] & 7
+        owed = fb[p] + gain[age]
+        then = gain[min(age + 1, FALL_AGE_MAX)]
+        if sinks[m, under] and (owed >= 1 or (owed == 0 and then == 1)):
+            fa[p], fb[p] = min(age + 1, FALL_AGE_MAX), owed  # free
+        elif sinks[m, under]:
+            fa[p], fb[p] = min(age + 2, FALL_AGE_MAX), owed + then
+            held |= 1 << p
+        elif movers[under] and fa[p - 4] > 0:
+            fa[p - 4] = max(age, fa[p - 4])  # carried: the faster pushes the slower on
+            fa[p], fb[p] = min(fa[p - 4] + 2, FALL_AGE_MAX), min(owed + then, 1)
+        else:
+            fa[p], fb[p] = 0, 0  # landed
+    return held
+
+
+@numba.njit(cache=True, inline="always")
+def _permute_falls(fa, fb, entry, sym, moved):
+    """Move the falls ``fa``, ``fb`` of a block as ``entry`` moves its cells (logical cell
+    ``c`` from ``sym[src(c)]`` to ``sym[c]``); a cell taken from the upper half of the block to
+    the lower spends a cell of its balance. ``moved``: int64 scratch of 16."""
+    for c in range(8):
+        src = (entry >> (3 * c)) & 7
+        moved[c], moved[8 + c] = fa[sym[src]], fb[sym[src]] - (c < 4 and src >= 4)
+    for c in range(8):
+        fa[sym[c]], fb[sym[c]] = moved[c], moved[8 + c]
+
+
+@numba.njit(cache=True, inline="always")
+def _permute_cells(va, entry, sym):
+    """Move the aux bytes ``va`` of a block as ``entry`` moves its cells."""
+    a0, a1 = va[sym[(entry >> 0) & 7]], va[sym[(entry >> 3) & 7]]
+    a2, a3 = va[sym[(entry >> 6) & 7]], va[sym[(entry >> 9) & 7]]
+    a4, a5 = va[sym[(entry >> 12) & 7]], va[sym[(entry >> 15) & 7]]
+    a6, a7 = va[sym[(entry >> 18) & 7]], va[sym[(entry >> 21) & 7]]
+    va[sym[0]], va[sym[1]], va[sym[2]], va[sym[3]] = a0, a1, a2, a3
+    va[sym[4]], va[sym[5]], va[sym[6]], va[sym[7]] = a4, a5, a6, a7
+
+
+@numba.njit(cache=True, inline="always")
+def _store_falls(v, va, fa, fb, movers):
+    """The aux bytes ``va`` of a block's cells ``v`` after its step: a mover's fall
+    (:func:`grainfall.core.fall_byte`), every other cell's byte as it came."""
+    for p in range(8):
+        if movers[v[p] & 7]:
+            b = min(max(fb[p], -1), 1)
+            va[p] = fa[p] + FALL_AGES * (2 if b < 0 else b)
+
+
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights, offsets):
+def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights, offsets, falls):
     """Advance the padded ``grid`` (uint8, (nz+2, ny+2, nxp)) by ``n`` steps from ``t0``,
     stepping every block.
 
     ``jz_origin``: the block layer, in the whole grid, of block layer 0 here (a part of a
     distributed run). ``words`` is the same memory viewed as int64 rows (int64, not uint64:
     numba turns mixed int64/uint64 arithmetic into floats); ``weights[s, p]`` is the
-    base-radix weight of physical cell ``p`` under symmetry ``s``.
+    base-radix weight of physical cell ``p`` under symmetry ``s``; ``falls``: the aux bytes
+    and momentum's tables (:func:`_fall_rows`).
     """
     nz, ny, nx = shape[0], shape[1], shape[2]
     no_marks = np.empty(0, dtype=np.uint8)
@@ -123,9 +226,27 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
             rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
             row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
             v = np.empty(8, dtype=np.uint8)
-            _step_blocks(
-                rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights, no_marks, nx
-            )
+            fall = _fall_rows(falls, z, y)
+            _step_blocks(rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
+                         no_marks, nx, fall)  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _fall_rows(falls, z, y):
+    """What :func:`_step_blocks` needs of momentum for the block row of padded rows ``(z,
+    y)`` to ``(z + 1, y + 1)``: ``falls`` is ``(aux, aux_words, movers, sinks, gain)``, the
+    padded aux bytes (uint8, the grid's shape, or empty without momentum) and their int64
+    view, ``Momentum.movers``, ``Momentum.sinks_into`` and ``FALL_GAIN``."""
+    aux, aux_words, movers, sinks, gain = falls
+    va = np.empty(8, dtype=np.uint8)
+    fa, fb, scratch = np.empty(8, np.int64), np.empty(8, np.int64), np.empty(16, np.int64)
+    if aux.size == 0:
+        empty, no_words = aux.ravel(), aux_words.ravel()
+        no_rows = (no_words, no_words, no_words, no_words)
+        return (empty, empty, empty, empty), no_rows, va, fa, fb, scratch, movers, sinks, gain
+    rows = (aux[z, y], aux[z, y + 1], aux[z + 1, y], aux[z + 1, y + 1])
+    words = (aux_words[z, y], aux_words[z, y + 1], aux_words[z + 1, y], aux_words[z + 1, y + 1])
+    return rows, words, va, fa, fb, scratch, movers, sinks, gain
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
@@ -141,6 +262,7 @@ def _run_sparse(
     symmetries,
     weights,
     offsets,
+    falls,
     quiet,
     bricks,
     n_awake,
@@ -191,8 +313,9 @@ def _run_sparse(
                 rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
                 row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
                 bricks_rows = (bza, bzb, bya, byb)
+                fall = _fall_rows(falls, z, y)
                 _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights,
-                                 row_marks, nx, awake, row_awake, bricks_rows)  # fmt: skip
+                                 row_marks, nx, awake, row_awake, bricks_rows, fall)  # fmt: skip
                 _mark_bricks(marks, row_marked, row_marks, bricks_rows)
         n_awake = 0
         changed_here = 0
@@ -200,7 +323,8 @@ def _run_sparse(
             bz, by = r // nbry, r % nbry
             if row_awake[bz, by] | row_marked[bz, by]:
                 row_marked[bz, by] = 0
-                woken, row_any = _settle_brick_row(grid, shape, bz, by, bricks, quiet, weights[0])
+                woken, row_any = _settle_brick_row(grid, shape, bz, by, bricks, quiet, weights[0],
+                                                   falls)  # fmt: skip
                 row_awake[bz, by] = ALL_AWAKE if row_any == nbrx else min(row_any, 1)
                 n_awake += row_any
                 changed_here += woken
@@ -211,7 +335,7 @@ def _run_sparse(
 
 @numba.njit(cache=True, inline="always")
 def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights, row_marks,
-                     nx, awake, row_awake, bricks_rows):  # fmt: skip
+                     nx, awake, row_awake, bricks_rows, fall):  # fmt: skip
     """Step the blocks of one block row that have a cell in an awake brick: runs of bricks
     along x awake in the block row's brick rows ``bricks_rows`` (``(bza, bzb, bya, byb)``;
     with ``ox = 1`` blocks straddle bricks, so a run takes one more block), or the whole row
@@ -222,7 +346,7 @@ def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights
     full |= row_awake[bzb, bya] == ALL_AWAKE or row_awake[bzb, byb] == ALL_AWAKE
     if full:
         _step_blocks(rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
-                     row_marks, nx)  # fmt: skip
+                     row_marks, nx, fall)  # fmt: skip
         return
     bx = 0
     while bx < nbrx:
@@ -236,7 +360,7 @@ def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights
             end += 1
         lo, hi = bx * (BRICK // 2), min(nbx, end * (BRICK // 2) + ox)
         _step_blocks(rows, row_words, 1 - ox, lo, hi, ky, v, table, symmetries, weights,
-                     row_marks, nx)  # fmt: skip
+                     row_marks, nx, fall)  # fmt: skip
         bx = end
 
 
@@ -256,10 +380,11 @@ def _mark_bricks(marks, row_marked, row_marks, bricks_rows):
 
 
 @numba.njit(cache=True)
-def _settle_brick_row(grid, shape, bz, by, bricks, quiet, quiet_weight):
+def _settle_brick_row(grid, shape, bz, by, bricks, quiet, quiet_weight, falls):
     """After a step, the bricks of brick row ``(bz, by)``: a marked brick wakes, an awake one
-    unmarked for ``CALM_STEPS`` steps is checked and sleeps if quiet. Returns ``(woken, awake)``:
-    the bricks marked, the bricks awake after it."""
+    unmarked for ``CALM_STEPS`` steps is checked and sleeps if quiet (and, with momentum, none
+    of its movers keeps a fall). Returns ``(woken, awake)``: the bricks marked, the bricks
+    awake after it."""
     awake, calm, marks = bricks[0], bricks[1], bricks[2]
     woken = row_any = 0
     for bx in range(awake.shape[2]):
@@ -271,7 +396,9 @@ def _settle_brick_row(grid, shape, bz, by, bricks, quiet, quiet_weight):
         elif awake[bz, by, bx]:
             calm[bz, by, bx] += 1
             if calm[bz, by, bx] >= CALM_STEPS:
-                if _brick_is_quiet(grid, shape, bz, by, bx, quiet, quiet_weight):
+                if _brick_is_quiet(grid, shape, bz, by, bx, quiet, quiet_weight) and not (
+                    _brick_falls(grid, shape, bz, by, bx, falls)
+                ):
                     awake[bz, by, bx] = 0
                 else:
                     calm[bz, by, bx] = 0
@@ -306,6 +433,21 @@ def _brick_is_quiet(grid, shape, bz, by, bx, quiet, place):
     return True
 
 
+@numba.njit(cache=True)
+def _brick_falls(grid, shape, bz, by, bx, falls):
+    """Whether a mover in brick ``(bz, by, bx)`` keeps a fall (aux not 0): a block step may
+    still change it, though no cell moves (``falls``: :func:`_fall_rows`)."""
+    aux, movers = falls[0], falls[2]
+    if aux.size == 0:
+        return False
+    for z in range(bz * BRICK + 1, min(bz * BRICK + BRICK, shape[0]) + 1):
+        for y in range(by * BRICK + 1, min(by * BRICK + BRICK, shape[1]) + 1):
+            for x in range(bx * BRICK + 1, min(bx * BRICK + BRICK, shape[2]) + 1):
+                if aux[z, y, x] and movers[grid[z, y, x] & 7]:
+                    return True
+    return False
+
+
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _copy_interior(grid, out):
     """``out[:] = grid[1:-1, 1:-1, 1:nx+1]``, on the worker threads that just stepped (a numpy
@@ -320,6 +462,7 @@ class CpuBackend(Backend):
     """numba on every core of this machine; with ``sparse``, settled regions sleep."""
 
     name = "cpu"
+    carries_aux = True
 
     @classmethod
     def probe(cls, automatic: bool = False) -> str:
@@ -334,6 +477,16 @@ class CpuBackend(Backend):
         self._words = self._grid.view(np.int64)
         self._rules = rules
         self._weights = rules.weights
+        # with momentum, the aux bytes in a grid of their own, padded alike (0 outside)
+        self._aux = np.zeros(self._grid.shape if rules.momentum else (0, 0, 0), np.uint8)
+        momentum = rules.momentum or Momentum(np.zeros(8, np.bool_), np.zeros((8, 8), np.bool_))
+        self._falls = (
+            self._aux,
+            self._aux.view(np.int64),
+            momentum.movers,
+            momentum.sinks_into,
+            FALL_GAIN,
+        )
         self.sparse = sparse
         if sparse:
             self._quiet = rules.quiet
@@ -362,7 +515,7 @@ class CpuBackend(Backend):
     def run_blocks(self, t: int, n: int, seed: int) -> None:
         numba.set_num_threads(cores.share().threads())
         args = (self._grid, self._words, self._shape, self._jz_origin, t, n, seed)
-        args += (self._rules.table, SYMMETRIES, self._weights, _OFFSETS)
+        args += (self._rules.table, SYMMETRIES, self._weights, _OFFSETS, self._falls)
         if not self.sparse:
             _run(*args)
             return
@@ -379,15 +532,19 @@ class CpuBackend(Backend):
             return
         numba.set_num_threads(cores.share().threads())
         awake = self._bricks[0] if self.sparse else None
-        result = host_passes.run(self._interior(), self._rules, t, seed, awake, self.pass_materials)
+        aux = self._interior(self._aux) if self._aux.size else None
+        result = host_passes.run(
+            self._interior(), self._rules, t, seed, awake, self.pass_materials, aux
+        )
         if self.sparse:
             if result.moved.size:
                 self._wake(bricks_of(result.moved))
             self._pass_settled = result.settled
 
-    def _interior(self) -> np.ndarray:
+    def _interior(self, grid: np.ndarray | None = None) -> np.ndarray:
+        """The grid's cells (or those of ``grid``, padded alike) as a view."""
         nz, ny, nx = self._shape
-        return self._grid[1 : nz + 1, 1 : ny + 1, 1 : nx + 1]
+        return (self._grid if grid is None else grid)[1 : nz + 1, 1 : ny + 1, 1 : nx + 1]
 
     def _wake(self, bricks) -> None:
         """Wake ``bricks`` (an index into the brick grid) after their cells were written."""
@@ -402,16 +559,34 @@ class CpuBackend(Backend):
         return out
 
     def set_cells(self, cells: np.ndarray) -> None:
-        self._interior()[...] = cells
+        self._write(..., cells)
         self._note_written(cells, whole=True)
         if self.sparse:
             self._wake(...)  # every brick
+
+    def get_aux(self) -> np.ndarray:
+        if not self._aux.size:
+            return super().get_aux()
+        return self._interior(self._aux).copy()
+
+    def set_aux(self, aux: np.ndarray) -> None:
+        if not self._aux.size:
+            super().set_aux(aux)
+        self._interior(self._aux)[...] = aux
+        if self.sparse:
+            self._wake(...)
+
+    def _write(self, region, values) -> None:
+        """Write cells; a cell written anew starts with aux 0 (at rest)."""
+        if self._aux.size:
+            self._interior(self._aux)[region][self._interior()[region] != values] = 0
+        self._interior()[region] = values
 
     def get_region(self, region):
         return self._interior()[region].copy()
 
     def set_region(self, region, values):
-        self._interior()[region] = values
+        self._write(region, values)
         self._note_written(np.asarray(values), whole=False)
         corners = region_corners(self._shape, region)
         if self.sparse and corners:

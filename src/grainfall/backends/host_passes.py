@@ -43,6 +43,7 @@ def run(
     seed: int,
     awake: np.ndarray | None = None,
     present: Collection[int] | None = None,
+    aux: np.ndarray | None = None,
 ) -> PassResult:
     """The passes after step ``t`` on ``view`` (uint8, (nz, ny, nx)), in place: the levelling
     pass of each fluid (:mod:`grainfall.backends.levelling`), then the sliding pass
@@ -53,7 +54,8 @@ def run(
     brick_counts` of the grid), which spares the sliding pass the grains far from them; None
     looks at every grain. ``present``: the ids of the materials the grid holds, where the
     caller knows them (a pass over a material that is absent is skipped). The result is the
-    same.
+    same. ``aux``: the cells' aux bytes (``uint8``, ``view``'s shape, or a view of them), which
+    the moves carry with their cells (momentum).
     """
     if present is not None:
         rules = dataclasses.replace(
@@ -71,13 +73,15 @@ def run(
             target, np.int64(fluid.material), fluid.displaces, np.int64(key)
         )
         settled &= not live
+        if aux is not None:  # the pairs of cells swapped, in order
+            sliding.swap_pairs(aux[::-1] if fluid.rises else aux, flat[0::2], flat[1::2])
         z, y, x = np.unravel_index(flat, (nz, ny, nx))
         moved.append(np.stack([nz - 1 - z if fluid.rises else z, y, x], axis=1))
     if awake is not None and rules.sliding:  # the grains beside the fluids' moves look again
         awake = awake.copy()
         for cells in moved:
             awake[bricks_of(cells)] = 1
-    slid = sliding.fast_slide(view, rules, t, seed, awake)  # the grains with an angle of repose
+    slid = sliding.fast_slide(view, rules, t, seed, awake, aux)  # grains with an angle of repose
     settled &= not slid.size
     cells = np.concatenate([*moved, slid])
     return PassResult(cells.astype(np.int64, copy=False), settled)

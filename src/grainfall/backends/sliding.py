@@ -63,7 +63,12 @@ def slide(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
 
 
 def fast_slide(
-    cells: np.ndarray, rules: Rules, t: int, seed: int, awake: np.ndarray | None = None
+    cells: np.ndarray,
+    rules: Rules,
+    t: int,
+    seed: int,
+    awake: np.ndarray | None = None,
+    aux: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`slide`, with the moves found by a numba kernel; ``cells`` may be a strided view
     (a padded grid's interior).
@@ -73,7 +78,8 @@ def fast_slide(
     bricks of the levelling pass's moves set), or None to look at every grain. A grain whose
     neighbourhood (:func:`reach`) holds no such brick was stable at the last pass and nothing
     it reads changed since, so it is not looked at; the result is the same. ``awake`` is
-    updated with the bricks of each material's moves, for the next material.
+    updated with the bricks of each material's moves, for the next material. ``aux``: the
+    cells' aux bytes (``cells``' shape), which the moves carry with their grains, or None.
     """
     key = slide_key(t, seed)
     floor = np.zeros(cells.shape[1:], dtype=np.uint8)
@@ -84,7 +90,7 @@ def fast_slide(
             below, beside = reach(sliding)
             near = _near(awake, -(-below // BRICK), -(-beside // BRICK))
         grains, targets, hashes = moves(cells, floor, sliding, key, 0, 0, near)
-        changed = fast_swap_winners(cells, grains, targets, hashes)
+        changed = fast_swap_winners(cells, grains, targets, hashes, aux)
         if awake is not None and changed.size:  # the next material looks beside these moves
             awake[bricks_of(changed)] = 1
         moved.append(changed)
@@ -273,14 +279,17 @@ def swap_winners(cells, grains, targets, hashes) -> np.ndarray:
     return np.concatenate([np.stack(a, axis=1), np.stack(b, axis=1)]).astype(np.int64)
 
 
-def fast_swap_winners(cells, grains, targets, hashes) -> np.ndarray:
-    """:func:`swap_winners` in numba; ``cells`` may be a strided view."""
+def fast_swap_winners(cells, grains, targets, hashes, aux=None) -> np.ndarray:
+    """:func:`swap_winners` in numba; ``cells`` may be a strided view; ``aux``: the cells' aux
+    bytes (their shape), swapped with them, or None."""
     moving = winners(grains, targets, hashes, cells.shape[1] * cells.shape[2], fast=True)
-    return _swap(cells, grains[moving], targets[moving])
+    if aux is not None:
+        swap_pairs(aux, grains[moving], targets[moving])
+    return swap_pairs(cells, grains[moving], targets[moving])
 
 
 @numba.njit(cache=True)
-def _swap(cells, grains, targets):
+def swap_pairs(cells, grains, targets):
     """Swap each of ``grains`` with its target (flat C-order indices into ``cells``, which may
     be a strided view); the cells changed, ``(2k, 3)`` (z, y, x): the grains', then the
     targets'."""
