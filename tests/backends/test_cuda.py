@@ -30,6 +30,22 @@ def test_the_backend_suite_passes_on_the_cuda_simulator():
     assert passed and int(passed.group(1)) >= 24, done.stdout[-2000:]  # not an empty selection
 
 
+def test_momentum_on_the_cuda_simulator():
+    """The aux bytes on the device (a uint16 grid) through the block steps and the device
+    passes: free fall, landing, writes, levelling, and the hourglass at a size the simulator
+    steps in time."""
+    env = {**os.environ, "NUMBA_ENABLE_CUDASIM": "1", "GRAINFALL_TEST_BACKENDS": "cuda",
+           "GRAINFALL_TEST_SCENE_SIZE": "10"}  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+         str(SUITE.with_name("test_momentum.py")), "-k", "not every_builtin_scene or hourglass"],
+        env=env, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+    passed = re.search(r"(\d+) passed", done.stdout)
+    assert passed and int(passed.group(1)) >= 7, done.stdout[-2000:]
+
+
 def _has_cuda() -> bool:
     try:
         backends.get("cuda").probe()

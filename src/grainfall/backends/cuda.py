@@ -13,6 +13,11 @@ on the device too (:mod:`grainfall.backends.cuda_passes`, the twin of the wgpu b
 ``passes.wgsl``), so steady stepping moves no cells between host and device (:attr:`traffic`
 counts what does); regions (sources, the brush) copy only the layers they span.
 
+With momentum (``MaterialTable.momentum``) the device grid is ``uint16``, a cell and its aux
+byte as one (as the reference keeps them), so that every kernel, the passes' included, moves
+the byte with its cell; the fall itself is the cpu backend's numba code, compiled for the
+device.
+
 ``backend="auto"`` prefers this backend on a machine with an NVIDIA GPU; the simulator is
 never chosen automatically.
 """
@@ -22,9 +27,9 @@ from __future__ import annotations
 import numpy as np
 from numba import config, cuda
 
-from ..core import IDENTITY, SOLID_ID, SYMMETRIES, THRESHOLD_SHIFT, offset, step_key
+from ..core import FALL_GAIN, IDENTITY, SOLID_ID, SYMMETRIES, THRESHOLD_SHIFT, offset, step_key
 from ..rules import Rules
-from . import hashing
+from . import cpu, hashing
 from .base import BackendUnavailable, block_layer_origin
 from .cuda_passes import CudaPasses
 from .layered import LayeredBackend
@@ -41,38 +46,64 @@ def _simulated() -> bool:
     return bool(config.ENABLE_CUDASIM)
 
 
-# the cpu kernels' mix32, compiled for the device from the same Python source
+# the cpu kernels' mix32 and fall, compiled for the device from the same Python source
 _mix32 = cuda.jit(device=True, inline=True)(hashing.mix32.py_func)
+_age_falls = cuda.jit(device=True, inline=True)(cpu._age_falls.py_func)
+_permute_falls = cuda.jit(device=True, inline=True)(cpu._permute_falls.py_func)
+_store_falls = cuda.jit(device=True, inline=True)(cpu._store_falls.py_func)
 
 
 @cuda.jit
-def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, weights):
+def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, weights, falls):
     """One step's blocks, one per thread: ``grid`` is the padded grid (uint8, (nz+2, ny+2,
-    nx+2)); ``weights[s, p]`` the base-radix weight of physical cell ``p`` under symmetry ``s``."""
+    nx+2); with momentum uint16, each cell's aux byte high); ``weights[s, p]`` the base-radix
+    weight of physical cell ``p`` under symmetry ``s``; ``falls``: ``Momentum.movers`` and
+    ``Momentum.sinks_into`` as uint8 (empty without momentum) and ``FALL_GAIN``."""
     jx, jy, jz = cuda.grid(3)
     if jx >= nbx or jy >= nby or jz >= nbz:
         return
+    movers, sinks, gain = falls
+    momentum = movers.size > 0
     z, y, x = 1 - oz + 2 * jz, 1 - oy + 2 * jy, 1 - ox + 2 * jx
-    v = cuda.local.array(8, dtype=np.uint8)
+    v = cuda.local.array(8, dtype=np.uint16)
     for c in range(8):
         v[c] = grid[z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)]
     same = True
     for c in range(1, 8):
         same = same and v[c] == v[0]
-    if same:
+    if same and not (momentum and v[0] >> 8 and movers[v[0] & 7]):  # no fall to end in it
         return
     h = _mix32(_mix32(_mix32(key ^ (jz + jz_origin)) ^ jy) ^ jx)
     s = h & 7
+    held = 0
+    cells = cuda.local.array(8, dtype=np.uint8)
+    va = cuda.local.array(8, dtype=np.uint8)
+    fa = cuda.local.array(8, dtype=np.int64)
+    fb = cuda.local.array(8, dtype=np.int64)
+    if momentum:
+        for p in range(8):
+            cells[p], va[p] = v[p] & 0xFF, v[p] >> 8
+        held = _age_falls(cells, va, fa, fb, movers, sinks, gain)
     index = 0
     for p in range(8):
-        index += (v[p] & 7) * weights[s, p]
+        index += (SOLID_ID if (held >> p) & 1 else v[p] & 7) * weights[s, p]
     entry = np.int64(table[index])
+    out = cuda.local.array(8, dtype=np.uint16)
     if entry == IDENTITY or ((h >> 8) & 0xFF) < (entry >> THRESHOLD_SHIFT):
-        return
-    out = cuda.local.array(8, dtype=np.uint8)
+        entry = IDENTITY  # nothing moves (but with momentum, falls may have changed)
+        if not momentum:
+            return
     for c in range(8):
         # logical cell c (physical symmetries[s, c]) receives logical cell src(c)
         out[symmetries[s, c]] = v[symmetries[s, (entry >> (3 * c)) & 7]]
+    if momentum:
+        moved = cuda.local.array(16, dtype=np.int64)
+        _permute_falls(fa, fb, entry, symmetries[s], moved)
+        for p in range(8):
+            cells[p], va[p] = out[p] & 0xFF, out[p] >> 8
+        _store_falls(cells, va, fa, fb, movers)
+        for p in range(8):
+            out[p] = cells[p] | (np.uint16(va[p]) << 8)
     for c in range(8):
         grid[z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)] = out[c]
 
@@ -81,6 +112,7 @@ class CudaBackend(LayeredBackend):
     """CUDA on an NVIDIA GPU (numba-cuda), or on its simulator for tests."""
 
     name = "cuda"
+    carries_aux = True
 
     @classmethod
     def probe(cls, automatic: bool = False) -> str:
@@ -108,7 +140,19 @@ class CudaBackend(LayeredBackend):
         nz, ny, nx = cells.shape
         self._shape = (nz, ny, nx)
         self._padded = (nz + 2, ny + 2, nx + 2)
-        self._grid = cuda.device_array(self._padded, dtype=np.uint8)
+        # with momentum a cell and its aux byte as one uint16 (the aux byte high)
+        self._dtype = np.uint16 if rules.momentum else np.uint8
+        self._grid = cuda.device_array(self._padded, dtype=self._dtype)
+        self._filled = False  # until set_cells
+        momentum = rules.momentum
+        movers, sinks = (
+            (momentum.movers, momentum.sinks_into) if momentum else (np.zeros(0), np.zeros((0, 0)))
+        )
+        self._falls = (
+            cuda.to_device(movers.astype(np.uint8)),
+            cuda.to_device(sinks.astype(np.uint8)),
+            cuda.to_device(FALL_GAIN),
+        )
         self._table = cuda.to_device(rules.table)
         self._symmetries = cuda.to_device(SYMMETRIES)
         self._weights = cuda.to_device(rules.weights)
@@ -130,7 +174,7 @@ class CudaBackend(LayeredBackend):
             _step[blocks, threads](
                 self._grid, counts[2], counts[1], counts[0], self._jz_origin, oz, oy, ox,
                 step_key(i, seed),
-                self._table, self._symmetries, self._weights,
+                self._table, self._symmetries, self._weights, self._falls,
             )  # fmt: skip
         cuda.synchronize()
 
@@ -144,25 +188,32 @@ class CudaBackend(LayeredBackend):
             self._passes.run(t, seed, self.pass_materials)
 
     def _read_layers(self, lo: int, hi: int) -> np.ndarray:
-        """Grid layers ``lo .. hi - 1`` (uint8, (k, ny, nx)) from the device."""
+        """Grid layers ``lo .. hi - 1`` (uint8, (k, ny, nx); uint16 with momentum) from the
+        device."""
         _, ny, nx = self._shape
         padded = self._grid[lo + 1 : hi + 1].copy_to_host()
         self.traffic.cells += padded.nbytes
         return padded[:, 1 : ny + 1, 1 : nx + 1]
 
     def _write_layers(self, layers: np.ndarray, z: int) -> None:
-        """Write grid layers ``z .. z + len(layers) - 1`` (uint8, (k, ny, nx)) to the device."""
+        """Write grid layers ``z .. z + len(layers) - 1`` (as :meth:`_read_layers` gives them)
+        to the device."""
         _, ny, nx = self._shape
-        padded = np.full((len(layers), *self._padded[1:]), SOLID_ID, dtype=np.uint8)
+        padded = np.full((len(layers), *self._padded[1:]), SOLID_ID, dtype=self._dtype)
         padded[:, 1 : ny + 1, 1 : nx + 1] = layers
         self._grid[z + 1 : z + 1 + len(layers)].copy_to_device(padded)
         self.traffic.cells += padded.nbytes
 
     def set_cells(self, cells: np.ndarray) -> None:
-        padded = np.full(self._padded, SOLID_ID, dtype=np.uint8)
+        padded = np.full(self._padded, SOLID_ID, dtype=self._dtype)
         nz, ny, nx = self._shape
-        padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
+        interior = (slice(1, nz + 1), slice(1, ny + 1), slice(1, nx + 1))
+        if self._dtype == np.uint16 and self._filled:  # a cell written unchanged keeps its
+            old = self._read_layers(0, nz)  # aux byte, one written anew starts at rest
+            cells = np.where((old & 0xFF) == cells, old, cells)
+        padded[interior] = cells
         self._grid.copy_to_device(padded)
+        self._filled = True
         self.traffic.cells += padded.nbytes
         self._note_written(cells, whole=True)
 

@@ -1,6 +1,11 @@
 """The base of the backends whose grid lives on a device (wgpu, cuda): the grid moves to and
 from the host a layer at a time, and the passes run on the host where the device cannot run
-them."""
+them.
+
+A backend whose table has aux bytes may keep each cell with its aux byte as one ``uint16`` (the
+aux byte high, as the reference does): its layers then come and go that way, and this class
+gives the cells and the aux bytes apart.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +13,7 @@ import abc
 
 import numpy as np
 
+from ..core import split, widen
 from . import host_passes
 from .base import Backend, region_corners
 
@@ -20,27 +26,45 @@ class LayeredBackend(Backend):
 
     @abc.abstractmethod
     def _read_layers(self, lo: int, hi: int) -> np.ndarray:
-        """Grid layers ``lo .. hi - 1``: ``uint8``, ``(hi - lo, ny, nx)``."""
+        """Grid layers ``lo .. hi - 1``: ``uint8``, ``(hi - lo, ny, nx)`` (or ``uint16``, each
+        cell with its aux byte high)."""
 
     @abc.abstractmethod
     def _write_layers(self, layers: np.ndarray, z: int) -> None:
-        """Write ``layers`` (``uint8``, ``(k, ny, nx)``) as grid layers ``z .. z + k - 1``."""
+        """Write ``layers`` (as :meth:`_read_layers` gives them) as grid layers ``z .. z + k -
+        1``."""
 
     def get_cells(self) -> np.ndarray:
-        return np.ascontiguousarray(self._read_layers(0, self._shape[0]))
+        return _cells_of(self._read_layers(0, self._shape[0]))
+
+    def get_aux(self) -> np.ndarray:
+        layers = self._read_layers(0, self._shape[0])
+        if layers.dtype != np.uint16:
+            return super().get_aux()
+        return split(layers)[1]
+
+    def set_aux(self, aux: np.ndarray) -> None:
+        layers = self._read_layers(0, self._shape[0])
+        if layers.dtype != np.uint16:
+            super().set_aux(aux)
+        self._write_layers(widen(layers & 0xFF, aux), 0)
+        self._written((0, 0, 0), tuple(n - 1 for n in self._shape))
 
     def passes(self, t: int, seed: int) -> None:
         if not self._pass_needed():
             return
-        cells = self.get_cells()
+        layers = self._read_layers(0, self._shape[0])
+        cells = _cells_of(layers)
+        aux = split(layers)[1] if layers.dtype == np.uint16 else None
         # the map of changed bricks serves the sliding pass alone (it costs a device read)
         slides = any(s.material in self.pass_materials for s in self._rules.sliding)
         awake = self._awake_bricks() if slides else None
-        result = host_passes.run(cells, self._rules, t, seed, awake, self.pass_materials)
+        result = host_passes.run(cells, self._rules, t, seed, awake, self.pass_materials, aux)
         moved = result.moved
         if moved.size:
             lo, hi = int(moved[:, 0].min()), int(moved[:, 0].max()) + 1
-            self._write_layers(cells[lo:hi], lo)
+            changed = cells[lo:hi] if aux is None else widen(cells[lo:hi], aux[lo:hi])
+            self._write_layers(changed, lo)
         self._after_pass(result)
 
     def _pass_needed(self) -> bool:
@@ -67,15 +91,15 @@ class LayeredBackend(Backend):
 
     def get_region(self, region):
         lo, hi, local = self._layer_span(region)
-        return self._read_layers(lo, hi)[local].copy()
+        return _cells_of(self._read_layers(lo, hi)[local])
 
     def set_region(self, region, values, layers: np.ndarray | None = None):
         """(``layers``: the layers the region spans as they are now, where the caller holds
-        them.)"""
+        them.) A cell written anew starts with aux 0; one written unchanged keeps its byte."""
         lo, hi, local = self._layer_span(region)
         if hi > lo:
             layers = (self._read_layers(lo, hi) if layers is None else layers).copy()
-            layers[local] = values
+            layers[local] = np.where((layers[local] & 0xFF) == values, layers[local], values)
             self._write_layers(layers, lo)
             corners = region_corners(self._shape, region)
             if corners:
@@ -85,8 +109,14 @@ class LayeredBackend(Backend):
     def edit_region(self, region, edit):
         lo, hi, local = self._layer_span(region)
         layers = self._read_layers(lo, hi).copy()  # once: the write below needs them too
-        block = layers[local].copy()
+        block = _cells_of(layers[local])
         changed = edit(block)
         if changed:
             self.set_region(region, block, layers=layers)
         return changed
+
+
+def _cells_of(layers: np.ndarray) -> np.ndarray:
+    """The cells of layers as :meth:`LayeredBackend._read_layers` gives them: a fresh
+    ``uint8`` array."""
+    return (layers & 0xFF).astype(np.uint8)
