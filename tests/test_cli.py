@@ -369,3 +369,32 @@ def test_numbers_out_of_range_are_one_line(small_run, tmp_path, capsys, args, me
     assert main([str(small_run) if a == "RUN" else a for a in args]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and not list(tmp_path.glob("x.*"))
+
+
+def test_momentum_runs_saves_its_aux_bytes_and_resumes(tmp_path, capsys):
+    out = tmp_path / "m.zarr"
+    args = ["run", "hourglass", "--size", "16", "--steps", "40", "--every", "20", "--momentum"]
+    assert main([*args, "--backend", "cpu", "--out", str(out)]) == 0
+    run = open_run(out)
+    assert run.materials.momentum and run.has_aux and run.steps == [0, 20, 40]
+    assert main(["run", "--resume", str(out), "--steps", "60"]) == 0
+    assert open_run(out).steps == [0, 20, 40, 60] and open_run(out).aux(-1).shape == (16, 16, 16)
+    capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    assert "with momentum (aux bytes saved)" in capsys.readouterr().out
+    assert main(["run", "--resume", str(out), "--momentum"]) == 2
+    assert "--resume continues a run as it was" in capsys.readouterr().err
+
+
+def test_where_momentum_does_not_run_yet_it_says_so_in_one_line(tmp_path, capsys):
+    scene = tmp_path / "m.toml"
+    scenes.builtin("pile", 16).save(scene)
+    scene.write_text(scene.read_text().replace("[grid]", "[physics]\nmomentum = true\n\n[grid]"))
+    for args, message in [
+        (["view", str(scene)], "the viewer does not step momentum yet"),
+        (["web", str(scene), "--out", str(tmp_path / "site")], "the page does not step momentum"),
+    ]:
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "site").exists()

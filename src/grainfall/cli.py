@@ -17,6 +17,7 @@ grainfall validate --quick            # the physics against the literature: repo
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import io
 import math
 import os
@@ -170,6 +171,10 @@ def _add_run_command(sub) -> None:
         help="with --resume: continue from frame K, dropping the frames after it",
     )  # fmt: skip
     run.add_argument("--overwrite", action="store_true", help="replace an existing --out run")
+    run.add_argument(
+        "--momentum", action="store_true",
+        help="falling grains and liquids accelerate (backends cpu, cuda and reference)",
+    )  # fmt: skip
     add_picture_options(run)
     run.set_defaults(func=cmd_run)
 
@@ -365,14 +370,18 @@ def write_pictures(
         print(f"wrote {args.video} ({count} frames)")
 
 
-def resolve_scene(name: str, size: int | None) -> Scene:
-    """A built-in scene by name, or a scene file by path."""
+def resolve_scene(name: str, size: int | None, momentum: bool = False) -> Scene:
+    """A built-in scene by name, or a scene file by path; ``momentum`` turns momentum on."""
     path = Path(name)
     if name.endswith(".toml") or (path.exists() and name not in scenes.BUILTIN):
         if size is not None:
             raise SceneError(f"{path}: --size applies to built-in scenes; a file sets grid.size")
-        return Scene.load(path)
-    return scenes.builtin(name, size)
+        scene = Scene.load(path)
+    else:
+        scene = scenes.builtin(name, size)
+    if momentum:
+        scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
+    return scene
 
 
 def fresh_run_path(name: str) -> Path:
@@ -396,7 +405,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     }
     try:
         if args.resume:
-            if args.out or args.size or args.every or args.scene != "bowl" or args.overwrite:
+            if (args.out or args.size or args.every or args.scene != "bowl" or args.overwrite
+                    or args.momentum):  # fmt: skip
                 raise InputError(
                     "--resume continues a run as it was: give only --steps, --backend or "
                     "--from-frame"
@@ -414,10 +424,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         else:
             if args.from_frame is not None:
                 raise InputError("--from-frame applies to --resume")
-            scene = resolve_scene(args.scene, args.size)
+            scene = resolve_scene(args.scene, args.size, args.momentum)
             out = args.out or fresh_run_path(scene.name)
             check_output_folder("--out", out)
-            backend = backends.resolve(args.backend).name
+            backend = backends.resolve(args.backend, aux=scene.materials.has_aux).name
             total, every = args.steps or DEFAULT_STEPS, args.every or DEFAULT_EVERY
             nx, ny, nz = scene.size
             say(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {backend}{_on(comm)}")
@@ -543,6 +553,11 @@ def cmd_view(args: argparse.Namespace) -> int:
         source = open_run(path)  # the viewer names its damaged frames, if any
     else:
         source = resolve_scene(args.scene, args.size)
+        if source.materials.has_aux:
+            raise InputError(
+                f"{args.scene}: the viewer does not step momentum yet (its scene has [physics] "
+                "momentum = true): run it with grainfall run, then view the run"
+            )
     save_to = None
     if isinstance(source, scenes.Scene):
         save_to = args.out or Path(f"{source.name}-view.zarr")
@@ -609,7 +624,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     nz, ny, nx = run.shape
     print(f"run        {run.path}")
     print(f"scene      {a.get('scene_name', '?')}, {nx}x{ny}x{nz} cells")
-    print(f"materials  {', '.join(run.materials.names)}")
+    momentum = ", with momentum (aux bytes saved)" if run.materials.momentum else ""
+    print(f"materials  {', '.join(run.materials.names)}{momentum}")
     print(f"seed       {a['seed']}, backend {a['backend']}, grainfall {a.get('version', '?')}")
     if run.steps:
         done = "complete" if run.steps[-1] >= a["steps"] else "stopped early"

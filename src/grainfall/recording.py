@@ -113,7 +113,7 @@ def record(
     if comm is None:
         writer = RunWriter.create(
             out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
-            first=(sim.t, sim.cells, sim.source_totals),
+            first=(sim.t, sim.cells, sim.source_totals, sim.aux),
         )  # fmt: skip
     else:
         writer = PartWriter.create(
@@ -167,6 +167,7 @@ def resume(
         sim = Simulation(
             run.frame(k), run.materials, backend=backend, seed=run.attrs["seed"],
             t=run.steps[k], sources=_flows(run).sources(),
+            aux=run.aux(k) if run.has_aux else None,
         )  # fmt: skip
         sim.source_totals.update(run.source_totals[k])
         built["sim"] = sim
@@ -286,8 +287,10 @@ def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop
                 elif took > 2 * STRETCH_SECONDS:
                     stretch = max(1, stretch // 2)
                 if sim.t % every == 0 or sim.t == total or stopped:
-                    frame = sim.cells if comm is None else sim.local_cells()
-                    writer.append(sim.t, frame, sim.source_totals)
+                    if comm is None:
+                        writer.append(sim.t, sim.cells, sim.source_totals, sim.aux)
+                    else:
+                        writer.append(sim.t, sim.local_cells(), sim.source_totals)
         seconds = time.perf_counter() - start
     finally:
         writer.close()

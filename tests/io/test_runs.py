@@ -81,3 +81,66 @@ def test_resume_appends_after_the_last_frame(tmp_path):
         writer.append(12, run.frame(-1), {"sand": 5})
     again = open_run(tmp_path / "r.zarr")
     assert again.steps == [0, 3, 6, 9, 12] and again.source_totals[-1] == {"sand": 5}
+
+
+def momentum_scene(name="hourglass", n=17):
+    import dataclasses
+
+    scene = scenes.builtin(name, n)
+    return dataclasses.replace(scene, materials=scene.materials.with_momentum())
+
+
+def test_a_run_with_momentum_keeps_every_frames_aux_bytes_and_plain_zarr_reads_them(tmp_path):
+    from grainfall import recording
+
+    recording.record(momentum_scene(), tmp_path / "m.zarr", 60, 20, backend="cpu",
+                     progress=False)  # fmt: skip
+    run = open_run(tmp_path / "m.zarr")
+    assert run.has_aux and len(run) == 4 and run.materials.momentum
+    group = zarr.open_group(str(tmp_path / "m.zarr"), mode="r")
+    assert group["aux"].shape == group["frames"].shape == (4, 17, 17, 17)
+    sim = momentum_scene().simulation(backend="reference")
+    for k in range(4):
+        assert np.array_equal(group["aux"][k], run.aux(k))
+        assert np.array_equal(group["aux"][k], sim.aux) and np.array_equal(run.frame(k), sim.cells)
+        sim.step(20)
+    assert run.aux(-1).any(), "no grain kept a fall in a saved frame"
+
+
+def test_a_resumed_run_with_momentum_equals_one_made_in_one_go(tmp_path):
+    from grainfall import recording
+
+    recording.record(momentum_scene(), tmp_path / "whole.zarr", 80, 20, backend="cpu",
+                     progress=False)  # fmt: skip
+    recording.record(momentum_scene(), tmp_path / "part.zarr", 40, 20, backend="cpu",
+                     progress=False)  # fmt: skip
+    recording.resume(tmp_path / "part.zarr", 80, backend="reference", progress=False)
+    whole, part = open_run(tmp_path / "whole.zarr"), open_run(tmp_path / "part.zarr")
+    assert part.steps == whole.steps == [0, 20, 40, 60, 80]
+    for k in range(len(whole)):
+        assert np.array_equal(part.frame(k), whole.frame(k))
+        assert np.array_equal(part.aux(k), whole.aux(k))
+    recording.resume(tmp_path / "part.zarr", 100, backend="cpu", from_frame=1, progress=False)
+    part = open_run(tmp_path / "part.zarr")
+    assert part.steps == [0, 20, 40, 60, 80, 100]
+    assert zarr.open_group(str(tmp_path / "part.zarr"), mode="r")["aux"].shape[0] == 6
+    assert np.array_equal(part.aux(4), whole.aux(4))
+
+
+def test_a_damaged_aux_chunk_is_named_and_a_run_without_aux_bytes_has_none(tmp_path):
+    from grainfall import recording
+
+    recording.record(momentum_scene(), tmp_path / "m.zarr", 40, 20, backend="cpu",
+                     progress=False)  # fmt: skip
+    chunk = tmp_path / "m.zarr" / "aux" / "1.0.0.0"
+    chunk.write_bytes(chunk.read_bytes()[:-3] + b"xyz")
+    run = open_run(tmp_path / "m.zarr")
+    assert run.check() == [(1, "damaged (its checksum does not match)")]
+    assert run.last_good() == 2
+    with pytest.raises(RunError, match="frame 1 is damaged"):
+        run.aux(1)
+    write_run(tmp_path / "plain.zarr")
+    plain = open_run(tmp_path / "plain.zarr")
+    assert not plain.has_aux and "aux" not in zarr.open_group(str(tmp_path / "plain.zarr"))
+    with pytest.raises(RunError, match="keeps no aux bytes"):
+        plain.aux(0)

@@ -11,7 +11,12 @@ Layout of ``RUN.zarr`` (readable with plain zarr)::
                                "source_totals" (cells each material gained from emitters
                                minus those drains took, up to that frame) and "checksums"
                                (per frame, the CRC-32 of its chunk file frames/K.0.0.0, or
-                               the list of those of its chunk files frames/K.J.0.0)
+                               the list of those of its chunk files frames/K.J.0.0);
+                               with aux bytes, "aux_checksums" (the same for aux/)
+    RUN.zarr/aux               only for a table with aux bytes (momentum): uint8 array
+                               (frame, z, y, x) chunked as frames, each cell's aux byte;
+                               it holds at least the frames committed (frames/zarr.json
+                               is the commit: frame K's aux is written before it)
 
 Frames are appended while the run goes: the chunk is written, then the array's metadata with
 the new shape and the frame's step, which commits the frame (an atomic write; frames that
@@ -125,6 +130,14 @@ class Run:
     checksums: list[int | list[int]] | None
     #: Layers per chunk file of a frame (``nz``: one file a frame).
     chunk_layers: int = 0
+    #: Per complete frame, the checksums of its aux chunk files, like :attr:`checksums`
+    #: (None for a run without aux bytes).
+    aux_checksums: list[int | list[int]] | None = None
+
+    @property
+    def has_aux(self) -> bool:
+        """Whether the run keeps each frame's aux bytes (a table with momentum)."""
+        return self.aux_checksums is not None
 
     @property
     def materials(self) -> MaterialTable:
@@ -143,9 +156,16 @@ class Run:
         or damaged frame raises :class:`RunError` naming it."""
         return self.layers(k, 0, self.shape[0])
 
-    def layers(self, k: int, lo: int, hi: int) -> np.ndarray:
+    def aux(self, k: int) -> np.ndarray:
+        """The aux bytes of frame ``k``: ``uint8``, ``(nz, ny, nx)`` (see :meth:`frame`)."""
+        if not self.has_aux:
+            raise RunError(f"{self.path}: the run keeps no aux bytes (its table has no momentum)")
+        return self.layers(k, 0, self.shape[0], "aux")
+
+    def layers(self, k: int, lo: int, hi: int, array: str = "frames") -> np.ndarray:
         """Layers ``lo .. hi - 1`` of frame ``k``: ``uint8``, ``(hi - lo, ny, nx)``; only the
-        chunk files that hold them are read (a process of a distributed run reads its own)."""
+        chunk files that hold them are read (a process of a distributed run reads its own).
+        ``array``: ``"frames"``, or ``"aux"`` for the aux bytes."""
         n = len(self.steps)
         if isinstance(k, bool) or not isinstance(k, int | np.integer) or not -n <= k < n:
             raise RunError(f"{self.path}: frame {k} is out of range (the run has {n} frames)")
@@ -153,14 +173,15 @@ class Run:
         nz, ny, nx = self.shape
         depth = self.chunk_layers or nz
         count = -(-nz // depth)
-        expected = None if self.checksums is None else self.checksums[k]
+        checksums = self.aux_checksums if array == "aux" else self.checksums
+        expected = None if checksums is None else checksums[k]
         if isinstance(expected, int):
             expected = [expected]
         parts = []
         for j in range(lo // depth, -(-hi // depth)):
             name = f"{k}.0.0.0" if count == 1 else f"{k}.{j}.0.0"
             layers = min(nz, (j + 1) * depth) - j * depth
-            chunk = self._chunk(k, self.path / "frames" / name, expected and expected[j],
+            chunk = self._chunk(k, self.path / array / name, expected and expected[j],
                                 (layers * ny * nx, depth * ny * nx))  # fmt: skip
             parts.append(chunk[: layers * ny * nx])
         cells = np.concatenate(parts).reshape(-1, ny, nx)
@@ -194,6 +215,8 @@ class Run:
         for k in range(len(self)):
             try:
                 self.frame(k)
+                if self.has_aux:
+                    self.aux(k)
             except RunError as exc:
                 problems.append((k, str(exc).split(f"frame {k} is ", 1)[-1]))
         return problems
@@ -203,6 +226,8 @@ class Run:
         for k in range(len(self) - 1, -1, -1):
             try:
                 self.frame(k)
+                if self.has_aux:
+                    self.aux(k)
             except RunError:
                 continue
             return k
@@ -238,8 +263,11 @@ def open_run(path: str | Path) -> Run:
     if attrs.get("format") != FORMAT:
         raise RunError(f"{path}: run format {attrs.get('format')!r}, expected {FORMAT}")
     _check_attrs(path, attrs, frames.shape)
-    steps, totals, checksums = _frame_attrs(path, frame_attrs, frames.shape[0])
-    return Run(path, attrs, steps, totals, checksums, int(frames.chunks[1]))
+    steps, totals, checksums, aux_checksums = _frame_attrs(path, frame_attrs, frames.shape[0])
+    if (aux_checksums is not None) != MaterialTable.from_dict(attrs["materials"]).has_aux:
+        raise RunError(f"{path}: the frames' field 'aux_checksums' does not match the table "
+                       "(a table with momentum keeps aux bytes, one without none)")  # fmt: skip
+    return Run(path, attrs, steps, totals, checksums, int(frames.chunks[1]), aux_checksums)
 
 
 def _is_count(value: object, least: int = 0) -> bool:
@@ -299,18 +327,21 @@ def _frame_attrs(path: Path, attrs: dict, frames: int):
                                     for v in d.values()) for d in totals
     )):  # fmt: skip
         raise bad("source_totals", "a table of integers per frame")
-    checksums = attrs.get("checksums")
-    if checksums is not None:
-        if not (isinstance(checksums, list) and all(
-            _is_count(c) or (isinstance(c, list) and all(_is_count(x) for x in c))
-            for c in checksums
-        )):  # fmt: skip
-            raise bad("checksums", "a checksum (or a list of them) per frame")
-        if len(checksums) != len(steps):
-            raise RunError(f"{path}: {len(steps)} frame steps recorded but {len(checksums)} "
-                           "checksums")  # fmt: skip
-        checksums = list(checksums)
-    return list(steps), list(totals), checksums
+    lists = []
+    for field in ("checksums", "aux_checksums"):
+        checksums = attrs.get(field)
+        if checksums is not None:
+            if not (isinstance(checksums, list) and all(
+                _is_count(c) or (isinstance(c, list) and all(_is_count(x) for x in c))
+                for c in checksums
+            )):  # fmt: skip
+                raise bad(field, "a checksum (or a list of them) per frame")
+            if len(checksums) != len(steps):
+                raise RunError(f"{path}: {len(steps)} frame steps recorded but "
+                               f"{len(checksums)} {field}")  # fmt: skip
+            checksums = list(checksums)
+        lists.append(checksums)
+    return list(steps), list(totals), *lists
 
 
 def update_attrs(path: str | Path, **changes: Any) -> None:
@@ -350,12 +381,24 @@ def drop_after(run: Run, k: int) -> None:
     run.steps, run.source_totals = run.steps[:keep], run.source_totals[:keep]
     if run.checksums is not None:
         run.checksums = run.checksums[:keep]
+    if run.aux_checksums is not None:
+        run.aux_checksums = run.aux_checksums[:keep]
     meta_path = run.path / "frames" / "zarr.json"
     meta = json.loads(meta_path.read_text())
     meta["shape"][0] = keep
     meta["attributes"].update(steps=run.steps, source_totals=run.source_totals)
-    if run.checksums is not None:
-        meta["attributes"]["checksums"] = run.checksums
+    for field in ("checksums", "aux_checksums"):
+        if getattr(run, field) is not None:
+            meta["attributes"][field] = getattr(run, field)
+    write_atomic(meta_path, json.dumps(meta))
+    if run.has_aux:  # after the commit: aux holds at least the frames committed
+        _set_length(run.path / "aux" / "zarr.json", keep)
+
+
+def _set_length(meta_path: Path, frames: int) -> None:
+    """Set the frame count of the array whose metadata is ``meta_path`` (an atomic write)."""
+    meta = json.loads(meta_path.read_text())
+    meta["shape"][0] = frames
     write_atomic(meta_path, json.dumps(meta))
 
 
@@ -368,7 +411,9 @@ class RunWriter:
     ``frames/zarr.json`` with the new shape and the frame's step. Going through zarr's own
     writer costs several milliseconds a frame, longer than the steps between two frames of a
     small grid. The metadata write is atomic (temporary file, then rename) and is the commit:
-    a plain zarr reader always sees complete frames.
+    a plain zarr reader always sees complete frames. A run with aux bytes writes each frame's
+    aux chunk and ``aux/zarr.json`` before that commit, so ``aux`` holds every frame that
+    ``frames`` does.
     """
 
     def __init__(
@@ -379,10 +424,11 @@ class RunWriter:
         checksums: list | None,
         background: bool = True,
         lock: RunLock | None = None,
+        aux_checksums: list | None = None,
     ) -> None:
         """``lock``: the writer's hold on ``path`` (released by :meth:`close`); taken here
         when None, unless ``background`` is false (a :class:`PartWriter`, whose rank 0
-        holds it)."""
+        holds it). ``aux_checksums``: those of the frames so far, in a run with aux bytes."""
         self.path = path
         self._lock = lock if lock is not None or not background else RunLock(path)
         self._meta_path = path / "frames" / "zarr.json"
@@ -404,6 +450,8 @@ class RunWriter:
         self._totals = list(totals)
         # a run written before frames had checksums stays without them as it grows
         self._checksums = None if checksums is None and steps else list(checksums or [])
+        self._aux_meta_path = path / "aux" / "zarr.json"
+        self._aux_checksums = list(aux_checksums or []) if self._aux_meta_path.exists() else None
         self._queue: queue.Queue = queue.Queue(maxsize=2)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._work, name="grainfall-run-writer", daemon=True)
@@ -419,11 +467,12 @@ class RunWriter:
         *,
         materials: MaterialTable | None = None,
         overwrite: bool = False,
-        first: tuple[int, np.ndarray, dict[str, int]] | None = None,
+        first: tuple | None = None,
     ) -> RunWriter:
         """Start a new run at ``path`` with grid ``shape``, the ``grainfall`` attributes and
         the material table of its cells (the default table if None); ``first`` is the first
-        frame ``(step, cells, source totals)``, committed before this returns.
+        frame ``(step, cells, source totals)``, with its aux bytes after them for a table
+        with aux bytes, committed before this returns.
 
         With ``overwrite``, an existing run at ``path`` is replaced only once the new one has
         committed its first frame (it is built in a hidden folder beside it until then)."""
@@ -432,8 +481,7 @@ class RunWriter:
         writer = cls(build, [], [], [], lock=RunLock(build))
         try:
             if first is not None:
-                t, cells, totals = first
-                writer._write_chunks(int(t), writer._encode(cells, 0), _stored_totals(totals))
+                writer._write_chunks(*writer._frame_item(*first))
                 writer._commit()
             if old_lock is not None:
                 cls._replace(path, build, old_lock)
@@ -492,18 +540,23 @@ class RunWriter:
             "grid": list(shape),
             "materials": table.to_dict(),
         }
-        group.create_array(
-            "frames",
-            shape=(0, *shape),
-            chunks=(1, min(chunk_layers or shape[0], shape[0]), *shape[1:]),
-            dtype="uint8",
-            compressors=zarr.codecs.ZstdCodec(level=1),
-            fill_value=0,
-            dimension_names=("frame", "z", "y", "x"),
-            attributes={"steps": [], "source_totals": [], "checksums": []},
-            # chunk (K, J) is the file frames/K.J.0.0: no folders to create
-            chunk_key_encoding={"name": "v2", "separator": "."},
-        )
+        names = {"frames": {"steps": [], "source_totals": [], "checksums": []}}
+        if table.has_aux:
+            names["frames"]["aux_checksums"] = []
+            names["aux"] = {}
+        for name, attributes in names.items():
+            group.create_array(
+                name,
+                shape=(0, *shape),
+                chunks=(1, min(chunk_layers or shape[0], shape[0]), *shape[1:]),
+                dtype="uint8",
+                compressors=zarr.codecs.ZstdCodec(level=1),
+                fill_value=0,
+                dimension_names=("frame", "z", "y", "x"),
+                attributes=attributes,
+                # chunk (K, J) is the file NAME/K.J.0.0: no folders to create
+                chunk_key_encoding={"name": "v2", "separator": "."},
+            )
 
     @classmethod
     def resume(
@@ -527,15 +580,32 @@ class RunWriter:
             if before_dropping is not None:
                 before_dropping(run, k)
             drop_after(run, k)
-            return cls(run.path, run.steps, run.source_totals, run.checksums, lock=lock), run
+            writer = cls(run.path, run.steps, run.source_totals, run.checksums, lock=lock,
+                         aux_checksums=run.aux_checksums)  # fmt: skip
+            return writer, run
         except BaseException:
             lock.release()
             raise
 
-    def append(self, t: int, cells: np.ndarray, source_totals: dict[str, int]) -> None:
-        """Compress frame ``cells`` of step ``t`` and queue it for writing."""
+    def append(
+        self, t: int, cells: np.ndarray, source_totals: dict[str, int],
+        aux: np.ndarray | None = None,
+    ) -> None:  # fmt: skip
+        """Compress frame ``cells`` of step ``t`` (and its ``aux`` bytes, in a run that keeps
+        them) and queue it for writing."""
         self._raise_if_failed()
-        self._queue.put((int(t), self._encode(cells, 0), _stored_totals(source_totals)))
+        self._queue.put(self._frame_item(t, cells, source_totals, aux))
+
+    def _frame_item(self, t, cells, source_totals, aux=None) -> tuple:
+        """What :meth:`_write_chunks` takes for a frame: its step, chunks, totals and aux
+        chunks (None in a run without aux bytes)."""
+        if (aux is not None) != (self._aux_checksums is not None):
+            raise ValueError(
+                f"{self.path}: a frame of this run needs aux bytes"
+                if aux is None else f"{self.path}: this run keeps no aux bytes"
+            )  # fmt: skip
+        aux_chunks = None if aux is None else self._encode(aux, 0)
+        return int(t), self._encode(cells, 0), _stored_totals(source_totals), aux_chunks
 
     def _encode(self, cells: np.ndarray, lo: int) -> dict[int, bytes]:
         """The chunk files of ``cells``, grid layers from ``lo`` (a multiple of the chunk
@@ -586,35 +656,49 @@ class RunWriter:
             done.wait()
         self._raise_if_failed()
 
-    def _write_chunks(self, t: int, chunks: dict[int, bytes], totals: dict[str, int]) -> None:
-        """Write the next frame's ``chunks`` (chunk index -> bytes) and note its step."""
+    def _write_chunks(
+        self, t: int, chunks: dict[int, bytes], totals: dict[str, int],
+        aux_chunks: dict[int, bytes] | None = None,
+    ) -> None:  # fmt: skip
+        """Write the next frame's ``chunks`` (chunk index -> bytes), and its aux chunks in a
+        run with aux bytes, and note its step."""
         self._steps.append(t)
         self._totals.append(totals)
-        checksums = self._write_files(len(self._steps) - 1, chunks)
+        k = len(self._steps) - 1
+        checksums = self._write_files(k, chunks)
         if self._checksums is not None:
             self._checksums.append(checksums[0] if self._single else checksums)
+        if self._aux_checksums is not None:
+            checksums = self._write_files(k, aux_chunks, "aux")
+            self._aux_checksums.append(checksums[0] if self._single else checksums)
 
-    def _write_files(self, k: int, chunks: dict[int, bytes]) -> list[int]:
-        """Write frame ``k``'s ``chunks``; their CRC-32s in chunk order."""
+    def _write_files(self, k: int, chunks: dict[int, bytes], array: str = "frames") -> list[int]:
+        """Write frame ``k``'s ``chunks`` of ``array``; their CRC-32s in chunk order."""
         # Written in place: until a commit counts it, frame k is not part of the array, so a
         # half-written one is never read (and is overwritten on resume).
         for j, chunk in chunks.items():
             name = f"{k}.0.0.0" if self._single else f"{k}.{j}.0.0"
-            (self.path / "frames" / name).write_bytes(chunk)
+            (self.path / array / name).write_bytes(chunk)
         return [zlib.crc32(chunks[j]) for j in sorted(chunks)]
 
     def _commit(self) -> None:
-        """Make the chunks written so far part of the array: one atomic metadata write."""
+        """Make the chunks written so far part of the array: one atomic metadata write (the
+        aux array's first, where there is one)."""
+        if self._aux_checksums is not None:
+            _set_length(self._aux_meta_path, len(self._steps))
         self._meta["shape"][0] = len(self._steps)
         self._meta["attributes"].update(steps=self._steps, source_totals=self._totals)
-        if self._checksums is not None:
-            self._meta["attributes"]["checksums"] = self._checksums
+        for field, values in (("checksums", self._checksums),
+                              ("aux_checksums", self._aux_checksums)):  # fmt: skip
+            if values is not None:
+                self._meta["attributes"][field] = values
         write_atomic(self._meta_path, json.dumps(self._meta))
 
     def _move_to(self, path: Path) -> None:
         """The store was renamed to ``path`` (only while nothing is queued)."""
         self.path = path
         self._meta_path = path / "frames" / "zarr.json"
+        self._aux_meta_path = path / "aux" / "zarr.json"
 
     def _raise_if_failed(self) -> None:
         if self._error is not None:

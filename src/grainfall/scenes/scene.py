@@ -5,6 +5,9 @@ A scene file::
     [grid]
     size = [64, 64, 64]            # x, y, z (cells)
 
+    [physics]                      # optional
+    momentum = true                # falling grains and liquids accelerate (default false)
+
     [[materials]]                  # optional: the default table when absent
     name = "void"
     kind = "void"
@@ -208,7 +211,9 @@ class Scene:
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"grid": {"size": list(self.size)}}
-        if self.materials != default():
+        if self.materials.momentum:
+            out["physics"] = {"momentum": True}
+        if self.materials.without_momentum() != default():
             out["materials"] = self.materials.to_dict()["materials"]
         out["shapes"] = [s.to_dict() for s in self.shapes]
         if self.emitters:
@@ -222,6 +227,9 @@ class Scene:
         data = self.to_dict()
         lines = [f"# {line}".rstrip() for line in header.splitlines()]
         lines += ["[grid]", f"size = {_toml_value(data['grid']['size'])}"]
+        if "physics" in data:
+            lines += ["", "[physics]"]
+            lines += [f"{k} = {_toml_value(v)}" for k, v in data["physics"].items()]
         for key in ("materials", "shapes", "emitters", "drains"):
             for table in data.get(key, []):
                 lines += ["", f"[[{key}]]"]
@@ -238,7 +246,8 @@ class Scene:
         base_dir = Path(base_dir)
         if not isinstance(data, Mapping):
             raise SceneError(f"{name}: expected a table at the top level")
-        unknown = sorted(set(data) - {"grid", "materials", "shapes", "emitters", "drains"})
+        sections = {"grid", "physics", "materials", "shapes", "emitters", "drains"}
+        unknown = sorted(set(data) - sections)
         if unknown:
             raise SceneError(f"{name}: unknown section(s) {', '.join(unknown)}")
         grid = data.get("grid")
@@ -254,6 +263,17 @@ class Scene:
                 materials = MaterialTable.from_dict({"materials": data["materials"]})
             except (ValueError, TypeError) as exc:
                 raise SceneError(f"{name}: {exc}") from None
+        physics = data.get("physics", {})
+        if not isinstance(physics, Mapping):
+            raise SceneError(f"{name}: [physics] must be a table, got {physics!r}")
+        extra = sorted(set(physics) - {"momentum"})
+        if extra:
+            raise SceneError(f"{name}: unknown field(s) in [physics]: {', '.join(extra)}")
+        momentum = physics.get("momentum", False)
+        if not isinstance(momentum, bool):
+            raise SceneError(f"{name}: physics.momentum must be true or false, got {momentum!r}")
+        if momentum:
+            materials = materials.with_momentum()
         shapes = [
             shape_from_dict(s, f"{name}: shapes[{i}]", base_dir)
             for i, s in enumerate(_list(data, "shapes", name))
