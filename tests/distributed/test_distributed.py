@@ -206,3 +206,12 @@ def test_a_run_of_layers_not_a_multiple_of_its_chunks_reads_with_plain_zarr(tmp_
                    capture_output=True)  # fmt: skip
     assert np.array_equal(zarr.open_group(str(apart), mode="r")["frames"][-1],
                           open_run(alone).frame(-1))  # fmt: skip
+
+
+def test_a_table_with_momentum_is_refused_in_one_line():
+    from grainfall.distributed import DistributedSimulation
+    from grainfall.errors import InputError
+    from grainfall.materials import default
+
+    with pytest.raises(InputError, match="a distributed run does not step momentum"):
+        DistributedSimulation((8, 8, 8), lambda lo, hi: None, default().with_momentum())

@@ -8,10 +8,10 @@ from grainfall import cli, validate
 from grainfall.validate import Result
 
 #: The experiments whose references the model meets: CI runs them strictly, so that no change
-#: can make them worse unnoticed. The others miss: free fall and the silo's Beverloo exponent
-#: at every size, the hourglass at the quick size (0.90; it meets at full size); the report
-#: says why.
+#: can make them worse unnoticed. The others miss: the silo's Beverloo exponent at every size,
+#: the hourglass at the quick size (0.90; it meets at full size); the report says why.
 MET = [
+    "free-fall",
     "segregation",
     "repose",
     "repose-angles",
@@ -47,11 +47,11 @@ def test_quick_strict_run_of_the_experiments_the_model_meets(tmp_path, capsys):
 
 
 def test_strict_exits_1_when_a_measurement_misses_and_the_report_says_why(tmp_path):
-    args = ["validate", "--quick", "--out", str(tmp_path), "--only", "free-fall"]
+    args = ["validate", "--quick", "--out", str(tmp_path), "--only", "hourglass"]
     assert cli.main(args) == 0  # every experiment ran
     assert cli.main([*args, "--strict"]) == 1
     report = (tmp_path / "report.md").read_text()
-    assert "**misses**" in report and "cannot accelerate" in report
+    assert "**misses**" in report and "grains per step" in report
 
 
 def test_a_report_elsewhere_links_its_plots_relative_to_itself(tmp_path):

@@ -1,26 +1,37 @@
 """Free fall: how far a released grain falls against time.
 
-A real body falls ``g t^2 / 2``: distance grows as time squared. The lattice moves a falling
-cell exactly one cell per step, so distance grows linearly; the fitted exponent of
-``distance ~ t^p`` is reported against 2.
+A real body falls ``g t^2 / 2``: distance grows as time squared. With momentum
+(``MaterialTable.momentum``) a falling cell accelerates at ``1 / FALL_AGE_MAX`` cell per step
+squared until it moves one cell per step, the lattice's top speed, after ``FALL_AGE_MAX / 2``
+cells of fall; the fitted exponent of ``distance ~ t^p`` over that span is reported against 2.
+Without momentum a falling cell moves one cell per step from the start (``p = 1``), as the
+seed paper's rules do: that is reported beside it.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..materials import default
+from ..core import FALL_AGE_MAX
+from ..materials import MaterialTable, default
 from ..simulation import Simulation
 from .result import Result
 
 SAND = default().id("sand")
+#: The fit starts here: the first cells of a fall are late by up to one cell (a cell moves
+#: only when it is owed a whole one), which bends the log-log line of short falls.
+FIT_FROM = 4
 
 
-def fall(height: int = 40, backend: str = "auto", seed: int = 0) -> tuple[list, list]:
-    """Steps and distance fallen by one grain released ``height`` cells above the floor."""
+def fall(
+    height: int = 60, backend: str = "auto", seed: int = 0, materials: MaterialTable | None = None
+) -> tuple[list, list]:
+    """Steps and distance fallen by one grain released at rest ``height`` cells above the
+    floor, with ``materials`` (the default table with momentum if None)."""
     cells = np.zeros((height + 2, 4, 4), np.uint8)
     cells[height, 1, 1] = SAND
-    sim = Simulation(cells, backend=backend, seed=seed)
+    table = default().with_momentum() if materials is None else materials
+    sim = Simulation(cells, table, backend=backend, seed=seed)
     steps, fallen = [], []
     while True:
         sim.step()
@@ -31,31 +42,42 @@ def fall(height: int = 40, backend: str = "auto", seed: int = 0) -> tuple[list, 
             return steps, fallen
 
 
+def exponent(steps, fallen, lo: int, hi: int) -> float:
+    """The exponent ``p`` of ``distance ~ t^p`` fitted to the points ``lo <= distance <= hi``."""
+    t, d = np.asarray(steps, float), np.asarray(fallen, float)
+    span = (d >= lo) & (d <= hi)
+    return float(np.polyfit(np.log(t[span]), np.log(d[span]), 1)[0])
+
+
 def experiment(quick: bool = False, backend: str = "auto") -> Result:
-    steps, fallen = fall(40 if quick else 120, backend)
-    half = len(steps) // 2  # from mid-fall: the first steps may find the grain mid-block
-    t, d = np.array(steps[half:]), np.array(fallen[half:])
-    exponent = float(np.polyfit(np.log(t), np.log(d), 1)[0])
-    speed = (d[-1] - d[0]) / (t[-1] - t[0])
+    top = FALL_AGE_MAX // 2  # cells of fall at which the top speed is reached
+    steps, fallen = fall(top + 20, backend)
+    p = exponent(steps, fallen, FIT_FROM, top)
+    paper_steps, paper_fallen = fall(top + 20, backend, materials=default())
+    paper = exponent(paper_steps, paper_fallen, FIT_FROM, top)
+    g = 1 / FALL_AGE_MAX
 
     def plot(ax):
-        ax.plot(steps, fallen, "o", ms=3, label="measured")
-        ax.plot(steps, [s * s * fallen[-1] / steps[-1] ** 2 for s in steps], "--", label="t^2")
+        ax.plot(steps, fallen, "o", ms=3, label="with momentum")
+        ax.plot(paper_steps, paper_fallen, "s", ms=2, label="without (the seed's rules)")
+        ideal = [g * s * s / 2 if s <= FALL_AGE_MAX else top + s - FALL_AGE_MAX for s in steps]
+        ax.plot(steps, ideal, "--", label=f"g t^2 / 2, g = 1/{FALL_AGE_MAX} cell/step^2")
         ax.set_xlabel("step")
         ax.set_ylabel("distance fallen (cells)")
         ax.legend()
 
     return Result(
         "free-fall",
-        exponent,
-        "exponent of distance ~ t^p",
+        p,
+        f"exponent of distance ~ t^p ({FIT_FROM}-{top} cells of fall)",
         2.0,
         0.1,
         "Galileo: d = g t^2 / 2 in a vacuum",
         note=(
-            f"the model cannot accelerate: a falling cell moves exactly {speed:.2f} cell per "
-            "step (the block rules move a cell at most one cell per step)"
+            f"with momentum (g = 1/{FALL_AGE_MAX} cell per step squared, up to 1 cell per "
+            f"step after {top} cells); without it the exponent is {paper:.2f}: a falling cell "
+            "moves one cell per step from the start"
         ),
         plot=plot,
-        data={"steps": steps, "fallen": fallen},
+        data={"steps": steps, "fallen": fallen, "without": paper_fallen},
     )
