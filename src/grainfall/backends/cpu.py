@@ -102,7 +102,11 @@ def _step_blocks(
             held = _age_falls(v, va, fa, fb, movers, sinks, gain)
         index = 0
         for p in range(8):
-            index += (SOLID_ID if (held >> p) & 1 else v[p] & 7) * weights[s, p]
+            index += (v[p] & 7) * weights[s, p]
+        if held:  # the look-up sees held cells as solids
+            for p in range(4, 8):
+                if (held >> p) & 1:
+                    index += (SOLID_ID - (v[p] & 7)) * weights[s, p]
         entry = np.int64(table[index])
         if entry != IDENTITY and ((h >> 8) & 0xFF) >= (entry >> THRESHOLD_SHIFT):
             sym = symmetries[s]
@@ -214,6 +218,7 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
     """
     nz, ny, nx = shape[0], shape[1], shape[2]
     no_marks = np.empty(0, dtype=np.uint8)
+    none = _no_scratch()
     for i in range(n):
         t = t0 + i
         oz, oy, ox = offsets[t % 8, 0], offsets[t % 8, 1], offsets[t % 8, 2]
@@ -226,27 +231,53 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
             rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
             row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
             v = np.empty(8, dtype=np.uint8)
-            fall = _fall_rows(falls, z, y)
+            fall = _fall_rows(falls, z, y, _fall_scratch(falls, none))
             _step_blocks(rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
                          no_marks, nx, fall)  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always")
-def _fall_rows(falls, z, y):
+def _fall_scratch(falls, none):
+    """Scratch for the fall of one thread's blocks: ``(va, fa, fb, moved)``, 8 aux bytes,
+    8 ages, 8 balances and 16 int64s; without momentum ``none`` (:func:`_no_scratch`), the
+    same for every thread: nothing allocated, nothing written."""
+    if falls[0].size == 0:
+        return none
+    return (
+        np.empty(8, np.uint8),
+        np.empty(8, np.int64),
+        np.empty(8, np.int64),
+        np.empty(16, np.int64),
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _no_scratch():
+    """The scratch of :func:`_fall_scratch` without momentum: empty arrays."""
+    return (
+        np.empty(0, np.uint8),
+        np.empty(0, np.int64),
+        np.empty(0, np.int64),
+        np.empty(0, np.int64),
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _fall_rows(falls, z, y, scratch):
     """What :func:`_step_blocks` needs of momentum for the block row of padded rows ``(z,
     y)`` to ``(z + 1, y + 1)``: ``falls`` is ``(aux, aux_words, movers, sinks, gain)``, the
     padded aux bytes (uint8, the grid's shape, or empty without momentum) and their int64
-    view, ``Momentum.movers``, ``Momentum.sinks_into`` and ``FALL_GAIN``."""
+    view, ``Momentum.movers``, ``Momentum.sinks_into`` and ``FALL_GAIN``; ``scratch``:
+    :func:`_fall_scratch`."""
     aux, aux_words, movers, sinks, gain = falls
-    va = np.empty(8, dtype=np.uint8)
-    fa, fb, scratch = np.empty(8, np.int64), np.empty(8, np.int64), np.empty(16, np.int64)
+    va, fa, fb, moved = scratch
     if aux.size == 0:
         empty, no_words = aux.ravel(), aux_words.ravel()
         no_rows = (no_words, no_words, no_words, no_words)
-        return (empty, empty, empty, empty), no_rows, va, fa, fb, scratch, movers, sinks, gain
+        return (empty, empty, empty, empty), no_rows, va, fa, fb, moved, movers, sinks, gain
     rows = (aux[z, y], aux[z, y + 1], aux[z + 1, y], aux[z + 1, y + 1])
     words = (aux_words[z, y], aux_words[z, y + 1], aux_words[z + 1, y], aux_words[z + 1, y + 1])
-    return rows, words, va, fa, fb, scratch, movers, sinks, gain
+    return rows, words, va, fa, fb, moved, movers, sinks, gain
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
@@ -291,6 +322,7 @@ def _run_sparse(
             count = awake[bz, by].sum()
             row_awake[bz, by] = ALL_AWAKE if count == nbrx else min(count, 1)
     any_change = False
+    none = _no_scratch()
     for i in range(n):
         if n_awake == 0:
             break  # every block is quiet and nothing changed: later steps change nothing
@@ -301,6 +333,7 @@ def _run_sparse(
         for jz in numba.prange(nbz):  # a block layer each: allocations once per layer
             v = np.empty(8, dtype=np.uint8)
             row_marks = np.zeros(nbrx, dtype=np.uint8)
+            scratch = _fall_scratch(falls, none)
             for jy in range(nby):
                 z0, y0 = 2 * jz - oz, 2 * jy - oy  # the block row's lower cells (interior)
                 bza, bzb = max(z0, 0) >> BRICK_SHIFT, min(z0 + 1, nz - 1) >> BRICK_SHIFT
@@ -313,7 +346,7 @@ def _run_sparse(
                 rows = (grid[z, y], grid[z, y + 1], grid[z + 1, y], grid[z + 1, y + 1])
                 row_words = (words[z, y], words[z, y + 1], words[z + 1, y], words[z + 1, y + 1])
                 bricks_rows = (bza, bzb, bya, byb)
-                fall = _fall_rows(falls, z, y)
+                fall = _fall_rows(falls, z, y, scratch)
                 _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights,
                                  row_marks, nx, awake, row_awake, bricks_rows, fall)  # fmt: skip
                 _mark_bricks(marks, row_marked, row_marks, bricks_rows)
