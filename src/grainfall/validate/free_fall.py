@@ -18,9 +18,10 @@ from ..simulation import Simulation
 from .result import Result
 
 SAND = default().id("sand")
-#: The fit starts here: the first cells of a fall are late by up to one cell (a cell moves
-#: only when it is owed a whole one), which bends the log-log line of short falls.
-FIT_FROM = 4
+#: The fit starts here, 32 cells above the top speed's 40: a cell moves whole cells, so short
+#: falls are rounded hard (the ideal lattice fall, ``t**2 // 160`` cells, fits 2.08 from 4
+#: cells and 2.03 from 8).
+FIT_FROM = 8
 
 
 def fall(
