@@ -218,7 +218,7 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
     """
     nz, ny, nx = shape[0], shape[1], shape[2]
     no_marks = np.empty(0, dtype=np.uint8)
-    none = _no_scratch()
+    none = _scratch(0)
     for i in range(n):
         t = t0 + i
         oz, oy, ox = offsets[t % 8, 0], offsets[t % 8, 1], offsets[t % 8, 2]
@@ -238,27 +238,20 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
 
 @numba.njit(cache=True, inline="always")
 def _fall_scratch(falls, none):
-    """Scratch for the fall of one thread's blocks: ``(va, fa, fb, moved)``, 8 aux bytes,
-    8 ages, 8 balances and 16 int64s; without momentum ``none`` (:func:`_no_scratch`), the
-    same for every thread: nothing allocated, nothing written."""
-    if falls[0].size == 0:
-        return none
-    return (
-        np.empty(8, np.uint8),
-        np.empty(8, np.int64),
-        np.empty(8, np.int64),
-        np.empty(16, np.int64),
-    )
+    """Scratch for the fall of one thread's blocks (:func:`_scratch`); without momentum
+    ``none``, ``_scratch(0)``, the same for every thread: nothing allocated, nothing
+    written."""
+    return none if falls[0].size == 0 else _scratch(8)
 
 
 @numba.njit(cache=True, inline="always")
-def _no_scratch():
-    """The scratch of :func:`_fall_scratch` without momentum: empty arrays."""
+def _scratch(n):
+    """``(va, fa, fb, moved)``: ``n`` aux bytes, ``n`` ages, ``n`` balances, ``2 n`` int64s."""
     return (
-        np.empty(0, np.uint8),
-        np.empty(0, np.int64),
-        np.empty(0, np.int64),
-        np.empty(0, np.int64),
+        np.empty(n, np.uint8),
+        np.empty(n, np.int64),
+        np.empty(n, np.int64),
+        np.empty(2 * n, np.int64),
     )
 
 
@@ -322,7 +315,7 @@ def _run_sparse(
             count = awake[bz, by].sum()
             row_awake[bz, by] = ALL_AWAKE if count == nbrx else min(count, 1)
     any_change = False
-    none = _no_scratch()
+    none = _scratch(0)
     for i in range(n):
         if n_awake == 0:
             break  # every block is quiet and nothing changed: later steps change nothing
