@@ -143,11 +143,13 @@ def _step_blocks(
         jx += 1
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _age_falls(v, va, fa, fb, movers, sinks, gain):
     """The fall of momentum (:mod:`grainfall.backends.reference`) in one block (cells ``v``,
     aux bytes ``va``, physical order): the falls after it in ``fa`` (age) and ``fb``
-    (balance); returns the held cells as a bit mask by physical cell."""
+    (balance); returns the held cells as a bit mask by physical cell. (It and the fall's other
+    helpers are called, not inlined: inlined into the three places that step blocks, they
+    made a machine's first run compile for 20 s longer.)"""
     for p in range(8):
         code = min(va[p] // FALL_AGES, 2)
         fa[p], fb[p] = va[p] % FALL_AGES, -1 if code == 2 else code
@@ -172,7 +174,7 @@ def _age_falls(v, va, fa, fb, movers, sinks, gain):
     return held
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _permute_falls(fa, fb, entry, sym, moved):
     """Move the falls ``fa``, ``fb`` of a block as ``entry`` moves its cells (logical cell
     ``c`` from ``sym[src(c)]`` to ``sym[c]``); a cell taken from the upper half of the block to
@@ -184,7 +186,7 @@ def _permute_falls(fa, fb, entry, sym, moved):
         fa[sym[c]], fb[sym[c]] = moved[c], moved[8 + c]
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _permute_cells(va, entry, sym):
     """Move the aux bytes ``va`` of a block as ``entry`` moves its cells."""
     a0, a1 = va[sym[(entry >> 0) & 7]], va[sym[(entry >> 3) & 7]]
@@ -195,7 +197,7 @@ def _permute_cells(va, entry, sym):
     va[sym[4]], va[sym[5]], va[sym[6]], va[sym[7]] = a4, a5, a6, a7
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _store_falls(v, va, fa, fb, movers):
     """The aux bytes ``va`` of a block's cells ``v`` after its step: a mover's fall
     (:func:`grainfall.core.fall_byte`), every other cell's byte as it came."""
