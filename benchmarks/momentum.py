@@ -1,5 +1,5 @@
 """What momentum costs: steps per second of every built-in scene with momentum against the
-same scene without it (the default table), on each backend present that steps momentum, and
+same scene without it (the default table), on each backend present, and
 the memory each adds per cell.
 
 Each pair runs from step 0 for the same steps, alternately (without, with, without, with), on
@@ -40,7 +40,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=2, help="runs of each (median)")
     parser.add_argument("--backends", nargs="+", default=None)
     args = parser.parse_args()
-    names = args.backends or [b for b in backends.available() if backends.get(b).carries_aux]
+    names = args.backends or list(backends.available())
     names = [b for b in names if b != "reference"]  # the specification: far too slow here
     print("momentum adds 1 byte per cell (the aux bytes) to the 1 of the grid")
     print("backend size scene        without (steps/s)  with (steps/s)  with / without")

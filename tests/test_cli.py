@@ -386,15 +386,10 @@ def test_momentum_runs_saves_its_aux_bytes_and_resumes(tmp_path, capsys):
     assert "--resume continues a run as it was" in capsys.readouterr().err
 
 
-def test_where_momentum_does_not_run_yet_it_says_so_in_one_line(tmp_path, capsys):
+def test_the_viewer_says_in_one_line_that_it_does_not_step_momentum_yet(tmp_path, capsys):
     scene = tmp_path / "m.toml"
     scenes.builtin("pile", 16).save(scene)
     scene.write_text(scene.read_text().replace("[grid]", "[physics]\nmomentum = true\n\n[grid]"))
-    for args, message in [
-        (["view", str(scene)], "the viewer does not step momentum yet"),
-        (["web", str(scene), "--out", str(tmp_path / "site")], "the page does not step momentum"),
-    ]:
-        assert main(args) == 2
-        err = capsys.readouterr().err.strip()
-        assert message in err and len(err.splitlines()) == 1
-    assert not (tmp_path / "site").exists()
+    assert main(["view", str(scene)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "the viewer does not step momentum yet" in err and len(err.splitlines()) == 1

@@ -427,7 +427,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             scene = resolve_scene(args.scene, args.size, args.momentum)
             out = args.out or fresh_run_path(scene.name)
             check_output_folder("--out", out)
-            backend = backends.resolve(args.backend, aux=scene.materials.has_aux).name
+            backend = backends.resolve(args.backend).name
             total, every = args.steps or DEFAULT_STEPS, args.every or DEFAULT_EVERY
             nx, ny, nz = scene.size
             say(f"{scene.name}: {nx}x{ny}x{nz} cells, {total} steps on {backend}{_on(comm)}")

@@ -71,7 +71,7 @@ class Simulation:
         has_aux = self.materials.has_aux
         if aux is not None:
             aux = check_aux(aux, cells.shape, has_aux)
-        backend_class = backends.resolve(backend, aux=has_aux)
+        backend_class = backends.resolve(backend)
         self.backend_name = backend_class.name
         self._backend = backend_class(cells, self.rules, sparse=bool(sparse))
         if aux is not None:

@@ -1,5 +1,5 @@
 """Momentum: falling cells accelerate, keep their fall in aux bytes that travel with them, and
-every backend that carries aux bytes equals the reference bit for bit."""
+every backend equals the reference bit for bit."""
 
 import dataclasses
 import os
@@ -8,18 +8,17 @@ import numpy as np
 import pytest
 
 from conftest import BACKENDS
-from grainfall import Simulation, backends, materials, scenes
+from grainfall import Simulation, materials, scenes
 from grainfall.core import FALL_AGE_MAX, fall_byte
 from grainfall.errors import GrainfallError
 
 VOID, SOLID, WATER, GAS, SAND = range(5)
-CARRIERS = [b for b in BACKENDS if backends.get(b).carries_aux]
 #: The built-in scenes' size here (the cuda simulator's run asks for a smaller one).
 SCENE_SIZE = int(os.environ.get("GRAINFALL_TEST_SCENE_SIZE", "20"))
 MOMENTUM = materials.default().with_momentum()
 
 
-@pytest.fixture(params=CARRIERS)
+@pytest.fixture(params=BACKENDS)
 def carrier(request) -> str:
     return request.param
 
@@ -126,13 +125,9 @@ def test_aux_bytes_are_checked_and_only_for_a_table_with_momentum():
     assert not Simulation(cells, MOMENTUM, backend="reference").aux.any()
 
 
-def test_a_backend_that_does_not_carry_aux_bytes_says_so_and_auto_picks_one_that_does():
-    plain = [b for b in BACKENDS if b not in CARRIERS]
-    for name in plain:
-        with pytest.raises(GrainfallError, match=f"backend '{name}' does not step momentum"):
-            Simulation(np.zeros((4, 4, 4), np.uint8), MOMENTUM, backend=name)
-    chosen = Simulation(np.zeros((4, 4, 4), np.uint8), MOMENTUM).backend_name
-    assert backends.get(chosen).carries_aux
+def test_auto_steps_momentum():
+    sim = Simulation(np.zeros((4, 4, 4), np.uint8), MOMENTUM)
+    assert sim.aux is not None and not sim.aux.any()
 
 
 def test_momentum_round_trips_through_tables_and_scene_files(tmp_path):

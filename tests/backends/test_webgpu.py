@@ -46,6 +46,13 @@ def test_slabs_on_the_falling_bowl_equal_one_buffer():
     assert np.array_equal(one, stepped(ReferenceBackend, cells, table, 90, 1))
 
 
+def test_momentum_on_a_grid_cut_into_slabs_is_refused_in_one_line():
+    table = rules.compile(materials.default().with_momentum())
+    with pytest.raises(BackendUnavailable, match="fit one storage binding") as refused:
+        webgpu.WgpuBackend(scenes.bowl(30), table, max_binding=5 * 32 * 40)
+    assert "\n" not in str(refused.value)
+
+
 def test_plan_slabs_cover_every_layer_once():
     slabs = webgpu.plan_slabs(layers=20, layer_bytes=100, max_binding=500)
     assert slabs[0].first == 0 and slabs[-1].last == 19

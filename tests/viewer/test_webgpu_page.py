@@ -2,6 +2,7 @@
 adapter): bit for bit the reference backend, after steps and after painting, from the viewer's
 server and from a static site that `grainfall web` wrote; and a saved run played from files."""
 
+import dataclasses
 import json
 import os
 import socket
@@ -140,6 +141,23 @@ def test_a_static_site_steps_the_scene_without_python(static_host, page, tmp_pat
     open_page(page, static_host(site))
     expected = reference(scenes.builtin("layers", 16), 200, seed=7).cells.ravel()
     assert np.array_equal(page_cells(page, 200), expected)
+
+
+@pytest.mark.parametrize("name, steps", [("silo", 90), ("pile", 90), ("dam-break", 30)])
+def test_a_static_site_steps_a_scene_with_momentum_as_the_reference(
+    static_host, page, tmp_path, name, steps
+):
+    # falls that end in a drain and start at a spout, fluids that level with their falls
+    scene = scenes.builtin(name, 24)
+    scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
+    scene.save(tmp_path / f"{name}.toml")
+    site = tmp_path / "site"
+    assert main(["web", str(tmp_path / f"{name}.toml"), "--out", str(site)]) == 0
+    open_page(page, static_host(site))
+    expected = reference(scene, steps)  # still falling
+    assert np.array_equal(page_cells(page, steps), expected.cells.ravel())
+    aux = page.evaluate("grainfall.readAux().then((a) => Array.from(a))")
+    assert expected.aux.any() and np.array_equal(np.array(aux, np.uint8), expected.aux.ravel())
 
 
 def test_a_static_site_says_what_is_missing_without_webgpu(static_host, browser, tmp_path):

@@ -47,34 +47,18 @@ def available() -> dict[str, str]:
     return found
 
 
-def resolve(name: str, aux: bool = False) -> type[Backend]:
+def resolve(name: str) -> type[Backend]:
     """The class for ``name``; ``"auto"`` picks the first backend of the registry that is
-    available and wants to be picked automatically (wgpu only on a real GPU). ``aux``: the
-    grid carries aux bytes (momentum), which only backends with ``carries_aux`` step."""
+    available and wants to be picked automatically (wgpu only on a real GPU)."""
     if name != "auto":
         cls = get(name)
         cls.probe()
-        if aux and not cls.carries_aux:
-            carriers = ", ".join(n for n in REGISTRY if _carries_aux(n))
-            raise BackendUnavailable(
-                f"backend {name!r} does not step momentum's aux bytes yet; use one of: {carriers}"
-            )
         return cls
     for candidate in REGISTRY:
         try:
             cls = get(candidate)
             cls.probe(automatic=True)
-            if aux and not cls.carries_aux:
-                continue
             return cls
         except BackendUnavailable:
             continue
     raise BackendUnavailable("no backend is available")  # pragma: no cover - reference always is
-
-
-def _carries_aux(name: str) -> bool:
-    """Whether backend ``name`` imports here and carries aux bytes."""
-    try:
-        return get(name).carries_aux
-    except BackendUnavailable:
-        return False

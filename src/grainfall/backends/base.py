@@ -74,9 +74,6 @@ class Backend(abc.ABC):
     """
 
     name: ClassVar[str]
-    #: Whether it steps a grid with aux bytes beside it (:meth:`get_aux`, :meth:`set_aux`:
-    #: a table with momentum); one that does not refuses such a table.
-    carries_aux: ClassVar[bool] = False
     #: The ids of the materials the passes move (fluids, grains with an angle of repose) that
     #: the grid holds (or held before a region was written over them).
     pass_materials: frozenset[int] = frozenset()
@@ -164,7 +161,7 @@ class Backend(abc.ABC):
 
     def get_aux(self) -> np.ndarray:
         """A fresh copy of the aux bytes (:data:`~grainfall.core.AUX_DTYPE`, ``(nz, ny, nx)``)
-        of a grid that carries them (``carries_aux``, and a table with momentum)."""
+        of a grid that carries them (a table with momentum)."""
         raise NotImplementedError(f"backend {self.name!r} carries no aux bytes")
 
     def set_aux(self, aux: np.ndarray) -> None:

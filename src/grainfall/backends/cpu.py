@@ -490,7 +490,6 @@ class CpuBackend(Backend):
     """numba on every core of this machine; with ``sparse``, settled regions sleep."""
 
     name = "cpu"
-    carries_aux = True
 
     @classmethod
     def probe(cls, automatic: bool = False) -> str:

@@ -112,7 +112,6 @@ class CudaBackend(LayeredBackend):
     """CUDA on an NVIDIA GPU (numba-cuda), or on its simulator for tests."""
 
     name = "cuda"
-    carries_aux = True
 
     @classmethod
     def probe(cls, automatic: bool = False) -> str:

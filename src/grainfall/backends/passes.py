@@ -79,7 +79,7 @@ PARAMS = (
 #: start in ``scratch``, and the most radix tiles a sort may need (the passes').
 GRID = (
     "nbrz", "nbry", "nbrx", "nz", "ny", "nx", "words_per_row", "rows_per_layer", "radix",
-    "hist_at", "list_at", "tiles", "pad0", "pad1", "pad2", "pad3",
+    "hist_at", "list_at", "tiles", "aux_at", "pad1", "pad2", "pad3",
 )  # fmt: skip
 WORKGROUP = 64
 
@@ -150,14 +150,18 @@ class Layout:
         """Two lists of up to one entry per cell: the candidates and the sort's other half."""
         return 2 * self.cells
 
-    def grid_words(self, words_per_row: int, rows_per_layer: int, radix: int) -> np.ndarray:
-        """The ``Grid`` uniform of ``common.wgsl``: uint32, ``(16,)``."""
+    def grid_words(
+        self, words_per_row: int, rows_per_layer: int, radix: int, aux_at: int = 0
+    ) -> np.ndarray:
+        """The ``Grid`` uniform of ``common.wgsl``: uint32, ``(16,)``; ``aux_at``: the word of
+        the cells' buffer where their aux bytes begin (0: none)."""
         nz, ny, nx = self.shape
         nbrz, nbry, nbrx = brick_counts(self.shape)
         values = {
             "nbrz": nbrz, "nbry": nbry, "nbrx": nbrx, "nz": nz, "ny": ny, "nx": nx,
             "words_per_row": words_per_row, "rows_per_layer": rows_per_layer, "radix": radix,
             "hist_at": self.hist_at, "list_at": self.list_at, "tiles": self.tiles,
+            "aux_at": aux_at,
         }  # fmt: skip
         return np.array([values.get(name, 0) for name in GRID], dtype=np.uint32)
 

@@ -80,13 +80,24 @@ fn material(z: u32, y: u32, x: u32) -> u32 {
     return cell(z, y, x) & 7u;
 }
 
-// Swap the bytes of cells a and b: xor keeps the other cells of their words.
+// Swap the bytes of cells a and b, and their aux bytes (G.aux_at: step.wgsl): xor keeps the
+// other cells of their words.
 fn swap_cells(a: At, b: At) -> vec2<u32> {
+    let word_a = padded_word(a.z + 1u, a.y + 1u, a.x + 1u);
+    let word_b = padded_word(b.z + 1u, b.y + 1u, b.x + 1u);
+    let shift_a = 8u * ((a.x + 1u) & 3u);
+    let shift_b = 8u * ((b.x + 1u) & 3u);
     let va = cell(a.z, a.y, a.x);
     let vb = cell(b.z, b.y, b.x);
     let d = va ^ vb;
-    atomicXor(&cells[padded_word(a.z + 1u, a.y + 1u, a.x + 1u)], d << (8u * ((a.x + 1u) & 3u)));
-    atomicXor(&cells[padded_word(b.z + 1u, b.y + 1u, b.x + 1u)], d << (8u * ((b.x + 1u) & 3u)));
+    atomicXor(&cells[word_a], d << shift_a);
+    atomicXor(&cells[word_b], d << shift_b);
+    if (G.aux_at != 0u) {
+        let e = ((atomicLoad(&cells[G.aux_at + word_a]) >> shift_a)
+                 ^ (atomicLoad(&cells[G.aux_at + word_b]) >> shift_b)) & 0xFFu;
+        atomicXor(&cells[G.aux_at + word_a], e << shift_a);
+        atomicXor(&cells[G.aux_at + word_b], e << shift_b);
+    }
     return vec2<u32>(va, vb);
 }
 

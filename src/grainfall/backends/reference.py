@@ -276,7 +276,6 @@ class ReferenceBackend(Backend):
     """Plain numpy, one step at a time; slow, exact, and the definition of exact."""
 
     name = "reference"
-    carries_aux = True
 
     @classmethod
     def probe(cls, automatic: bool = False) -> str:

@@ -12,7 +12,10 @@ from __future__ import annotations
 import functools
 import importlib.resources
 
+import numpy as np
+
 from .. import core
+from ..rules import Rules
 from . import bricks, passes
 
 SHADERS = ("step.wgsl", "passes.wgsl")
@@ -57,6 +60,11 @@ def constants() -> dict[str, int | tuple[int, ...]]:
         "SLIDE_DY": tuple(dy for dy, _ in core.SLIDE_DIRECTIONS),
         "SLIDE_DX": tuple(dx for _, dx in core.SLIDE_DIRECTIONS),
         "IDENTITY": core.IDENTITY,
+        "SOLID_ID": core.SOLID_ID,
+        "FALL_AGE_MAX": core.FALL_AGE_MAX,
+        "FALL_AGES": core.FALL_AGES,
+        "FALL_GAIN": tuple(int(g) for g in core.FALL_GAIN),
+        "CONSTS_MOMENTUM": CONSTS_MOMENTUM,
         "JET_HEAD": core.JET_HEAD,
         "SLIDE_REACH": core.SLIDE_REACH,
         "PERMUTE_ODD_0": core.PERMUTE_MULTIPLIERS[0],
@@ -72,6 +80,25 @@ def constants() -> dict[str, int | tuple[int, ...]]:
         "LISTED": bricks.LISTED,
         **passes.constants(),
     }
+
+
+#: Where :func:`step_consts` puts momentum's tables.
+CONSTS_MOMENTUM = 128
+
+
+def step_consts(rules: Rules) -> np.ndarray:
+    """``step.wgsl``'s ``consts`` binding for ``rules``: uint32, ``(137,)``. ``[0, 64)``:
+    ``SYMMETRIES[s][c]`` at ``8 s + c``; ``[64, 128)``: the base-radix weight of physical cell
+    ``p`` under symmetry ``s`` at ``64 + 8 s + p``; at ``CONSTS_MOMENTUM``: bit ``m`` set for
+    each of ``Momentum.movers``, then per material ``m`` the bits ``n`` of
+    ``Momentum.sinks_into[m, n]`` (zeros without momentum)."""
+    movers, sinks = np.zeros(1, np.uint32), np.zeros(8, np.uint32)
+    if rules.momentum is not None:
+        bits = np.uint32(1) << np.arange(8, dtype=np.uint32)
+        movers[0] = (rules.momentum.movers * bits).sum()
+        sinks[:] = (rules.momentum.sinks_into * bits).sum(axis=1)
+    parts = [core.SYMMETRIES.ravel(), rules.weights.ravel(), movers, sinks]
+    return np.concatenate([p.astype(np.uint32) for p in parts])
 
 
 @functools.cache

@@ -17,12 +17,17 @@
 // is quiet; `plan` lists, per row of bricks, the span of bricks the next step must step, and
 // `finish` sizes the next step's dispatches (a workgroup per entry), so a settled grid
 // dispatches nothing.
+//
+// With momentum (G.aux_at > 0) each cell's aux byte lies in the same buffer from word
+// G.aux_at, laid out as the cells; a block step falls first (`age_falls`, the reference's
+// _fall), moves the bytes with their cells, and a brick whose movers keep a fall stays awake.
+// The block steps' pipeline sets WITH_AUX then, so that without momentum the compiler drops
+// the fall's code (a grid without momentum steps as fast as before there was any).
 
 @group(0) @binding(BINDING_P) var<uniform> P: Params;
 @group(0) @binding(BINDING_CELLS) var<storage, read_write> cells: array<u32>;
 @group(0) @binding(BINDING_TABLE) var<storage, read> table: array<u32>;
-// [0, 64): SYMMETRIES[s][c] at 8 * s + c; [64, 128): base-radix weight of physical cell p
-// under symmetry s at 64 + 8 * s + p.
+// shaders.step_consts: the symmetries, the base-radix weights, momentum's movers and sinks
 @group(0) @binding(BINDING_CONSTS) var<storage, read> consts: array<u32>;
 
 // [0, nb): per brick, its state word (grainfall/backends/bricks.py: AWAKE, MARKED, the calm
@@ -35,6 +40,8 @@
 @group(0) @binding(BINDING_QUIET) var<storage, read> quiet: array<u32>;  // bit i: Rules.quiet[i]
 @group(0) @binding(BINDING_CONTROL_OUT) var<storage, read_write> control_out: array<u32>;
 @group(0) @binding(BINDING_G) var<uniform> G: Grid;
+
+override WITH_AUX: bool = false;
 
 const NONE: u32 = 0xFFFFFFFFu;
 const REPEAT: u32 = 0x01010101u;
@@ -137,16 +144,29 @@ fn step_word(w: u32, jy: u32, gz: u32) {
     // starting in byte 3 reaches (its byte 0)
     var a: array<u32, 4>;
     var b: array<u32, 4>;
+    var aux_a: array<u32, 4>;  // the same words of the aux bytes (0 without momentum)
+    var aux_b: array<u32, 4>;
+    let with_aux = WITH_AUX;
     let straddles = odd == 1u && 4u * w + 3u <= P.x_last;
+    var any_aux = 0u;
     for (var r = 0u; r < 4u; r++) {
         a[r] = cells[rows[r] + w];
         b[r] = 0u;
+        aux_a[r] = 0u;
+        aux_b[r] = 0u;
         if (straddles) {
             b[r] = cells[rows[r] + w + 1u];
         }
+        if (with_aux) {
+            aux_a[r] = cells[G.aux_at + rows[r] + w];
+            if (straddles) {
+                aux_b[r] = cells[G.aux_at + rows[r] + w + 1u];
+            }
+        }
+        any_aux |= aux_a[r] | (aux_b[r] & 0xFFu);
     }
     let first = a[0];
-    var uniform_span = first == (first & 0xFFu) * REPEAT;
+    var uniform_span = first == (first & 0xFFu) * REPEAT && any_aux == 0u;  // no fall ends
     for (var r = 1u; r < 4u; r++) {
         uniform_span = uniform_span && a[r] == first;
     }
@@ -162,6 +182,8 @@ fn step_word(w: u32, jy: u32, gz: u32) {
     let key_row = mix32(mix32(P.key ^ (jz + P.jz_origin)) ^ jy);
     var changed_a = false;
     var changed_b = false;
+    var aux_changed_a = false;
+    var aux_changed_b = false;
     var held = 0u;  // the materials of the blocks that changed (bit m: material m)
     for (var k = 0u; k < 2u; k++) {
         let x = 4u * w + odd + 2u * k;
@@ -172,6 +194,7 @@ fn step_word(w: u32, jy: u32, gz: u32) {
         let b0 = x & 3u;          // byte of the block's first cell in word a
         let spill = b0 == 3u;     // its second cell is byte 0 of word b
         var v: array<u32, 8>;
+        var va: array<u32, 8>;
         for (var r = 0u; r < 4u; r++) {
             v[2u * r] = byte_of(a[r], b0);
             if (spill) {
@@ -179,45 +202,101 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             } else {
                 v[2u * r + 1u] = byte_of(a[r], b0 + 1u);
             }
+            if (with_aux) {
+                va[2u * r] = byte_of(aux_a[r], b0);
+                if (spill) {
+                    va[2u * r + 1u] = byte_of(aux_b[r], 0u);
+                } else {
+                    va[2u * r + 1u] = byte_of(aux_a[r], b0 + 1u);
+                }
+            }
         }
         var same = true;
         for (var c = 1u; c < 8u; c++) {
             same = same && v[c] == v[0];
         }
-        if (same) {
+        if (same && !(with_aux && is_mover(v[0] & 7u))) {  // movers of one kind may end falls
             continue;
         }
         let h = mix32(key_row ^ jx);
         let s = h & 7u;
+        var fa: array<i32, 8>;  // the cells' falls: ages and balances
+        var fb: array<i32, 8>;
+        var held_cells = 0u;
+        if (with_aux) {
+            held_cells = age_falls(v, va, &fa, &fb);
+        }
         var index = 0u;
         for (var p = 0u; p < 8u; p++) {
-            index += (v[p] & 7u) * consts[64u + 8u * s + p];
+            var m = v[p] & 7u;
+            if (with_aux && ((held_cells >> p) & 1u) != 0u) {
+                m = SOLID_ID;  // the look-up sees a held cell as a solid
+            }
+            index += m * consts[64u + 8u * s + p];
         }
         let entry = table[index];
-        if (entry == IDENTITY || ((h >> 8u) & 0xFFu) < (entry >> 24u)) {
+        let moves = entry != IDENTITY && ((h >> 8u) & 0xFFu) >= (entry >> 24u);
+        if (!moves && !with_aux) {
             continue;
         }
-        var moved: array<u32, 8>;
-        for (var c = 0u; c < 8u; c++) {
-            // logical cell c (physical sym[c]) receives logical cell src(c)
-            let src = (entry >> (3u * c)) & 7u;
-            moved[consts[8u * s + c]] = v[consts[8u * s + src]];
+        var moved = v;
+        var moved_aux = va;
+        if (moves) {
+            var moved_fa = fa;
+            var moved_fb = fb;
+            for (var c = 0u; c < 8u; c++) {
+                // logical cell c (physical sym[c]) receives logical cell src(c)
+                let src = (entry >> (3u * c)) & 7u;
+                let into = consts[8u * s + c];
+                let out_of = consts[8u * s + src];
+                moved[into] = v[out_of];
+                if (with_aux) {
+                    moved_aux[into] = va[out_of];
+                    moved_fa[into] = fa[out_of];
+                    moved_fb[into] = fb[out_of] - i32(c < 4u && src >= 4u);  // came down: a cell spent
+                }
+            }
+            fa = moved_fa;
+            fb = moved_fb;
+            for (var r = 0u; r < 4u; r++) {
+                a[r] = with_byte(a[r], b0, moved[2u * r]);
+                if (spill) {
+                    b[r] = with_byte(b[r], 0u, moved[2u * r + 1u]);
+                } else {
+                    a[r] = with_byte(a[r], b0 + 1u, moved[2u * r + 1u]);
+                }
+            }
+            changed_a = true;
+            changed_b = changed_b || spill;
         }
-        for (var r = 0u; r < 4u; r++) {
-            a[r] = with_byte(a[r], b0, moved[2u * r]);
-            if (spill) {
-                b[r] = with_byte(b[r], 0u, moved[2u * r + 1u]);
-            } else {
-                a[r] = with_byte(a[r], b0 + 1u, moved[2u * r + 1u]);
+        var aux_changed = false;
+        if (with_aux) {
+            for (var p = 0u; p < 8u; p++) {
+                if (is_mover(moved[p] & 7u)) {
+                    moved_aux[p] = fall_byte(fa[p], fb[p]);
+                }
+                aux_changed = aux_changed || moved_aux[p] != va[p];
             }
         }
-        changed_a = true;
-        changed_b = changed_b || spill;
-        for (var c = 0u; c < 8u; c++) {
-            held |= 1u << (v[c] & 7u);
+        if (aux_changed) {
+            for (var r = 0u; r < 4u; r++) {
+                aux_a[r] = with_byte(aux_a[r], b0, moved_aux[2u * r]);
+                if (spill) {
+                    aux_b[r] = with_byte(aux_b[r], 0u, moved_aux[2u * r + 1u]);
+                } else {
+                    aux_a[r] = with_byte(aux_a[r], b0 + 1u, moved_aux[2u * r + 1u]);
+                }
+            }
+            aux_changed_a = true;
+            aux_changed_b = aux_changed_b || spill;
+        }
+        if (moves || aux_changed) {  // a fall that changed keeps its bricks awake
+            for (var c = 0u; c < 8u; c++) {
+                held |= 1u << (v[c] & 7u);
+            }
         }
     }
-    if (changed_a && P.sparse == 1u) {
+    if ((changed_a || aux_changed_a) && P.sparse == 1u) {
         for (var bz = span_z.x; bz <= span_z.y; bz++) {
             for (var by = span_y.x; by <= span_y.y; by++) {
                 for (var bx = span_x.x; bx <= span_x.y; bx++) {
@@ -236,6 +315,90 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             cells[rows[r] + w + 1u] = b[r];
         }
     }
+    if (aux_changed_a) {
+        for (var r = 0u; r < 4u; r++) {
+            cells[G.aux_at + rows[r] + w] = aux_a[r];
+        }
+    }
+    if (aux_changed_b) {
+        for (var r = 0u; r < 4u; r++) {
+            cells[G.aux_at + rows[r] + w + 1u] = aux_b[r];
+        }
+    }
+}
+
+fn is_mover(m: u32) -> bool {
+    return ((consts[CONSTS_MOMENTUM] >> m) & 1u) != 0u;
+}
+
+fn sinks_into(m: u32, under: u32) -> bool {
+    return ((consts[CONSTS_MOMENTUM + 1u + m] >> under) & 1u) != 0u;
+}
+
+// The aux byte of a fall (grainfall.core.fall_byte): its balance clipped to -1 .. 1.
+fn fall_byte(age: i32, balance: i32) -> u32 {
+    let b = clamp(balance, -1, 1);
+    return u32(age) + FALL_AGES * select(u32(b), 2u, b < 0);
+}
+
+// The fall of momentum in one block (cells v, aux bytes va, physical order), as _age_falls
+// in cpu.py: the falls after it in fa (ages) and fb (balances); returns the held cells, a
+// bit per physical cell.
+fn age_falls(v: array<u32, 8>, va: array<u32, 8>, fa: ptr<function, array<i32, 8>>,
+             fb: ptr<function, array<i32, 8>>) -> u32 {
+    for (var p = 0u; p < 8u; p++) {
+        let code = min(va[p] / FALL_AGES, 2u);
+        (*fa)[p] = i32(va[p] % FALL_AGES);
+        (*fb)[p] = select(i32(code), -1, code == 2u);
+    }
+    var held = 0u;
+    let top = i32(FALL_AGE_MAX);
+    for (var p = 4u; p < 8u; p++) {
+        let m = v[p] & 7u;
+        if (!is_mover(m)) {
+            continue;
+        }
+        let age = (*fa)[p];
+        let under = v[p - 4u] & 7u;
+        let owed = (*fb)[p] + FALL_GAIN[age];
+        let then = FALL_GAIN[min(age + 1, top)];
+        if (sinks_into(m, under) && (owed >= 1 || (owed == 0 && then == 1))) {
+            (*fa)[p] = min(age + 1, top);  // free
+            (*fb)[p] = owed;
+        } else if (sinks_into(m, under)) {
+            (*fa)[p] = min(age + 2, top);  // held
+            (*fb)[p] = owed + then;
+            held |= 1u << p;
+        } else if (is_mover(under) && (*fa)[p - 4u] > 0) {
+            (*fa)[p - 4u] = max(age, (*fa)[p - 4u]);  // carried: the faster pushes the slower on
+            (*fa)[p] = min((*fa)[p - 4u] + 2, top);
+            (*fb)[p] = min(owed + then, 1);
+        } else {
+            (*fa)[p] = 0;  // landed
+            (*fb)[p] = 0;
+        }
+    }
+    return held;
+}
+
+// Whether a mover in brick (bz, by, bx) keeps a fall (aux byte not 0), as _brick_falls in
+// cpu.py: a block step may still change it, though no cell moves.
+fn brick_falls(bz: u32, by: u32, bx: u32) -> bool {
+    if (G.aux_at == 0u) {
+        return false;
+    }
+    for (var z = 8u * bz + 1u; z <= min(8u * bz + 8u, G.nz); z++) {
+        for (var y = 8u * by + 1u; y <= min(8u * by + 8u, G.ny); y++) {
+            for (var x = 8u * bx + 1u; x <= min(8u * bx + 8u, G.nx); x++) {
+                let word = padded_word(z, y, x);
+                let aux = byte_of(cells[G.aux_at + word], x & 3u);
+                if (aux != 0u && is_mover(byte_of(cells[word], x & 3u) & 7u)) {
+                    return true;
+                }
+            }
+        }
+    }
+    return false;
 }
 
 fn cell_at(z: u32, y: u32, x: u32) -> u32 {
@@ -310,7 +473,7 @@ fn settle(@builtin(global_invocation_id) gid: vec3<u32>) {
         var calm = ((state >> CALM_SHIFT) & CALM_MASK) + 1u;
         if (calm >= CALM_STEPS) {
             calm = 0u;
-            if (brick_is_quiet(bz, by, bx)) {  // asleep
+            if (brick_is_quiet(bz, by, bx) && !brick_falls(bz, by, bx)) {  // asleep
                 state &= ~(AWAKE | (0xFFu << HOLDS_SHIFT));
                 state |= brick_holds(bz, by, bx) << HOLDS_SHIFT;
             }

@@ -15,6 +15,10 @@ of whole layers, one buffer each; each slab also holds a copy of the next slab's
 which is refreshed before a step whose blocks cross the cut and copied back after it. Such a
 grid, and one whose pass buffers would not fit a binding, runs the passes on the host
 (:mod:`grainfall.backends.host_passes`) and reads the grid back for each.
+
+With momentum, each cell's aux byte lies in the same buffer after the cells, padded and packed
+alike (from word ``Grid.aux_at``), so the step and the passes move it with its cell; such a
+grid must fit one slab.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import SOLID_ID, SYMMETRIES, offset, padded_shape, step_key
+from ..core import SOLID_ID, offset, padded_shape, split, step_key, widen
 from ..rules import Rules
 from . import shaders
 from .base import BackendUnavailable, block_layer_origin
@@ -204,10 +208,20 @@ class WgpuBackend(LayeredBackend):
         limit = min(binding_limit, buffer_limit, max_binding or binding_limit)
         self.slabs = plan_slabs(self._padded[0], layer_bytes, limit // 4 * 4)
         self._layer_bytes = layer_bytes
+        #: The word of the buffer where the aux bytes begin (0: no momentum, no aux bytes).
+        self._aux_at = 0
+        if rules.momentum is not None:
+            grid_bytes = self._padded[0] * layer_bytes
+            if len(self.slabs) > 1 or 2 * grid_bytes > limit:
+                raise BackendUnavailable(
+                    f"the wgpu backend steps momentum only where the cells and their aux "
+                    f"bytes fit one storage binding ({2 * grid_bytes} bytes, over {limit})"
+                )
+            self._aux_at = grid_bytes // 4
         usage = wgpu.BufferUsage
         self._buffers = [
             self.device.create_buffer(
-                size=(s.last - s.first + 1) * layer_bytes,
+                size=(s.last - s.first + 1) * layer_bytes * (2 if self._aux_at else 1),
                 usage=usage.STORAGE | usage.COPY_SRC | usage.COPY_DST,
             )
             for s in self.slabs
@@ -215,14 +229,14 @@ class WgpuBackend(LayeredBackend):
         if rules.table.nbytes > min(binding_limit, buffer_limit):
             raise BackendUnavailable("the transition table exceeds the device's storage binding")
         self._table = self.device.create_buffer_with_data(data=rules.table, usage=usage.STORAGE)
-        weights = rules.weights
-        consts = np.concatenate([SYMMETRIES.ravel(), weights.ravel()]).astype(np.uint32)
+        consts = shaders.step_consts(rules)
         self._consts = self.device.create_buffer_with_data(data=consts, usage=usage.STORAGE)
         self.sparse = sparse and len(self.slabs) == 1
         module = self.device.create_shader_module(code=shaders.source("step.wgsl"))
         self._bricks = DeviceBricks(
             wgpu, self.device, module, rules, self._shape, self._words_per_row,
             self._padded[1], self._buffers[0], len(self.slabs) == 1, self.sparse, self.traffic,
+            self._consts, self._aux_at,
         )  # fmt: skip
         self._pipeline, self._layout = self._make_pipeline(module)
         self._params = None
@@ -263,7 +277,11 @@ class WgpuBackend(LayeredBackend):
         )
         pipeline = self.device.create_compute_pipeline(
             layout=self.device.create_pipeline_layout(bind_group_layouts=[layout]),
-            compute={"module": module, "entry_point": "step_sparse" if self.sparse else "step"},
+            compute={
+                "module": module,
+                "entry_point": "step_sparse" if self.sparse else "step",
+                "constants": {"WITH_AUX": int(self._aux_at != 0)},
+            },
         )
         return pipeline, layout
 
@@ -440,8 +458,16 @@ class WgpuBackend(LayeredBackend):
     # --- cells in and out ------------------------------------------------------------------
 
     def _read_layers(self, lo: int, hi: int) -> np.ndarray:
-        """Grid layers ``lo .. hi - 1`` (uint8, (k, ny, nx)), read from the slabs that own
-        them (a slab owns its layers but the last, which is the next slab's first)."""
+        """Grid layers ``lo .. hi - 1`` (uint8, (k, ny, nx); with momentum uint16, each cell
+        with its aux byte high), read from the slabs that own them (a slab owns its layers but
+        the last, which is the next slab's first)."""
+        cells = self._read_padded(lo, hi)
+        if self._aux_at:
+            cells = widen(cells, self._read_padded(lo, hi, aux=True))
+        return cells
+
+    def _read_padded(self, lo: int, hi: int, aux: bool = False) -> np.ndarray:
+        """The cells (or, with ``aux``, the aux bytes) of grid layers ``lo .. hi - 1``."""
         _, ny, nx = self._shape
         want_lo, want_hi = lo + 1, hi + 1  # padded layer numbers
         parts = []
@@ -451,7 +477,9 @@ class WgpuBackend(LayeredBackend):
             if a >= b:
                 continue
             raw = self.device.queue.read_buffer(
-                buffer, (a - slab.first) * self._layer_bytes, (b - a) * self._layer_bytes
+                buffer,
+                (a - slab.first) * self._layer_bytes + (4 * self._aux_at if aux else 0),
+                (b - a) * self._layer_bytes,
             )
             self.traffic.cells += (b - a) * self._layer_bytes
             parts.append(np.frombuffer(raw, dtype=np.uint8).reshape(b - a, *self._padded[1:]))
@@ -477,6 +505,11 @@ class WgpuBackend(LayeredBackend):
         nz, ny, nx = self._shape
         padded = np.full(self._padded, SOLID_ID, dtype=np.uint8)
         padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
+        if self._aux_at:  # a cell written unchanged keeps its aux byte, one written anew is 0
+            old = self._read_layers(0, nz)
+            aux = np.zeros(self._padded, dtype=np.uint8)
+            aux[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = np.where((old & 0xFF) == cells, old >> 8, 0)
+            self._write_padded(aux, 0, aux=True)
         self._write_padded(padded, 0)
         self._note_written(cells, whole=True)
         self._resting = False
@@ -485,19 +518,26 @@ class WgpuBackend(LayeredBackend):
             self._bricks.set_states(states.astype(np.uint32))
 
     def _write_layers(self, layers: np.ndarray, z: int) -> None:
-        """Write grid layers ``z .. z + len(layers) - 1`` (uint8, (k, ny, nx))."""
+        """Write grid layers ``z .. z + len(layers) - 1`` (as :meth:`_read_layers` gives
+        them)."""
         _, ny, nx = self._shape
+        cells, aux = split(layers) if layers.dtype == np.uint16 else (layers, None)
         padded = np.full((len(layers), *self._padded[1:]), SOLID_ID, dtype=np.uint8)
-        padded[:, 1 : ny + 1, 1 : nx + 1] = layers
+        padded[:, 1 : ny + 1, 1 : nx + 1] = cells
         self._write_padded(padded, z + 1)
+        if aux is not None:
+            padded[:] = 0
+            padded[:, 1 : ny + 1, 1 : nx + 1] = aux
+            self._write_padded(padded, z + 1, aux=True)
 
-    def _write_padded(self, padded: np.ndarray, first: int) -> None:
-        """Write padded layers ``first ..`` to every buffer that stores them (a layer at a
-        slab cut is in two)."""
+    def _write_padded(self, padded: np.ndarray, first: int, aux: bool = False) -> None:
+        """Write padded layers ``first ..`` (or, with ``aux``, their aux bytes) to every
+        buffer that stores them (a layer at a slab cut is in two)."""
         lo, hi = first, first + len(padded)
         for slab, buffer in zip(self.slabs, self._buffers, strict=True):
             a, b = max(lo, slab.first), min(hi, slab.last + 1)
             if a < b:
                 offset_bytes = (a - slab.first) * self._layer_bytes
+                offset_bytes += 4 * self._aux_at if aux else 0
                 self.device.queue.write_buffer(buffer, offset_bytes, padded[a - lo : b - lo])
                 self.traffic.cells += (b - a) * self._layer_bytes

@@ -23,7 +23,7 @@ from .shaders import binding
 #: The brick passes of ``step.wgsl``, in the order of :attr:`DeviceBricks._passes`, with the
 #: bindings each uses (``shaders.BINDINGS``; ``control_out`` is the ``control`` buffer).
 PASSES = {
-    "settle": ("cells", "bricks", "quiet", "G"),
+    "settle": ("cells", "consts", "bricks", "quiet", "G"),
     "plan": ("bricks", "G"),
     "finish": ("bricks", "control_out", "G"),
     "wake": ("cells", "bricks", "G"),
@@ -42,16 +42,18 @@ def quiet_words(rules: Rules) -> np.ndarray:
 class DeviceBricks:
     """The brick states of one grid on one device: whole where the grid is one slab (the
     passes on the device read them), with the brick passes where it also steps sparsely
-    (``sparse``: only its awake bricks)."""
+    (``sparse``: only its awake bricks). ``consts``: the step's (``shaders.step_consts``);
+    ``aux_at``: the word of ``cells`` where the aux bytes begin (0: none), for the ``Grid``
+    uniform."""
 
     def __init__(self, wgpu, device, module, rules: Rules, shape, words_per_row: int,
                  rows_per_layer: int, cells, one_slab: bool, sparse: bool,
-                 traffic: Traffic) -> None:  # fmt: skip
+                 traffic: Traffic, consts, aux_at: int = 0) -> None:  # fmt: skip
         usage = wgpu.BufferUsage
         self.device, self.shape, self.traffic = device, shape, traffic
         self.count = int(np.prod(brick_counts(shape))) if one_slab else 1
         self.words = Layout(shape).brick_words if one_slab else 16
-        grid = Layout(shape).grid_words(words_per_row, rows_per_layer, rules.radix)
+        grid = Layout(shape).grid_words(words_per_row, rows_per_layer, rules.radix, aux_at)
         self.grid = device.create_buffer_with_data(data=grid, usage=usage.UNIFORM)
         self.bricks = device.create_buffer(
             size=4 * self.words, usage=usage.STORAGE | usage.COPY_SRC | usage.COPY_DST
@@ -63,8 +65,9 @@ class DeviceBricks:
         self.quiet = device.create_buffer_with_data(data=bits, usage=usage.STORAGE)
         self._passes = []
         if sparse:
-            resources = {"cells": cells, "bricks": self.bricks, "quiet": self.quiet,
-                         "control_out": self.control, "G": self.grid}  # fmt: skip
+            resources = {"cells": cells, "consts": consts, "bricks": self.bricks,
+                         "quiet": self.quiet, "control_out": self.control,
+                         "G": self.grid}  # fmt: skip
             for entry, bound in PASSES.items():
                 pipeline = device.create_compute_pipeline(
                     layout=wgpu.AutoLayoutMode.auto,

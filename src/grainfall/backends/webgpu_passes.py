@@ -150,6 +150,8 @@ def page_plan(rules, shape: tuple[int, int, int]) -> dict:
     layout = Layout(tuple(int(n) for n in shape))
     padded = padded_shape(shape)
     table, _ = passes.tables(rules)
+    # with momentum, the aux bytes after the cells in their buffer (webgpu.py)
+    aux_at = int(np.prod(padded)) // 4 if rules.momentum is not None else 0
     return {
         "padded": list(padded),
         "pad": SOLID_ID,  # what the border around the grid holds
@@ -160,7 +162,8 @@ def page_plan(rules, shape: tuple[int, int, int]) -> dict:
             for shader, names in shaders.BINDINGS.items()
         },
         "brick_passes": {name: list(bound) for name, bound in BRICK_PASSES.items()},
-        "grid": layout.grid_words(padded[2] // 4, padded[1], rules.radix).tolist(),
+        "grid": layout.grid_words(padded[2] // 4, padded[1], rules.radix, aux_at).tolist(),
+        "aux_at": aux_at,
         "bricks": layout.bricks,
         "brick_rows": layout.brick_rows,
         "brick_words": layout.brick_words,

@@ -76,15 +76,10 @@ def materials_json(materials: MaterialTable) -> list[dict]:
 
 def scene_files(scene: Scene, seed: int = 0) -> dict[str, bytes]:
     """The files of ``scene``'s bundle (module docstring), by name."""
-    if scene.materials.has_aux:
-        raise InputError(
-            f"{scene.name}: the page does not step momentum yet (its scene has [physics] "
-            "momentum = true): run it with grainfall run and play the run back"
-        )
     compiled = rules.compile(scene.materials)
     cells = scene.cells()
     nz, ny, nx = cells.shape
-    consts = np.concatenate([core.SYMMETRIES.ravel(), compiled.weights.ravel()])
+    consts = shaders.step_consts(compiled)
     description = {
         "format": BUNDLE_FORMAT,
         "kind": "scene",

@@ -24,7 +24,7 @@ export async function requestDevice() {
 
 export class GpuGrid {
   // dims: [nx, ny, nz]; shaders: {step, passes} (WGSL); gpu: the bundle's "gpu" section;
-  // table: Uint32Array; consts: the 128 u32 of step.wgsl's consts binding; quiet: Uint32Array.
+  // table: Uint32Array; consts: step.wgsl's consts binding (shaders.step_consts); quiet: Uint32Array.
   constructor(device, shaders, dims, gpu, table, consts, quiet) {
     const [nx, ny, nz] = dims;
     this.device = device;
@@ -32,7 +32,10 @@ export class GpuGrid {
     this.gpu = gpu;
     this.padded = gpu.padded;
     this.layerBytes = this.padded[1] * this.padded[2];
-    const bytes = this.padded[0] * this.layerBytes;
+    // with momentum, the cells' aux bytes lie after them in their buffer, from word aux_at
+    // (step.wgsl); 0: none
+    this.auxAt = gpu.aux_at;
+    const bytes = this.padded[0] * this.layerBytes * (this.auxAt ? 2 : 1);
     const limit = device.limits.maxStorageBufferBindingSize;
     const largest = 4 * Math.max(gpu.lists, gpu.scratch);
     const needed = Math.max(bytes, largest);
@@ -85,10 +88,11 @@ export class GpuGrid {
     });
     this.stepPipeline = device.createComputePipeline({
       layout: device.createPipelineLayout({ bindGroupLayouts: [this.stepLayout] }),
-      compute: { module: step, entryPoint: "step_sparse" },
+      compute: { module: step, entryPoint: "step_sparse", constants: { WITH_AUX: this.auxAt ? 1 : 0 } },
     });
     // the brick passes of sparse stepping, each with the bindings it uses (webgpu_bricks.py)
-    const resources = { cells: this.cells, bricks: this.bricks, quiet: this.quiet, control_out: this.control, G: this.gridSizes };
+    const resources = { cells: this.cells, consts: this.consts, bricks: this.bricks, quiet: this.quiet, control_out: this.control,
+      G: this.gridSizes };
     this.brickPasses = {};
     for (const [name, bindings] of Object.entries(this.gpu.brick_passes)) {
       const pipeline = device.createComputePipeline({ layout: "auto", compute: { module: step, entryPoint: name } });
@@ -218,13 +222,14 @@ export class GpuGrid {
     this.device.queue.submit([encoder.finish()]);
   }
 
-  // Grid layers lo .. hi - 1 as a Uint8Array ((hi - lo), ny, nx), once the steps asked for are done.
-  async readLayers(lo, hi) {
+  // Grid layers lo .. hi - 1 (or, with `aux`, their aux bytes) as a Uint8Array ((hi - lo), ny,
+  // nx), once the steps asked for are done.
+  async readLayers(lo, hi, aux = false) {
     const [nx, ny] = this.dims;
     const size = (hi - lo) * this.layerBytes;
     const staging = this.device.createBuffer({ size, usage: GPUBufferUsage.MAP_READ | GPUBufferUsage.COPY_DST });
     const encoder = this.device.createCommandEncoder();
-    encoder.copyBufferToBuffer(this.cells, (lo + 1) * this.layerBytes, staging, 0, size);
+    encoder.copyBufferToBuffer(this.cells, (lo + 1) * this.layerBytes + (aux ? 4 * this.auxAt : 0), staging, 0, size);
     this.device.queue.submit([encoder.finish()]);
     await staging.mapAsync(GPUMapMode.READ);
     const padded = new Uint8Array(staging.getMappedRange());
@@ -246,11 +251,11 @@ export class GpuGrid {
   }
 
   // Write `layers` (Uint8Array, (k, ny, nx)) as grid layers z .. z + k - 1; their bricks wake
-  // (on the GPU, which sees what they now hold).
-  writeLayers(layers, z) {
+  // (on the GPU, which sees what they now hold). With `aux`, write their aux bytes instead.
+  writeLayers(layers, z, aux = false) {
     const [nx, ny] = this.dims;
     const k = layers.length / (nx * ny);
-    const padded = new Uint8Array(k * this.layerBytes).fill(this.gpu.pad);
+    const padded = new Uint8Array(k * this.layerBytes).fill(aux ? 0 : this.gpu.pad);
     const rowBytes = this.padded[2];
     for (let i = 0; i < k; i++) {
       for (let y = 0; y < ny; y++) {
@@ -258,8 +263,17 @@ export class GpuGrid {
         padded.set(layers.subarray((i * ny + y) * nx, (i * ny + y + 1) * nx), to);
       }
     }
-    this.device.queue.writeBuffer(this.cells, (z + 1) * this.layerBytes, padded);
-    this.wake(z, z + k - 1);
+    this.device.queue.writeBuffer(this.cells, (z + 1) * this.layerBytes + (aux ? 4 * this.auxAt : 0), padded);
+    if (!aux) this.wake(z, z + k - 1);
+  }
+
+  // With momentum: the cells of layers z .. that `after` (Uint8Array, as readLayers gives
+  // them) writes anew over `before` start at rest (aux 0); the others keep their fall.
+  async restWritten(z, before, after) {
+    const [nx, ny] = this.dims;
+    const aux = await this.readLayers(z, z + after.length / (nx * ny), true);
+    for (let i = 0; i < aux.length; i++) if (before[i] !== after[i]) aux[i] = 0;
+    this.writeLayers(aux, z, true);
   }
 
   // Wake the bricks of layers lo .. hi (inclusive), all rows and columns.
@@ -279,6 +293,7 @@ export class GpuGrid {
     const solid = new Uint8Array(this.layerBytes).fill(this.gpu.pad);
     this.device.queue.writeBuffer(this.cells, 0, solid);
     this.device.queue.writeBuffer(this.cells, (this.padded[0] - 1) * this.layerBytes, solid);
+    if (this.auxAt) this.device.queue.writeBuffer(this.cells, 4 * this.auxAt, new Uint8Array(4 * this.auxAt));  // at rest
     this.writeLayers(cells, 0);
   }
 

@@ -187,4 +187,8 @@ export class LocalSource {
   readCells() {
     return this.command(() => this.sim.readCells());
   }
+
+  readAux() {
+    return this.command(() => this.sim.readAux());
+  }
 }

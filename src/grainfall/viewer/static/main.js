@@ -1,7 +1,7 @@
 // The grainfall page: picks where the grid comes from (a source), draws it, and wires the
 // controls. Sources share one interface (start, play, pause, step, reset, speed, paint, seek,
 // save, stepTo, readCells; they report through onInfo, onFrame, onStats, onPainted, onSaved,
-// onStatus, onError):
+// onStatus, onError; webgpu's also readAux, a scene with momentum's aux bytes):
 //   webgpu    the page steps a scene bundle itself (local.js), where the browser has WebGPU;
 //   stream    a grainfall server steps and sends frames over a WebSocket (stream.js);
 //   playback  a saved run from files (playback.js), or streamed by a server.
@@ -29,6 +29,7 @@ const state = {
   play: () => { state.paused = false; state.source.play(); },
   stepTo: (t) => state.source.stepTo(t),
   readCells: () => state.source.readCells(),
+  readAux: () => state.source.readAux(),
 };
 window.grainfall = state;
 

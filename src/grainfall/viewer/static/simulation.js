@@ -111,9 +111,11 @@ export class PageSimulation {
     }
     const changed = edit(block);
     if (changed) {
+      const before = this.grid.auxAt ? layers.slice() : null;
       for (let z = 0; z < z1 - z0; z++) {
         for (let y = 0; y < h; y++) layers.set(block.subarray((z * h + y) * w, (z * h + y + 1) * w), (z * ny + y + y0) * nx + x0);
       }
+      if (before) await this.grid.restWritten(z0, before, layers);
       this.grid.writeLayers(layers, z0);
       this.notePresent(block);
     }
@@ -122,6 +124,11 @@ export class PageSimulation {
 
   readCells() {
     return this.grid.readCells();
+  }
+
+  // The aux bytes (Uint8Array, as readCells), or null without momentum.
+  readAux() {
+    return this.grid.auxAt ? this.grid.readLayers(0, this.dims[2], true) : Promise.resolve(null);
   }
 
   destroy() {
