@@ -386,10 +386,14 @@ def test_momentum_runs_saves_its_aux_bytes_and_resumes(tmp_path, capsys):
     assert "--resume continues a run as it was" in capsys.readouterr().err
 
 
-def test_the_viewer_says_in_one_line_that_it_does_not_step_momentum_yet(tmp_path, capsys):
-    scene = tmp_path / "m.toml"
-    scenes.builtin("pile", 16).save(scene)
-    scene.write_text(scene.read_text().replace("[grid]", "[physics]\nmomentum = true\n\n[grid]"))
-    assert main(["view", str(scene)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "the viewer does not step momentum yet" in err and len(err.splitlines()) == 1
+def test_momentum_and_size_apply_to_scenes_not_to_saved_runs(tmp_path, capsys):
+    out = tmp_path / "h.zarr"
+    assert main(["run", "hourglass", "--size", "16", "--steps", "8", "--out", str(out)]) == 0
+    capsys.readouterr()
+    for command in (["view", str(out)], ["web", str(out), "--out", str(tmp_path / "site")]):
+        for option in (["--momentum"], ["--size", "16"]):
+            assert main([*command, *option]) == 2
+            err = capsys.readouterr().err.strip()
+            assert f"{option[0]} applies to scenes, not to saved runs" in err
+            assert len(err.splitlines()) == 1
+    assert not (tmp_path / "site").exists()

@@ -171,12 +171,16 @@ def _add_run_command(sub) -> None:
         help="with --resume: continue from frame K, dropping the frames after it",
     )  # fmt: skip
     run.add_argument("--overwrite", action="store_true", help="replace an existing --out run")
-    run.add_argument(
-        "--momentum", action="store_true",
-        help="falling grains and liquids accelerate (backends cpu, cuda and reference)",
-    )  # fmt: skip
+    add_momentum_option(run)
     add_picture_options(run)
     run.set_defaults(func=cmd_run)
+
+
+def add_momentum_option(parser) -> None:
+    """``--momentum``, for the commands that step a scene."""
+    parser.add_argument(
+        "--momentum", action="store_true", help="falling grains and liquids accelerate"
+    )
 
 
 def _add_render_command(sub) -> None:
@@ -228,6 +232,7 @@ def _add_view_command(sub) -> None:
         type=Path,
         help="the run that the page's Save button adds frames to (SCENE-view.zarr)",
     )
+    add_momentum_option(view)
     view.set_defaults(func=cmd_view)
 
 
@@ -241,6 +246,7 @@ def _add_web_command(sub) -> None:
     web.add_argument("--seed", type=SEED, default=0, help="random seed, 0 .. 2**32-1 (0)")
     web.add_argument("--out", type=Path, required=True, help="the site's folder")
     web.add_argument("--overwrite", action="store_true", help="replace a site written before")
+    add_momentum_option(web)
     web.set_defaults(func=cmd_web)
 
 
@@ -368,6 +374,13 @@ def write_pictures(
         )
         count = render.save_video(frames, args.video, fps=args.fps, total=len(run))
         print(f"wrote {args.video} ({count} frames)")
+
+
+def _scene_options_only(args: argparse.Namespace) -> None:
+    """Refuse the options that make a scene when a saved run was given."""
+    for option, value in (("--size", args.size), ("--momentum", args.momentum or None)):
+        if value is not None:
+            raise InputError(f"{option} applies to scenes, not to saved runs")
 
 
 def resolve_scene(name: str, size: int | None, momentum: bool = False) -> Scene:
@@ -548,16 +561,10 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     path = Path(args.scene)
     if path.is_dir():
-        if args.size is not None:
-            raise InputError("--size applies to scenes, not to saved runs")
+        _scene_options_only(args)
         source = open_run(path)  # the viewer names its damaged frames, if any
     else:
-        source = resolve_scene(args.scene, args.size)
-        if source.materials.has_aux:
-            raise InputError(
-                f"{args.scene}: the viewer does not step momentum yet (its scene has [physics] "
-                "momentum = true): run it with grainfall run, then view the run"
-            )
+        source = resolve_scene(args.scene, args.size, args.momentum)
     save_to = None
     if isinstance(source, scenes.Scene):
         save_to = args.out or Path(f"{source.name}-view.zarr")
@@ -580,15 +587,14 @@ def cmd_web(args: argparse.Namespace) -> int:
     check_writable("--out", made)  # the nearest folder that exists: the site is made in it
     path = Path(args.scene)
     if path.is_dir():
-        if args.size is not None:
-            raise InputError("--size applies to scenes, not to saved runs")
+        _scene_options_only(args)
         run = open_run(path)
         with tqdm(total=len(run), unit="frame", desc="web", disable=None) as bar:
             files = bundle.run_files(run, progress=lambda k: bar.update(1))
             out = bundle.write_site(args.out, files, "run", overwrite=args.overwrite)
         what = f"playback of {path} ({len(run)} frames)"
     else:
-        scene = resolve_scene(args.scene, args.size)
+        scene = resolve_scene(args.scene, args.size, args.momentum)
         files = bundle.scene_files(scene, args.seed)
         out = bundle.write_site(args.out, files, "scene", overwrite=args.overwrite)
         what = f"{scene.name} {'x'.join(map(str, scene.grid_shape[::-1]))}, stepped on the page"

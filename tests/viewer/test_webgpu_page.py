@@ -150,9 +150,8 @@ def test_a_static_site_steps_a_scene_with_momentum_as_the_reference(
     # falls that end in a drain and start at a spout, fluids that level with their falls
     scene = scenes.builtin(name, 24)
     scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
-    scene.save(tmp_path / f"{name}.toml")
     site = tmp_path / "site"
-    assert main(["web", str(tmp_path / f"{name}.toml"), "--out", str(site)]) == 0
+    assert main(["web", name, "--size", "24", "--momentum", "--out", str(site)]) == 0
     open_page(page, static_host(site))
     expected = reference(scene, steps)  # still falling
     assert np.array_equal(page_cells(page, steps), expected.cells.ravel())
@@ -284,6 +283,30 @@ def test_a_streaming_page_saves_the_servers_grid(saving_server, page):
     wait_for(page, "grainfall.lastSaved && grainfall.lastSaved.step === 80")
     server.stop_thread()
     assert np.array_equal(open_run(path).frame(0), reference(scenes.builtin("pile", 16), 80).cells)
+
+
+@pytest.mark.parametrize("mode", ["webgpu", "stream"])
+def test_a_viewer_with_momentum_saves_the_aux_bytes_and_the_run_resumes(tmp_path, page, mode):
+    scene = scenes.builtin("pile", 16)
+    scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
+    path = tmp_path / "page.zarr"
+    server = ViewerServer(Viewer(scene, backend="cpu", save_to=path), "127.0.0.1", 0)
+    url = server.start_in_thread()
+    page.goto(url + ("?mode=stream" if mode == "stream" else ""))
+    wait_for(page, "grainfall.stats && grainfall.framesDrawn > 0")
+    assert page.evaluate("grainfall.mode") == mode
+    page.evaluate("grainfall.stepTo(80)")
+    page.click("#save")
+    wait_for(page, "grainfall.lastSaved && grainfall.lastSaved.step === 80")
+    server.stop_thread()
+    run, expected = open_run(path), reference(scene, 80)
+    assert run.has_aux and expected.aux.any()
+    assert np.array_equal(run.frame(0), expected.cells)
+    assert np.array_equal(run.aux(0), expected.aux)
+    assert main(["run", "--resume", str(path), "--steps", "160"]) == 0  # bit for bit
+    resumed, expected = open_run(path), reference(scene, 160)
+    assert np.array_equal(resumed.frame(-1), expected.cells)
+    assert np.array_equal(resumed.aux(len(resumed) - 1), expected.aux)
 
 
 def test_bad_saves_are_refused_with_a_reason(saving_server):

@@ -157,18 +157,23 @@ def _save_headers(headers, materials) -> tuple[int, dict[str, int]]:
     return int(step), totals
 
 
-def _grid_from_gzip(body: bytes, shape: tuple[int, int, int], materials) -> np.ndarray:
-    """The grid in a gzipped body, inflated no further than the grid's size."""
+def _grid_from_gzip(body: bytes, shape: tuple[int, int, int], materials):
+    """The grid in a gzipped body, and with momentum its aux bytes after it (else None),
+    inflated no further than their size."""
     size = int(np.prod(shape))
+    expected = 2 * size if materials.has_aux else size
     inflate = zlib.decompressobj(wbits=31)
     try:
-        raw = inflate.decompress(body, size + 1)
+        raw = inflate.decompress(body, expected + 1)
     except zlib.error:
         raise ValueError("the body is not gzip") from None
-    if len(raw) != size or inflate.unconsumed_tail or not inflate.eof:
-        raise ValueError(f"the body holds {len(raw)}+ bytes, not the grid's {size}")
-    cells = np.frombuffer(raw, np.uint8).reshape(shape)
-    return check_grid(cells.copy(), len(materials), "the saved grid")
+    if len(raw) != expected or inflate.unconsumed_tail or not inflate.eof:
+        what = "the grid and its aux bytes'" if materials.has_aux else "the grid's"
+        raise ValueError(f"the body holds {len(raw)}+ bytes, not {what} {expected}")
+    data = np.frombuffer(raw, np.uint8)
+    cells = check_grid(data[:size].reshape(shape).copy(), len(materials), "the saved grid")
+    aux = data[size:].reshape(shape).copy() if materials.has_aux else None
+    return cells, aux
 
 
 def _one_numba_thread() -> None:
@@ -200,9 +205,10 @@ class ViewerServer:
         from aiohttp import web
 
         nz, ny, nx = self.viewer.shape
-        # a saved grid comes gzipped: at most a little more than the grid itself
+        # a saved grid comes gzipped: at most a little more than the grid (and its aux bytes)
         app = web.Application(
-            middlewares=[self._same_origin_only()], client_max_size=nz * ny * nx + 2**20
+            middlewares=[self._same_origin_only()],
+            client_max_size=(2 if self.viewer.materials.has_aux else 1) * nz * ny * nx + 2**20,
         )
         files = bundle.page_files()
         app.router.add_get("/", self._file(files["index.html"], "index.html"))
@@ -276,20 +282,24 @@ class ViewerServer:
 
     async def _save(self, request):
         """A page that steps the scene itself saves its grid: the body is the grid (``uint8``,
-        C order ``(nz, ny, nx)``, tags included), gzipped; headers ``X-Grainfall-Step`` and
+        C order ``(nz, ny, nx)``, tags included; with momentum its aux bytes after it, alike),
+        gzipped; headers ``X-Grainfall-Step`` and
         ``X-Grainfall-Totals`` (JSON: the sources' totals by material name). A bad request
         gets 400 and a one-line reason, a save that cannot be made 409."""
         from aiohttp import web
 
         try:
             t, totals = _save_headers(request.headers, self.viewer.materials)
-            cells = _grid_from_gzip(await request.read(), self.viewer.shape, self.viewer.materials)
+            cells, aux = _grid_from_gzip(
+                await request.read(), self.viewer.shape, self.viewer.materials
+            )
         except ValueError as exc:
             log.warning("viewer: refused a save: %s", exc)
             return web.Response(status=400, text=str(exc))
         loop = asyncio.get_running_loop()
         try:
-            reply = await loop.run_in_executor(None, self.viewer.source.save, t, cells, totals)
+            save = self.viewer.source.save
+            reply = await loop.run_in_executor(None, save, t, cells, totals, aux)
         except SaveRefused as exc:
             log.warning("viewer: refused a save: %s", exc)
             return web.Response(status=409, text=str(exc))

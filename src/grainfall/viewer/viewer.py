@@ -267,7 +267,9 @@ class LiveSource:
         elif kind == "speed":
             self.steps_per_second_limit = message["steps_per_second"]
         elif kind == "save":
-            grid = self._command(lambda: (self.sim.t, self.sim.cells, dict(self.sim.source_totals)))
+            grid = self._command(
+                lambda: (self.sim.t, self.sim.cells, dict(self.sim.source_totals), self.sim.aux)
+            )
             return self.save(*grid)
         elif kind == "paint":
             centre = (message["x"], message["y"], message["z"])
@@ -298,10 +300,13 @@ class LiveSource:
             self.version += 1
         return changed, self.sim.t
 
-    def save(self, t: int, cells: np.ndarray, totals: dict[str, int]) -> dict:
-        """Append the grid of step ``t`` (``uint8``, the scene's shape, tags included) and the
-        source totals to the run at :attr:`save_to`, made at the first save; the reply for
-        the page. A step must come after the last saved one (a run goes forward)."""
+    def save(
+        self, t: int, cells: np.ndarray, totals: dict[str, int], aux: np.ndarray | None = None
+    ) -> dict:
+        """Append the grid of step ``t`` (``uint8``, the scene's shape, tags included), the
+        source totals and, with momentum, the aux bytes (``uint8``, the grid's shape) to the
+        run at :attr:`save_to`, made at the first save; the reply for the page. A step must
+        come after the last saved one (a run goes forward)."""
         if self.save_to is None:
             return {"type": "error", "message": "this viewer saves nothing (start it with --out)"}
         if not 0 <= t <= MAX_STEP:
@@ -315,7 +320,7 @@ class LiveSource:
                 try:
                     self._writer = RunWriter.create(
                         self.save_to, self.shape, attrs, materials=self.materials,
-                        first=(t, cells, totals),
+                        first=(t, cells, totals, aux),
                     )  # fmt: skip
                 except (RunError, OSError) as exc:
                     raise SaveRefused(_write_failure(self.save_to, exc)) from None
@@ -325,7 +330,7 @@ class LiveSource:
                     raise SaveRefused(f"step {t} is not after step {last}, saved last: a run "
                                       "goes forward (reset, then step past it)")  # fmt: skip
                 try:
-                    self._writer.append(t, cells, totals)
+                    self._writer.append(t, cells, totals, aux)
                     self._writer.commit_now()
                 except (RunError, OSError) as exc:
                     raise SaveRefused(_write_failure(self.save_to, exc)) from None

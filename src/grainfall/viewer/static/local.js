@@ -159,11 +159,13 @@ export class LocalSource {
     });
   }
 
-  // Send the grid and the sources' totals to the server, which adds them to its run.
+  // Send the grid (with momentum, its aux bytes after it) and the sources' totals to the
+  // server, which adds them to its run.
   save() {
     return this.command(async () => {
       const cells = await this.sim.readCells();
-      const body = await new Response(new Blob([cells]).stream().pipeThrough(new CompressionStream("gzip"))).arrayBuffer();
+      const aux = await this.sim.readAux();
+      const body = await new Response(new Blob(aux ? [cells, aux] : [cells]).stream().pipeThrough(new CompressionStream("gzip"))).arrayBuffer();
       const response = await fetch("save", { method: "POST", body,
         headers: { "X-Grainfall-Step": String(this.sim.t), "X-Grainfall-Totals": JSON.stringify(this.sim.sourceTotals) } });
       const message = response.ok ? await response.json() : { type: "error", message: await response.text() };
