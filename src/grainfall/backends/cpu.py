@@ -372,21 +372,22 @@ def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights
     nbrx = awake.shape[2]
     full = row_awake[bza, bya] == ALL_AWAKE or row_awake[bza, byb] == ALL_AWAKE
     full |= row_awake[bzb, bya] == ALL_AWAKE or row_awake[bzb, byb] == ALL_AWAKE
-    if full:
-        _step_blocks(rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
-                     row_marks, nx, fall)  # fmt: skip
-        return
     bx = 0
     while bx < nbrx:
-        if not (awake[bza, bya, bx] | awake[bza, byb, bx] | awake[bzb, bya, bx]
-                | awake[bzb, byb, bx]):  # fmt: skip
+        if full:
+            lo, hi, end = 0, nbx, nbrx
+        elif not (awake[bza, bya, bx] | awake[bza, byb, bx] | awake[bzb, bya, bx]
+                  | awake[bzb, byb, bx]):  # fmt: skip
             bx += 1
             continue
-        end = bx + 1
-        while end < nbrx and (awake[bza, bya, end] | awake[bza, byb, end]
-                              | awake[bzb, bya, end] | awake[bzb, byb, end]):  # fmt: skip
-            end += 1
-        lo, hi = bx * (BRICK // 2), min(nbx, end * (BRICK // 2) + ox)
+        else:
+            end = bx + 1
+            while end < nbrx and (awake[bza, bya, end] | awake[bza, byb, end]
+                                  | awake[bzb, bya, end] | awake[bzb, byb, end]):  # fmt: skip
+                end += 1
+            lo, hi = bx * (BRICK // 2), min(nbx, end * (BRICK // 2) + ox)
+        # one call site: the block step is inlined once into the sparse kernel, which
+        # halves what a machine's first run compiles of it
         _step_blocks(rows, row_words, 1 - ox, lo, hi, ky, v, table, symmetries, weights,
                      row_marks, nx, fall)  # fmt: skip
         bx = end
