@@ -21,7 +21,7 @@ from collections.abc import Iterable
 import numpy as np
 
 #: About how long this machine's first run compiles (2 cores), for the line that says so.
-FIRST_RUN_SECONDS = 20
+FIRST_RUN_SECONDS = 30
 
 
 def _cached(dispatcher) -> bool:
