@@ -65,7 +65,7 @@ def _step_blocks(
             uniform_word = (
                 a == word1[w] and a == word2[w] and a == word3[w] and a == (a & 0xFF) * _REPEAT_BYTE
             )
-            if has_aux and uniform_word:  # and no fall to end in it
+            if has_aux and uniform_word and movers[a & 7]:  # of a mover: no fall may end
                 uniform_word = (
                     aux_words[0][w] | aux_words[1][w] | aux_words[2][w] | aux_words[3][w]
                 ) == 0
@@ -75,7 +75,8 @@ def _step_blocks(
                 continue
             b = row0[x]
             if row0[x + 1] == b and row1[x + 1] == b and row2[x + 1] == b and row3[x + 1] == b:
-                if not has_aux or (aux0[x + 1] | aux1[x + 1] | aux2[x + 1] | aux3[x + 1]) == 0:
+                no_fall = not has_aux or not movers[b & 7]
+                if no_fall or (aux0[x + 1] | aux1[x + 1] | aux2[x + 1] | aux3[x + 1]) == 0:
                     jx += 1
                     continue
         v[0], v[1], v[2], v[3] = row0[x], row0[x + 1], row1[x], row1[x + 1]

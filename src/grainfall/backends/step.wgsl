@@ -148,25 +148,15 @@ fn step_word(w: u32, jy: u32, gz: u32) {
     var aux_b: array<u32, 4>;
     let with_aux = WITH_AUX;
     let straddles = odd == 1u && 4u * w + 3u <= P.x_last;
-    var any_aux = 0u;
     for (var r = 0u; r < 4u; r++) {
         a[r] = cells[rows[r] + w];
         b[r] = 0u;
-        aux_a[r] = 0u;
-        aux_b[r] = 0u;
         if (straddles) {
             b[r] = cells[rows[r] + w + 1u];
         }
-        if (with_aux) {
-            aux_a[r] = cells[G.aux_at + rows[r] + w];
-            if (straddles) {
-                aux_b[r] = cells[G.aux_at + rows[r] + w + 1u];
-            }
-        }
-        any_aux |= aux_a[r] | (aux_b[r] & 0xFFu);
     }
     let first = a[0];
-    var uniform_span = first == (first & 0xFFu) * REPEAT && any_aux == 0u;  // no fall ends
+    var uniform_span = first == (first & 0xFFu) * REPEAT;
     for (var r = 1u; r < 4u; r++) {
         uniform_span = uniform_span && a[r] == first;
     }
@@ -175,7 +165,24 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             uniform_span = uniform_span && (b[r] & 0xFFu) == (first & 0xFFu);
         }
     }
-    if (uniform_span) {
+    // a uniform span of a mover may end falls (its aux bytes decide); of anything else, not
+    let movers_span = with_aux && is_mover(first & 7u);
+    if (uniform_span && !movers_span) {
+        return;
+    }
+    var any_aux = 0u;
+    for (var r = 0u; r < 4u; r++) {
+        aux_a[r] = 0u;
+        aux_b[r] = 0u;
+        if (with_aux) {
+            aux_a[r] = cells[G.aux_at + rows[r] + w];
+            if (straddles) {
+                aux_b[r] = cells[G.aux_at + rows[r] + w + 1u];
+            }
+        }
+        any_aux |= aux_a[r] | (aux_b[r] & 0xFFu);
+    }
+    if (uniform_span && any_aux == 0u) {  // movers at rest stay at rest
         return;
     }
 
