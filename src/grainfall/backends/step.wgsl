@@ -200,23 +200,10 @@ fn step_word(w: u32, jy: u32, gz: u32) {
         let jx = (x - odd) / 2u;
         let b0 = x & 3u;          // byte of the block's first cell in word a
         let spill = b0 == 3u;     // its second cell is byte 0 of word b
-        var v: array<u32, 8>;
+        let v = block_bytes(a, b, b0, spill);
         var va: array<u32, 8>;
-        for (var r = 0u; r < 4u; r++) {
-            v[2u * r] = byte_of(a[r], b0);
-            if (spill) {
-                v[2u * r + 1u] = byte_of(b[r], 0u);
-            } else {
-                v[2u * r + 1u] = byte_of(a[r], b0 + 1u);
-            }
-            if (with_aux) {
-                va[2u * r] = byte_of(aux_a[r], b0);
-                if (spill) {
-                    va[2u * r + 1u] = byte_of(aux_b[r], 0u);
-                } else {
-                    va[2u * r + 1u] = byte_of(aux_a[r], b0 + 1u);
-                }
-            }
+        if (with_aux) {
+            va = block_bytes(aux_a, aux_b, b0, spill);
         }
         var same = true;
         for (var c = 1u; c < 8u; c++) {
@@ -265,14 +252,9 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             }
             fa = moved_fa;
             fb = moved_fb;
-            for (var r = 0u; r < 4u; r++) {
-                a[r] = with_byte(a[r], b0, moved[2u * r]);
-                if (spill) {
-                    b[r] = with_byte(b[r], 0u, moved[2u * r + 1u]);
-                } else {
-                    a[r] = with_byte(a[r], b0 + 1u, moved[2u * r + 1u]);
-                }
-            }
+            let cells_put = put_block(Words(a, b), b0, spill, moved);
+            a = cells_put.a;
+            b = cells_put.b;
             changed_a = true;
             changed_b = changed_b || spill;
         }
@@ -286,14 +268,9 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             }
         }
         if (aux_changed) {
-            for (var r = 0u; r < 4u; r++) {
-                aux_a[r] = with_byte(aux_a[r], b0, moved_aux[2u * r]);
-                if (spill) {
-                    aux_b[r] = with_byte(aux_b[r], 0u, moved_aux[2u * r + 1u]);
-                } else {
-                    aux_a[r] = with_byte(aux_a[r], b0 + 1u, moved_aux[2u * r + 1u]);
-                }
-            }
+            let aux_put = put_block(Words(aux_a, aux_b), b0, spill, moved_aux);
+            aux_a = aux_put.a;
+            aux_b = aux_put.b;
             aux_changed_a = true;
             aux_changed_b = aux_changed_b || spill;
         }
@@ -332,6 +309,41 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             cells[G.aux_at + rows[r] + w + 1u] = aux_b[r];
         }
     }
+}
+
+// The 8 bytes, in cell order, of the block whose first cell is byte b0 of the words a of its
+// 4 rows (with `spill`, its second cell is byte 0 of the words b).
+fn block_bytes(a: array<u32, 4>, b: array<u32, 4>, b0: u32, spill: bool) -> array<u32, 8> {
+    var v: array<u32, 8>;
+    for (var r = 0u; r < 4u; r++) {
+        v[2u * r] = byte_of(a[r], b0);
+        if (spill) {
+            v[2u * r + 1u] = byte_of(b[r], 0u);
+        } else {
+            v[2u * r + 1u] = byte_of(a[r], b0 + 1u);
+        }
+    }
+    return v;
+}
+
+// The words of a block row's 4 rows: a, and b, the next (which a straddling block reaches).
+struct Words {
+    a: array<u32, 4>,
+    b: array<u32, 4>,
+}
+
+// The words with a block's 8 bytes put back where block_bytes found them.
+fn put_block(words: Words, b0: u32, spill: bool, v: array<u32, 8>) -> Words {
+    var out = words;
+    for (var r = 0u; r < 4u; r++) {
+        out.a[r] = with_byte(out.a[r], b0, v[2u * r]);
+        if (spill) {
+            out.b[r] = with_byte(out.b[r], 0u, v[2u * r + 1u]);
+        } else {
+            out.a[r] = with_byte(out.a[r], b0 + 1u, v[2u * r + 1u]);
+        }
+    }
+    return out;
 }
 
 fn is_mover(m: u32) -> bool {
