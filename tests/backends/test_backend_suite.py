@@ -1,5 +1,6 @@
 """The suite every backend must pass: exactly the reference, conservation, determinism."""
 
+import dataclasses
 import functools
 import os
 
@@ -157,10 +158,14 @@ def test_every_builtin_scene_with_its_sources_and_a_stroke_equals_the_reference(
     assert totals == expected_totals
 
 
+@pytest.mark.parametrize("momentum", [False, True], ids=["plain", "momentum"])
 @pytest.mark.parametrize("name", sorted(scenes.BUILTIN))
-def test_steady_stepping_moves_no_cells_but_those_of_the_sources_layers(backend, name):
+def test_steady_stepping_moves_no_cells_but_those_of_the_sources_layers(backend, name, momentum):
     # the passes run where the grid lives: what crosses to a device is the sources' regions
+    # (with momentum, their aux bytes too)
     scene = scenes.builtin(name, SCENE_SIZE)
+    if momentum:
+        scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
     sim = scene.simulation(backend=backend, seed=2)
     sim.step(8)  # past the first passes
     first, before = sim.t, sim.traffic.cells
@@ -170,5 +175,5 @@ def test_steady_stepping_moves_no_cells_but_those_of_the_sources_layers(backend,
     for source in sim.sources:  # each action reads the layers of its region, and writes them
         layers = len(range(sim.shape[0])[source.region[0]])
         actions = sim.t // source.every - first // source.every
-        allowed += actions * 2 * layers * ny * nx
+        allowed += actions * 2 * layers * ny * nx * (2 if momentum else 1)
     assert sim.traffic.cells - before <= allowed

@@ -7,7 +7,6 @@ import os
 import numpy as np
 import pytest
 
-from conftest import BACKENDS
 from grainfall import Simulation, materials, scenes
 from grainfall.core import FALL_AGE_MAX, fall_byte
 from grainfall.errors import GrainfallError
@@ -16,11 +15,6 @@ VOID, SOLID, WATER, GAS, SAND = range(5)
 #: The built-in scenes' size here (the cuda simulator's run asks for a smaller one).
 SCENE_SIZE = int(os.environ.get("GRAINFALL_TEST_SCENE_SIZE", "20"))
 MOMENTUM = materials.default().with_momentum()
-
-
-@pytest.fixture(params=BACKENDS)
-def carrier(request) -> str:
-    return request.param
 
 
 def drop(material: int, height: int, backend: str, table=MOMENTUM) -> list[int]:
@@ -38,38 +32,38 @@ def drop(material: int, height: int, backend: str, table=MOMENTUM) -> list[int]:
 
 
 @pytest.mark.parametrize("material", [SAND, WATER])
-def test_a_released_cell_falls_as_g_t_squared_over_2_then_at_one_cell_per_step(carrier, material):
+def test_a_released_cell_falls_as_g_t_squared_over_2_then_at_one_cell_per_step(backend, material):
     """d(t) = t^2 / (2 FALL_AGE_MAX) within two cells while it accelerates (a cell moves only
     once owed a whole one, and waits a step in a block's lower half), then one cell a step."""
     top = FALL_AGE_MAX // 2
-    fallen = drop(material, top + 30, carrier)
+    fallen = drop(material, top + 30, backend)
     ideal = [t * t // (2 * FALL_AGE_MAX) for t in range(1, FALL_AGE_MAX + 1)]
     assert all(0 <= i - d <= 2 for i, d in zip(ideal, fallen, strict=False))
     fast = np.diff(fallen[FALL_AGE_MAX + 2 :])
     assert fast.size >= 20 and np.all(fast == 1)
 
 
-def test_without_momentum_a_cell_falls_one_cell_per_step_from_the_start(carrier):
-    fallen = drop(SAND, 30, carrier, materials.default())
+def test_without_momentum_a_cell_falls_one_cell_per_step_from_the_start(backend):
+    fallen = drop(SAND, 30, backend, materials.default())
     assert len(fallen) <= 31 and fallen[:2] in ([0, 1], [1, 2])
 
 
-def test_a_landed_cell_comes_to_rest(carrier):
+def test_a_landed_cell_comes_to_rest(backend):
     cells = np.zeros((30, 4, 4), np.uint8)
     cells[25, 1, 1] = SAND
-    sim = Simulation(cells, MOMENTUM, backend=carrier)
+    sim = Simulation(cells, MOMENTUM, backend=backend)
     sim.step(120)
     assert sim.cells[0, 1, 1] == SAND and not sim.aux.any()
 
 
 @pytest.mark.parametrize("name", sorted(scenes.BUILTIN))
-def test_every_builtin_scene_with_momentum_equals_the_reference_and_keeps_its_counts(carrier, name):
+def test_every_builtin_scene_with_momentum_equals_the_reference_and_keeps_its_counts(backend, name):
     scene = scenes.builtin(name, SCENE_SIZE)
     scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
     sims = [
         scene.simulation(backend="reference"),
-        scene.simulation(backend=carrier),
-        scene.simulation(backend=carrier, sparse=False),
+        scene.simulation(backend=backend),
+        scene.simulation(backend=backend, sparse=False),
     ]
     start = sims[0].counts()
     kept = 0
@@ -87,12 +81,12 @@ def test_every_builtin_scene_with_momentum_equals_the_reference_and_keeps_its_co
         assert kept, "nothing fell with a fall kept in its aux byte"
 
 
-def test_a_fluid_that_levels_takes_its_aux_bytes_with_it(carrier):
+def test_a_fluid_that_levels_takes_its_aux_bytes_with_it(backend):
     """The levelling pass moves water cells across the tank: each aux byte stays with its
     cell (a water cell's fall state is the byte of its own cell, not of where it went)."""
     cells = np.zeros((12, 4, 24), np.uint8)
     cells[0:10, :, 0:4] = WATER
-    sim = Simulation(cells, MOMENTUM, backend=carrier)
+    sim = Simulation(cells, MOMENTUM, backend=backend)
     reference = Simulation(cells, MOMENTUM, backend="reference")
     tagged = np.zeros_like(cells)
     tagged[cells == WATER] = np.arange(1, np.count_nonzero(cells == WATER) + 1) % 64 + 1
@@ -103,10 +97,10 @@ def test_a_fluid_that_levels_takes_its_aux_bytes_with_it(carrier):
     assert (sim.cells[:, :, 12:] == WATER).any(), "the water did not spread"
 
 
-def test_a_written_cell_starts_at_rest_and_an_unchanged_one_keeps_its_fall(carrier):
+def test_a_written_cell_starts_at_rest_and_an_unchanged_one_keeps_its_fall(backend):
     cells = np.zeros((8, 4, 4), np.uint8)
     cells[6, :, :2] = SAND
-    sim = Simulation(cells, MOMENTUM, backend=carrier)
+    sim = Simulation(cells, MOMENTUM, backend=backend)
     sim.aux = np.where(cells == SAND, fall_byte(9, 1), 0).astype(np.uint8)
     block = sim.get_region((slice(6, 7), slice(0, 4), slice(0, 4)))
     block[0, 0, 0] = VOID
