@@ -466,6 +466,11 @@ class WgpuBackend(LayeredBackend):
             cells = widen(cells, self._read_padded(lo, hi, aux=True))
         return cells
 
+    def get_aux(self) -> np.ndarray:
+        if not self._aux_at:
+            return super().get_aux()
+        return self._read_padded(0, self._shape[0], aux=True).copy()  # the bytes alone
+
     def _read_padded(self, lo: int, hi: int, aux: bool = False) -> np.ndarray:
         """The cells (or, with ``aux``, the aux bytes) of grid layers ``lo .. hi - 1``."""
         _, ny, nx = self._shape
