@@ -177,3 +177,24 @@ def test_steady_stepping_moves_no_cells_but_those_of_the_sources_layers(backend,
         actions = sim.t // source.every - first // source.every
         allowed += actions * 2 * layers * ny * nx * (2 if momentum else 1)
     assert sim.traffic.cells - before <= allowed
+
+
+@pytest.mark.parametrize("momentum", [False, True], ids=["plain", "momentum"])
+def test_a_collapsing_tower_under_a_spout_equals_the_reference(backend, momentum):
+    """Only the lowest grain of a sliding stack slides, so a tall column of sand collapses
+    from its foot while the stack above it waits unchanged (its bricks would fall asleep), and
+    a spout keeps the top awake: the sparse sliding pass must look again at the grains that
+    waited, or the grains on top slide off grains that would slide themselves."""
+    materials = scenes.Scene((8, 8, 64)).materials
+    scene = scenes.Scene(
+        (8, 8, 64),
+        materials.with_momentum() if momentum else materials,
+        shapes=[scenes.Box("sand", lo=(2, 2, 0), hi=(6, 6, 56))],
+        emitters=[scenes.Flow(scenes.Box("sand", lo=(3, 3, 61), hi=(5, 5, 63)), "sand", every=2)],
+    )
+    expected = scene.simulation(backend="reference", seed=1)
+    got = scene.simulation(backend=backend, seed=1)
+    for _ in range(4):
+        expected.step(8)
+        got.step(8)
+        assert np.array_equal(got.cells, expected.cells), f"step {got.t}"

@@ -100,6 +100,18 @@ def test_a_change_deep_below_a_grain_wakes_it_within_its_reach():
     assert np.array_equal(fast, spec)
 
 
+def test_the_grains_over_the_one_that_slides_wait_and_are_named_for_the_next_pass():
+    """Of a column one grain wide every grain over the first cells would slide, but only the
+    lowest of them does: the grains over it wait, and the fast pass names them (a sparse
+    backend keeps their bricks awake, for the next pass to look at them again)."""
+    compiled = rules.compile(table(30.0))
+    cells = np.zeros((12, 9, 9), np.uint8)
+    cells[:10, 4, 4] = 5
+    moved, waiting = sliding.fast_slide(cells, compiled, 0, 0)
+    assert moved.tolist() == [[1, 4, 4], [0, 4, 3]]  # the grain at z = 1, to the floor
+    assert waiting.tolist() == [[z, 4, 4] for z in range(2, 10)]
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_the_fast_waits_and_contests_are_the_specification(seed):
     """Random moves one layer down onto a few shared targets, with grains below leaving (as
@@ -147,7 +159,7 @@ def test_the_fast_pass_equals_the_specification(seed):
     cells |= (rng.integers(0, 32, shape) << 3).astype(np.uint8)
     spec, fast = cells.copy(), cells.copy()
     moved = sliding.slide(spec, compiled, seed, 7)
-    moved_fast = sliding.fast_slide(fast, compiled, seed, 7)
+    moved_fast, _ = sliding.fast_slide(fast, compiled, seed, 7)
     assert np.array_equal(spec, fast)
     assert sorted(map(tuple, moved)) == sorted(map(tuple, moved_fast))
     padded = np.zeros((shape[0] + 2, shape[1] + 2, shape[2] + 8), np.uint8)

@@ -4,6 +4,8 @@
 // Cells are stored padded (a layer of solid cells on every side, rows rounded up to a
 // multiple of 8 cells) and packed 4 to a u32 word, cell x in byte x % 4 of word x / 4.
 
+const CALM_MASK: u32 = (1u << CALM_BITS) - 1u;  // a brick's calm steps, from CALM_SHIFT
+
 fn mix32(x0: u32) -> u32 {
     var x = x0;
     x ^= x >> 16u;

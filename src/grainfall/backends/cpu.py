@@ -566,8 +566,9 @@ class CpuBackend(Backend):
             self._interior(), self._rules, t, seed, awake, self.pass_materials, aux
         )
         if self.sparse:
-            if result.moved.size:
-                self._wake(bricks_of(result.moved))
+            woken = np.concatenate([result.moved, result.waiting])
+            if woken.size:  # the grains that waited are looked at again at the next pass
+                self._wake(bricks_of(woken))
             self._pass_settled = result.settled
 
     def _interior(self, grid: np.ndarray | None = None) -> np.ndarray:

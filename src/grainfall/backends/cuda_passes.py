@@ -18,7 +18,7 @@ from numba import config, cuda
 
 from ..core import JET_HEAD, PERMUTE_MULTIPLIERS, SLIDE_REACH, padded_shape
 from . import hashing, passes
-from .bricks import CHANGED_SHIFT, HOLDS_SHIFT, LISTED, MARKED
+from .bricks import AWAKE, CALM_BITS, CALM_SHIFT, CHANGED_SHIFT, HOLDS_SHIFT, LISTED, MARKED
 from .passes import (
     ARGS_BRICKS,
     ARGS_ENTRIES,
@@ -60,6 +60,8 @@ _NONE = 0xFFFFFFFF
 _FIELD = 0x7FFF
 _TOP_SHIFT = 15
 _INDEX = 0x3FFFFFFF
+#: A brick's state word with its calm steps cleared (and-ed in).
+_CALM_CLEARED = 0xFFFFFFFF ^ (((1 << CALM_BITS) - 1) << CALM_SHIFT)
 _U32 = 0xFFFFFFFF
 # where the kernels find the fields of PassParams (P) and Grid (G)
 (_MATERIAL, _RISES, _TABLE, _SHIFT, _SRC, _DST, _BITS_Z, _BITS_BODY, _BELOW, _EVERY_BRICK,
@@ -917,6 +919,10 @@ def sl_swap(grid, labels, lists, scratch, bricks, tables, args, G, P):
         swap_cells(grid, z, y, x, tz, ty, tx)
         mark(grid, bricks, scratch, G, z, y, x)
         mark(grid, bricks, scratch, G, tz, ty, tx)
+    else:  # passes.wgsl keep_awake: the next pass looks at the grain that waited again
+        b = brick_of(G, z, y, x)
+        cuda.atomic.and_(bricks, b, u32(_CALM_CLEARED))
+        cuda.atomic.or_(bricks, b, u32(AWAKE))
 
 
 _KERNELS = {name: globals()[name] for name in (

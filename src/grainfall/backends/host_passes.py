@@ -27,12 +27,16 @@ class PassResult:
 
     Attributes:
         moved: ``(k, 3)`` int64 ``(z, y, x)`` of the cells it swapped (each move is 2 cells).
+        waiting: ``(k, 3)`` int64 ``(z, y, x)`` of the grains that would have slid but waited
+            (:func:`grainfall.backends.sliding.fast_slide`): a sparse backend keeps their
+            bricks awake, for the next pass to look at them again.
         settled: no body of any fluid had a source above an exit and no grain slid, so the
             passes moved nothing and move nothing, whatever their keys, until some cell
             changes.
     """
 
     moved: np.ndarray
+    waiting: np.ndarray
     settled: bool
 
 
@@ -81,7 +85,8 @@ def run(
         awake = awake.copy()
         for cells in moved:
             awake[bricks_of(cells)] = 1
-    slid = sliding.fast_slide(view, rules, t, seed, awake, aux)  # grains with an angle of repose
+    # grains with an angle of repose
+    slid, waiting = sliding.fast_slide(view, rules, t, seed, awake, aux)
     settled &= not slid.size
     cells = np.concatenate([*moved, slid])
-    return PassResult(cells.astype(np.int64, copy=False), settled)
+    return PassResult(cells.astype(np.int64, copy=False), waiting, settled)

@@ -1090,5 +1090,17 @@ fn sl_swap(@builtin(global_invocation_id) gid: vec3<u32>) {
         let values = swap_cells(c, aim);
         mark(c, values.y);
         mark(aim, values.x);
+    } else {
+        keep_awake(c);
     }
+}
+
+// A grain that would slide but waits keeps its brick awake, its calm steps reset (not marked
+// changed: none of its cells did), so that the next pass looks at it again: only the lowest
+// grain of a sliding stack moves, and the stack above it may rest unchanged for longer than
+// a brick stays awake (grainfall.backends.sliding.fast_slide).
+fn keep_awake(c: At) {
+    let b = brick_of(c.z, c.y, c.x);
+    atomicAnd(&bricks[b], ~(CALM_MASK << CALM_SHIFT));
+    atomicOr(&bricks[b], AWAKE);
 }

@@ -69,32 +69,44 @@ def fast_slide(
     seed: int,
     awake: np.ndarray | None = None,
     aux: np.ndarray | None = None,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`slide`, with the moves found by a numba kernel; ``cells`` may be a strided view
-    (a padded grid's interior).
+    (a padded grid's interior). Returns ``(moved, waiting)``: the cells changed (as
+    :func:`slide` gives them) and the grains that would slide but waited or lost their
+    target (``(k, 3)`` int64, (z, y, x)).
 
     ``awake`` (``uint8``, one per brick of ``BRICK**3`` cells, (z, y, x)): the bricks whose
     cells changed within the last ``CALM_STEPS`` steps (a sparse backend's map, with the
-    bricks of the levelling pass's moves set), or None to look at every grain. A grain whose
-    neighbourhood (:func:`reach`) holds no such brick was stable at the last pass and nothing
-    it reads changed since, so it is not looked at; the result is the same. ``awake`` is
-    updated with the bricks of each material's moves, for the next material. ``aux``: the
-    cells' aux bytes (``cells``' shape), which the moves carry with their grains, or None.
+    bricks of the levelling pass's moves set) and those of the grains that waited at the last
+    pass, or None to look at every grain. A grain whose neighbourhood (:func:`reach`) holds
+    no such brick was stable at the last pass (it would not slide) and nothing it reads
+    changed since, so it is not looked at; the result is the same. A grain that waited must
+    be looked at again even where nothing near it changed: only the lowest grain of a stack
+    of sliding grains moves, and the stack above it may rest unchanged for many steps. So the
+    backend keeps the bricks of ``waiting`` awake. ``awake`` is updated with the bricks of
+    each material's moves, for the next material. ``aux``: the cells' aux bytes (``cells``'
+    shape), which the moves carry with their grains, or None.
     """
     key = slide_key(t, seed)
     floor = np.zeros(cells.shape[1:], dtype=np.uint8)
-    moved = []
+    moved, waiting = [], []
     for sliding in rules.sliding:
         near = None
         if awake is not None:
             below, beside = reach(sliding)
             near = _near(awake, -(-below // BRICK), -(-beside // BRICK))
         grains, targets, hashes = moves(cells, floor, sliding, key, 0, 0, near)
-        changed = fast_swap_winners(cells, grains, targets, hashes, aux)
+        moving = winners(grains, targets, hashes, cells.shape[1] * cells.shape[2], fast=True)
+        if aux is not None:
+            swap_pairs(aux, grains[moving], targets[moving])
+        changed = swap_pairs(cells, grains[moving], targets[moving])
         if awake is not None and changed.size:  # the next material looks beside these moves
             awake[bricks_of(changed)] = 1
         moved.append(changed)
-    return np.concatenate(moved) if moved else np.empty((0, 3), np.int64)
+        stayed = np.delete(grains, moving)
+        waiting.append(np.stack(np.unravel_index(stayed, cells.shape), axis=1))
+    none = np.empty((0, 3), np.int64)
+    return tuple(np.concatenate(c).astype(np.int64) if c else none for c in (moved, waiting))
 
 
 def reach(sliding: Sliding) -> tuple[int, int]:
@@ -277,15 +289,6 @@ def swap_winners(cells, grains, targets, hashes) -> np.ndarray:
     b = np.unravel_index(targets[moving], cells.shape)
     cells[a], cells[b] = cells[b], cells[a]
     return np.concatenate([np.stack(a, axis=1), np.stack(b, axis=1)]).astype(np.int64)
-
-
-def fast_swap_winners(cells, grains, targets, hashes, aux=None) -> np.ndarray:
-    """:func:`swap_winners` in numba; ``cells`` may be a strided view; ``aux``: the cells' aux
-    bytes (their shape), swapped with them, or None."""
-    moving = winners(grains, targets, hashes, cells.shape[1] * cells.shape[2], fast=True)
-    if aux is not None:
-        swap_pairs(aux, grains[moving], targets[moving])
-    return swap_pairs(cells, grains[moving], targets[moving])
 
 
 @numba.njit(cache=True)

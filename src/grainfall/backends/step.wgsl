@@ -45,7 +45,6 @@ override WITH_AUX: bool = false;
 
 const NONE: u32 = 0xFFFFFFFFu;
 const REPEAT: u32 = 0x01010101u;
-const CALM_MASK: u32 = (1u << CALM_BITS) - 1u;  // the calm steps, from CALM_SHIFT
 const KEPT: u32 = ~((1u << CHANGED_SHIFT) - 1u);  // what changed, what it may hold
 const CHANGED_ALL: u32 = 0xFFu << CHANGED_SHIFT;
 

@@ -423,8 +423,9 @@ class WgpuBackend(LayeredBackend):
         self.device.queue.submit([encoder.finish()])
 
     def _after_pass(self, result: PassResult) -> None:
-        if self.sparse and result.moved.size:  # the host passes' moves wake their bricks
-            self._bricks.mark(result.moved)
+        woken = np.concatenate([result.moved, result.waiting])
+        if self.sparse and woken.size:  # the host passes' moves (and waits) wake their bricks
+            self._bricks.mark(woken)
 
     def _awake_bricks(self) -> np.ndarray | None:
         return self._bricks.changed_lately() if self.sparse else None
