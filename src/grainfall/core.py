@@ -96,7 +96,13 @@ def widen(cells: np.ndarray, aux: np.ndarray) -> np.ndarray:
 
 def split(wide: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The inverse of :func:`widen`: ``(cells, aux)``, both ``uint8``."""
-    return (wide & 0xFF).astype(np.uint8), (wide >> 8).astype(AUX_DTYPE)
+    return cells_of(wide), (wide >> 8).astype(AUX_DTYPE)
+
+
+def cells_of(state: np.ndarray) -> np.ndarray:
+    """The cells of ``state``: ``uint8`` cells, or ``uint16`` ones with their aux bytes high
+    (:func:`widen`), any shape; a fresh ``uint8`` array."""
+    return (state & 0xFF).astype(np.uint8, copy=False)
 
 
 #: The levelling pass runs after every step ``t`` with ``(t + 1) % LEVEL_EVERY == 0``.

@@ -118,7 +118,8 @@ def record(
     else:
         writer = PartWriter.create(
             out, sim.shape, attrs, materials=sim.materials, overwrite=overwrite,
-            first=(sim.t, sim.local_cells(), sim.source_totals), comm=comm, lo=sim.part.lo,
+            first=(sim.t, sim.local_cells(), sim.source_totals, sim.local_aux()), comm=comm,
+            lo=sim.part.lo,
             chunk_layers=UNIT,
         )  # fmt: skip
     return _record_steps(sim, writer, steps, every, progress, stop, warmup)
@@ -238,6 +239,7 @@ def _resume_distributed(path, steps, backend, from_frame, progress, stop, comm) 
             run.shape, lambda lo, hi: run.layers(k, lo, hi), run.materials, backend=backend,
             seed=run.attrs["seed"], t=run.steps[k],
             sources=lambda lo, hi: flows.sources((lo, hi)), comm=comm, unit=run.chunk_layers,
+            aux=(lambda lo, hi: run.layers(k, lo, hi, "aux")) if run.has_aux else None,
         )  # fmt: skip
         sim.source_totals = run.source_totals[k]
         on_root(comm, change)
@@ -247,7 +249,8 @@ def _resume_distributed(path, steps, backend, from_frame, progress, stop, comm) 
         raise
     run = open_run(path)
     writer = PartWriter(run.path, run.steps, run.source_totals, run.checksums, comm,
-                        sim.part.lo, lock=held.get("lock"))  # fmt: skip
+                        sim.part.lo, lock=held.get("lock"),
+                        aux_checksums=run.aux_checksums)  # fmt: skip
     return _record_steps(sim, writer, total, run.attrs["every"], progress, stop)
 
 
@@ -290,7 +293,7 @@ def _record_steps(sim, writer: RunWriter, total: int, every: int, progress, stop
                     if comm is None:
                         writer.append(sim.t, sim.cells, sim.source_totals, sim.aux)
                     else:
-                        writer.append(sim.t, sim.local_cells(), sim.source_totals)
+                        writer.append(sim.t, sim.local_cells(), sim.source_totals, sim.local_aux())
         seconds = time.perf_counter() - start
     finally:
         writer.close()

@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from grainfall import Simulation, materials, scenes
+from grainfall import Simulation, backends, materials, rules, scenes
 from grainfall.core import FALL_AGE_MAX, fall_byte
 from grainfall.errors import GrainfallError
 
@@ -107,6 +107,39 @@ def test_a_written_cell_starts_at_rest_and_an_unchanged_one_keeps_its_fall(backe
     sim.set_region((slice(6, 7), slice(0, 4), slice(0, 4)), block)
     assert sim.aux[6, 0, 0] == 0 and sim.aux[6, 1, 1] == fall_byte(9, 1)
     assert np.count_nonzero(sim.aux) == 7
+
+
+@pytest.mark.parametrize("table", [MOMENTUM, materials.default()], ids=["momentum", "plain"])
+def test_a_regions_state_is_its_cells_with_their_aux_bytes_written_as_they_are(backend, table):
+    """What a distributed run's halo exchange and passes move (``get_state``/``set_state``):
+    each cell with its aux byte high (the cells alone without momentum), written verbatim, and
+    the steps go on from there as from the same cells and bytes given whole."""
+    cells = np.zeros((12, 6, 6), np.uint8)
+    cells[8, 1:5, 1:5] = SAND
+    held = backends.resolve(backend)(cells, rules.compile(table))
+    region = (slice(7, 10), slice(0, 6), slice(1, 5))
+    state = held.get_state(region)
+    assert state.dtype == (np.uint16 if table.has_aux else np.uint8)
+    assert np.array_equal(state & 0xFF, cells[region])
+    state[1, 2, :] = WATER  # a cell written anew, and falls that only the state can carry
+    if table.has_aux:
+        state[1, 1:4, :] |= np.uint16(fall_byte(9, 1)) << 8
+    held.set_state(region, state)
+    assert np.array_equal(held.get_state(region), state)
+    expected_cells = cells.copy()
+    expected_cells[region] = state & 0xFF
+    expected = Simulation(expected_cells, table, backend="reference")
+    if table.has_aux:
+        aux = np.zeros_like(cells)
+        aux[region] = state >> 8
+        assert np.array_equal(held.get_aux(), aux)
+        expected.aux = aux
+    held.run(0, 24, 0)
+    expected.step(24)
+    assert np.array_equal(held.get_cells(), expected.cells)
+    if table.has_aux:
+        assert np.array_equal(held.get_aux(), expected.aux)
+    held.close()
 
 
 def test_aux_bytes_are_checked_and_only_for_a_table_with_momentum():

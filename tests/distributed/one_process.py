@@ -1,14 +1,17 @@
 """Run by the tests under ``mpirun``: a distributed run against one process's, cell for cell.
 
-``mpirun -n R python one_process.py SCENE SIZE STEPS BACKEND SEED [STRETCH]`` exits 1 (rank 0
-says where) when the grid, the counts or the emitters' totals differ from a single process's run
-of the same scene on the cpu backend (itself equal to the reference: the backend suite).
+``mpirun -n R python one_process.py SCENE SIZE STEPS BACKEND SEED [STRETCH] [--momentum]``
+exits 1 (rank 0 says where) when the grid, its aux bytes (``--momentum``: the scene's table with
+momentum), the counts or the emitters' totals differ from a single process's run of the same
+scene on the cpu backend (itself equal to the reference: the backend suite), half-way or at
+the end.
 ``STRETCH`` lowers the cells that scenes and the levelling pass handle at once
 (``grainfall.core.STRETCH_CELLS``), so that small grids go through many stretches too, and
 has the levelling pass keep no stretch's labels but the last one's between its two walks
 over them (it labels the others again, as it does on large parts).
 """
 
+import dataclasses
 import sys
 
 import numpy as np
@@ -60,30 +63,39 @@ def heaps(n: int) -> Scene:
 
 
 def main() -> int:
-    name, size, steps, backend, seed = sys.argv[1:6]
+    args = [a for a in sys.argv[1:] if a != "--momentum"]
+    name, size, steps, backend, seed = args[:5]
     size, steps, seed = int(size), int(steps), int(seed)
-    if len(sys.argv) > 6:
-        core.STRETCH_CELLS = int(sys.argv[6])
+    if len(args) > 5:
+        core.STRETCH_CELLS = int(args[5])
         levelling._KEEP_BYTES = 0
     made = {"flows": flows, "heaps": heaps}
     scene = made[name](size) if name in made else scenes.builtin(name, size)
+    if "--momentum" in sys.argv:
+        scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
     comm = MPI.COMM_WORLD
     sim = DistributedSimulation.from_scene(scene, backend=backend, seed=seed, comm=comm)
-    sim.step(steps // 2)
-    sim.step(steps - steps // 2)
-    cells, tally, totals = sim.cells, sim.counts(), sim.source_totals
-    if comm.Get_rank() != 0:
-        return 0
-    one = scene.simulation(backend="cpu", seed=seed)
-    one.step(steps)
-    expected = one.cells
-    where = np.argwhere(cells != expected)
-    if where.size or tally != one.counts() or totals != one.source_totals:
-        print(f"{name} on {comm.Get_size()} processes differs from one process: "
-              f"{len(where)} cells, first at (z, y, x) {where[:3].tolist()}; counts {tally} "
-              f"against {one.counts()}; totals {totals} against {one.source_totals}")  # fmt: skip
-        return 1
-    print(f"{name}: equal after {steps} steps on {comm.Get_size()} processes")
+    one = scene.simulation(backend="cpu", seed=seed) if comm.Get_rank() == 0 else None
+    set_bytes = 0  # aux bytes set at the checks (with --momentum): cells in mid-fall compared
+    for n in (steps // 2, steps - steps // 2):  # checked half-way too: a fall may end before
+        sim.step(n)
+        cells, aux, tally, totals = sim.cells, sim.aux, sim.counts(), sim.source_totals
+        if one is None:
+            continue
+        one.step(n)
+        where = np.argwhere(cells != one.cells)
+        if aux is not None and not where.size:
+            where = np.argwhere(aux != one.aux)
+        if where.size or tally != one.counts() or totals != one.source_totals:
+            print(f"{name} on {comm.Get_size()} processes differs from one process at step "
+                  f"{sim.t}: {len(where)} cells, first at (z, y, x) {where[:3].tolist()}; "
+                  f"counts {tally} against {one.counts()}; totals {totals} against "
+                  f"{one.source_totals}")  # fmt: skip
+            return 1
+        set_bytes += 0 if aux is None else int(np.count_nonzero(aux))
+    if one is not None:
+        falling = f", {set_bytes} aux bytes set" if "--momentum" in sys.argv else ""
+        print(f"{name}: equal after {steps} steps on {comm.Get_size()} processes{falling}")
     return 0
 
 

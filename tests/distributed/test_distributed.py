@@ -69,6 +69,28 @@ def test_a_distributed_run_equals_one_process(processes, scene, size, steps, bac
     assert f"equal after {steps} steps on {processes} processes" in done.stdout
 
 
+@pytest.mark.parametrize(
+    "processes, scene, size, steps, backend, seed, stretch",
+    [
+        (3, "dam-break", 48, 160, "cpu", 0, 0),  # falling water: aux bytes through the halos
+        (3, "heaps", 40, 240, "cpu", 8, 0),  # the sliding pass carries them
+        (3, "layers", 29, 80, "cpu", 6, 1700),  # the levelling pass too, in many stretches
+        (4, "flows", 35, 150, "cpu", 7, 0),  # emitters and drains reset them
+        (2, "heaps", 24, 60, "wgpu", 3, 0),
+        (3, "pile", 24, 24, "reference", 2, 0),
+    ],
+)
+def test_a_distributed_run_with_momentum_equals_one_process(processes, scene, size, steps,
+                                                            backend, seed, stretch):  # fmt: skip
+    done = mpirun(processes, sys.executable, "-m", "mpi4py", str(HERE / "one_process.py"), scene,
+                  str(size), str(steps), backend, str(seed), *([str(stretch)] if stretch else []),
+                  "--momentum")  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    said = rf"equal after {steps} steps on {processes} processes, (\d+) aux bytes set"
+    equal = re.search(said, done.stdout)
+    assert equal and int(equal.group(1)) > 0, done.stdout  # cells in mid-fall were compared
+
+
 def grainfall(*args: str) -> list[str]:
     return [sys.executable, "-m", "grainfall", *args]
 
@@ -102,6 +124,34 @@ def test_mpirun_grainfall_run_writes_the_run_of_one_process_and_resumes_on_anoth
     chunk.write_bytes(chunk.read_bytes()[:-3] + b"xyz")
     assert open_run(apart).check() == [(2, "damaged (its checksum does not match)")]
     assert np.array_equal(open_run(apart).layers(2, 16, 24), b.frame(2)[16:24])
+
+
+def test_mpirun_grainfall_run_with_momentum_saves_the_aux_bytes_and_resumes_them(tmp_path):
+    alone, apart = tmp_path / "alone.zarr", tmp_path / "apart.zarr"
+    common = ["silo", "--momentum", "--size", "48", "--steps", "60", "--every", "30",
+              "--backend", "cpu"]  # fmt: skip
+    subprocess.run(grainfall("run", *common, "--out", str(alone)), check=True,
+                   capture_output=True)  # fmt: skip
+    done = mpirun(3, *grainfall("run", *common, "--out", str(apart)))
+    assert done.returncode == 0, done.stderr
+    # plain zarr reads the aux bytes as each process wrote its layers
+    stored = zarr.open_group(str(apart), mode="r")
+    aux, frames = stored["aux"], stored["frames"]
+    assert aux.shape == frames.shape and frames.shape[:2] == (3, 48)
+    assert aux.chunks == frames.chunks == (1, UNIT, *frames.shape[2:])
+    b = open_run(alone)
+    assert np.count_nonzero(b.aux(1)) > 0  # grains in mid-fall
+    assert np.array_equal(aux[1], b.aux(1)) and np.array_equal(aux[2], b.aux(2))
+    # resumed on 2 processes, bit for bit as one process resumes its own run
+    resume = ["--steps", "90", "--backend", "cpu"]
+    done = mpirun(2, *grainfall("run", "--resume", str(apart), *resume))
+    assert done.returncode == 0, done.stderr
+    subprocess.run(grainfall("run", "--resume", str(alone), *resume), check=True,
+                   capture_output=True)  # fmt: skip
+    a, b = open_run(apart), open_run(alone)
+    assert a.steps == b.steps == [0, 30, 60, 90] and a.check() == []
+    assert all(np.array_equal(a.frame(k), b.frame(k)) for k in range(len(a)))
+    assert all(np.array_equal(a.aux(k), b.aux(k)) for k in range(len(a)))
 
 
 def test_a_killed_distributed_run_keeps_every_committed_frame(tmp_path):
@@ -206,12 +256,3 @@ def test_a_run_of_layers_not_a_multiple_of_its_chunks_reads_with_plain_zarr(tmp_
                    capture_output=True)  # fmt: skip
     assert np.array_equal(zarr.open_group(str(apart), mode="r")["frames"][-1],
                           open_run(alone).frame(-1))  # fmt: skip
-
-
-def test_a_table_with_momentum_is_refused_in_one_line():
-    from grainfall.distributed import DistributedSimulation
-    from grainfall.errors import InputError
-    from grainfall.materials import default
-
-    with pytest.raises(InputError, match="a distributed run does not step momentum"):
-        DistributedSimulation((8, 8, 8), lambda lo, hi: None, default().with_momentum())

@@ -192,6 +192,17 @@ class Backend(abc.ABC):
         cells[region] = values
         self.set_cells(cells)
 
+    @abc.abstractmethod
+    def get_state(self, region: tuple[slice, slice, slice]) -> np.ndarray:
+        """A copy of the cells over ``(z, y, x)`` slices with their aux bytes: ``uint16``, each
+        cell's aux byte high (:func:`~grainfall.core.widen`), where the table has aux bytes;
+        else the ``uint8`` cells, as :meth:`get_region` gives them."""
+
+    @abc.abstractmethod
+    def set_state(self, region: tuple[slice, slice, slice], state: np.ndarray) -> None:
+        """Write ``state`` (as :meth:`get_state` gives it) over ``(z, y, x)`` slices: the
+        cells and their aux bytes as they are (a halo layer, a cell a pass moved)."""
+
     def edit_region(
         self, region: tuple[slice, slice, slice], edit: Callable[[np.ndarray], int]
     ) -> int:

@@ -23,6 +23,8 @@ from ..core import (
     SYMMETRIES,
     THRESHOLD_SHIFT,
     padded_shape,
+    split,
+    widen,
 )
 from ..rules import Momentum, Rules
 from . import cores, host_passes
@@ -617,7 +619,23 @@ class CpuBackend(Backend):
 
     def set_region(self, region, values):
         self._write(region, values)
-        self._note_written(np.asarray(values), whole=False)
+        self._written(region, np.asarray(values))
+
+    def get_state(self, region):
+        cells = self._interior()[region]
+        return widen(cells, self._interior(self._aux)[region]) if self._aux.size else cells.copy()
+
+    def set_state(self, region, state):
+        cells = state
+        if self._aux.size:
+            cells, aux = split(state)
+            self._interior(self._aux)[region] = aux
+        self._interior()[region] = cells
+        self._written(region, cells)
+
+    def _written(self, region, values: np.ndarray) -> None:
+        """Note that ``values`` were written over ``region``: wake its bricks."""
+        self._note_written(values, whole=False)
         corners = region_corners(self._shape, region)
         if self.sparse and corners:
             self._wake(bricks_box(*corners))

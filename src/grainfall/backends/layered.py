@@ -13,7 +13,7 @@ import abc
 
 import numpy as np
 
-from ..core import split, widen
+from ..core import cells_of, split, widen
 from . import host_passes
 from .base import Backend, region_corners
 
@@ -35,7 +35,7 @@ class LayeredBackend(Backend):
         1``."""
 
     def get_cells(self) -> np.ndarray:
-        return _cells_of(self._read_layers(0, self._shape[0]))
+        return cells_of(self._read_layers(0, self._shape[0]))
 
     def get_aux(self) -> np.ndarray:
         layers = self._read_layers(0, self._shape[0])
@@ -54,7 +54,7 @@ class LayeredBackend(Backend):
         if not self._pass_needed():
             return
         layers = self._read_layers(0, self._shape[0])
-        cells = _cells_of(layers)
+        cells = cells_of(layers)
         aux = split(layers)[1] if layers.dtype == np.uint16 else None
         # the map of changed bricks serves the sliding pass alone (it costs a device read)
         slides = any(s.material in self.pass_materials for s in self._rules.sliding)
@@ -91,32 +91,39 @@ class LayeredBackend(Backend):
 
     def get_region(self, region):
         lo, hi, local = self._layer_span(region)
-        return _cells_of(self._read_layers(lo, hi)[local])
+        return cells_of(self._read_layers(lo, hi)[local])
 
     def set_region(self, region, values, layers: np.ndarray | None = None):
         """(``layers``: the layers the region spans as they are now, where the caller holds
         them.) A cell written anew starts with aux 0; one written unchanged keeps its byte."""
+        self._put(region, lambda old: np.where((old & 0xFF) == values, old, values), layers)
+        self._note_written(np.asarray(values), whole=False)
+
+    def get_state(self, region):
+        lo, hi, local = self._layer_span(region)
+        return self._read_layers(lo, hi)[local].copy()
+
+    def set_state(self, region, state):
+        self._put(region, lambda old: state)
+        self._note_written(cells_of(state), whole=False)
+
+    def _put(self, region, new, layers: np.ndarray | None = None) -> None:
+        """Write ``new(old)`` over ``region``, ``old`` its cells as :meth:`_read_layers` gives
+        them (``layers``: the layers it spans, where the caller holds them)."""
         lo, hi, local = self._layer_span(region)
         if hi > lo:
             layers = (self._read_layers(lo, hi) if layers is None else layers).copy()
-            layers[local] = np.where((layers[local] & 0xFF) == values, layers[local], values)
+            layers[local] = new(layers[local])
             self._write_layers(layers, lo)
             corners = region_corners(self._shape, region)
             if corners:
                 self._written(*corners)
-        self._note_written(np.asarray(values), whole=False)
 
     def edit_region(self, region, edit):
         lo, hi, local = self._layer_span(region)
         layers = self._read_layers(lo, hi).copy()  # once: the write below needs them too
-        block = _cells_of(layers[local])
+        block = cells_of(layers[local])
         changed = edit(block)
         if changed:
             self.set_region(region, block, layers=layers)
         return changed
-
-
-def _cells_of(layers: np.ndarray) -> np.ndarray:
-    """The cells of layers as :meth:`LayeredBackend._read_layers` gives them: a fresh
-    ``uint8`` array."""
-    return (layers & 0xFF).astype(np.uint8)

@@ -87,6 +87,7 @@ from ..core import (
     THRESHOLD_SHIFT,
     block_hash,
     cell_hash,
+    cells_of,
     class_places,
     fall_byte,
     fall_state,
@@ -298,7 +299,7 @@ class ReferenceBackend(Backend):
         self._cells = passes(self._cells, self._rules, t, seed)
 
     def get_cells(self) -> np.ndarray:
-        return (self._cells & 0xFF).astype(np.uint8)
+        return cells_of(self._cells)
 
     def set_cells(self, cells: np.ndarray) -> None:
         self.set_region((slice(None),) * 3, cells)
@@ -315,7 +316,7 @@ class ReferenceBackend(Backend):
         self._cells = widen(self.get_cells(), aux)
 
     def get_region(self, region):
-        return (self._cells[region] & 0xFF).astype(np.uint8)
+        return cells_of(self._cells[region])
 
     def set_region(self, region, values):
         # a cell written anew starts with aux 0 (at rest); one written unchanged keeps it
@@ -323,3 +324,10 @@ class ReferenceBackend(Backend):
         kept = np.where((old & 0xFF) == values, old, 0)
         self._cells[region] = (kept & ~np.uint16(0xFF)) | values
         self._note_written(np.asarray(values), whole=False)
+
+    def get_state(self, region):
+        return self._cells[region].copy()
+
+    def set_state(self, region, state):
+        self._cells[region] = state
+        self._note_written(cells_of(state), whole=False)

@@ -74,8 +74,10 @@ class OwnedLayers:
     Attributes:
         layers: how many layers it owns.
         read: ``read(lo, hi)``: a copy of its owned layers ``lo .. hi - 1`` (``uint8``,
-            ``(hi - lo, ny, nx)``, counted from its first owned layer).
-        write: ``write(z, y, x, values)``: set those cells (same counting) to ``values``.
+            ``(hi - lo, ny, nx)``, counted from its first owned layer; ``uint16`` with each
+            cell's aux byte high where the table has aux bytes: the passes move them along).
+        write: ``write(z, y, x, values)``: set those cells (same counting) to ``values`` (as
+            ``read`` gives them).
     """
 
     layers: int
@@ -359,7 +361,7 @@ class _FluidPass:
         self.slab, self.frame, self.fluid, self.comm = slab, frame, fluid, comm
         m = slab.layers
         first, last = self.read(0, 1)[0], self.read(m - 1, m)[0]
-        self.rows, self.layer = first.shape, first.size
+        self.rows, self.layer, self.dtype = first.shape, first.size, first.dtype
         self.below_layer, self.above_layer = _trade_edge_layers(comm, frame, first, last, SOLID_ID)
         self.spans = list(stretches(0, m, self.layer))
 
@@ -381,11 +383,12 @@ class _FluidPass:
         under = cells[0] if a > 0 else self.below_layer
         over = cells[-1] if b < m else self.above_layer
         mid = cells[(1 if a > 0 else 0) : len(cells) - (1 if b < m else 0)]
-        return mid & MATERIAL_MASK, under & MATERIAL_MASK, over & MATERIAL_MASK
+        # uint8 whatever the cells' dtype: the host stages are compiled for it
+        return tuple((c & MATERIAL_MASK).astype(np.uint8, copy=False) for c in (mid, under, over))
 
     def values_at(self, z: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
         """The cells at frame layers ``z`` (of the slab), rows ``y``, columns ``x``."""
-        out = np.empty(z.size, dtype=np.uint8)
+        out = np.empty(z.size, dtype=self.dtype)
         for a, b in self.spans:
             here = np.flatnonzero((z >= a) & (z < b))
             if here.size:
@@ -601,7 +604,7 @@ class _FluidPass:
             moves.append((e_z[at], e_y[at], e_x[at], their_sources[keep]))
         z, y, x, values = (np.concatenate(c) for c in zip(*moves, strict=True))
         if z.size:
-            self.slab.write(self.physical(z - frame.z0), y, x, values.astype(np.uint8))
+            self.slab.write(self.physical(z - frame.z0), y, x, values.astype(self.dtype))
 
 
 def _select(keep: np.ndarray, *columns: np.ndarray) -> tuple[np.ndarray, ...]:

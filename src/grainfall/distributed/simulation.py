@@ -9,10 +9,17 @@ import numpy as np
 
 from .. import backends, rules
 from ..backends.base import check_region
-from ..core import LEVEL_EVERY, MATERIAL_MASK, check_grid, levels_after, stretch_end, stretches
-from ..errors import InputError
+from ..core import (
+    LEVEL_EVERY,
+    MATERIAL_MASK,
+    check_grid,
+    levels_after,
+    split,
+    stretch_end,
+    stretches,
+)
 from ..materials import MaterialTable, default
-from ..simulation import check_count, check_seed, counts
+from ..simulation import check_aux, check_count, check_seed, counts
 from ..sources import Source
 from . import levelling, sliding
 from .parts import HALO, UNIT, Part, plan
@@ -41,6 +48,8 @@ class DistributedSimulation:
         sources: ``sources(lo, hi)`` gives the emitters and drains of those layers.
         comm: an ``mpi4py`` communicator (``MPI.COMM_WORLD`` if None).
         unit: slabs are whole multiples of this many layers (the zarr chunk depth of a run).
+        aux: with a table with aux bytes (momentum), ``aux(lo, hi)`` gives those layers' aux
+            bytes (``uint8``, as ``build`` gives the cells; None: every cell at rest).
 
     Under ``mpirun -n 4 python -m mpi4py script.py`` (which ends every process when one
     fails), with ``script.py``::
@@ -64,12 +73,8 @@ class DistributedSimulation:
         sparse: bool = True,
         comm=None,
         unit: int = UNIT,
+        aux: LayerBuilder | None = None,
     ) -> None:
-        if materials is not None and materials.has_aux:
-            raise InputError(
-                "a distributed run does not step momentum's aux bytes yet: run a table with "
-                "momentum in one process (backend 'cpu' or 'cuda')"
-            )
         if comm is None:
             from mpi4py import MPI
 
@@ -94,6 +99,8 @@ class DistributedSimulation:
         _pick_device(backend_class.name, comm)
         self.backend_name = backend_class.name
         self._backend = backend_class(cells, self.rules, sparse=bool(sparse), z_origin=first)
+        if aux is not None:
+            self._backend.set_aux(check_aux(aux(first, end), cells.shape, self.materials.has_aux))
         del cells
         self.sources = tuple(
             _held(s, self.part.below)
@@ -158,7 +165,7 @@ class DistributedSimulation:
         everything = (slice(None), slice(None))
 
         def read(lo: int, hi: int) -> np.ndarray:
-            return self._backend.get_region((slice(own.start + lo, own.start + hi), *everything))
+            return self._backend.get_state((slice(own.start + lo, own.start + hi), *everything))
 
         def write(z: np.ndarray, y: np.ndarray, x: np.ndarray, values: np.ndarray) -> None:
             # a stretch of layers at a time, the box of the cells that moved in it
@@ -169,9 +176,9 @@ class DistributedSimulation:
                 zs, ys, xs = z[here], y[here], x[here]
                 box = tuple(slice(int(c.min()), int(c.max()) + 1) for c in (zs, ys, xs))
                 region = (slice(own.start + box[0].start, own.start + box[0].stop), *box[1:])
-                block = self._backend.get_region(region)
+                block = self._backend.get_state(region)
                 block[zs - box[0].start, ys - box[1].start, xs - box[2].start] = values[here]
-                self._backend.set_region(region, block)
+                self._backend.set_state(region, block)
 
         slab = levelling.OwnedLayers(own.stop - own.start, read, write)
         present = levelling.present(slab, self.comm)
@@ -186,7 +193,7 @@ class DistributedSimulation:
             self._totals[source.material] += changed if source.action == "emit" else -changed
 
     def _exchange(self) -> None:
-        """Refresh the halo layers from the neighbours' owned layers."""
+        """Refresh the halo layers (cells and aux bytes) from the neighbours' owned layers."""
         from mpi4py import MPI
 
         part, rank = self.part, self.comm.Get_rank()
@@ -196,14 +203,14 @@ class DistributedSimulation:
         above = self.parts[rank + 1] if rank + 1 < size else None
         own = part.owned
         # up: my top layers become the halo below of the process above; down: the reverse
-        top = self._backend.get_region(
+        top = self._backend.get_state(
             (slice(own.stop - (above.below if above else 0), own.stop), slice(None), slice(None))
         )
-        bottom = self._backend.get_region(
+        bottom = self._backend.get_state(
             (slice(own.start, own.start + (below.above if below else 0)), slice(None), slice(None))
         )
-        halo_below = np.empty((part.below, ny, nx), dtype=np.uint8)
-        halo_above = np.empty((part.above, ny, nx), dtype=np.uint8)
+        halo_below = np.empty((part.below, ny, nx), dtype=top.dtype)
+        halo_above = np.empty((part.above, ny, nx), dtype=top.dtype)
         null = MPI.PROC_NULL
         self.comm.Sendrecv(
             top, dest=rank + 1 if above else null, recvbuf=halo_below,
@@ -220,12 +227,13 @@ class DistributedSimulation:
         )
 
     def _write_changed(self, region, values: np.ndarray) -> None:
-        """Write ``values`` over ``region`` (layers held), a stretch of layers at a time and
-        only the box where they differ from what is there: writing wakes settled bricks."""
+        """Write ``values`` (cells with their aux bytes, as the backend's ``get_state`` gives
+        them) over ``region`` (layers held), a stretch of layers at a time and only the box
+        where they differ from what is there: writing wakes settled bricks."""
         z0 = region[0].start
         for a, b in stretches(0, len(values), values[0].size if len(values) else 1):
             here = (slice(z0 + a, z0 + b), *region[1:])
-            differ = values[a:b] != self._backend.get_region(here)
+            differ = values[a:b] != self._backend.get_state(here)
             if not differ.any():
                 continue
             box = tuple(
@@ -233,7 +241,7 @@ class DistributedSimulation:
                 for f in (differ.any(axis=(1, 2)), differ.any(axis=(0, 2)), differ.any(axis=(0, 1)))
             )
             held = (slice(z0 + a + box[0].start, z0 + a + box[0].stop), box[1], box[2])
-            self._backend.set_region(held, np.ascontiguousarray(values[a:b][box]))
+            self._backend.set_state(held, np.ascontiguousarray(values[a:b][box]))
 
     # --- the grid --------------------------------------------------------------------------
 
@@ -250,6 +258,20 @@ class DistributedSimulation:
     def cells(self) -> np.ndarray:
         """The whole grid, gathered on every process (collective; for small grids)."""
         return np.concatenate(self.comm.allgather(self.local_cells()))
+
+    def local_aux(self) -> np.ndarray | None:
+        """A copy of the aux bytes of this process's owned layers (``uint8``, as
+        :meth:`local_cells`), or None for a table without them."""
+        if not self.materials.has_aux:
+            return None
+        return split(self._backend.get_state(self._owned_region))[1]
+
+    @property
+    def aux(self) -> np.ndarray | None:
+        """The whole grid's aux bytes (:attr:`grainfall.Simulation.aux`), gathered on every
+        process (collective), or None for a table without them."""
+        mine = self.local_aux()
+        return None if mine is None else np.concatenate(self.comm.allgather(mine))
 
     def get_region(self, region: tuple[slice, slice, slice]) -> np.ndarray:
         """A copy of the cells over ``(z, y, x)`` slices, gathered on every process

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..backends import sliding
-from ..core import slide_key, stretches
+from ..core import cells_of, slide_key, stretches
 from ..rules import Rules, Sliding
 from .levelling import OwnedLayers
 from .parts import Part
@@ -70,9 +70,9 @@ def _slide_material(slab: OwnedLayers, part: Part, nz: int, material: Sliding, k
     found = []  # per stretch: grains, targets (flat, owned-layer numbering), hashes, values
     for a, b in stretches(0, slab.layers, layer_size):
         start = a - 1 if a > lowest else a
-        cells = layers(start, b)
+        cells = layers(start, b)  # with aux bytes, where the table has them: moves carry them
         grains, targets, hashes = sliding.moves(
-            cells, base, material, key, first=a - start, z_origin=part.lo + start
+            cells_of(cells), base, material, key, first=a - start, z_origin=part.lo + start
         )
         # the run under the next stretch's first layer (b - 1)
         run, through = _runs_down([cells[: b - 1 - start]], base.shape, material)
@@ -99,7 +99,7 @@ def _slide_material(slab: OwnedLayers, part: Part, nz: int, material: Sliding, k
         changes = changes[~down]
     if changes.size:
         z, y, x, values = changes.T
-        slab.write(z, y, x, values.astype(np.uint8))
+        slab.write(z, y, x, values.astype(top.dtype))
 
 
 def _runs_down(stack, columns: tuple[int, int], material: Sliding):
@@ -108,7 +108,7 @@ def _runs_down(stack, columns: tuple[int, int], material: Sliding):
     run = np.zeros(columns, dtype=np.int64)
     through = np.ones(columns, dtype=bool)
     for cells in stack:
-        sliding.open_run_down(cells, material.enters, sliding.RUN_CAP, run, through)
+        sliding.open_run_down(cells_of(cells), material.enters, sliding.RUN_CAP, run, through)
     return run, through
 
 

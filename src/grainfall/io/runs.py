@@ -596,16 +596,17 @@ class RunWriter:
         self._raise_if_failed()
         self._queue.put(self._frame_item(t, cells, source_totals, aux))
 
-    def _frame_item(self, t, cells, source_totals, aux=None) -> tuple:
+    def _frame_item(self, t, cells, source_totals, aux=None, lo: int = 0) -> tuple:
         """What :meth:`_write_chunks` takes for a frame: its step, chunks, totals and aux
-        chunks (None in a run without aux bytes)."""
+        chunks (None in a run without aux bytes); ``cells`` and ``aux`` are grid layers from
+        ``lo``."""
         if (aux is not None) != (self._aux_checksums is not None):
             raise ValueError(
                 f"{self.path}: a frame of this run needs aux bytes"
                 if aux is None else f"{self.path}: this run keeps no aux bytes"
             )  # fmt: skip
-        aux_chunks = None if aux is None else self._encode(aux, 0)
-        return int(t), self._encode(cells, 0), _stored_totals(source_totals), aux_chunks
+        aux_chunks = None if aux is None else self._encode(aux, lo)
+        return int(t), self._encode(cells, lo), _stored_totals(source_totals), aux_chunks
 
     def _encode(self, cells: np.ndarray, lo: int) -> dict[int, bytes]:
         """The chunk files of ``cells``, grid layers from ``lo`` (a multiple of the chunk
@@ -751,9 +752,12 @@ class PartWriter(RunWriter):
     gathered, commits the frame. A job killed at any moment keeps every committed frame."""
 
     def __init__(self, path, steps, totals, checksums, comm=None, lo: int = 0,
-                 lock: RunLock | None = None) -> None:  # fmt: skip
-        """``lock``: rank 0's hold on the run (None on the other processes)."""
-        super().__init__(path, steps, totals, checksums, background=False, lock=lock)
+                 lock: RunLock | None = None,
+                 aux_checksums: list | None = None) -> None:  # fmt: skip
+        """``lock``: rank 0's hold on the run (None on the other processes);
+        ``aux_checksums``: as for :class:`RunWriter`."""
+        super().__init__(path, steps, totals, checksums, background=False, lock=lock,
+                         aux_checksums=aux_checksums)  # fmt: skip
         self.comm, self.lo = comm, lo
         if lo % self.chunk_layers:
             raise RunError(f"{path}: layer {lo} does not start a chunk of the run's frames")
@@ -780,26 +784,33 @@ class PartWriter(RunWriter):
             writer._move_to(path)
         return writer
 
-    def append(self, t: int, cells: np.ndarray, source_totals: dict[str, int]) -> None:
-        """Write this process's layers ``cells`` of the frame of step ``t`` and commit it
-        (``source_totals``: the whole run's, as every process has them)."""
+    def append(
+        self, t: int, cells: np.ndarray, source_totals: dict[str, int],
+        aux: np.ndarray | None = None,
+    ) -> None:  # fmt: skip
+        """Write this process's layers ``cells`` of the frame of step ``t`` (and their
+        ``aux`` bytes, in a run that keeps them) and commit it (``source_totals``: the whole
+        run's, as every process has them)."""
         k = len(self._steps)
+        _, chunks, totals, aux_chunks = self._frame_item(t, cells, source_totals, aux, self.lo)
         try:
-            mine = self._write_files(k, self._encode(cells, self.lo))
+            mine = self._write_files(k, chunks)
+            mine_aux = None if aux_chunks is None else self._write_files(k, aux_chunks, "aux")
             failure = None
         except OSError as exc:
-            mine, failure = [], f"{exc.strerror or exc}"
-        gathered = self.comm.gather((mine, failure), root=0)
+            mine, mine_aux, failure = [], [], f"{exc.strerror or exc}"
+        gathered = self.comm.gather((mine, mine_aux, failure), root=0)
         self._steps.append(int(t))
-        self._totals.append(_stored_totals(source_totals))
+        self._totals.append(totals)
 
         def commit():
-            failures = [f for _, f in gathered if f]
+            failures = [f for *_, f in gathered if f]
             if failures:
                 raise RunError(f"{self.path}: writing frame {k} failed: {failures[0]}")
-            checksums = [c for part, _ in gathered for c in part]
-            if self._checksums is not None:
-                self._checksums.append(checksums[0] if self._single else checksums)
+            for kept, at in ((self._checksums, 0), (self._aux_checksums, 1)):
+                if kept is not None:
+                    checksums = [c for part in gathered for c in part[at]]
+                    kept.append(checksums[0] if self._single else checksums)
             self._commit()
 
         on_root(self.comm, commit)
