@@ -40,8 +40,9 @@ ALL_AWAKE = 2  # a row of bricks along x with every brick awake (1: some)
 
 @numba.njit(cache=True, inline="always")
 def _step_blocks(
-    rows, words, x_first, jx_lo, jx_hi, ky, v, table, symmetries, weights, marks, x_last, fall
-):
+    rows, words, x_first, jx_lo, jx_hi, ky, v, table, symmetries, weights, marks, x_last, fall,
+    falling,
+):  # fmt: skip
     """Step blocks ``jx_lo .. jx_hi - 1`` of one block row.
 
     ``rows`` and ``words`` are the row's 4 grid rows ``(z, y), (z, y+1), (z+1, y),
@@ -49,13 +50,14 @@ def _step_blocks(
     ``marks`` (uint8, one per brick along x) is not empty, a block that changes marks the
     bricks along x that its cells lie in (``x_last``: the grid's nx). ``fall``
     (:func:`_fall_rows`): the same rows of the aux bytes and what momentum needs, or empty
-    rows for a table without momentum.
+    rows for a table without momentum; ``falling``: 1 with momentum, None without (numba
+    compiles a kernel for each, and prunes the branches on it: the kernel without momentum
+    has no fall in it).
     """
     row0, row1, row2, row3 = rows
     word0, word1, word2, word3 = words
     aux_rows, aux_words, va, fa, fb, scratch, movers, sinks, gain = fall
     aux0, aux1, aux2, aux3 = aux_rows
-    has_aux = aux0.size > 0
     jx = jx_lo
     checked_word, uniform_word = -1, False
     while jx < jx_hi:
@@ -67,7 +69,7 @@ def _step_blocks(
             uniform_word = (
                 a == word1[w] and a == word2[w] and a == word3[w] and a == (a & 0xFF) * _REPEAT_BYTE
             )
-            if has_aux and uniform_word and movers[a & 7]:  # of a mover: no fall may end
+            if falling is not None and uniform_word and movers[a & 7]:  # no fall may end
                 uniform_word = (
                     aux_words[0][w] | aux_words[1][w] | aux_words[2][w] | aux_words[3][w]
                 ) == 0
@@ -77,7 +79,7 @@ def _step_blocks(
                 continue
             b = row0[x]
             if row0[x + 1] == b and row1[x + 1] == b and row2[x + 1] == b and row3[x + 1] == b:
-                no_fall = not has_aux or not movers[b & 7]
+                no_fall = falling is None or not movers[b & 7]
                 if no_fall or (aux0[x + 1] | aux1[x + 1] | aux2[x + 1] | aux3[x + 1]) == 0:
                     jx += 1
                     continue
@@ -92,14 +94,14 @@ def _step_blocks(
             and v[5] == b
             and v[6] == b
             and v[7] == b
-            and not (has_aux and movers[b & 7])  # a uniform block of movers may end falls
+            and not (falling is not None and movers[b & 7])  # movers may end their falls
         ):
             jx += 1
             continue
         h = _mix32(ky ^ jx)
         s = h & 7
         held = 0
-        if has_aux:
+        if falling is not None:
             va[0], va[1], va[2], va[3] = aux0[x], aux0[x + 1], aux1[x], aux1[x + 1]
             va[4], va[5], va[6], va[7] = aux2[x], aux2[x + 1], aux3[x], aux3[x + 1]
             held = _age_falls(v, va, fa, fb, movers, sinks, gain)
@@ -121,7 +123,7 @@ def _step_blocks(
             o5 = v[sym[(entry >> 15) & 7]]
             o6 = v[sym[(entry >> 18) & 7]]
             o7 = v[sym[(entry >> 21) & 7]]
-            if has_aux:
+            if falling is not None:
                 _permute_falls(fa, fb, entry, sym, scratch)
                 _permute_cells(va, entry, sym)
             # logical cell c goes to physical cell sym[c]
@@ -132,7 +134,7 @@ def _step_blocks(
             if marks.size:  # the bricks of its cells: interior x - 1 and x
                 marks[max(x - 1, 0) >> BRICK_SHIFT] = 1
                 marks[min(x, x_last - 1) >> BRICK_SHIFT] = 1
-        if has_aux:
+        if falling is not None:
             _store_falls(v, va, fa, fb, movers)
             if marks.size and (
                 aux0[x] != va[0] or aux0[x + 1] != va[1] or aux1[x] != va[2]
@@ -146,13 +148,12 @@ def _step_blocks(
         jx += 1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _age_falls(v, va, fa, fb, movers, sinks, gain):
     """The fall of momentum (:mod:`grainfall.backends.reference`) in one block (cells ``v``,
     aux bytes ``va``, physical order): the falls after it in ``fa`` (age) and ``fb``
     (balance); returns the held cells as a bit mask by physical cell. (It and the fall's other
-    helpers are called, not inlined: inlined into the three places that step blocks, they
-    made a machine's first run compile for 20 s longer.)"""
+    helpers are inlined into the kernels with momentum alone: :func:`_step_blocks`.)"""
     for p in range(8):
         code = min(va[p] // FALL_AGES, 2)
         fa[p], fb[p] = va[p] % FALL_AGES, -1 if code == 2 else code
@@ -177,7 +178,7 @@ def _age_falls(v, va, fa, fb, movers, sinks, gain):
     return held
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _permute_falls(fa, fb, entry, sym, moved):
     """Move the falls ``fa``, ``fb`` of a block as ``entry`` moves its cells (logical cell
     ``c`` from ``sym[src(c)]`` to ``sym[c]``); a cell taken from the upper half of the block to
@@ -189,7 +190,7 @@ def _permute_falls(fa, fb, entry, sym, moved):
         fa[sym[c]], fb[sym[c]] = moved[c], moved[8 + c]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _permute_cells(va, entry, sym):
     """Move the aux bytes ``va`` of a block as ``entry`` moves its cells."""
     a0, a1 = va[sym[(entry >> 0) & 7]], va[sym[(entry >> 3) & 7]]
@@ -200,7 +201,7 @@ def _permute_cells(va, entry, sym):
     va[sym[4]], va[sym[5]], va[sym[6]], va[sym[7]] = a4, a5, a6, a7
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _store_falls(v, va, fa, fb, movers):
     """The aux bytes ``va`` of a block's cells ``v`` after its step: a mover's fall
     (:func:`grainfall.core.fall_byte`), every other cell's byte as it came."""
@@ -211,7 +212,8 @@ def _store_falls(v, va, fa, fb, movers):
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights, offsets, falls):
+def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights, offsets, falls,
+         falling):  # fmt: skip
     """Advance the padded ``grid`` (uint8, (nz+2, ny+2, nxp)) by ``n`` steps from ``t0``,
     stepping every block.
 
@@ -219,7 +221,7 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
     distributed run). ``words`` is the same memory viewed as int64 rows (int64, not uint64:
     numba turns mixed int64/uint64 arithmetic into floats); ``weights[s, p]`` is the
     base-radix weight of physical cell ``p`` under symmetry ``s``; ``falls``: the aux bytes
-    and momentum's tables (:func:`_fall_rows`).
+    and momentum's tables (:func:`_fall_rows`); ``falling``: :func:`_step_blocks`'s.
     """
     nz, ny, nx = shape[0], shape[1], shape[2]
     no_marks = np.empty(0, dtype=np.uint8)
@@ -238,7 +240,7 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
             v = np.empty(8, dtype=np.uint8)
             fall = _fall_rows(falls, z, y, _fall_scratch(falls, none))
             _step_blocks(rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
-                         no_marks, nx, fall)  # fmt: skip
+                         no_marks, nx, fall, falling)  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always")
@@ -292,6 +294,7 @@ def _run_sparse(
     weights,
     offsets,
     falls,
+    falling,
     quiet,
     bricks,
     n_awake,
@@ -346,7 +349,8 @@ def _run_sparse(
                 bricks_rows = (bza, bzb, bya, byb)
                 fall = _fall_rows(falls, z, y, scratch)
                 _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights,
-                                 row_marks, nx, awake, row_awake, bricks_rows, fall)  # fmt: skip
+                                 row_marks, nx, awake, row_awake, bricks_rows, fall,
+                                 falling)  # fmt: skip
                 _mark_bricks(marks, row_marked, row_marks, bricks_rows)
         n_awake = 0
         changed_here = 0
@@ -366,7 +370,7 @@ def _run_sparse(
 
 @numba.njit(cache=True, inline="always")
 def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights, row_marks,
-                     nx, awake, row_awake, bricks_rows, fall):  # fmt: skip
+                     nx, awake, row_awake, bricks_rows, fall, falling):  # fmt: skip
     """Step the blocks of one block row that have a cell in an awake brick: runs of bricks
     along x awake in the block row's brick rows ``bricks_rows`` (``(bza, bzb, bya, byb)``;
     with ``ox = 1`` blocks straddle bricks, so a run takes one more block), or the whole row
@@ -392,7 +396,7 @@ def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights
         # one call site: the block step is inlined once into the sparse kernel, which
         # halves what a machine's first run compiles of it
         _step_blocks(rows, row_words, 1 - ox, lo, hi, ky, v, table, symmetries, weights,
-                     row_marks, nx, fall)  # fmt: skip
+                     row_marks, nx, fall, falling)  # fmt: skip
         bx = end
 
 
@@ -547,6 +551,7 @@ class CpuBackend(Backend):
         numba.set_num_threads(cores.share().threads())
         args = (self._grid, self._words, self._shape, self._jz_origin, t, n, seed)
         args += (self._rules.table, SYMMETRIES, self._weights, _OFFSETS, self._falls)
+        args += (1 if self._aux.size else None,)
         if not self.sparse:
             _run(*args)
             return
