@@ -386,6 +386,36 @@ def test_momentum_runs_saves_its_aux_bytes_and_resumes(tmp_path, capsys):
     assert "--resume continues a run as it was" in capsys.readouterr().err
 
 
+def test_speed_colours_the_pictures_of_a_run_with_momentum_refused_without(tmp_path, capsys):
+    import imageio.v3 as iio
+
+    plain, fast = tmp_path / "plain.png", tmp_path / "fast.png"
+    out = tmp_path / "p.zarr"
+    args = ["run", "pile", "--size", "24", "--steps", "60", "--every", "30", "--out", str(out)]
+    assert main([*args, "--momentum", "--png", str(plain)]) == 0
+    assert main(["render", str(out), "--speed", "--png", str(fast)]) == 0
+    # the falling stream turns red, the heap keeps its colour
+    reds = [(iio.imread(f)[..., :3].astype(int) @ [1, -1, -1] > 60).sum()
+            for f in (plain, fast)]  # fmt: skip
+    assert reds[0] == 0 and reds[1] > 20
+    capsys.readouterr()
+    refused = [
+        (["run", "pile", "--size", "16", "--speed", "--png", str(tmp_path / "x.png"), "--out",
+          str(tmp_path / "x.zarr")], "--speed: scene pile keeps no speeds"),
+        (["render", str(tmp_path / "h.zarr"), "--speed", "--png", str(tmp_path / "x.png")],
+         "keeps no speeds"),
+        (["render", str(out), "--speed"], "--speed colours the pictures: give --png"),
+    ]  # fmt: skip
+    assert main(["run", "hourglass", "--size", "16", "--steps", "4", "--out",
+                 str(tmp_path / "h.zarr")]) == 0  # fmt: skip
+    capsys.readouterr()
+    for command, message in refused:
+        assert main(command) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "x.zarr").exists() and not (tmp_path / "x.png").exists()
+
+
 def test_momentum_and_size_apply_to_scenes_not_to_saved_runs(tmp_path, capsys):
     out = tmp_path / "h.zarr"
     assert main(["run", "hourglass", "--size", "16", "--steps", "8", "--out", str(out)]) == 0

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from grainfall import Simulation, materials, render, scenes
+from grainfall.core import FALL_AGE_MAX, fall_byte
+from grainfall.errors import InputError
 
 GOLDEN = Path(__file__).parent / "golden"
 SIZE = (160, 120)
@@ -84,6 +86,33 @@ def test_water_is_see_through_and_blue():
     dry[2:6] = 0
     sand_only = render.image(dry, table, render.Camera(elevation=70), size=(120, 90))
     assert not np.array_equal(pixels, sand_only)
+
+
+def test_with_speeds_a_cell_is_drawn_by_how_fast_it_falls():
+    """A block of sand at rest in its colour, the same block at the top speed in FAST's, at
+    half of it in between; walls and tags unchanged."""
+    table = materials.default().with_momentum()
+    cells = np.zeros((24, 32, 32), np.uint8)
+    cells[:6, :, :16] = table.id("sand") | 0b1000  # a tag: drawn as its material
+    cells[:6, :, 16:] = table.id("solid")
+    camera = render.Camera(azimuth=0, elevation=60)
+    left, right = (slice(None), slice(0, 100)), (slice(None), slice(100, 200))
+    fast = tuple(round(255 * c) for c in render.FAST)
+    sand = table["sand"].color
+    at_rest = render.image(cells, table, camera, (200, 150), speed=np.zeros_like(cells))
+    assert np.array_equal(at_rest, render.image(cells, table, camera, (200, 150)))
+    speeds = np.zeros_like(cells)
+    speeds[cells & 7 == table.id("sand")] = fall_byte(FALL_AGE_MAX, 0)
+    falling = render.image(cells, table, camera, (200, 150), speed=speeds)
+    assert hue_pixels(falling[left], fast) > 2000 and hue_pixels(falling[left], sand) < 200
+    assert np.array_equal(falling[right], at_rest[right])  # the solid half, unchanged
+    speeds[speeds > 0] = fall_byte(FALL_AGE_MAX // 2, 0)
+    half = render.image(cells, table, camera, (200, 150), speed=speeds)
+    red = [p[left][..., 0].astype(int).mean() - p[left][..., 2].astype(int).mean()
+           for p in (at_rest, half, falling)]  # fmt: skip
+    assert red[0] < red[1] < red[2]
+    with pytest.raises(InputError, match="speed must be the cells' aux bytes, uint8 of shape"):
+        render.image(cells, table, camera, (20, 15), speed=speeds[:3])
 
 
 def test_same_input_same_image_and_the_default_camera_frames_the_grid():

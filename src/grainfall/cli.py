@@ -318,6 +318,10 @@ def add_picture_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--fov", type=real(1, 170), default=40.0, help="field of view, degrees (40)"
     )
+    parser.add_argument(
+        "--speed", action="store_true",
+        help="colour cells by how fast they fall, to red at one cell per step (momentum)",
+    )  # fmt: skip
 
 
 def check_picture_options(args: argparse.Namespace) -> None:
@@ -330,7 +334,16 @@ def check_picture_options(args: argparse.Namespace) -> None:
         raise InputError(f"--video {args.video}: the file name must end in .mp4")
     for flag in ("png", "video"):
         check_output_folder(f"--{flag}", getattr(args, flag))
+    if args.speed and not (args.png or args.video):
+        raise InputError("--speed colours the pictures: give --png FILE and/or --video FILE.mp4")
     args.camera = Camera(args.azimuth, args.elevation, args.distance, args.fov)
+
+
+def check_speeds(args: argparse.Namespace, has_aux: bool, what: str) -> None:
+    """Refuse --speed, before any work, for a run (``what``) whose table keeps no speeds."""
+    if args.speed and not has_aux:
+        raise InputError(f"--speed: {what} keeps no speeds (its table has no momentum: run "
+                         "the scene with --momentum)")  # fmt: skip
 
 
 def check_output_folder(flag: str, path: Path | None) -> None:
@@ -361,18 +374,21 @@ def write_pictures(
         return
     run = open_run(run_path)
     size = (args.width, args.height)
+    check_speeds(args, run.has_aux, str(run.path))
+
+    def picture(k: int) -> np.ndarray:
+        speed = run.aux(k) if args.speed else None
+        return render.image(run.frame(k), run.materials, args.camera, size, speed)
+
     if args.png:
-        pixels = np.concatenate(
-            [render.image(run.frame(k), run.materials, args.camera, size) for k in frames], axis=1
-        )
+        pixels = np.concatenate([picture(k) for k in frames], axis=1)
         render.save_png(pixels, args.png)
         steps = ", ".join(str(run.steps[k]) for k in frames)
         print(f"wrote {args.png} (step {steps})")
     if args.video:
-        frames = (
-            render.image(run.frame(k), run.materials, args.camera, size) for k in range(len(run))
+        count = render.save_video(
+            (picture(k) for k in range(len(run))), args.video, fps=args.fps, total=len(run)
         )
-        count = render.save_video(frames, args.video, fps=args.fps, total=len(run))
         print(f"wrote {args.video} ({count} frames)")
 
 
@@ -427,6 +443,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if args.seed is not None:
                 raise InputError("--resume keeps the run's own seed: --seed does not apply")
             run = open_run(args.resume)
+            check_speeds(args, run.has_aux, str(run.path))
             k = runs.resume_point(run, args.from_frame)  # a frame that cannot be read: refused
             total = args.steps or run.attrs["steps"]
             say(f"resuming {run.path} at step {run.steps[k]} of {total}{_on(comm)}")
@@ -438,6 +455,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if args.from_frame is not None:
                 raise InputError("--from-frame applies to --resume")
             scene = resolve_scene(args.scene, args.size, args.momentum)
+            check_speeds(args, scene.materials.has_aux, f"scene {scene.name}")
             out = args.out or fresh_run_path(scene.name)
             check_output_folder("--out", out)
             backend = backends.resolve(args.backend).name

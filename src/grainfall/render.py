@@ -9,7 +9,9 @@ be tested against golden files.
 Each pixel's ray walks the grid cell by cell (3D DDA), jumping over empty 4x4x4 bricks. Opaque
 materials stop it and are lit by a directional light with a shadow ray and an ambient term;
 translucent ones (colour alpha below 255: water, gas) tint what lies behind them; the floor
-below the grid takes shadows too.
+below the grid takes shadows too. A cell's colour is looked up by its whole byte (a palette of
+256: the material in the low 3 bits), so that the same kernel draws a cell's material or, with
+momentum, its speed (:func:`image`'s ``speed``).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from .core import MATERIAL_MASK
+from .core import FALL_AGE_MAX, MATERIAL_MASK, fall_state
 from .errors import InputError
 from .materials import MaterialTable, default
 
@@ -30,6 +32,11 @@ _LIGHT = np.array([0.55, -0.35, 0.76])  # toward the light: from the front right
 _LIGHT = _LIGHT / np.linalg.norm(_LIGHT)
 _SKY_TOP = np.array([0.70, 0.80, 0.92])
 _SKY_BOTTOM = np.array([0.95, 0.96, 0.97])
+#: A cell falling at the lattice's top speed (one cell per step) is drawn in this colour; one
+#: slower in a blend of it and its material's colour, by its speed.
+FAST = (0.93, 0.16, 0.10)
+#: Speeds are drawn in this many shades (the high 5 bits of a cell's palette index).
+_SHADES = 32
 
 
 @dataclass(frozen=True)
@@ -87,19 +94,39 @@ def image(
     materials: MaterialTable | None = None,
     camera: Camera | None = None,
     size: tuple[int, int] = (640, 480),
+    speed: np.ndarray | None = None,
 ) -> np.ndarray:
     """Render ``cells`` (``uint8``, ``(nz, ny, nx)``): an ``(H, W, 3)`` uint8 image of ``size``
-    ``(W, H)``, each material in its colour."""
+    ``(W, H)``, each material in its colour.
+
+    ``speed``: the cells' aux bytes (a table with momentum: ``Simulation.aux``, ``Run.aux``;
+    ``uint8``, the cells' shape); each cell is then drawn by its fall's speed, from its
+    material's colour at rest to :data:`FAST` at one cell per step (in 32 shades).
+    """
     table = default() if materials is None else materials
     camera = Camera() if camera is None else camera
     width, height = size
     if width < 1 or height < 1:
         raise InputError(f"image size must be positive, got {size}")
     cells = np.ascontiguousarray(cells)
-    rgba = np.zeros((8, 4), dtype=np.float64)
+    colours = np.zeros((8, 4), dtype=np.float64)
     for i, m in enumerate(table):
-        rgba[i] = np.array(m.color, float) / 255.0
-    rgba[0, 3] = 0.0  # the void is never drawn
+        colours[i] = np.array(m.color, float) / 255.0
+    colours[0, 3] = 0.0  # the void is never drawn
+    # the palette by a cell's byte: the material's colour, blended toward FAST by the shade
+    shade = (np.arange(256) >> 3) / (_SHADES - 1) if speed is not None else np.zeros(256)
+    rgba = colours[np.arange(256) & MATERIAL_MASK].copy()
+    rgba[:, :3] += shade[:, None] * (np.array(FAST) - rgba[:, :3])
+    if speed is not None:
+        if not (isinstance(speed, np.ndarray) and speed.dtype == np.uint8
+                and speed.shape == cells.shape):  # fmt: skip
+            raise InputError(
+                f"speed must be the cells' aux bytes, uint8 of shape {cells.shape}, got "
+                f"{getattr(speed, 'dtype', type(speed).__name__)} {getattr(speed, 'shape', '')}"
+            )
+        age, _ = fall_state(speed.astype(np.int64))
+        shades = (age * (_SHADES - 1) + FALL_AGE_MAX // 2) // FALL_AGE_MAX
+        cells = ((cells & MATERIAL_MASK) | (shades << 3)).astype(np.uint8)
     eye, forward, right, up = camera.frame(cells.shape, width / height)
     bricks = occupied_bricks(cells)
     out = np.empty((height, width, 3), dtype=np.uint8)
@@ -141,10 +168,10 @@ def _box_hit(o0, o1, o2, d0, d1, d2, nx, ny, nz):
 def _march(cells, bricks, rgba, o0, o1, o2, d0, d1, d2, shadow):
     """Walk the ray ``o + t d`` from ``t = 0``.
 
-    For a primary ray returns ``(r, g, b, transmittance, t_hit, axis, material)`` with the
-    colour gathered from translucent cells; it stops at the first opaque cell (``material``
-    >= 0, entered through a face across ``axis``) or when it leaves the grid (``material``
-    -1). For a shadow ray only the transmittance matters.
+    For a primary ray returns ``(r, g, b, transmittance, t_hit, axis, cell)`` with the
+    colour gathered from translucent cells; it stops at the first opaque cell (``cell`` >= 0,
+    its byte, the index of its colour in ``rgba``, entered through a face across ``axis``) or
+    when it leaves the grid (``cell`` -1). For a shadow ray only the transmittance matters.
     """
     nz, ny, nx = cells.shape
     t_in, t_out = _box_hit(o0, o1, o2, d0, d1, d2, nx, ny, nz)
@@ -198,17 +225,18 @@ def _march(cells, bricks, rgba, o0, o1, o2, d0, d1, d2, shadow):
         tm1 = ((c1 + (1 if d1 > 0 else 0)) - o1) / d1 if abs(d1) > 1e-12 else 1e30
         tm2 = ((c2 + (1 if d2 > 0 else 0)) - o2) / d2 if abs(d2) > 1e-12 else 1e30
         while True:
-            m = cells[c2, c1, c0] & 7
-            alpha = rgba[m, 3]
+            c = cells[c2, c1, c0]  # the palette index; its material in the low 3 bits
+            m = c & 7
+            alpha = rgba[c, 3]
             if alpha >= 0.999:
-                return r, g, b, trans, t, axis, m
+                return r, g, b, trans, t, axis, c
             if alpha > 0.0:
                 # a translucent surface tints strongly, its inside a little per cell
                 weight = alpha * (0.55 if m != previous else 0.07)
                 if not shadow:
-                    r += trans * weight * rgba[m, 0]
-                    g += trans * weight * rgba[m, 1]
-                    b += trans * weight * rgba[m, 2]
+                    r += trans * weight * rgba[c, 0]
+                    g += trans * weight * rgba[c, 1]
+                    b += trans * weight * rgba[c, 2]
                 trans *= 1.0 - weight
                 if trans < 0.02:
                     return r, g, b, trans, t, axis, -1
@@ -240,10 +268,10 @@ def _march(cells, bricks, rgba, o0, o1, o2, d0, d1, d2, shadow):
 def _shade(cells, bricks, rgba, o0, o1, o2, d0, d1, d2, light, sky_top, sky_bottom):
     """Colour ``(r, g, b)`` in [0, 1] seen along the ray ``o + t d``."""
     ny, nx = cells.shape[1], cells.shape[2]
-    r, g, b, trans, t, axis, m = _march(cells, bricks, rgba, o0, o1, o2, d0, d1, d2, False)
+    r, g, b, trans, t, axis, c = _march(cells, bricks, rgba, o0, o1, o2, d0, d1, d2, False)
     n0 = n1 = n2 = 0.0
-    if m >= 0:
-        base0, base1, base2 = rgba[m, 0], rgba[m, 1], rgba[m, 2]
+    if c >= 0:
+        base0, base1, base2 = rgba[c, 0], rgba[c, 1], rgba[c, 2]
         d = d0 if axis == 0 else (d1 if axis == 1 else d2)
         sign = -1.0 if d > 0 else 1.0
         if axis == 0:
