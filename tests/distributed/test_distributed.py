@@ -95,27 +95,38 @@ def grainfall(*args: str) -> list[str]:
     return [sys.executable, "-m", "grainfall", *args]
 
 
+def run_alone_and_apart(processes: int, alone, apart, *args: str) -> str:
+    """``grainfall run *args`` into the run ``alone`` in one process and into ``apart`` on
+    ``processes``; what mpirun printed."""
+    subprocess.run(grainfall("run", *args, "--out", str(alone)), check=True, capture_output=True)
+    done = mpirun(processes, *grainfall("run", *args, "--out", str(apart)))
+    assert done.returncode == 0, done.stderr
+    return done.stdout
+
+
+def resume_alone_and_apart(processes: int, alone, apart, *args: str):
+    """``grainfall run --resume`` of both runs with ``args`` (``apart`` on ``processes``):
+    ``(apart, alone)``, opened again."""
+    subprocess.run(grainfall("run", "--resume", str(alone), *args), check=True,
+                   capture_output=True)  # fmt: skip
+    done = mpirun(processes, *grainfall("run", "--resume", str(apart), *args))
+    assert done.returncode == 0, done.stderr
+    return open_run(apart), open_run(alone)
+
+
 def test_mpirun_grainfall_run_writes_the_run_of_one_process_and_resumes_on_another_count(
     tmp_path,
 ):
     alone, apart = tmp_path / "alone.zarr", tmp_path / "apart.zarr"
-    common = ["--steps", "40", "--every", "20", "--backend", "cpu"]
-    subprocess.run(grainfall("run", "layers", "--size", "24", *common, "--out", str(alone)),
-                   check=True, capture_output=True)  # fmt: skip
-    done = mpirun(3, *grainfall("run", "layers", "--size", "24", *common, "--out", str(apart)))
-    assert done.returncode == 0, done.stderr
-    assert "3 processes" in done.stdout and done.stdout.count("saved 3 frames") == 1
+    said = run_alone_and_apart(3, alone, apart, "layers", "--size", "24", "--steps", "40",
+                               "--every", "20", "--backend", "cpu")  # fmt: skip
+    assert "3 processes" in said and said.count("saved 3 frames") == 1
     # plain zarr reads it: chunks of UNIT layers, each process wrote its own
     frames = zarr.open_group(str(apart), mode="r")["frames"]
     assert frames.shape == (3, 24, 24, 24) and frames.chunks == (1, UNIT, 24, 24)
     assert np.array_equal(frames[-1], open_run(alone).frame(-1))
     # resumed on 2 processes (made on 3), and the other one on one
-    resume = ["--steps", "100", "--backend", "cpu"]
-    done = mpirun(2, *grainfall("run", "--resume", str(apart), *resume))
-    assert done.returncode == 0, done.stderr
-    subprocess.run(grainfall("run", "--resume", str(alone), *resume), check=True,
-                   capture_output=True)  # fmt: skip
-    a, b = open_run(apart), open_run(alone)
+    a, b = resume_alone_and_apart(2, alone, apart, "--steps", "100", "--backend", "cpu")
     assert a.steps == b.steps == [0, 20, 40, 60, 80, 100]
     assert all(np.array_equal(a.frame(k), b.frame(k)) for k in range(len(a)))
     assert a.check() == []
@@ -128,12 +139,8 @@ def test_mpirun_grainfall_run_writes_the_run_of_one_process_and_resumes_on_anoth
 
 def test_mpirun_grainfall_run_with_momentum_saves_the_aux_bytes_and_resumes_them(tmp_path):
     alone, apart = tmp_path / "alone.zarr", tmp_path / "apart.zarr"
-    common = ["silo", "--momentum", "--size", "48", "--steps", "60", "--every", "30",
-              "--backend", "cpu"]  # fmt: skip
-    subprocess.run(grainfall("run", *common, "--out", str(alone)), check=True,
-                   capture_output=True)  # fmt: skip
-    done = mpirun(3, *grainfall("run", *common, "--out", str(apart)))
-    assert done.returncode == 0, done.stderr
+    run_alone_and_apart(3, alone, apart, "silo", "--momentum", "--size", "48", "--steps", "60",
+                        "--every", "30", "--backend", "cpu")  # fmt: skip
     # plain zarr reads the aux bytes as each process wrote its layers
     stored = zarr.open_group(str(apart), mode="r")
     aux, frames = stored["aux"], stored["frames"]
@@ -143,12 +150,7 @@ def test_mpirun_grainfall_run_with_momentum_saves_the_aux_bytes_and_resumes_them
     assert np.count_nonzero(b.aux(1)) > 0  # grains in mid-fall
     assert np.array_equal(aux[1], b.aux(1)) and np.array_equal(aux[2], b.aux(2))
     # resumed on 2 processes, bit for bit as one process resumes its own run
-    resume = ["--steps", "90", "--backend", "cpu"]
-    done = mpirun(2, *grainfall("run", "--resume", str(apart), *resume))
-    assert done.returncode == 0, done.stderr
-    subprocess.run(grainfall("run", "--resume", str(alone), *resume), check=True,
-                   capture_output=True)  # fmt: skip
-    a, b = open_run(apart), open_run(alone)
+    a, b = resume_alone_and_apart(2, alone, apart, "--steps", "90", "--backend", "cpu")
     assert a.steps == b.steps == [0, 30, 60, 90] and a.check() == []
     assert all(np.array_equal(a.frame(k), b.frame(k)) for k in range(len(a)))
     assert all(np.array_equal(a.aux(k), b.aux(k)) for k in range(len(a)))
@@ -239,20 +241,13 @@ def test_the_example_runs_on_two_processes():
 
 def test_a_run_of_layers_not_a_multiple_of_its_chunks_reads_with_plain_zarr(tmp_path):
     alone, apart = tmp_path / "alone.zarr", tmp_path / "apart.zarr"
-    common = ["--size", "33", "--steps", "16", "--every", "8", "--backend", "cpu"]
-    subprocess.run(grainfall("run", "hourglass", *common, "--out", str(alone)), check=True,
-                   capture_output=True)  # fmt: skip
-    done = mpirun(3, *grainfall("run", "hourglass", *common, "--out", str(apart)))
-    assert done.returncode == 0, done.stderr
+    run_alone_and_apart(3, alone, apart, "hourglass", "--size", "33", "--steps", "16", "--every",
+                        "8", "--backend", "cpu")  # fmt: skip
     frames = zarr.open_group(str(apart), mode="r")["frames"]
     assert frames.shape == (3, 33, 33, 33) and frames.chunks == (1, UNIT, 33, 33)
     expected = open_run(alone)
     for k in range(3):  # the edge chunk (layer 32 alone) is stored whole, as zarr reads it
         assert np.array_equal(frames[k], expected.frame(k))
         assert np.array_equal(open_run(apart).frame(k), expected.frame(k))
-    done = mpirun(2, *grainfall("run", "--resume", str(apart), "--steps", "24"))
-    assert done.returncode == 0, done.stderr
-    subprocess.run(grainfall("run", "--resume", str(alone), "--steps", "24"), check=True,
-                   capture_output=True)  # fmt: skip
-    assert np.array_equal(zarr.open_group(str(apart), mode="r")["frames"][-1],
-                          open_run(alone).frame(-1))  # fmt: skip
+    _, b = resume_alone_and_apart(2, alone, apart, "--steps", "24")
+    assert np.array_equal(zarr.open_group(str(apart), mode="r")["frames"][-1], b.frame(-1))
