@@ -20,6 +20,7 @@ with ``--bandwidth`` and ``--latency`` of its network and ``--rate`` of its devi
     python benchmarks/mpi.py
     python benchmarks/mpi.py --side 256 --layers 64 --rates 2e10 --bandwidth 25e9
     python benchmarks/mpi.py --memory bowl 640 dam-break 768    # peak bytes per cell
+    python benchmarks/mpi.py --momentum    # each fill at R = 1 and 2 with momentum and without
 """
 
 from __future__ import annotations
@@ -53,7 +54,8 @@ def worker(args) -> None:
     names, weights = fills[args.fill]
     nz = layers * size
     mix = Mix(names[0], lo=(0, 0, 0), hi=(side, side, nz), materials=names, weights=weights, seed=1)
-    scene = Scene((side, side, nz), materials=materials.default(), shapes=[mix], name=args.fill)
+    table = materials.default().with_momentum() if args.momentum else materials.default()
+    scene = Scene((side, side, nz), materials=table, shapes=[mix], name=args.fill)
     # the kernels compile (or load) on a small grid first: their memory is not the grid's
     small = Scene((16, 16, 16 * size), materials=scene.materials, shapes=[mix], name="small")
     DistributedSimulation.from_scene(small, backend=args.backend, comm=comm).step(16)
@@ -143,14 +145,14 @@ def _pingpong(comm, largest: int) -> list[tuple[int, float]]:
     return out
 
 
-def launch(args, processes: int, fill: str) -> dict:
+def launch(args, processes: int, fill: str, momentum: bool = False) -> dict:
     command = [
         # unbound: one process gets every core, as a plain Simulation beside it does
         shutil.which("mpirun") or "mpirun", "-n", str(processes), "--oversubscribe",
         "--bind-to", "none", sys.executable, __file__, "--worker", "--fill", fill,
         "--side", str(args.side),
         "--layers", str(args.layers), "--steps", str(args.steps), "--warm", str(args.warm),
-        "--backend", args.backend,
+        "--backend", args.backend, *(["--momentum"] if momentum else []),
     ]  # fmt: skip
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     done = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
@@ -173,6 +175,25 @@ def memory(args) -> None:
         result = [line for line in _output(done) if line.startswith("[")]
         for rank, (built, stepped, cells) in enumerate(json.loads(result[-1])):
             print(f"{name:9} {size:>5}  {rank:7}  {cells:17,}  {built:12.2f}  {stepped:21.2f}")
+
+
+def momentum(args) -> None:
+    """Each fill at R = 1 and 2 with momentum (the aux bytes through halos, passes and all)
+    and without, one after the other."""
+    print(f"{args.layers} layers of {args.side}^2 cells per process, {args.backend} backend, "
+          f"{args.steps} steps timed; step ms of the slowest process")  # fmt: skip
+    print("fill       R  without ms  with ms  with / without (speed)")
+    for fill in ("sand", "mixed"):
+        for processes in (1, 2):
+            runs = [launch(args, processes, fill, momentum=on) for on in (False, True)]
+            kinds = [("step_s", str(processes))]
+            if processes == 1:
+                kinds.append(("plain_step_s", "plain"))
+            for key, label in kinds:
+                without, with_ = (r[key] for r in runs)
+                print(f"{fill:6} {label:>5}  {without * 1e3:10.2f}  {with_ * 1e3:7.2f}  "
+                      f"{without / with_:6.2f}")  # fmt: skip
+    print("plain: a plain Simulation of the same grid as R = 1's, in the same process")
 
 
 def exchange_seconds(layer_bytes: float, neighbours: int, latency: float, bandwidth: float):
@@ -216,6 +237,10 @@ def main() -> None:
         "built-in scenes at sizes (say: bowl 640 dam-break 768)",
     )
     parser.add_argument("--memory-worker", nargs=2, help=argparse.SUPPRESS)  # fmt: skip
+    parser.add_argument(
+        "--momentum", action="store_true",
+        help="instead: each fill at R = 1 and 2 with momentum against the same without",
+    )  # fmt: skip
     args = parser.parse_args()
     if args.worker:
         worker(args)
@@ -225,6 +250,9 @@ def main() -> None:
         return
     if args.memory:
         memory(args)
+        return
+    if args.momentum:
+        momentum(args)
         return
     from grainfall.core import LEVEL_EVERY
     from grainfall.distributed import HALO
