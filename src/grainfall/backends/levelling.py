@@ -268,70 +268,66 @@ def _nearer(owner_at, limit_at, first, x0, x1, label, under, r, rr, grow):
 
 
 @numba.njit(cache=True, parallel=True)
-def _row_exits(first, x0, x1, label, under, shape, z_lo, z_hi, offsets, flat, owner, counts):
-    """Per row of layers ``z_lo .. z_hi - 1`` of a view of ``shape``: the number of its exits
-    that can take a source into ``counts``, or with ``offsets`` not empty, the exits
-    themselves, in order along x, from ``offsets[r]`` on in ``flat`` (C-order index) and
-    ``owner`` (the body's label).
+def _row_exits(first, x0, x1, label, under, shape, r_lo, r_hi, offsets, flat, owner, counts):
+    """Per row ``r`` of ``r_lo .. r_hi - 1`` of a view of ``shape``: its exits that can take a
+    source, in order along x, written from ``offsets[r]`` on in ``flat`` (C-order index) and
+    ``owner`` (the body's label), and their number into ``counts[r]``.
 
     An exit is a displaced cell beside the fluid; its owner is the lowest label among the
     bodies beside it (of every body beside it, resting or not), and it counts when it lies
     under its owner's ``under`` (per run, the same for every run of a body). The displaced
     runs of the row are cut with the fluid runs beside them (the row's own, one cell on, and
     those of the rows beside it and above and below it)."""
-    _, ny, nx = shape
-    fill = offsets.size > 0
-    rows = (z_hi - z_lo) * ny
+    nx = shape[2]
+    rows = r_hi - r_lo
     for c in numba.prange((rows + _ROWS_AT_ONCE - 1) // _ROWS_AT_ONCE):
         owner_at = np.empty(nx, dtype=np.int64)  # once per group of rows, not per row
         limit_at = np.empty(nx, dtype=np.int64)
         for q in range(c * _ROWS_AT_ONCE, min(rows, (c + 1) * _ROWS_AT_ONCE)):
-            _row_exits_of(first, x0, x1, label, under, shape, z_lo * ny + q, offsets, flat,
-                          owner, counts, fill, owner_at, limit_at)  # fmt: skip
+            _row_exits_of(first, x0, x1, label, under, shape, r_lo + q, offsets, flat, owner,
+                          counts, owner_at, limit_at)  # fmt: skip
 
 
 @numba.njit(cache=True)
-def _row_exits_of(first, x0, x1, label, under, shape, r, offsets, flat, owner, counts, fill,
+def _row_exits_of(first, x0, x1, label, under, shape, r, offsets, flat, owner, counts,
                   owner_at, limit_at):  # fmt: skip
     """Row ``r`` of :func:`_row_exits`, with room for a row's owners and limits."""
     nz, ny, nx = shape
-    if first[1, r] == first[1, r + 1] or (fill and counts[r] == 0):
-        counts[r] = 0
-    else:
-        z, y = r // ny, r % ny
-        owner_at[:] = _NONE
-        _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r, 1)
-        if y > 0:
-            _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r - 1, 0)
-        if y + 1 < ny:
-            _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r + 1, 0)
-        if z > 0:
-            _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r - ny, 0)
-        if z + 1 < nz:
-            _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r + ny, 0)
-        n = 0
-        for j in range(first[1, r], first[1, r + 1]):
-            for x in range(x0[1, j], x1[1, j]):
-                if owner_at[x] != _NONE and z < limit_at[x]:
-                    if fill:
-                        flat[offsets[r] + n] = r * nx + x
-                        owner[offsets[r] + n] = owner_at[x]
-                    n += 1
-        counts[r] = n
+    counts[r] = 0
+    if first[1, r] == first[1, r + 1]:
+        return
+    z, y = r // ny, r % ny
+    owner_at[:] = _NONE
+    _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r, 1)
+    if y > 0:
+        _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r - 1, 0)
+    if y + 1 < ny:
+        _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r + 1, 0)
+    if z > 0:
+        _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r - ny, 0)
+    if z + 1 < nz:
+        _nearer(owner_at, limit_at, first, x0, x1, label, under, r, r + ny, 0)
+    n = 0
+    for j in range(first[1, r], first[1, r + 1]):
+        for x in range(x0[1, j], x1[1, j]):
+            if owner_at[x] != _NONE and z < limit_at[x]:
+                flat[offsets[r] + n] = r * nx + x
+                owner[offsets[r] + n] = owner_at[x]
+                n += 1
+    counts[r] = n
 
 
 @numba.njit(cache=True, parallel=True)
-def _row_sources(first, x0, x1, label, over, shape, z_lo, z_hi, offsets, flat, owner, counts):
-    """Per row of layers ``z_lo .. z_hi - 1``: the sources that can move (cells of the fluid
-    under a displaced cell, above their run's ``over``: per run, the same for every run of a
-    body), counted or written as :func:`_row_exits` does."""
+def _row_sources(first, x0, x1, label, over, shape, r_lo, r_hi, offsets, flat, owner, counts):
+    """Per row of ``r_lo .. r_hi - 1``: the sources that can move (cells of the fluid under a
+    displaced cell, above their run's ``over``: per run, the same for every run of a body),
+    written and counted as :func:`_row_exits` does."""
     nz, ny, nx = shape
-    fill = offsets.size > 0
-    for q in numba.prange((z_hi - z_lo) * ny):
-        r = z_lo * ny + q
+    for q in numba.prange(r_hi - r_lo):
+        r = r_lo + q
         z = r // ny
-        if z + 1 >= nz or first[1, r + ny] == first[1, r + ny + 1] or (fill and counts[r] == 0):
-            counts[r] = 0
+        counts[r] = 0
+        if z + 1 >= nz or first[1, r + ny] == first[1, r + ny + 1]:
             continue
         n = 0
         for i in range(first[0, r], first[0, r + 1]):
@@ -341,62 +337,85 @@ def _row_sources(first, x0, x1, label, over, shape, z_lo, z_hi, offsets, flat, o
             j = first[1, r + ny]
             while j < first[1, r + ny + 1] and x0[1, j] < b:
                 for x in range(max(a, x0[1, j]), min(b, x1[1, j])):
-                    if fill:
-                        flat[offsets[r] + n] = r * nx + x
-                        owner[offsets[r] + n] = label[i]
+                    flat[offsets[r] + n] = r * nx + x
+                    owner[offsets[r] + n] = label[i]
                     n += 1
                 j += 1
         counts[r] = n
 
 
-@numba.njit(cache=True)
-def _offsets(counts):
-    """Where each row's entries start when they are packed in row order, and their total."""
-    offsets = np.empty(counts.size, dtype=np.int64)
-    total = 0
-    for r in range(counts.size):
-        offsets[r] = total
-        total += counts[r]
-    return offsets, total
+#: Entries of room a pass over rows holds at once in :func:`exits` and :func:`sources` (16
+#: bytes each).
+ROOM = 1 << 22
 
 
 @numba.njit(cache=True)
-def exits(first, x0, x1, label, under, shape, z_lo, z_hi):
+def exits(first, x0, x1, label, under, shape, z_lo, z_hi, room=ROOM):
     """The exits of layers ``z_lo .. z_hi - 1`` of a view of ``shape`` that lie under their
     owner's ``under`` (both per fluid run: its body's label and a height), in C order:
     ``(flat, owner)``, int64 (flat: C-order index in the view; owner: the least label among
-    the bodies beside the exit)."""
-    return _packed(True, first, x0, x1, label, under, shape, z_lo, z_hi)
+    the bodies beside the exit). ``room``: :func:`_packed`'s."""
+    return _packed(True, first, x0, x1, label, under, shape, z_lo, z_hi, room)
 
 
 @numba.njit(cache=True)
-def sources(first, x0, x1, label, over, shape, z_lo, z_hi):
+def sources(first, x0, x1, label, over, shape, z_lo, z_hi, room=ROOM):
     """The sources of layers ``z_lo .. z_hi - 1`` above their run's ``over``, in C order:
     ``(flat, owner)`` as :func:`exits` gives."""
-    return _packed(False, first, x0, x1, label, over, shape, z_lo, z_hi)
+    return _packed(False, first, x0, x1, label, over, shape, z_lo, z_hi, room)
 
 
 @numba.njit(cache=True)
-def _packed(of_exits, first, x0, x1, label, limit, shape, z_lo, z_hi):
-    """:func:`_row_exits` (``of_exits``) or :func:`_row_sources` counted per row, then
-    written where each row's entries go."""
+def _packed(of_exits, first, x0, x1, label, limit, shape, z_lo, z_hi, room_at_once):
+    """:func:`_row_exits` (``of_exits``) or :func:`_row_sources`, in one pass over the rows:
+    each row gets room for every cell that could be one (an exit is a displaced cell, a source
+    a cell of the fluid), in stretches of rows of at most ``room_at_once`` such cells (or one
+    row), and the entries found are packed in row order."""
     nz, ny, _ = shape
-    none = np.empty(0, dtype=np.int64)
-    per_row = np.zeros(nz * ny, dtype=np.int64)
-    flat = owner = offsets = none
-    for fill in range(2):
-        if fill:
-            offsets, n = _offsets(per_row)
-            if n == 0:
-                break
-            flat, owner = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        if of_exits:
-            _row_exits(first, x0, x1, label, limit, shape, z_lo, z_hi, offsets, flat, owner,
-                       per_row)  # fmt: skip
-        else:
-            _row_sources(first, x0, x1, label, limit, shape, z_lo, z_hi, offsets, flat, owner,
-                         per_row)  # fmt: skip
-    return flat, owner
+    kind = 1 if of_exits else 0
+    room = np.zeros(nz * ny, dtype=np.int64)
+    for r in range(z_lo * ny, z_hi * ny):
+        for i in range(first[kind, r], first[kind, r + 1]):
+            room[r] += x1[kind, i] - x0[kind, i]
+    offsets = np.zeros(nz * ny, dtype=np.int64)
+    counts = np.zeros(nz * ny, dtype=np.int64)
+    flat = np.empty(1024, dtype=np.int64)
+    owner = np.empty(1024, dtype=np.int64)
+    n = 0
+    r = z_lo * ny
+    while r < z_hi * ny:
+        r_end, total = r, 0
+        while r_end < z_hi * ny and (r_end == r or total + room[r_end] <= room_at_once):
+            offsets[r_end] = total
+            total += room[r_end]
+            r_end += 1
+        if total:
+            found_flat = np.empty(total, dtype=np.int64)
+            found_owner = np.empty(total, dtype=np.int64)
+            if of_exits:
+                _row_exits(first, x0, x1, label, limit, shape, r, r_end, offsets, found_flat,
+                           found_owner, counts)  # fmt: skip
+            else:
+                _row_sources(first, x0, x1, label, limit, shape, r, r_end, offsets, found_flat,
+                             found_owner, counts)  # fmt: skip
+            found = counts[r:r_end].sum()
+            if n + found > flat.size:
+                size = max(2 * flat.size, n + found)
+                flat, owner = _grown(flat, n, size), _grown(owner, n, size)
+            for q in range(r, r_end):
+                for k in range(counts[q]):
+                    flat[n], owner[n] = found_flat[offsets[q] + k], found_owner[offsets[q] + k]
+                    n += 1
+        r = r_end
+    return flat[:n].copy(), owner[:n].copy()
+
+
+@numba.njit(cache=True)
+def _grown(values, n, size):
+    """A new array of ``size`` with the first ``n`` of ``values``."""
+    out = np.empty(size, dtype=values.dtype)
+    out[:n] = values[:n]
+    return out
 
 
 @numba.njit(cache=True)
