@@ -109,21 +109,21 @@ def image(
     if width < 1 or height < 1:
         raise InputError(f"image size must be positive, got {size}")
     cells = np.ascontiguousarray(cells)
+    if speed is not None and not (
+        isinstance(speed, np.ndarray) and speed.dtype == np.uint8 and speed.shape == cells.shape
+    ):
+        raise InputError(
+            f"speed must be the cells' aux bytes, uint8 of shape {cells.shape}, got "
+            f"{getattr(speed, 'dtype', type(speed).__name__)} {getattr(speed, 'shape', '')}"
+        )
     colours = np.zeros((8, 4), dtype=np.float64)
     for i, m in enumerate(table):
         colours[i] = np.array(m.color, float) / 255.0
     colours[0, 3] = 0.0  # the void is never drawn
-    # the palette by a cell's byte: the material's colour, blended toward FAST by the shade
-    shade = (np.arange(256) >> 3) / (_SHADES - 1) if speed is not None else np.zeros(256)
-    rgba = colours[np.arange(256) & MATERIAL_MASK].copy()
-    rgba[:, :3] += shade[:, None] * (np.array(FAST) - rgba[:, :3])
-    if speed is not None:
-        if not (isinstance(speed, np.ndarray) and speed.dtype == np.uint8
-                and speed.shape == cells.shape):  # fmt: skip
-            raise InputError(
-                f"speed must be the cells' aux bytes, uint8 of shape {cells.shape}, got "
-                f"{getattr(speed, 'dtype', type(speed).__name__)} {getattr(speed, 'shape', '')}"
-            )
+    rgba = colours[np.arange(256) & MATERIAL_MASK]  # by a cell's byte: tags drawn as their cell
+    if speed is not None:  # the high 5 bits a shade of speed, blended toward FAST
+        shade = (np.arange(256) >> 3) / (_SHADES - 1)
+        rgba[:, :3] += shade[:, None] * (np.array(FAST) - rgba[:, :3])
         age, _ = fall_state(speed.astype(np.int64))
         shades = (age * (_SHADES - 1) + FALL_AGE_MAX // 2) // FALL_AGE_MAX
         cells = ((cells & MATERIAL_MASK) | (shades << 3)).astype(np.uint8)

@@ -14,7 +14,6 @@ from ..core import (
     MATERIAL_MASK,
     check_grid,
     levels_after,
-    split,
     stretch_end,
     stretches,
 )
@@ -264,7 +263,7 @@ class DistributedSimulation:
         :meth:`local_cells`), or None for a table without them."""
         if not self.materials.has_aux:
             return None
-        return split(self._backend.get_state(self._owned_region))[1]
+        return self._backend.get_aux()[self._owned_region]  # the bytes alone, not the cells
 
     @property
     def aux(self) -> np.ndarray | None:
