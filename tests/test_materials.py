@@ -1,7 +1,7 @@
 import pytest
 
 from grainfall import materials
-from grainfall.materials import Kind, Material, MaterialTable
+from grainfall.materials import Kind, Material, MaterialTable, Reaction
 
 
 def test_default_table_follows_the_design():
@@ -110,3 +110,22 @@ def test_the_example_scene_pours_two_angles_side_by_side():
     counts = sim.counts()
     assert counts["dry sand"] == sim.source_totals["dry sand"] > 0
     assert counts["clay"] == sim.source_totals["clay"] > 0
+
+
+def test_reactions_round_trip_through_dict_and_name_what_is_wrong():
+    table = materials.default().with_material(materials.LAVA).with_material(materials.STONE)
+    table = table.with_reactions(Reaction(("lava", "water"), ("stone", "gas"), probability=0.5))
+    assert MaterialTable.from_dict(table.to_dict()) == table
+    assert table.without_reactions().reactions == ()
+    bad = [
+        (Reaction(("lava", "solid"), ("stone", "solid")), r"'solid' \(id 1\) is also the box's"),
+        (Reaction(("lava", "mud"), ("stone", "gas")), r"unknown material 'mud' \(this table has"),
+        (Reaction(("water", "lava"), ("gas", "gas")), r"lava \+ water -> stone \+ gas and water"),
+    ]
+    for reaction, message in bad:
+        with pytest.raises(ValueError, match=message):
+            table.with_reactions(reaction)
+    with pytest.raises(ValueError, match=r"the reactants must be two different materials"):
+        Reaction(("lava", "lava"), ("stone", "stone"))
+    with pytest.raises(ValueError, match=r"reactions\[0\]: unknown field\(s\) rate"):
+        MaterialTable.from_dict({**table.to_dict(), "reactions": [{"rate": 1}]})

@@ -141,3 +141,22 @@ def test_levelling_lists_each_fluid_with_what_it_displaces(rich_table):
     assert displaced(gas) == {"void", "water", "oil"} and by_id[gas].rises
     assert displaced(steam) == {"void", "water", "oil", "gas"}
     assert rules.levelling_of(materials.MaterialTable((materials.VOID, materials.SOLID))) == ()
+
+
+def test_reactions_are_listed_both_ways_and_blocks_that_may_react_never_sleep():
+    table = materials.default().with_reactions(
+        materials.Reaction(("sand", "water"), ("sand", "gas"), probability=0.5)
+    )
+    compiled = rules.compile(table)
+    threshold = round(0.5 * 256)
+    assert compiled.reactions[SAND, W] == SAND | G << 3 | threshold << 8 | core.REACTS
+    assert compiled.reactions[W, SAND] == G | SAND << 3 | threshold << 8 | core.REACTS
+    assert np.count_nonzero(compiled.reactions) == 2
+    assert compiled.products == {SAND, G}
+    plain = rules.compile(materials.default())
+    # sand beside water on a solid floor, walled in: nothing moves, so only the reaction
+    # keeps the block awake; sand beside sand stays quiet
+    beside = block(c0=S, c1=S, c2=S, c3=S, c4=SAND, c5=W, c6=S, c7=S)
+    index = compiled.index(beside)
+    assert plain.quiet[index] and not compiled.quiet[index]
+    assert compiled.quiet[compiled.index(block(c0=S, c1=S, c2=S, c3=S, c4=SAND, c5=SAND))]

@@ -23,6 +23,7 @@ _NAMES = {
     "Kind": "materials",
     "Material": "materials",
     "MaterialTable": "materials",
+    "Reaction": "materials",
     "Simulation": "simulation",
     "GrainfallError": "errors",
     "show": "notebook",

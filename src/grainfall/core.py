@@ -13,6 +13,8 @@ Everything here is shared by every backend and is the data contract of ``docs/de
   ``(jz, jy, jx)``, the step and the seed. Bits 0-2 choose one of the 8 horizontal symmetries
   of the square (:data:`SYMMETRIES`), bits 8-15 are the byte compared with a transition's
   probability threshold.
+* With reactions, a block then draws a second hash, :data:`REACTION_SALT`, for a pair of its
+  cells that may react (:data:`REACTION_EDGES`).
 * After every step ``t`` with ``levels_after(t)`` (one in :data:`LEVEL_EVERY`), the levelling
   pass lets each resting liquid body find its level (gases: the mirror image under ceilings).
   Its ties are broken by :func:`cell_hash` with the key :func:`level_key` ``(t, seed)``.
@@ -103,6 +105,24 @@ def cells_of(state: np.ndarray) -> np.ndarray:
     """The cells of ``state``: ``uint8`` cells, or ``uint16`` ones with their aux bytes high
     (:func:`widen`), any shape; a fresh ``uint8`` array."""
     return (state & 0xFF).astype(np.uint8, copy=False)
+
+
+#: Reactions (``MaterialTable.reactions``): after its move, each block of a step draws
+#: ``r = mix32(h ^ REACTION_SALT)`` from its hash ``h`` and looks at one pair of its cells
+#: that touch by a face, ``REACTION_EDGES[(r >> 8) % 12]`` (physical cells ``(p, q)``, ``p <
+#: q``); where the table holds a reaction of their materials ``(a, b)`` (``Rules.reactions[a,
+#: b]``) and ``r & 0xFF`` is at least its threshold, the two become its products (their tags
+#: kept; with aux bytes, theirs 0: a new material at rest). A pair of touching cells lies in
+#: one block in half the steps, so it reacts with ``1 / (2 * len(REACTION_EDGES))`` of a
+#: reaction's probability per step.
+REACTION_EDGES = (
+    (0, 1), (2, 3), (4, 5), (6, 7),  # along x
+    (0, 2), (1, 3), (4, 6), (5, 7),  # along y
+    (0, 4), (1, 5), (2, 6), (3, 7),  # along z
+)  # fmt: skip
+REACTION_SALT = 0x3C6EF372
+#: A ``Rules.reactions`` entry: ``product_p | product_q << 3 | threshold << 8 | REACTS``.
+REACTS = 1 << 16
 
 
 #: The levelling pass runs after every step ``t`` with ``(t + 1) % LEVEL_EVERY == 0``.

@@ -111,6 +111,70 @@ class Material:
         }
 
 
+@dataclass(frozen=True)
+class Reaction:
+    """Two touching materials that turn into two others: ``a + b -> c + d``.
+
+    Where a cell of ``reactants[0]`` touches one of ``reactants[1]`` by a face, the pair
+    becomes ``products[0]`` (where the first was) and ``products[1]`` (where the second was)
+    with ``probability / 24`` per step (:data:`grainfall.core.REACTION_EDGES`); a product may
+    be its reactant (a catalyst: ``lava + void -> stone + void``). What a reaction conserves is
+    what it says: ``water + lava -> steam + stone`` keeps the number of cells of each pair.
+
+    Attributes:
+        reactants: two different material names.
+        products: two material names (any of the table's).
+        probability: in (0, 1]: the chance that the pair, drawn in a step, reacts.
+    """
+
+    reactants: tuple[str, str]
+    products: tuple[str, str]
+    probability: float = 1.0
+
+    def __post_init__(self) -> None:
+        for field_name in ("reactants", "products"):
+            names = getattr(self, field_name)
+            pair = tuple(names) if isinstance(names, tuple | list) else ()
+            if len(pair) != 2 or not all(isinstance(n, str) and n for n in pair):
+                raise ValueError(f"reaction {field_name} must be two material names, got {names!r}")
+            object.__setattr__(self, field_name, pair)
+        if self.reactants[0] == self.reactants[1]:
+            raise ValueError(
+                f"reaction {self}: the reactants must be two different materials, "
+                f"got {self.reactants[0]!r} twice"
+            )
+        if not _is_real(self.probability) or not (0.0 < self.probability <= 1.0):
+            raise ValueError(
+                f"reaction {self}: probability must be in (0, 1], got {self.probability!r}"
+            )
+
+    def __str__(self) -> str:
+        return " + ".join(self.reactants) + " -> " + " + ".join(self.products)
+
+    def to_dict(self) -> dict:
+        return {
+            "reactants": list(self.reactants),
+            "products": list(self.products),
+            "probability": self.probability,
+        }
+
+    @classmethod
+    def from_dict(cls, data: object, where: str) -> Reaction:
+        """Inverse of :meth:`to_dict`; errors start with ``where`` (say ``reactions[0]``)."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"{where} must be a table of fields, got {data!r}")
+        unknown = set(data) - {"reactants", "products", "probability"}
+        if unknown:
+            raise ValueError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
+        missing = {"reactants", "products"} - set(data)
+        if missing:
+            raise ValueError(f"{where}: missing field(s) {', '.join(sorted(missing))}")
+        try:
+            return cls(**data)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+
+
 #: The angles of repose, in degrees, that a material may ask for: the sliding pass holds
 #: heaps within 3 degrees of these (its reach sets the finest slope it resolves).
 REPOSE_RANGE = (20.0, 70.0)
@@ -128,10 +192,15 @@ class MaterialTable:
     step squared, up to one cell per step), each keeping its fall in a byte beside the grid
     (:data:`grainfall.core.FALL_AGE_MAX`, :mod:`grainfall.backends.reference`). Off, every
     falling cell moves one cell per step from the start, as in the seed paper.
+
+    ``reactions``: :class:`Reaction` s between touching materials of the table (at most one
+    per pair of reactants, in either order; the solid of id 1 is the box's boundary too, so it
+    cannot react: declare another solid for that).
     """
 
     materials: tuple[Material, ...]
     momentum: bool = False
+    reactions: tuple[Reaction, ...] = ()
     _ids: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -174,6 +243,33 @@ class MaterialTable:
                 )
             densities[m.density] = m.name
         object.__setattr__(self, "_ids", ids)
+        object.__setattr__(self, "reactions", self._checked_reactions())
+
+    def _checked_reactions(self) -> tuple[Reaction, ...]:
+        reactions = tuple(self.reactions) if isinstance(self.reactions, tuple | list) else None
+        if reactions is None or not all(isinstance(r, Reaction) for r in reactions):
+            raise TypeError(
+                f"reactions must be a sequence of Reaction objects, got {self.reactions!r}"
+            )
+        pairs: dict[frozenset[str], Reaction] = {}
+        for r in reactions:
+            for name in (*r.reactants, *r.products):
+                if name not in self._ids:
+                    raise ValueError(
+                        f"reaction {r}: unknown material {name!r} "
+                        f"(this table has: {', '.join(self.names)})"
+                    )
+            boundary = self.materials[SOLID_ID].name
+            if boundary in r.reactants:
+                raise ValueError(
+                    f"reaction {r}: {boundary!r} (id {SOLID_ID}) is also the box's boundary and "
+                    "cannot react; declare another solid material for it"
+                )
+            pair = frozenset(r.reactants)
+            if pair in pairs:
+                raise ValueError(f"reactions {pairs[pair]} and {r} have the same reactants")
+            pairs[pair] = r
+        return reactions
 
     def __len__(self) -> int:
         return len(self.materials)
@@ -202,14 +298,14 @@ class MaterialTable:
 
     def with_material(self, material: Material) -> MaterialTable:
         """A new table with ``material`` appended (its id is ``len(self)``)."""
-        return MaterialTable((*self.materials, material), self.momentum)
+        return MaterialTable((*self.materials, material), self.momentum, self.reactions)
 
     def without_repose(self) -> MaterialTable:
         """A new table whose granular materials have no angle of repose: they topple in the
         block rules and heap at the lattice's slopes (45 degrees along the axes, 35.3 along
         the diagonals), with no sliding pass to run."""
-        return MaterialTable(
-            tuple(dataclasses.replace(m, repose=None) for m in self.materials), self.momentum
+        return dataclasses.replace(
+            self, materials=tuple(dataclasses.replace(m, repose=None) for m in self.materials)
         )
 
     def with_momentum(self) -> MaterialTable:
@@ -221,6 +317,14 @@ class MaterialTable:
         paper's rules)."""
         return dataclasses.replace(self, momentum=False)
 
+    def with_reactions(self, *reactions: Reaction) -> MaterialTable:
+        """A new table with ``reactions`` added to its own."""
+        return dataclasses.replace(self, reactions=(*self.reactions, *reactions))
+
+    def without_reactions(self) -> MaterialTable:
+        """A new table in which nothing reacts."""
+        return dataclasses.replace(self, reactions=())
+
     @property
     def has_aux(self) -> bool:
         """Whether a grid of this table carries an aux byte per cell beside it (momentum)."""
@@ -230,6 +334,7 @@ class MaterialTable:
         return {
             "materials": [m.to_dict() for m in self.materials],
             **({"momentum": True} if self.momentum else {}),
+            **({"reactions": [r.to_dict() for r in self.reactions]} if self.reactions else {}),
         }
 
     @classmethod
@@ -254,7 +359,11 @@ class MaterialTable:
             if missing:
                 raise ValueError(f"materials[{i}]: missing field(s) {', '.join(sorted(missing))}")
             mats.append(Material(**entry))
-        return cls(tuple(mats), momentum)
+        entries = data.get("reactions", [])
+        if not isinstance(entries, list):
+            raise ValueError(f"a material table's 'reactions' must be a list, got {entries!r}")
+        reactions = tuple(Reaction.from_dict(r, f"reactions[{i}]") for i, r in enumerate(entries))
+        return cls(tuple(mats), momentum, reactions)
 
 
 VOID = Material("void", Kind.VOID, 1.2, (0, 0, 0, 0))
@@ -268,6 +377,17 @@ SAND = Material("sand", Kind.GRANULAR, 1600.0, (220, 190, 110, 255), repose=33.0
 GRAVEL = Material("gravel", Kind.GRANULAR, 2700.0, (110, 100, 95, 255), mobility=0.5, repose=38.0)
 #: A light liquid that floats on water.
 OIL = Material("oil", Kind.LIQUID, 850.0, (160, 120, 20, 200))
+
+#: Molten rock: a heavy, sluggish liquid (basalt lava: about 2700 kg/m^3).
+LAVA = Material("lava", Kind.LIQUID, 2700.0, (255, 96, 16, 255), mobility=0.25)
+#: Rock that lava cools to, as loose grains that heap at 40 degrees (scoria, rubble).
+STONE = Material("stone", Kind.GRANULAR, 3000.0, (70, 62, 60, 255), repose=40.0)
+#: Water boiled to vapour: a gas.
+STEAM = Material("steam", Kind.GAS, 0.6, (235, 235, 245, 70))
+#: Lava that touches water quenches to stone and boils the water to steam.
+QUENCH = Reaction(("lava", "water"), ("stone", "steam"))
+#: Lava in the open air crusts over, slowly.
+CRUST = Reaction(("lava", "void"), ("stone", "void"), probability=0.05)
 
 
 def default() -> MaterialTable:

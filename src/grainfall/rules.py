@@ -35,7 +35,9 @@ Beyond the table, :attr:`Rules.levelling` lists the liquids and gases in the ord
 levelling pass treats them (see :mod:`grainfall.backends.reference`), each with the fluids it
 displaces, and :attr:`Rules.sliding` the granular materials with an angle of repose
 (``Material.repose``): those never topple in the table (they fall and sink only), and the
-sliding pass (:mod:`grainfall.backends.sliding`) moves them instead.
+sliding pass (:mod:`grainfall.backends.sliding`) moves them instead; :attr:`Rules.reactions`
+holds the table's reactions by pair of materials, which the block steps apply after the move
+(:data:`grainfall.core.REACTION_EDGES`).
 
 Solid cells are fixed points of every entry; the compiler checks it. Compiling runs in
 parallel (numba) and the result is cached on disk, keyed by the physical fields of the table
@@ -61,6 +63,8 @@ from .core import (
     INVERSE_SYMMETRIES,
     MAX_MATERIALS,
     PERM_MASK,
+    REACTION_EDGES,
+    REACTS,
     SLIDE_DIRECTIONS,
     SLIDE_REACH,
     SLIDE_SLACK,
@@ -77,6 +81,7 @@ _SOURCE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
 
 _KIND_CODE = {Kind.VOID: 0, Kind.SOLID: 1, Kind.GRANULAR: 2, Kind.LIQUID: 3, Kind.GAS: 4}
 _VOID, _SOLID, _GRANULAR, _LIQUID, _GAS = 0, 1, 2, 3, 4
+_EDGES = np.array(REACTION_EDGES, dtype=np.int64)
 _STACKING = 5  # a granular material with an angle of repose: it falls and sinks, never topples
 
 
@@ -146,6 +151,10 @@ class Rules:
         sliding: the granular materials with an angle of repose, which the sliding pass
             moves after the levelling pass (by id).
         momentum: how falling cells accelerate, or None (a table without momentum).
+        reactions: ``uint32`` array of shape ``(8, 8)``: ``reactions[a, b]``, for a cell of
+            ``a`` and a later one of ``b`` in a block (:data:`~grainfall.core.REACTION_EDGES`),
+            ``c | d << 3 | threshold << 8 | REACTS`` where they react to ``c`` and ``d``, 0
+            where they do not; None for a table without reactions.
     """
 
     materials: MaterialTable
@@ -155,6 +164,7 @@ class Rules:
     levelling: tuple[Levelling, ...] = ()
     sliding: tuple[Sliding, ...] = ()
     momentum: Momentum | None = None
+    reactions: np.ndarray | None = None
 
     def index(self, block_materials) -> int:
         """Index of a block state given its 8 material ids in cell order."""
@@ -179,17 +189,28 @@ class Rules:
         (cell ``p`` the digit of ``radix**p``) stays as it is under every symmetry and every
         random byte. ``bool``, shape ``(radix**8,)``; what lets settled regions sleep."""
         out = np.empty(self.table.size, dtype=np.bool_)
-        _fill_quiet(out, self.table, self.radix, self.weights)
+        reactive = np.zeros((MAX_MATERIALS, MAX_MATERIALS), dtype=np.bool_)
+        if self.reactions is not None:
+            reactive = self.reactions != 0  # a block that may react is never quiet
+        _fill_quiet(out, self.table, self.radix, self.weights, reactive, _EDGES)
         return out
 
     def pass_materials_in(self, cells: np.ndarray) -> frozenset[int]:
         """The ids of the materials in ``cells`` (``uint8``, any shape) that the levelling or
-        the sliding pass moves."""
+        the sliding pass moves, and any such that a reaction makes (:attr:`products`)."""
         movers = [f.material for f in self.levelling] + [s.material for s in self.sliding]
         if not movers:
             return frozenset()
         present = material_counts(cells)
-        return frozenset(m for m in movers if present[m])
+        return frozenset(m for m in movers if present[m] or m in self.products)
+
+    @cached_property
+    def products(self) -> frozenset[int]:
+        """The ids of the materials that a reaction makes (none without reactions)."""
+        if self.reactions is None:
+            return frozenset()
+        entries = self.reactions[self.reactions != 0]
+        return frozenset(int(m) for m in np.concatenate([entries & 7, (entries >> 3) & 7]))
 
 
 def cache_dir() -> Path:
@@ -227,7 +248,8 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
         raise TypeError(f"materials must be a MaterialTable, got {type(materials).__name__}")
     radix = MAX_MATERIALS if full else len(materials)
     key = rules_key(materials, radix)
-    shaping = (tuple(m.repose for m in materials), materials.momentum)  # beside the table
+    # what shapes the rules beside the table
+    shaping = (tuple(m.repose for m in materials), materials.momentum, materials.reactions)
     if cache and (key, shaping) in _memory_cache:
         return _memory_cache[key, shaping]
     path = cache_dir() / f"rules-{key}.npy"
@@ -238,7 +260,7 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
             _save_cached(path, table)
     rules = Rules(
         materials, radix, table, key, levelling_of(materials), sliding_of(materials),
-        momentum_of(materials),
+        momentum_of(materials), reactions_of(materials),
     )  # fmt: skip
     if cache:
         _memory_cache[key, shaping] = rules
@@ -313,6 +335,20 @@ def momentum_of(materials: MaterialTable) -> Momentum | None:
             movers[i] = True
             sinks_into[i] = _sinks_into(materials, m)
     return Momentum(movers, sinks_into)
+
+
+def reactions_of(materials: MaterialTable) -> np.ndarray | None:
+    """:attr:`Rules.reactions` of ``materials`` (None without reactions): each reaction in both
+    orders of its reactants."""
+    if not materials.reactions:
+        return None
+    out = np.zeros((MAX_MATERIALS, MAX_MATERIALS), dtype=np.uint32)
+    for r in materials.reactions:
+        (a, b), (c, d) = ((materials.id(n) for n in pair) for pair in (r.reactants, r.products))
+        threshold = min(255, round((1.0 - r.probability) * 256))
+        out[a, b] = c | d << 3 | threshold << 8 | REACTS
+        out[b, a] = d | c << 3 | threshold << 8 | REACTS
+    return out
 
 
 def _sinks_into(materials: MaterialTable, mover) -> np.ndarray:
@@ -472,9 +508,10 @@ def _fill_table(table, radix, kind, heaviness, reject):
 
 
 @numba.njit(cache=True, parallel=True)
-def _fill_quiet(out, table, radix, weights):
+def _fill_quiet(out, table, radix, weights, reactive, edges):
     # every rule moves cells of different materials, so an entry changes its block exactly
-    # when its permutation is not the identity
+    # when its permutation is not the identity; a pair of touching cells that may react
+    # (``reactive``, over the cell pairs ``edges``) may change it too
     for i in numba.prange(out.size):
         digits = np.empty(8, dtype=np.int64)
         place = 1
@@ -489,6 +526,8 @@ def _fill_quiet(out, table, radix, weights):
             if (table[index] & PERM_MASK) != IDENTITY:
                 still = False
                 break
+        for e in range(edges.shape[0]):
+            still = still and not reactive[digits[edges[e, 0]], digits[edges[e, 1]]]
         out[i] = still
 
 

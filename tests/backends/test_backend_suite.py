@@ -134,8 +134,9 @@ SCENE_SIZE, SCENE_STEPS = (10, 24) if SIMULATED else (24, 96)
 
 @functools.cache
 def _scene_run(name: str, backend: str):
-    """A built-in scene with tags, its sources and a stroke of water and sand half-way:
-    ``(cells, source totals)`` at the end."""
+    """A built-in scene with tags, its sources and a stroke of water and grains (its first
+    granular material: sand, or the volcano's stone) half-way: ``(cells, source totals)`` at
+    the end."""
     scene = scenes.builtin(name, SCENE_SIZE)
     cells = scene.cells()
     cells[::2, 1::3, ::2] |= 0b10000
@@ -144,7 +145,7 @@ def _scene_run(name: str, backend: str):
     nz, ny, _ = sim.shape
     ball = (slice(nz // 2, nz // 2 + 3), slice(ny // 2 - 2, ny // 2 + 1), slice(1, 4))
     stroke = np.full((3, 3, 3), scene.materials.id("water"), np.uint8)
-    stroke[1] = scene.materials.id("sand")
+    stroke[1] = next(i for i, m in enumerate(scene.materials) if m.kind == "granular")
     sim.set_region(ball, stroke)
     sim.step(SCENE_STEPS - SCENE_STEPS // 2)
     return sim.cells, sim.source_totals

@@ -16,34 +16,37 @@ SUITE = Path(__file__).with_name("test_backend_suite.py")
 SMALL = "not scenes_that_level and not large_uniform and not 16x15x22 and not 9x4x13"
 
 
-def test_the_backend_suite_passes_on_the_cuda_simulator():
-    env = {**os.environ, "NUMBA_ENABLE_CUDASIM": "1", "GRAINFALL_TEST_BACKENDS": "cuda"}
+def on_the_simulator(tests: str, select: str, timeout: int, **env: str) -> int:
+    """Run the tests of file ``tests`` (beside this one) selected by ``select`` with the cuda
+    backend alone on numba's CUDA simulator, asserting they pass; how many passed."""
+    env = {**os.environ, "NUMBA_ENABLE_CUDASIM": "1", "GRAINFALL_TEST_BACKENDS": "cuda", **env}
     done = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(SUITE), "-k", SMALL],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+         str(SUITE.with_name(tests)), "-k", select],
+        env=env, capture_output=True, text=True, timeout=timeout,
+    )  # fmt: skip
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
     passed = re.search(r"(\d+) passed", done.stdout)
-    assert passed and int(passed.group(1)) >= 24, done.stdout[-2000:]  # not an empty selection
+    assert passed, done.stdout[-2000:]
+    return int(passed.group(1))
+
+
+def test_the_backend_suite_passes_on_the_cuda_simulator():
+    assert on_the_simulator(SUITE.name, SMALL, 600) >= 24  # not an empty selection
 
 
 def test_momentum_on_the_cuda_simulator():
     """The aux bytes on the device (a uint16 grid) through the block steps and the device
     passes: free fall, landing, writes, levelling, and the hourglass at a size the simulator
     steps in time."""
-    env = {**os.environ, "NUMBA_ENABLE_CUDASIM": "1", "GRAINFALL_TEST_BACKENDS": "cuda",
-           "GRAINFALL_TEST_SCENE_SIZE": "10"}  # fmt: skip
-    done = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-         str(SUITE.with_name("test_momentum.py")), "-k", "not every_builtin_scene or hourglass"],
-        env=env, capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
-    passed = re.search(r"(\d+) passed", done.stdout)
-    assert passed and int(passed.group(1)) >= 7, done.stdout[-2000:]
+    select = "not every_builtin_scene or hourglass"
+    assert on_the_simulator("test_momentum.py", select, 900, GRAINFALL_TEST_SCENE_SIZE="10") >= 7
+
+
+def test_reactions_on_the_cuda_simulator():
+    """Reactions in the device's block step: a random mix that reacts, plain (uint8 cells)
+    and with momentum (a product's aux byte cleared in the uint16 grid)."""
+    assert on_the_simulator("test_reactions.py", "random_mix and 0-", 900) == 2
 
 
 def _has_cuda() -> bool:

@@ -58,6 +58,8 @@ def mpirun(n: int, *command: str, timeout: float = 300) -> subprocess.CompletedP
         (3, "heaps", 40, 240, "cpu", 8, 0),  # angles of repose: slopes across every slab
         (2, "heaps", 32, 160, "cpu", 9, 900),  # and across stretches of 1 or 2 layers
         (2, "heaps", 24, 60, "wgpu", 3, 0),
+        (3, "volcano", 48, 160, "cpu", 5, 0),  # reactions in blocks across the slabs' borders
+        (2, "volcano", 32, 120, "wgpu", 2, 0),
     ],
 )
 def test_a_distributed_run_equals_one_process(processes, scene, size, steps, backend, seed,
@@ -78,6 +80,7 @@ def test_a_distributed_run_equals_one_process(processes, scene, size, steps, bac
         (4, "flows", 35, 150, "cpu", 7, 0),  # emitters and drains reset them
         (2, "heaps", 24, 60, "wgpu", 3, 0),
         (3, "pile", 24, 24, "reference", 2, 0),
+        (3, "volcano", 48, 120, "cpu", 5, 0),  # a cell that reacts comes to rest
     ],
 )
 def test_a_distributed_run_with_momentum_equals_one_process(processes, scene, size, steps,

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from grainfall import materials, scenes
+from grainfall.materials import Reaction
 from grainfall.scenes import Box, Flow, Mix, Scene, SceneError, Sphere
 
 BUILTIN = list(scenes.BUILTIN)
@@ -132,6 +133,21 @@ hi = [8, 8, 2]
             GOOD.replace("size = [8, 8, 8]", "size = [8, 8, 8]\nsized = 3"),
             r"bad.toml: unknown field\(s\) in \[grid\]: sized",
         ),
+        (
+            GOOD + "[[reactions]]\nreactants = ['sand', 'lava']\nproducts = ['void', 'void']\n",
+            r"bad.toml: reaction sand \+ lava -> void \+ void: unknown material 'lava' "
+            r"\(this table has: void, solid, water, gas, sand\)",
+        ),
+        (
+            GOOD + "[[reactions]]\nreactants = ['sand', 'water']\nproducts = ['gas', 'gas']\n"
+            "probability = 0\n",
+            r"bad.toml: reactions\[0\]: reaction sand \+ water -> gas \+ gas: probability must "
+            r"be in \(0, 1\], got 0",
+        ),
+        (
+            GOOD + "[[reactions]]\nreactants = ['sand']\nproducts = ['gas', 'gas']\n",
+            r"bad.toml: reactions\[0\]: reaction reactants must be two material names",
+        ),
     ],
 )
 def test_malformed_scene_files_get_one_clear_error(tmp_path, text, message):
@@ -140,6 +156,16 @@ def test_malformed_scene_files_get_one_clear_error(tmp_path, text, message):
     with pytest.raises(SceneError, match=message) as info:
         Scene.load(path)
     assert "\n" not in str(info.value)
+
+
+def test_reactions_of_the_default_materials_round_trip_through_a_file(tmp_path):
+    table = materials.default().with_reactions(
+        Reaction(("sand", "water"), ("sand", "gas"), probability=0.5)
+    )
+    scene = Scene((8, 8, 8), materials=table, shapes=[Box("sand", lo=(0, 0, 0), hi=(8, 8, 2))])
+    path = tmp_path / "wet.toml"
+    scene.save(path)
+    assert Scene.load(path).materials == table
 
 
 def test_a_missing_file_is_named(tmp_path):

@@ -50,10 +50,11 @@ def reference(scene, steps, seed=0):
 
 @pytest.mark.parametrize(
     "name, size",
-    [("dam-break", 32), ("layers", 16), ("pile", 16), ("silo", 24), ("hourglass", 16)],
-)
+    [("dam-break", 32), ("layers", 16), ("pile", 16), ("silo", 24), ("hourglass", 16),
+     ("volcano", 24)],
+)  # fmt: skip
 def test_the_page_steps_every_kind_of_scene_as_the_reference_does(serve, page, name, size):
-    # water and gas levelling, three fluids, an emitter, a drain, a funnel of sand
+    # water and gas levelling, three fluids, an emitter, a drain, a funnel of sand, reactions
     scene = scenes.builtin(name, size)
     viewer, url = serve(scene)
     open_page(page, url)

@@ -68,8 +68,9 @@ class Backend(abc.ABC):
     subclasses implement both, and :meth:`run` calls them in order.
 
     Every write goes through :meth:`set_cells` or :meth:`set_region`, which call
-    :meth:`_note_written`; steps conserve every count, so :attr:`pass_materials` stays
-    exact, and the passes, no-ops without liquids, gases and grains with an angle of repose,
+    :meth:`_note_written`; steps conserve every count but what reactions make, and those
+    count as present (:attr:`grainfall.rules.Rules.products`), so :attr:`pass_materials` stays
+    true, and the passes, no-ops without liquids, gases and grains with an angle of repose,
     are skipped then (and for each of them absent).
     """
 

@@ -19,8 +19,11 @@ from ..core import (
     FALL_GAIN,
     IDENTITY,
     OFFSETS,
+    REACTION_EDGES,
+    REACTION_SALT,
     SOLID_ID,
     SYMMETRIES,
+    TAG_MASK,
     THRESHOLD_SHIFT,
     padded_shape,
     split,
@@ -34,6 +37,7 @@ from .hashing import mix32 as _mix32
 from .hashing import step_key as _step_key
 
 _OFFSETS = np.array(OFFSETS, dtype=np.int64)
+_EDGES = np.array(REACTION_EDGES, dtype=np.int64)
 _REPEAT_BYTE = 0x0101010101010101
 ALL_AWAKE = 2  # a row of bricks along x with every brick awake (1: some)
 
@@ -41,7 +45,7 @@ ALL_AWAKE = 2  # a row of bricks along x with every brick awake (1: some)
 @numba.njit(cache=True, inline="always")
 def _step_blocks(
     rows, words, x_first, jx_lo, jx_hi, ky, v, table, symmetries, weights, marks, x_last, fall,
-    falling,
+    falling, reactions,
 ):  # fmt: skip
     """Step blocks ``jx_lo .. jx_hi - 1`` of one block row.
 
@@ -52,7 +56,7 @@ def _step_blocks(
     (:func:`_fall_rows`): the same rows of the aux bytes and what momentum needs, or empty
     rows for a table without momentum; ``falling``: 1 with momentum, None without (numba
     compiles a kernel for each, and prunes the branches on it: the kernel without momentum
-    has no fall in it).
+    has no fall in it); ``reactions``: ``Rules.reactions``, or None (no reaction compiled in).
     """
     row0, row1, row2, row3 = rows
     word0, word1, word2, word3 = words
@@ -113,7 +117,8 @@ def _step_blocks(
                 if (held >> p) & 1:
                     index += (SOLID_ID - (v[p] & 7)) * weights[s, p]
         entry = np.int64(table[index])
-        if entry != IDENTITY and ((h >> 8) & 0xFF) >= (entry >> THRESHOLD_SHIFT):
+        moved = entry != IDENTITY and ((h >> 8) & 0xFF) >= (entry >> THRESHOLD_SHIFT)
+        if moved:
             sym = symmetries[s]
             o0 = v[sym[(entry >> 0) & 7]]
             o1 = v[sym[(entry >> 3) & 7]]
@@ -129,13 +134,17 @@ def _step_blocks(
             # logical cell c goes to physical cell sym[c]
             v[sym[0]], v[sym[1]], v[sym[2]], v[sym[3]] = o0, o1, o2, o3
             v[sym[4]], v[sym[5]], v[sym[6]], v[sym[7]] = o4, o5, o6, o7
+        if falling is not None:
+            _store_falls(v, va, fa, fb, movers)
+        if reactions is not None and _react(v, va, _mix32(h ^ REACTION_SALT), reactions, falling):
+            moved = True
+        if moved:
             row0[x], row0[x + 1], row1[x], row1[x + 1] = v[0], v[1], v[2], v[3]
             row2[x], row2[x + 1], row3[x], row3[x + 1] = v[4], v[5], v[6], v[7]
             if marks.size:  # the bricks of its cells: interior x - 1 and x
                 marks[max(x - 1, 0) >> BRICK_SHIFT] = 1
                 marks[min(x, x_last - 1) >> BRICK_SHIFT] = 1
         if falling is not None:
-            _store_falls(v, va, fa, fb, movers)
             if marks.size and (
                 aux0[x] != va[0] or aux0[x + 1] != va[1] or aux1[x] != va[2]
                 or aux1[x + 1] != va[3] or aux2[x] != va[4] or aux2[x + 1] != va[5]
@@ -211,9 +220,26 @@ def _store_falls(v, va, fa, fb, movers):
             va[p] = fa[p] + FALL_AGES * (2 if b < 0 else b)
 
 
+@numba.njit(cache=True, inline="always")
+def _react(v, va, r, reactions, falling):
+    """The reaction of one block (cells ``v``, aux bytes ``va``, physical order) after its
+    move, ``r`` its reaction hash (:data:`grainfall.core.REACTION_EDGES`); whether its cells
+    changed."""
+    e = (r >> 8) % _EDGES.shape[0]
+    p, q = _EDGES[e, 0], _EDGES[e, 1]
+    entry = np.int64(reactions[v[p] & 7, v[q] & 7])
+    if entry == 0 or (r & 0xFF) < ((entry >> 8) & 0xFF):
+        return False
+    v[p] = (v[p] & TAG_MASK) | (entry & 7)
+    v[q] = (v[q] & TAG_MASK) | ((entry >> 3) & 7)
+    if falling is not None:
+        va[p], va[q] = 0, 0  # a new material at rest
+    return True
+
+
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights, offsets, falls,
-         falling):  # fmt: skip
+         falling, reactions):  # fmt: skip
     """Advance the padded ``grid`` (uint8, (nz+2, ny+2, nxp)) by ``n`` steps from ``t0``,
     stepping every block.
 
@@ -221,7 +247,7 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
     distributed run). ``words`` is the same memory viewed as int64 rows (int64, not uint64:
     numba turns mixed int64/uint64 arithmetic into floats); ``weights[s, p]`` is the
     base-radix weight of physical cell ``p`` under symmetry ``s``; ``falls``: the aux bytes
-    and momentum's tables (:func:`_fall_rows`); ``falling``: :func:`_step_blocks`'s.
+    and momentum's tables (:func:`_fall_rows`); ``falling``, ``reactions``: :func:`_step_blocks`'s.
     """
     nz, ny, nx = shape[0], shape[1], shape[2]
     no_marks = np.empty(0, dtype=np.uint8)
@@ -240,7 +266,7 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
             v = np.empty(8, dtype=np.uint8)
             fall = _fall_rows(falls, z, y, _fall_scratch(falls, none))
             _step_blocks(rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
-                         no_marks, nx, fall, falling)  # fmt: skip
+                         no_marks, nx, fall, falling, reactions)  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always")
@@ -295,6 +321,7 @@ def _run_sparse(
     offsets,
     falls,
     falling,
+    reactions,
     quiet,
     bricks,
     n_awake,
@@ -350,7 +377,7 @@ def _run_sparse(
                 fall = _fall_rows(falls, z, y, scratch)
                 _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights,
                                  row_marks, nx, awake, row_awake, bricks_rows, fall,
-                                 falling)  # fmt: skip
+                                 falling, reactions)  # fmt: skip
                 _mark_bricks(marks, row_marked, row_marks, bricks_rows)
         n_awake = 0
         changed_here = 0
@@ -370,7 +397,7 @@ def _run_sparse(
 
 @numba.njit(cache=True, inline="always")
 def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights, row_marks,
-                     nx, awake, row_awake, bricks_rows, fall, falling):  # fmt: skip
+                     nx, awake, row_awake, bricks_rows, fall, falling, reactions):  # fmt: skip
     """Step the blocks of one block row that have a cell in an awake brick: runs of bricks
     along x awake in the block row's brick rows ``bricks_rows`` (``(bza, bzb, bya, byb)``;
     with ``ox = 1`` blocks straddle bricks, so a run takes one more block), or the whole row
@@ -396,7 +423,7 @@ def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights
         # one call site: the block step is inlined once into the sparse kernel, which
         # halves what a machine's first run compiles of it
         _step_blocks(rows, row_words, 1 - ox, lo, hi, ky, v, table, symmetries, weights,
-                     row_marks, nx, fall, falling)  # fmt: skip
+                     row_marks, nx, fall, falling, reactions)  # fmt: skip
         bx = end
 
 
@@ -551,7 +578,7 @@ class CpuBackend(Backend):
         numba.set_num_threads(cores.share().threads())
         args = (self._grid, self._words, self._shape, self._jz_origin, t, n, seed)
         args += (self._rules.table, SYMMETRIES, self._weights, _OFFSETS, self._falls)
-        args += (1 if self._aux.size else None,)
+        args += (1 if self._aux.size else None, self._rules.reactions)
         if not self.sparse:
             _run(*args)
             return

@@ -16,7 +16,8 @@ counts what does); regions (sources, the brush) copy only the layers they span.
 With momentum (``MaterialTable.momentum``) the device grid is ``uint16``, a cell and its aux
 byte as one (as the reference keeps them), so that every kernel, the passes' included, moves
 the byte with its cell; the fall itself is the cpu backend's numba code, compiled for the
-device.
+device, and so is a table's reactions (``cpu._react``, on the wide cells: a product's aux byte
+is 0).
 
 ``backend="auto"`` prefers this backend on a machine with an NVIDIA GPU; the simulator is
 never chosen automatically.
@@ -27,7 +28,16 @@ from __future__ import annotations
 import numpy as np
 from numba import config, cuda
 
-from ..core import FALL_GAIN, IDENTITY, SOLID_ID, SYMMETRIES, THRESHOLD_SHIFT, offset, step_key
+from ..core import (
+    FALL_GAIN,
+    IDENTITY,
+    REACTION_SALT,
+    SOLID_ID,
+    SYMMETRIES,
+    THRESHOLD_SHIFT,
+    offset,
+    step_key,
+)
 from ..rules import Rules
 from . import cpu, hashing
 from .base import BackendUnavailable, block_layer_origin
@@ -51,19 +61,23 @@ _mix32 = cuda.jit(device=True, inline=True)(hashing.mix32.py_func)
 _age_falls = cuda.jit(device=True, inline=True)(cpu._age_falls.py_func)
 _permute_falls = cuda.jit(device=True, inline=True)(cpu._permute_falls.py_func)
 _store_falls = cuda.jit(device=True, inline=True)(cpu._store_falls.py_func)
+_react = cuda.jit(device=True, inline=True)(cpu._react.py_func)
 
 
 @cuda.jit
-def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, weights, falls):
+def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, weights, falls,
+          reactions):  # fmt: skip
     """One step's blocks, one per thread: ``grid`` is the padded grid (uint8, (nz+2, ny+2,
     nx+2); with momentum uint16, each cell's aux byte high); ``weights[s, p]`` the base-radix
     weight of physical cell ``p`` under symmetry ``s``; ``falls``: ``Momentum.movers`` and
-    ``Momentum.sinks_into`` as uint8 (empty without momentum) and ``FALL_GAIN``."""
+    ``Momentum.sinks_into`` as uint8 (empty without momentum) and ``FALL_GAIN``;
+    ``reactions``: ``Rules.reactions`` (empty without reactions)."""
     jx, jy, jz = cuda.grid(3)
     if jx >= nbx or jy >= nby or jz >= nbz:
         return
     movers, sinks, gain = falls
     momentum = movers.size > 0
+    reacting = reactions.size > 0
     z, y, x = 1 - oz + 2 * jz, 1 - oy + 2 * jy, 1 - ox + 2 * jx
     v = cuda.local.array(8, dtype=np.uint16)
     for c in range(8):
@@ -90,8 +104,8 @@ def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, we
     entry = np.int64(table[index])
     out = cuda.local.array(8, dtype=np.uint16)
     if entry == IDENTITY or ((h >> 8) & 0xFF) < (entry >> THRESHOLD_SHIFT):
-        entry = IDENTITY  # nothing moves (but with momentum, falls may have changed)
-        if not momentum:
+        entry = IDENTITY  # nothing moves (but falls may change, and cells react)
+        if not (momentum or reacting):
             return
     for c in range(8):
         # logical cell c (physical symmetries[s, c]) receives logical cell src(c)
@@ -104,6 +118,8 @@ def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, we
         _store_falls(cells, va, fa, fb, movers)
         for p in range(8):
             out[p] = cells[p] | (np.uint16(va[p]) << 8)
+    if reacting:  # on the wide cells: a product's tags kept, its aux byte 0
+        _react(out, va, _mix32(h ^ REACTION_SALT), reactions, 1)
     for c in range(8):
         grid[z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)] = out[c]
 
@@ -153,6 +169,8 @@ class CudaBackend(LayeredBackend):
             cuda.to_device(FALL_GAIN),
         )
         self._table = cuda.to_device(rules.table)
+        reactions = rules.reactions if rules.reactions is not None else np.zeros((0, 0), np.uint32)
+        self._reactions = cuda.to_device(reactions)
         self._symmetries = cuda.to_device(SYMMETRIES)
         self._weights = cuda.to_device(rules.weights)
         #: Why the passes run on the host (None: they run on the device).
@@ -173,7 +191,7 @@ class CudaBackend(LayeredBackend):
             _step[blocks, threads](
                 self._grid, counts[2], counts[1], counts[0], self._jz_origin, oz, oy, ox,
                 step_key(i, seed),
-                self._table, self._symmetries, self._weights, self._falls,
+                self._table, self._symmetries, self._weights, self._falls, self._reactions,
             )  # fmt: skip
         cuda.synchronize()
 

@@ -41,6 +41,11 @@ every other cell keep their bytes as they were). So a cell released at rest wait
 then falls ``a**2 // (2 * FALL_AGE_MAX)`` cells by age ``a``, give or take one, and from age
 ``FALL_AGE_MAX`` one cell per step.
 
+With reactions (``MaterialTable.reactions``), each block then draws a second hash from its
+own and looks at one pair of its cells that touch by a face: where they are the reactants of
+a reaction and the hash passes its threshold, they become its products
+(:data:`~grainfall.core.REACTION_EDGES` says how, bit for bit).
+
 The levelling pass gives liquids hydrostatics, which no rule inside a 2x2x2 block can: a
 column released in a tank spreads to a level surface, and water in a U-tube stands at one
 height on both sides. For each fluid of ``rules.levelling`` in turn (by id), on the grid as the
@@ -82,8 +87,12 @@ from ..core import (
     INVERSE_SYMMETRIES,
     MATERIAL_MASK,
     PERM_MASK,
+    REACTION_EDGES,
+    REACTION_SALT,
+    REACTS,
     SOLID_ID,
     SYMMETRIES,
+    TAG_MASK,
     THRESHOLD_SHIFT,
     block_hash,
     cell_hash,
@@ -94,6 +103,7 @@ from ..core import (
     jet_pushed,
     level_key,
     levels_after,
+    mix32,
     offset,
     split,
     widen,
@@ -106,6 +116,7 @@ _CELLS = np.arange(8)
 _UPPER = _CELLS >= 4
 _BELOW = np.where(_UPPER, _CELLS - 4, _CELLS)  # the cell under an upper cell
 _UPPER_OF = np.where(_UPPER, _CELLS, _CELLS + 4)  # the cell over a lower cell
+_EDGES = np.array(REACTION_EDGES, dtype=np.int64)
 _FACES = ndimage.generate_binary_structure(3, 1)  # 6-connectivity
 
 
@@ -152,6 +163,8 @@ def block_step(
         falls = np.where(mover, fall_byte(age, balance), logical >> 8)
         logical = (logical & 0xFF) | (falls << 8).astype(np.uint16)
     physical = np.take_along_axis(logical, INVERSE_SYMMETRIES[symmetry], axis=1)
+    if rules.reactions is not None:
+        _react(physical, h, rules.reactions)
 
     out = physical.reshape(bz, by, bx, 2, 2, 2).transpose(0, 3, 1, 4, 2, 5)
     out = out.reshape(padded.shape)
@@ -181,6 +194,22 @@ def _fall(logical, material, rules: Rules):
         [free, held, carried, upper], [owed, owed + then, np.minimum(owed + then, 1), 0], balance
     )
     return age, balance, held
+
+
+def _react(physical: np.ndarray, h: np.ndarray, reactions: np.ndarray) -> None:
+    """The reactions of blocks of ``physical`` cells (``(blocks, 8)``, ``uint8``, or
+    ``uint16`` with aux bytes high) of hashes ``h`` (``uint32``, ``(blocks,)``), in place
+    (:data:`~grainfall.core.REACTION_EDGES`)."""
+    r = mix32(h ^ np.uint32(REACTION_SALT))
+    edge = _EDGES[(r >> 8) % len(_EDGES)]
+    rows = np.arange(len(physical))
+    p, q = physical[rows, edge[:, 0]], physical[rows, edge[:, 1]]
+    entry = reactions[p & MATERIAL_MASK, q & MATERIAL_MASK]
+    fires = ((entry & REACTS) != 0) & ((r & 0xFF) >= ((entry >> 8) & 0xFF))
+    # a product keeps its cell's tags, and its aux byte is 0 (TAG_MASK clears it)
+    products = (entry & MATERIAL_MASK, (entry >> 3) & MATERIAL_MASK)
+    for cells, column, product in zip((p, q), edge.T, products, strict=True):
+        physical[rows[fires], column[fires]] = (cells[fires] & TAG_MASK) | product[fires]
 
 
 def passes(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:

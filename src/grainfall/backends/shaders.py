@@ -65,6 +65,12 @@ def constants() -> dict[str, int | tuple[int, ...]]:
         "FALL_AGES": core.FALL_AGES,
         "FALL_GAIN": tuple(int(g) for g in core.FALL_GAIN),
         "CONSTS_MOMENTUM": CONSTS_MOMENTUM,
+        "CONSTS_REACTIONS": CONSTS_REACTIONS,
+        "TAG_MASK": core.TAG_MASK,
+        "REACTION_SALT": core.REACTION_SALT,
+        "REACTION_PAIRS": len(core.REACTION_EDGES),
+        "REACTION_P": tuple(p for p, _ in core.REACTION_EDGES),
+        "REACTION_Q": tuple(q for _, q in core.REACTION_EDGES),
         "JET_HEAD": core.JET_HEAD,
         "SLIDE_REACH": core.SLIDE_REACH,
         "PERMUTE_ODD_0": core.PERMUTE_MULTIPLIERS[0],
@@ -82,22 +88,25 @@ def constants() -> dict[str, int | tuple[int, ...]]:
     }
 
 
-#: Where :func:`step_consts` puts momentum's tables.
+#: Where :func:`step_consts` puts momentum's tables, and the reactions' (after them).
 CONSTS_MOMENTUM = 128
+CONSTS_REACTIONS = CONSTS_MOMENTUM + 9
 
 
 def step_consts(rules: Rules) -> np.ndarray:
-    """``step.wgsl``'s ``consts`` binding for ``rules``: uint32, ``(137,)``. ``[0, 64)``:
+    """``step.wgsl``'s ``consts`` binding for ``rules``: uint32, ``(201,)``. ``[0, 64)``:
     ``SYMMETRIES[s][c]`` at ``8 s + c``; ``[64, 128)``: the base-radix weight of physical cell
     ``p`` under symmetry ``s`` at ``64 + 8 s + p``; at ``CONSTS_MOMENTUM``: bit ``m`` set for
     each of ``Momentum.movers``, then per material ``m`` the bits ``n`` of
-    ``Momentum.sinks_into[m, n]`` (zeros without momentum)."""
+    ``Momentum.sinks_into[m, n]`` (zeros without momentum); at ``CONSTS_REACTIONS``,
+    ``Rules.reactions[a, b]`` at ``8 a + b`` (zeros without reactions)."""
     movers, sinks = np.zeros(1, np.uint32), np.zeros(8, np.uint32)
     if rules.momentum is not None:
         bits = np.uint32(1) << np.arange(8, dtype=np.uint32)
         movers[0] = (rules.momentum.movers * bits).sum()
         sinks[:] = (rules.momentum.sinks_into * bits).sum(axis=1)
-    parts = [core.SYMMETRIES.ravel(), rules.weights.ravel(), movers, sinks]
+    reactions = np.zeros(64, np.uint32) if rules.reactions is None else rules.reactions.ravel()
+    parts = [core.SYMMETRIES.ravel(), rules.weights.ravel(), movers, sinks, reactions]
     return np.concatenate([p.astype(np.uint32) for p in parts])
 
 

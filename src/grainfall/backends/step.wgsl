@@ -23,6 +23,9 @@
 // _fall), moves the bytes with their cells, and a brick whose movers keep a fall stays awake.
 // The block steps' pipeline sets WITH_AUX then, so that without momentum the compiler drops
 // the fall's code (a grid without momentum steps as fast as before there was any).
+// With reactions (consts from CONSTS_REACTIONS) the pipeline sets WITH_REACTIONS: after its
+// move a block looks at one pair of its touching cells, which may turn into a reaction's
+// products (the reference's _react).
 
 @group(0) @binding(BINDING_P) var<uniform> P: Params;
 @group(0) @binding(BINDING_CELLS) var<storage, read_write> cells: array<u32>;
@@ -42,6 +45,7 @@
 @group(0) @binding(BINDING_G) var<uniform> G: Grid;
 
 override WITH_AUX: bool = false;
+override WITH_REACTIONS: bool = false;
 
 const NONE: u32 = 0xFFFFFFFFu;
 const REPEAT: u32 = 0x01010101u;
@@ -229,7 +233,7 @@ fn step_word(w: u32, jy: u32, gz: u32) {
         }
         let entry = table[index];
         let moves = entry != IDENTITY && ((h >> 8u) & 0xFFu) >= (entry >> 24u);
-        if (!moves && !with_aux) {
+        if (!moves && !with_aux && !WITH_REACTIONS) {
             continue;
         }
         var moved = v;
@@ -251,6 +255,31 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             }
             fa = moved_fa;
             fb = moved_fb;
+        }
+        if (with_aux) {
+            for (var p = 0u; p < 8u; p++) {
+                if (is_mover(moved[p] & 7u)) {
+                    moved_aux[p] = fall_byte(fa[p], fb[p]);
+                }
+            }
+        }
+        var reacts = false;
+        if (WITH_REACTIONS) {
+            // the reference's _react: one pair of touching cells, drawn by a second hash
+            let r = mix32(h ^ REACTION_SALT);
+            let e = (r >> 8u) % REACTION_PAIRS;
+            let p = u32(REACTION_P[e]);
+            let q = u32(REACTION_Q[e]);
+            let product = consts[CONSTS_REACTIONS + 8u * (moved[p] & 7u) + (moved[q] & 7u)];
+            reacts = product != 0u && (r & 0xFFu) >= ((product >> 8u) & 0xFFu);
+            if (reacts) {
+                moved[p] = (moved[p] & TAG_MASK) | (product & 7u);
+                moved[q] = (moved[q] & TAG_MASK) | ((product >> 3u) & 7u);
+                moved_aux[p] = 0u;  // a new material at rest
+                moved_aux[q] = 0u;
+            }
+        }
+        if (moves || reacts) {
             let cells_put = put_block(Words(a, b), b0, spill, moved);
             a = cells_put.a;
             b = cells_put.b;
@@ -260,9 +289,6 @@ fn step_word(w: u32, jy: u32, gz: u32) {
         var aux_changed = false;
         if (with_aux) {
             for (var p = 0u; p < 8u; p++) {
-                if (is_mover(moved[p] & 7u)) {
-                    moved_aux[p] = fall_byte(fa[p], fb[p]);
-                }
                 aux_changed = aux_changed || moved_aux[p] != va[p];
             }
         }
@@ -273,9 +299,9 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             aux_changed_a = true;
             aux_changed_b = aux_changed_b || spill;
         }
-        if (moves || aux_changed) {  // a fall that changed keeps its bricks awake
+        if (moves || reacts || aux_changed) {  // a fall that changed keeps its bricks awake
             for (var c = 0u; c < 8u; c++) {
-                held |= 1u << (v[c] & 7u);
+                held |= (1u << (v[c] & 7u)) | (1u << (moved[c] & 7u));  // and what reacted into
             }
         }
     }

@@ -280,7 +280,10 @@ class WgpuBackend(LayeredBackend):
             compute={
                 "module": module,
                 "entry_point": "step_sparse" if self.sparse else "step",
-                "constants": {"WITH_AUX": int(self._aux_at != 0)},
+                "constants": {
+                    "WITH_AUX": int(self._aux_at != 0),
+                    "WITH_REACTIONS": int(self._rules.reactions is not None),
+                },
             },
         )
         return pipeline, layout

@@ -164,6 +164,8 @@ def page_plan(rules, shape: tuple[int, int, int]) -> dict:
         "brick_passes": {name: list(bound) for name, bound in BRICK_PASSES.items()},
         "grid": layout.grid_words(padded[2] // 4, padded[1], rules.radix, aux_at).tolist(),
         "aux_at": aux_at,
+        "reactions": rules.reactions is not None,  # step.wgsl's WITH_REACTIONS
+        "products": sorted(rules.products),  # materials a reaction makes: their passes run
         "bricks": layout.bricks,
         "brick_rows": layout.brick_rows,
         "brick_words": layout.brick_words,

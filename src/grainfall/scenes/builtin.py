@@ -78,6 +78,28 @@ def layers(n: int = 48) -> Scene:
     return Scene((n, n, n), materials=table, shapes=[mix], name="layers")
 
 
+def volcano(n: int = 64) -> Scene:
+    """Lava pouring from the crater of a cone in a lake: it quenches to stone where it meets
+    the water, boiling it to steam that rises, and crusts over slowly in the air."""
+    table = mats.MaterialTable(
+        (mats.VOID, mats.SOLID, mats.WATER, mats.STEAM, mats.LAVA, mats.STONE),
+        reactions=(mats.QUENCH, mats.CRUST),
+    )
+    c, nz = n / 2, n // 2
+    top = 0.75 * nz
+    return Scene(
+        (n, n, nz),
+        materials=table,
+        shapes=[
+            Box("water", lo=(0, 0, 0), hi=(n, n, 0.3 * nz)),
+            Cone("solid", base=(c, c, 0), radius=0.3 * n, height=top),
+            Cylinder("void", base=(c, c, top - 3), radius=max(1.0, n / 24), height=4),
+        ],
+        emitters=[Flow(Sphere("lava", center=(c, c, top), radius=max(1.0, n / 32)), "lava")],
+        name="volcano",
+    )
+
+
 def silo_of(radius: int, height: int, orifice: float, below: int, fill: int | None = None) -> Scene:
     """A flat-bottomed cylindrical silo of ``radius`` and ``height`` cells with a round orifice
     of diameter ``orifice`` in the centre of its floor, which lies ``below`` cells above the
@@ -121,4 +143,5 @@ BUILTIN: dict[str, Callable[[int], Scene]] = {
     "dam-break": dam_break,
     "layers": layers,
     "silo": silo,
+    "volcano": volcano,
 }

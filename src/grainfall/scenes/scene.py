@@ -14,6 +14,11 @@ A scene file::
     density = 1.2
     ...
 
+    [[reactions]]                  # optional: touching materials that turn into others
+    reactants = ["lava", "water"]
+    products = ["stone", "steam"]
+    probability = 1.0              # per step a touching pair reacts with probability / 24
+
     [[shapes]]                     # later shapes are drawn over earlier ones
     type = "box"
     material = "sand"
@@ -213,8 +218,10 @@ class Scene:
         out: dict[str, Any] = {"grid": {"size": list(self.size)}}
         if self.materials.momentum:
             out["physics"] = {"momentum": True}
-        if self.materials.without_momentum() != default():
+        if self.materials.without_momentum().without_reactions() != default():
             out["materials"] = self.materials.to_dict()["materials"]
+        if self.materials.reactions:
+            out["reactions"] = self.materials.to_dict()["reactions"]
         out["shapes"] = [s.to_dict() for s in self.shapes]
         if self.emitters:
             out["emitters"] = [f.to_dict() for f in self.emitters]
@@ -230,7 +237,7 @@ class Scene:
         if "physics" in data:
             lines += ["", "[physics]"]
             lines += [f"{k} = {_toml_value(v)}" for k, v in data["physics"].items()]
-        for key in ("materials", "shapes", "emitters", "drains"):
+        for key in ("materials", "reactions", "shapes", "emitters", "drains"):
             for table in data.get(key, []):
                 lines += ["", f"[[{key}]]"]
                 lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
@@ -246,7 +253,7 @@ class Scene:
         base_dir = Path(base_dir)
         if not isinstance(data, Mapping):
             raise SceneError(f"{name}: expected a table at the top level")
-        sections = {"grid", "physics", "materials", "shapes", "emitters", "drains"}
+        sections = {"grid", "physics", "materials", "reactions", "shapes", "emitters", "drains"}
         unknown = sorted(set(data) - sections)
         if unknown:
             raise SceneError(f"{name}: unknown section(s) {', '.join(unknown)}")
@@ -258,9 +265,12 @@ class Scene:
             raise SceneError(f"{name}: unknown field(s) in [grid]: {', '.join(extra)}")
         size = _check_size(grid["size"], f"{name}: grid.size")
         materials = default()
-        if "materials" in data:
+        if "materials" in data or "reactions" in data:
+            table = {"materials": data.get("materials", default().to_dict()["materials"])}
+            if "reactions" in data:
+                table["reactions"] = data["reactions"]
             try:
-                materials = MaterialTable.from_dict({"materials": data["materials"]})
+                materials = MaterialTable.from_dict(table)
             except (ValueError, TypeError) as exc:
                 raise SceneError(f"{name}: {exc}") from None
         physics = data.get("physics", {})

@@ -88,7 +88,7 @@ export class GpuGrid {
     });
     this.stepPipeline = device.createComputePipeline({
       layout: device.createPipelineLayout({ bindGroupLayouts: [this.stepLayout] }),
-      compute: { module: step, entryPoint: "step_sparse", constants: { WITH_AUX: this.auxAt ? 1 : 0 } },
+      compute: { module: step, entryPoint: "step_sparse", constants: { WITH_AUX: this.auxAt ? 1 : 0, WITH_REACTIONS: this.gpu.reactions ? 1 : 0 } },
     });
     // the brick passes of sparse stepping, each with the bindings it uses (webgpu_bricks.py)
     const resources = { cells: this.cells, consts: this.consts, bricks: this.bricks, quiet: this.quiet, control_out: this.control,

@@ -41,8 +41,10 @@ export class PageSimulation {
   }
 
   // Add the materials of `values` that the passes move to those present (as the backends'
-  // pass_materials: written over, a material still counts until the whole grid is set).
+  // pass_materials: written over, a material still counts until the whole grid is set; one
+  // that a reaction makes always counts).
   notePresent(values) {
+    for (const m of this.scene.gpu.products) if (this.movers.has(m)) this.present.add(m);
     if (this.present.size === this.movers.size) return;
     for (let i = 0; i < values.length; i++) {
       const m = values[i] & 7;
