@@ -17,20 +17,44 @@ import argparse
 import dataclasses
 import statistics
 import time
+from collections.abc import Callable
 
 from grainfall import backends, scenes
+from grainfall.scenes import Scene
 
 
-def rate(name: str, n: int, steps: int, backend: str, momentum: bool) -> float:
-    """Steps per second of built-in ``name`` at size ``n``, steps 0 to ``steps``."""
-    scene = scenes.builtin(name, n)
-    if momentum:
-        scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
+def steps_per_second(scene: Scene, steps: int, backend: str) -> float:
+    """Steps per second of ``scene`` from step 0 to ``steps`` (the first step, which compiles
+    kernels and makes buffers, untimed)."""
     sim = scene.simulation(backend=backend)
-    sim.step(1)  # kernels compiled, buffers made
+    sim.step(1)
     start = time.perf_counter()
     sim.step(steps - 1)
     return (steps - 1) / (time.perf_counter() - start)
+
+
+def without_and_with(
+    scene_with: Callable[[bool], Scene], steps: int, backend: str, repeat: int
+) -> tuple[float, float]:
+    """Median steps per second of ``scene_with(False)`` and ``scene_with(True)``, ``repeat``
+    runs of each, alternately."""
+    runs: dict[bool, list[float]] = {False: [], True: []}
+    for _ in range(repeat):
+        for on in (False, True):
+            runs[on].append(steps_per_second(scene_with(on), steps, backend))
+    return statistics.median(runs[False]), statistics.median(runs[True])
+
+
+def with_momentum(name: str, n: int) -> Callable[[bool], Scene]:
+    """Built-in ``name`` at size ``n``, with momentum or without."""
+
+    def scene(on: bool) -> Scene:
+        scene = scenes.builtin(name, n)
+        if on:
+            scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
+        return scene
+
+    return scene
 
 
 def main() -> None:
@@ -47,11 +71,9 @@ def main() -> None:
     for backend in names:
         for n in args.sizes:
             for name in scenes.BUILTIN:
-                runs = {False: [], True: []}
-                for _ in range(args.repeat):
-                    for momentum in (False, True):
-                        runs[momentum].append(rate(name, n, args.steps, backend, momentum))
-                plain, moving = (statistics.median(runs[m]) for m in (False, True))
+                plain, moving = without_and_with(
+                    with_momentum(name, n), args.steps, backend, args.repeat
+                )
                 print(f"{backend:7} {n:4} {name:12} {plain:17.1f} {moving:15.1f} "
                       f"{moving / plain:15.2f}")  # fmt: skip
 
