@@ -129,3 +129,25 @@ def test_reactions_round_trip_through_dict_and_name_what_is_wrong():
         Reaction(("lava", "lava"), ("stone", "stone"))
     with pytest.raises(ValueError, match=r"reactions\[0\]: unknown field\(s\) rate"):
         MaterialTable.from_dict({**table.to_dict(), "reactions": [{"rate": 1}]})
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"cohesion": 4}, r"'mud': cohesion is for granular materials with an angle of repose"),
+        ({"repose": 40.0, "cohesion": 17}, r"'mud': cohesion must be a height in cells in 0..16"),
+        (
+            {"repose": 40.0, "cohesion": 2.5},
+            r"cohesion must be a height in cells in 0..16, got 2.5",
+        ),
+    ],
+)
+def test_cohesion_is_a_height_for_grains_with_an_angle_of_repose(fields, message):
+    with pytest.raises(ValueError, match=message):
+        Material("mud", "granular", 1800.0, **fields)
+
+
+def test_cohesion_round_trips_and_goes_with_the_angle_of_repose():
+    table = materials.default().with_material(materials.WET_SAND)
+    assert MaterialTable.from_dict(table.to_dict())["wet sand"].cohesion == 12
+    assert table.without_repose()["wet sand"].cohesion == 0

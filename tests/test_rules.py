@@ -160,3 +160,12 @@ def test_reactions_are_listed_both_ways_and_blocks_that_may_react_never_sleep():
     index = compiled.index(beside)
     assert plain.quiet[index] and not compiled.quiet[index]
     assert compiled.quiet[compiled.index(block(c0=S, c1=S, c2=S, c3=S, c4=SAND, c5=SAND))]
+
+
+def test_a_cohesive_materials_limits_are_its_angles_but_at_least_its_cohesion():
+    def limits(cohesion: int) -> np.ndarray:
+        mud = Material("mud", "granular", 1800.0, repose=45.0, cohesion=cohesion)
+        return rules.compile(materials.default().with_material(mud)).sliding[-1].limits
+
+    assert np.array_equal(limits(4), np.maximum(limits(0), 4))
+    assert limits(0).min() < 4 < limits(0).max()  # the face it holds counts near, not far

@@ -49,6 +49,10 @@ class Material:
             sliding pass (:mod:`grainfall.backends.sliding`) lets its heaps stand at that
             angle. None: the lattice's own slopes (45 degrees along the axes, 35.3 along the
             diagonals), as before.
+        cohesion: for a granular material with an angle of repose, the height in cells of a
+            vertical face it holds (:data:`COHESION_RANGE`; 0: dry, a face slumps to the angle):
+            wet sand stands in walls up to that height, and a higher face (one undermined)
+            gives way until it is no higher, its grains sliding to the angle below it.
     """
 
     name: str
@@ -57,6 +61,7 @@ class Material:
     color: tuple[int, int, int, int] = (128, 128, 128, 255)
     mobility: float = 1.0
     repose: float | None = None
+    cohesion: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -99,6 +104,20 @@ class Material:
                     f"material {self.name!r}: repose must be an angle in degrees in "
                     f"{lo:g}..{hi:g}, got {self.repose!r}"
                 )
+        if self.cohesion != 0:
+            lo, hi = COHESION_RANGE
+            if self.repose is None:
+                raise ValueError(
+                    f"material {self.name!r}: cohesion is for granular materials with an "
+                    "angle of repose (the sliding pass holds its faces)"
+                )
+            if not (isinstance(self.cohesion, int) and not isinstance(self.cohesion, bool)) or (
+                not lo <= self.cohesion <= hi
+            ):
+                raise ValueError(
+                    f"material {self.name!r}: cohesion must be a height in cells in "
+                    f"{lo}..{hi}, got {self.cohesion!r}"
+                )
 
     def to_dict(self) -> dict:
         return {
@@ -108,6 +127,7 @@ class Material:
             "color": list(self.color),
             "mobility": self.mobility,
             **({"repose": self.repose} if self.repose is not None else {}),
+            **({"cohesion": self.cohesion} if self.cohesion else {}),
         }
 
 
@@ -178,6 +198,9 @@ class Reaction:
 #: The angles of repose, in degrees, that a material may ask for: the sliding pass holds
 #: heaps within 3 degrees of these (its reach sets the finest slope it resolves).
 REPOSE_RANGE = (20.0, 70.0)
+#: The heights in cells of a vertical face that a cohesive material may hold (the sliding pass
+#: then reads that far down beside a grain).
+COHESION_RANGE = (0, 16)
 
 
 def _is_real(value: object) -> bool:
@@ -301,11 +324,14 @@ class MaterialTable:
         return MaterialTable((*self.materials, material), self.momentum, self.reactions)
 
     def without_repose(self) -> MaterialTable:
-        """A new table whose granular materials have no angle of repose: they topple in the
-        block rules and heap at the lattice's slopes (45 degrees along the axes, 35.3 along
-        the diagonals), with no sliding pass to run."""
+        """A new table whose granular materials have no angle of repose (nor cohesion): they
+        topple in the block rules and heap at the lattice's slopes (45 degrees along the axes,
+        35.3 along the diagonals), with no sliding pass to run."""
         return dataclasses.replace(
-            self, materials=tuple(dataclasses.replace(m, repose=None) for m in self.materials)
+            self,
+            materials=tuple(
+                dataclasses.replace(m, repose=None, cohesion=0) for m in self.materials
+            ),
         )
 
     def with_momentum(self) -> MaterialTable:
@@ -352,7 +378,8 @@ class MaterialTable:
         for i, entry in enumerate(entries):
             if not isinstance(entry, Mapping):
                 raise ValueError(f"materials[{i}] must be a table of fields, got {entry!r}")
-            unknown = set(entry) - {"name", "kind", "density", "color", "mobility", "repose"}
+            fields = {"name", "kind", "density", "color", "mobility", "repose", "cohesion"}
+            unknown = set(entry) - fields
             if unknown:
                 raise ValueError(f"materials[{i}]: unknown field(s) {', '.join(sorted(unknown))}")
             missing = {"name", "kind", "density"} - set(entry)
@@ -380,6 +407,15 @@ OIL = Material("oil", Kind.LIQUID, 850.0, (160, 120, 20, 200))
 
 #: Molten rock: a heavy, sluggish liquid (basalt lava: about 2700 kg/m^3).
 LAVA = Material("lava", Kind.LIQUID, 2700.0, (255, 96, 16, 255), mobility=0.25)
+#: Sand wet by water: it stands at 45 degrees and holds vertical faces 12 cells high (a
+#: sandcastle's walls), heavier than dry sand for the water in its pores.
+WET_SAND = Material(
+    "wet sand", Kind.GRANULAR, 1900.0, (150, 120, 70, 255), repose=45.0, cohesion=12
+)
+#: Sand that touches water gets wet (the water stays: a sea wets its shore and is not used up).
+WETTING = Reaction(("sand", "water"), ("wet sand", "water"))
+#: Wet sand in the open air dries, slowly.
+DRYING = Reaction(("wet sand", "void"), ("sand", "void"), probability=0.005)
 #: Rock that lava cools to, as loose grains that heap at 40 degrees (scoria, rubble).
 STONE = Material("stone", Kind.GRANULAR, 3000.0, (70, 62, 60, 255), repose=40.0)
 #: Water boiled to vapour: a gas.

@@ -249,7 +249,11 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
     radix = MAX_MATERIALS if full else len(materials)
     key = rules_key(materials, radix)
     # what shapes the rules beside the table
-    shaping = (tuple(m.repose for m in materials), materials.momentum, materials.reactions)
+    shaping = (
+        tuple((m.repose, m.cohesion) for m in materials),
+        materials.momentum,
+        materials.reactions,
+    )
     if cache and (key, shaping) in _memory_cache:
         return _memory_cache[key, shaping]
     path = cache_dir() / f"rules-{key}.npy"
@@ -303,8 +307,8 @@ def levelling_of(materials: MaterialTable) -> tuple[Levelling, ...]:
 
 def sliding_of(materials: MaterialTable) -> tuple[Sliding, ...]:
     """The granular materials of ``materials`` with an angle of repose, by id: what each
-    enters, and its instability limits per direction and distance (the sliding pass's
-    specification, :mod:`grainfall.backends.sliding`)."""
+    enters, and its instability limits per direction and distance, at least its cohesion (the
+    sliding pass's specification, :mod:`grainfall.backends.sliding`)."""
     out = []
     for i, m in enumerate(materials):
         if m.repose is None:
@@ -318,7 +322,8 @@ def sliding_of(materials: MaterialTable) -> tuple[Sliding, ...]:
                 # the angle itself at the full reach, to the nearest cell; a cell of roughness
                 # allowed at shorter range, where a lattice slope is a staircase
                 slack = 0.5 if k == SLIDE_REACH else SLIDE_SLACK
-                limits[d, k - 1] = math.floor(rise + slack)
+                # a cohesive material holds a face as high as its cohesion, whatever the angle
+                limits[d, k - 1] = max(math.floor(rise + slack), m.cohesion)
         out.append(Sliding(i, enters, limits))
     return tuple(out)
 

@@ -6,7 +6,9 @@ import pytest
 
 from grainfall import Simulation, backends, rules
 from grainfall.backends import sliding
-from grainfall.materials import Kind, Material, default
+from grainfall.core import SOLID_ID
+from grainfall.materials import WET_SAND, Kind, Material, default
+from grainfall.validate.repose import heightmap
 
 WATER, SAND = 2, 4
 
@@ -166,3 +168,59 @@ def test_the_fast_pass_equals_the_specification(seed):
     padded[1:-1, 1:-1, 1:-7] = cells  # the cpu backend's strided interior
     sliding.fast_slide(padded[1:-1, 1:-1, 1:-7], compiled, seed, 7)
     assert np.array_equal(padded[1:-1, 1:-1, 1:-7], spec)
+
+
+def castle_wall() -> tuple[np.ndarray, object]:
+    """A wall of wet sand 10 high on a solid plinth 6 high, dry sand around the plinth up to
+    its top: the wall's faces are 10 high, within its cohesion (12). ``(cells, table)``."""
+    table = default().with_material(WET_SAND)
+    cells = np.zeros((20, 6, 32), np.uint8)
+    cells[:6, :, 12:20] = SOLID_ID
+    cells[:6, :, :12] = cells[:6, :, 20:] = table.id("sand")
+    cells[6:16, :, 14:18] = table.id("wet sand")
+    return cells, table
+
+
+def wall_top(cells: np.ndarray, wet: int) -> int:
+    """The highest layer (plus one) that holds wet sand over the plinth's middle."""
+    return int(heightmap(cells[:, :, 14:18], wet).max())
+
+
+def highest_face(cells: np.ndarray, wet: int) -> int:
+    """The largest drop along x, within the sliding pass's reach, from the top of a column
+    topped by wet sand to the top of another column (cells)."""
+    filled = (cells & 7) != 0
+    ground = np.where(filled.any(axis=0), cells.shape[0] - np.argmax(filled[::-1], axis=0), 0)
+    topped = heightmap(cells, wet) == ground
+    drops = [0]
+    for k in range(1, 9):
+        drops.append(int(np.max(np.where(topped[:, :-k], ground[:, :-k] - ground[:, k:], 0))))
+        drops.append(int(np.max(np.where(topped[:, k:], ground[:, k:] - ground[:, :-k], 0))))
+    return max(drops)
+
+
+def test_a_wet_sand_wall_stands_and_undermined_gives_way_as_the_reference(backend):
+    cells, table = castle_wall()
+    wet = table.id("wet sand")
+    sims = [Simulation(cells, table, backend=b) for b in ("reference", backend)]
+    for sim in sims:
+        sim.step(200)
+    assert np.array_equal(sims[1].cells, sims[0].cells)
+    assert wall_top(sims[1].cells, wet) == 16, "within its cohesion the wall stands"
+    for sim in sims:  # dig the sand away: the wall's faces are now 16 high
+        dug = sim.cells
+        dug[(dug & 7) == table.id("sand")] = 0
+        sim.cells = dug
+        sim.step(400)
+    assert np.array_equal(sims[1].cells, sims[0].cells)
+    assert wall_top(sims[1].cells, wet) < 16, "undermined, the wall's top slides off"
+    assert highest_face(sims[1].cells, wet) <= WET_SAND.cohesion, "what stands, it holds"
+
+
+def test_dry_sand_in_the_same_wall_slumps_to_its_angle():
+    cells, table = castle_wall()
+    sand = table.id("sand")
+    cells[cells == table.id("wet sand")] = sand
+    sim = Simulation(cells, table, backend="cpu")
+    sim.step(600)
+    assert wall_top(sim.cells, sand) <= 12, "where wet sand stands 16 high, dry sand slumps"

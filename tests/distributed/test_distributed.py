@@ -60,6 +60,7 @@ def mpirun(n: int, *command: str, timeout: float = 300) -> subprocess.CompletedP
         (2, "heaps", 24, 60, "wgpu", 3, 0),
         (3, "volcano", 48, 160, "cpu", 5, 0),  # reactions in blocks across the slabs' borders
         (2, "volcano", 32, 120, "wgpu", 2, 0),
+        (3, "sandcastle", 48, 240, "cpu", 4, 0),  # cohesive walls across the slabs' borders
     ],
 )
 def test_a_distributed_run_equals_one_process(processes, scene, size, steps, backend, seed,

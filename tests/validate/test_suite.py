@@ -13,6 +13,7 @@ from grainfall.validate import Result
 MET = [
     "free-fall",
     "segregation",
+    "cohesion",
     "repose",
     "repose-angles",
     "levelling",

@@ -51,10 +51,11 @@ def reference(scene, steps, seed=0):
 @pytest.mark.parametrize(
     "name, size",
     [("dam-break", 32), ("layers", 16), ("pile", 16), ("silo", 24), ("hourglass", 16),
-     ("volcano", 24)],
+     ("volcano", 24), ("sandcastle", 32)],
 )  # fmt: skip
 def test_the_page_steps_every_kind_of_scene_as_the_reference_does(serve, page, name, size):
-    # water and gas levelling, three fluids, an emitter, a drain, a funnel of sand, reactions
+    # water and gas levelling, three fluids, an emitter, a drain, a funnel of sand, reactions,
+    # cohesion
     scene = scenes.builtin(name, size)
     viewer, url = serve(scene)
     open_page(page, url)

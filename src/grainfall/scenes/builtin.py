@@ -100,6 +100,59 @@ def volcano(n: int = 64) -> Scene:
     )
 
 
+def sandcastle(n: int = 64) -> Scene:
+    """A castle of wet sand on a beach beside the sea: its towers and walls stand as no dry
+    sand could, the sea wets the sand it touches, and the castle dries in the air and slowly
+    crumbles to dry sand's angle."""
+    table = mats.MaterialTable(
+        (mats.VOID, mats.SOLID, mats.WATER, mats.SAND, mats.WET_SAND),
+        reactions=(mats.WETTING, mats.DRYING),
+    )
+    ny, nz = n // 2, n // 2
+    floor = max(4, n // 16)
+    cx, cy = 0.62 * n, ny / 2
+    half = n / 8  # the towers stand at the corners of a square 2 half a side
+    tower = max(1.0, n / 20)
+    corners = [(cx + sx * half, cy + sy * half) for sx in (-1, 1) for sy in (-1, 1)]
+    walls = [
+        Box(
+            "wet sand",
+            lo=(cx - half, cy - half - 1, floor),
+            hi=(cx + half, cy - half + 1, floor + n / 8),
+        ),
+        Box(
+            "wet sand",
+            lo=(cx - half, cy + half - 1, floor),
+            hi=(cx + half, cy + half + 1, floor + n / 8),
+        ),
+        Box(
+            "wet sand",
+            lo=(cx - half - 1, cy - half, floor),
+            hi=(cx - half + 1, cy + half, floor + n / 8),
+        ),
+        Box(
+            "wet sand",
+            lo=(cx + half - 1, cy - half, floor),
+            hi=(cx + half + 1, cy + half, floor + n / 8),
+        ),
+    ]
+    return Scene(
+        (n, ny, nz),
+        materials=table,
+        shapes=[
+            Box("sand", lo=(0, 0, 0), hi=(n, ny, floor)),
+            Box("void", lo=(0, 0, floor - 3), hi=(n / 4, ny, floor)),  # the sea, a cell below
+            Box("water", lo=(0, 0, floor - 3), hi=(n / 4, ny, floor - 1)),  # the beach
+            *walls,
+            *(
+                Cylinder("wet sand", base=(x, y, floor), radius=tower, height=n / 6)
+                for x, y in corners
+            ),
+        ],
+        name="sandcastle",
+    )
+
+
 def silo_of(radius: int, height: int, orifice: float, below: int, fill: int | None = None) -> Scene:
     """A flat-bottomed cylindrical silo of ``radius`` and ``height`` cells with a round orifice
     of diameter ``orifice`` in the centre of its floor, which lies ``below`` cells above the
@@ -144,4 +197,5 @@ BUILTIN: dict[str, Callable[[int], Scene]] = {
     "layers": layers,
     "silo": silo,
     "volcano": volcano,
+    "sandcastle": sandcastle,
 }

@@ -14,6 +14,7 @@ EXPERIMENTS: dict[str, str] = {
     "repose": "repose",
     "repose-angles": "angles",
     "segregation": "segregation",
+    "cohesion": "cohesion",
     "silo": "silo",
     "hourglass": "hourglass",
     "levelling": "levelling",
