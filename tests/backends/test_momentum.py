@@ -76,7 +76,11 @@ def test_every_builtin_scene_with_momentum_equals_the_reference_and_keeps_its_co
             assert np.array_equal(sim.aux, reference.aux), (sim.backend_name, sim.t)
         kept += int(np.count_nonzero(reference.aux))
     if not scene.emitters and not scene.drains:
-        assert reference.counts() == start
+        counts = reference.counts()
+        if scene.materials.reactions:  # a reaction trades two cells for two
+            assert sum(counts.values()) == sum(start.values())
+        else:
+            assert counts == start
     if name in ("bowl", "hourglass", "pile", "silo"):
         assert kept, "nothing fell with a fall kept in its aux byte"
 
