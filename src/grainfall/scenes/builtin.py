@@ -79,8 +79,10 @@ def layers(n: int = 48) -> Scene:
 
 
 def volcano(n: int = 64) -> Scene:
-    """Lava pouring from the crater of a cone in a lake: it quenches to stone where it meets
-    the water, boiling it to steam that rises, and crusts over slowly in the air."""
+    """Lava pouring from a volcano into a lake, quenching to stone and boiling water to steam.
+
+    The lava crusts over slowly in the air; the stone heaps at the cone's foot under water and
+    the steam gathers under the lid (reactions ``QUENCH`` and ``CRUST``)."""
     table = mats.MaterialTable(
         (mats.VOID, mats.SOLID, mats.WATER, mats.STEAM, mats.LAVA, mats.STONE),
         reactions=(mats.QUENCH, mats.CRUST),
@@ -101,9 +103,11 @@ def volcano(n: int = 64) -> Scene:
 
 
 def sandcastle(n: int = 64) -> Scene:
-    """A castle of wet sand on a beach beside the sea: its towers and walls stand as no dry
-    sand could, the sea wets the sand it touches, and the castle dries in the air and slowly
-    crumbles to dry sand's angle."""
+    """A castle of wet sand by the sea, standing as no dry sand could, drying and crumbling.
+
+    Its towers and walls stand in faces of wet sand (cohesion); the sea wets the sand it
+    touches, and the castle dries from its surface in the air and slowly crumbles to dry
+    sand's angle (reactions ``WETTING`` and ``DRYING``)."""
     table = mats.MaterialTable(
         (mats.VOID, mats.SOLID, mats.WATER, mats.SAND, mats.WET_SAND),
         reactions=(mats.WETTING, mats.DRYING),
