@@ -207,3 +207,16 @@ def test_a_mix_draws_each_cell_alone_of_other_shapes():
     drawn = np.random.default_rng(4).choice(2, size=5000, p=[0.25, 0.75])
     assert np.array_equal(mix.choices(5000), drawn)
     assert np.array_equal(mix.choices(4000, skip=1000), drawn[1000:])
+
+
+def test_the_example_campfire_burns_its_wood_to_ash_and_smoke(examples):
+    scene = Scene.load(examples / "campfire.toml")
+    sim = scene.simulation(backend="cpu")
+    start = sim.counts()
+    sim.step(1500)
+    counts = sim.counts()
+    assert counts["wood"] < start["wood"] // 2, "the fire spread through the logs"
+    assert counts["ash"] == counts["smoke"] > 0, "each flame burnt out to ash and smoke"
+    assert sum(counts.values()) == sum(start.values())
+    smoke = (sim.cells & 7) == scene.materials.id("smoke")
+    assert np.nonzero(smoke)[0].mean() > sim.shape[0] / 2, "the smoke rose"
