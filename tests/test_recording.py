@@ -23,6 +23,18 @@ def test_a_recorded_scene_resumes_to_the_run_it_would_have_been(tmp_path):
         assert np.array_equal(a.frame(k), b.frame(k))
 
 
+@pytest.mark.parametrize("name", ["volcano", "sandcastle"])
+def test_a_run_that_reacts_keeps_its_reactions_and_resumes_to_the_same_run(tmp_path, name):
+    scene = scenes.builtin(name, 24)
+    whole = recording.record(scene, tmp_path / "whole.zarr", 160, 80, progress=False)
+    part = recording.record(scene, tmp_path / "part.zarr", 80, 80, progress=False)
+    assert open_run(part.path).materials.reactions == scene.materials.reactions
+    resumed = recording.resume(part.path, steps=160, progress=False)
+    a, b = open_run(whole.path), open_run(resumed.path)
+    assert np.array_equal(a.frame(-1), b.frame(-1))
+    assert not np.array_equal(a.frame(0), a.frame(-1))
+
+
 def test_a_simulation_records_as_it_is_and_one_with_sources_is_refused(tmp_path):
     sim = Simulation(scenes.bowl(16), backend="cpu")
     sim.step(5)
