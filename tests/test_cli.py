@@ -142,6 +142,15 @@ def test_info_describes_a_run(tmp_path, capsys):
     assert "complete" in text
 
 
+def test_info_names_the_reactions_of_a_run(tmp_path, capsys):
+    out = tmp_path / "v.zarr"
+    main(["run", "volcano", "--size", "16", "--steps", "4", "--out", str(out)])
+    capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    said = "reactions  lava + water -> stone + steam (1), lava + void -> stone + void (0.05)"
+    assert said in capsys.readouterr().out
+
+
 def test_scenes_lists_and_writes_the_builtins(tmp_path, capsys):
     assert main(["scenes", "--write", str(tmp_path), "--size", "20"]) == 0
     listing = capsys.readouterr().out

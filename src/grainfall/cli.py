@@ -650,6 +650,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"scene      {a.get('scene_name', '?')}, {nx}x{ny}x{nz} cells")
     momentum = ", with momentum (aux bytes saved)" if run.materials.momentum else ""
     print(f"materials  {', '.join(run.materials.names)}{momentum}")
+    if run.materials.reactions:
+        said = (f"{r} ({r.probability:g})" for r in run.materials.reactions)
+        print(f"reactions  {', '.join(said)}")
     print(f"seed       {a['seed']}, backend {a['backend']}, grainfall {a.get('version', '?')}")
     if run.steps:
         done = "complete" if run.steps[-1] >= a["steps"] else "stopped early"
