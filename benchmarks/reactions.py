@@ -1,11 +1,13 @@
-"""What reactions cost: steps per second of the built-in volcano with its reactions against the
-same scene without them, on each backend present.
+"""What reactions and cohesion cost: steps per second of the built-in volcano with its
+reactions, and of the sandcastle with its reactions and cohesion, against the same scenes
+without them, on each backend present.
 
 Each pair runs from step 0 for the same steps, alternately (without, with, without, with), on
-an otherwise idle machine; a ratio of the medians below 1 is what reactions cost. The cells
-differ between the two (without reactions lava never turns to stone, nor water to steam), so
-this measures what a user gets by turning them on, not the same cells stepped two ways.
-Reactions add no memory per cell (a table of 64 words).
+an otherwise idle machine; a ratio of the medians below 1 is what they cost. The cells differ
+between the two (without reactions lava never turns to stone, nor water to steam; without
+cohesion the castle slumps at once), so this measures what a user gets by turning them on,
+not the same cells stepped two ways. Neither adds memory per cell (reactions: a table of 64
+words).
 
     python benchmarks/reactions.py                          # 64 and 128, steps 0-400
     python benchmarks/reactions.py --sizes 64 --steps 200 --repeat 1 --backends cpu
@@ -21,14 +23,16 @@ from grainfall.scenes import Scene
 from momentum import without_and_with  # benchmarks/momentum.py: the same pairs of runs
 
 
-def volcano(n: int):
-    """The volcano at size ``n``, with its reactions or without."""
+def built_in(name: str, n: int):
+    """Built-in ``name`` at size ``n``, as it is or without its reactions and cohesion."""
 
     def scene(on: bool) -> Scene:
-        scene = scenes.builtin("volcano", n)
+        scene = scenes.builtin(name, n)
         if on:
             return scene
-        return dataclasses.replace(scene, materials=scene.materials.without_reactions())
+        plain = tuple(dataclasses.replace(m, cohesion=0) for m in scene.materials)
+        table = dataclasses.replace(scene.materials, materials=plain, reactions=())
+        return dataclasses.replace(scene, materials=table)
 
     return scene
 
@@ -42,11 +46,15 @@ def main() -> None:
     args = parser.parse_args()
     names = args.backends or list(backends.available())
     names = [b for b in names if b != "reference"]  # the specification: far too slow here
-    print("backend size  without (steps/s)  with (steps/s)  with / without")
+    print("backend size scene        without (steps/s)  with (steps/s)  with / without")
     for backend in names:
         for n in args.sizes:
-            plain, reacting = without_and_with(volcano(n), args.steps, backend, args.repeat)
-            print(f"{backend:7} {n:4} {plain:18.1f} {reacting:15.1f} {reacting / plain:15.2f}")
+            for name in ("volcano", "sandcastle"):
+                plain, reacting = without_and_with(
+                    built_in(name, n), args.steps, backend, args.repeat
+                )
+                print(f"{backend:7} {n:4} {name:12} {plain:17.1f} {reacting:15.1f} "
+                      f"{reacting / plain:15.2f}")  # fmt: skip
 
 
 if __name__ == "__main__":
