@@ -138,8 +138,8 @@ class Reaction:
     Where a cell of ``reactants[0]`` touches one of ``reactants[1]`` by a face, the pair
     becomes ``products[0]`` (where the first was) and ``products[1]`` (where the second was)
     with ``probability / 24`` per step (:data:`grainfall.core.REACTION_EDGES`); a product may
-    be its reactant (a catalyst: ``lava + void -> stone + void``). What a reaction conserves is
-    what it says: ``water + lava -> steam + stone`` keeps the number of cells of each pair.
+    be its reactant (a catalyst: ``lava + void -> stone + void``). A reaction keeps the number
+    of cells (two in, two out) and, of each material, only what its products give back.
 
     Attributes:
         reactants: two different material names.
@@ -274,6 +274,7 @@ class MaterialTable:
             raise TypeError(
                 f"reactions must be a sequence of Reaction objects, got {self.reactions!r}"
             )
+        boundary = self.materials[SOLID_ID].name
         pairs: dict[frozenset[str], Reaction] = {}
         for r in reactions:
             for name in (*r.reactants, *r.products):
@@ -282,7 +283,6 @@ class MaterialTable:
                         f"reaction {r}: unknown material {name!r} "
                         f"(this table has: {', '.join(self.names)})"
                     )
-            boundary = self.materials[SOLID_ID].name
             if boundary in r.reactants:
                 raise ValueError(
                     f"reaction {r}: {boundary!r} (id {SOLID_ID}) is also the box's boundary and "
@@ -321,7 +321,7 @@ class MaterialTable:
 
     def with_material(self, material: Material) -> MaterialTable:
         """A new table with ``material`` appended (its id is ``len(self)``)."""
-        return MaterialTable((*self.materials, material), self.momentum, self.reactions)
+        return dataclasses.replace(self, materials=(*self.materials, material))
 
     def without_repose(self) -> MaterialTable:
         """A new table whose granular materials have no angle of repose (nor cohesion): they
@@ -386,10 +386,10 @@ class MaterialTable:
             if missing:
                 raise ValueError(f"materials[{i}]: missing field(s) {', '.join(sorted(missing))}")
             mats.append(Material(**entry))
-        entries = data.get("reactions", [])
-        if not isinstance(entries, list):
-            raise ValueError(f"a material table's 'reactions' must be a list, got {entries!r}")
-        reactions = tuple(Reaction.from_dict(r, f"reactions[{i}]") for i, r in enumerate(entries))
+        listed = data.get("reactions", [])
+        if not isinstance(listed, list):
+            raise ValueError(f"a material table's 'reactions' must be a list, got {listed!r}")
+        reactions = tuple(Reaction.from_dict(r, f"reactions[{i}]") for i, r in enumerate(listed))
         return cls(tuple(mats), momentum, reactions)
 
 

@@ -115,38 +115,25 @@ def sandcastle(n: int = 64) -> Scene:
     ny, nz = n // 2, n // 2
     floor = max(4, n // 16)
     cx, cy = 0.62 * n, ny / 2
-    half = n / 8  # the towers stand at the corners of a square 2 half a side
+    half = n / 8  # the towers stand at the corners of a square of side 2 half
     tower = max(1.0, n / 20)
     corners = [(cx + sx * half, cy + sy * half) for sx in (-1, 1) for sy in (-1, 1)]
+    top = floor + n / 8  # of the walls, 2 cells thick between the towers
     walls = [
-        Box(
-            "wet sand",
-            lo=(cx - half, cy - half - 1, floor),
-            hi=(cx + half, cy - half + 1, floor + n / 8),
-        ),
-        Box(
-            "wet sand",
-            lo=(cx - half, cy + half - 1, floor),
-            hi=(cx + half, cy + half + 1, floor + n / 8),
-        ),
-        Box(
-            "wet sand",
-            lo=(cx - half - 1, cy - half, floor),
-            hi=(cx - half + 1, cy + half, floor + n / 8),
-        ),
-        Box(
-            "wet sand",
-            lo=(cx + half - 1, cy - half, floor),
-            hi=(cx + half + 1, cy + half, floor + n / 8),
-        ),
+        Box("wet sand", lo=(cx - half, y - 1, floor), hi=(cx + half, y + 1, top))
+        for y in (cy - half, cy + half)
+    ] + [
+        Box("wet sand", lo=(x - 1, cy - half, floor), hi=(x + 1, cy + half, top))
+        for x in (cx - half, cx + half)
     ]
     return Scene(
         (n, ny, nz),
         materials=table,
         shapes=[
             Box("sand", lo=(0, 0, 0), hi=(n, ny, floor)),
-            Box("void", lo=(0, 0, floor - 3), hi=(n / 4, ny, floor)),  # the sea, a cell below
-            Box("water", lo=(0, 0, floor - 3), hi=(n / 4, ny, floor - 1)),  # the beach
+            # the sea: a basin dug in the beach, its water a cell below the beach's top
+            Box("void", lo=(0, 0, floor - 3), hi=(n / 4, ny, floor)),
+            Box("water", lo=(0, 0, floor - 3), hi=(n / 4, ny, floor - 1)),
             *walls,
             *(
                 Cylinder("wet sand", base=(x, y, floor), radius=tower, height=n / 6)

@@ -36,15 +36,14 @@ export class PageSimulation {
     // net cells each material gained (emitters) or lost (drains), as Simulation.source_totals
     this.sourceTotals = Object.fromEntries(this.scene.materials.map((m) => [m.name, 0]));
     this.grid.setCells(this.initial);
-    this.present = new Set();
+    // a material that a reaction makes counts from the start, as in Rules.pass_materials_in
+    this.present = new Set(this.scene.gpu.products.filter((m) => this.movers.has(m)));
     this.notePresent(this.initial);
   }
 
   // Add the materials of `values` that the passes move to those present (as the backends'
-  // pass_materials: written over, a material still counts until the whole grid is set; one
-  // that a reaction makes always counts).
+  // pass_materials: written over, a material still counts until the whole grid is set).
   notePresent(values) {
-    for (const m of this.scene.gpu.products) if (this.movers.has(m)) this.present.add(m);
     if (this.present.size === this.movers.size) return;
     for (let i = 0; i < values.length; i++) {
       const m = values[i] & 7;
