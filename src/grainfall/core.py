@@ -125,6 +125,33 @@ REACTION_SALT = 0x3C6EF372
 REACTS = 1 << 16
 
 
+#: Heat (``MaterialTable.has_heat``): a cell of a material with a conductivity holds its
+#: energy ``e`` (0..255 units) in its aux byte, and its temperature is ``Heat.temperature[m,
+#: e]`` in :data:`HEAT_SCALE` ths of a unit (``e / heat_capacity`` units, or a phase change's
+#: temperature while the cell takes or gives its latent heat). After its move and reactions,
+#: each block takes its 12 pairs of touching cells in the order of :data:`REACTION_EDGES`; a
+#: pair that both hold heat and differ by more than :data:`HEAT_DEAD` moves ``f = (K * |d| +
+#: u) >> 16`` units from the warmer to the cooler (``d`` the difference, ``K`` =
+#: ``Heat.conductance`` of their materials, ``u`` 16 random bits: bits ``16 (i & 1)`` on of
+#: ``mix32(h ^ HEAT_SALT ^ (i >> 1))`` for pair ``i``, ``h`` the block's hash; ``f`` at most
+#: what the warmer holds and what the cooler has room for): an exact integer exchange, unbiased
+#: by the random rounding. Then each cell becomes ``Heat.phase[m, e]`` (its tags kept): itself,
+#: or the material of a phase change that its energy passed, with the energy it brings.
+HEAT_SALT = 0x510E527F
+HEAT_SCALE = 12  # divisible by every heat capacity, 1..4: temperatures are exact integers
+#: Touching cells whose temperatures differ by at most this (a unit) exchange nothing, so a
+#: body of one temperature give or take a unit is at rest (and may sleep).
+HEAT_DEAD = HEAT_SCALE
+#: The model's temperature unit 0 in degrees Celsius, and the degrees of one unit.
+TEMPERATURE_ZERO = -100.0
+DEGREES_PER_UNIT = 4.0
+
+
+def heat_units(celsius: float) -> int:
+    """A temperature in degrees Celsius as the model's nearest unit of temperature."""
+    return round((celsius - TEMPERATURE_ZERO) / DEGREES_PER_UNIT)
+
+
 #: The levelling pass runs after every step ``t`` with ``(t + 1) % LEVEL_EVERY == 0``.
 LEVEL_EVERY = 4
 #: The head (in cells) at which the levelling pass pushes fluid into an open exit (one with a

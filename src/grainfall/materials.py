@@ -18,7 +18,14 @@ import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 
-from .core import MAX_MATERIALS, SOLID_ID, VOID_ID
+from .core import (
+    DEGREES_PER_UNIT,
+    MAX_MATERIALS,
+    SOLID_ID,
+    TEMPERATURE_ZERO,
+    VOID_ID,
+    heat_units,
+)
 
 
 class Kind(enum.StrEnum):
@@ -53,6 +60,17 @@ class Material:
             vertical face it holds (:data:`COHESION_RANGE`; 0: dry, a face slumps to the angle):
             wet sand stands in walls up to that height, and a higher face (one undermined)
             gives way until it is no higher, its grains sliding to the angle below it.
+        conductivity: in [0, 1]: how fast a cell of it evens out its temperature with a
+            touching cell (1: a pair of such cells of one heat capacity is even after one
+            exchange); 0 (the default): it has no temperature (:data:`grainfall.core.HEAT_SALT`
+            says how heat moves). A table with such a material has heat.
+        heat_capacity: the energy units that warm a cell of it by one unit of temperature
+            (:data:`HEAT_CAPACITY_RANGE`).
+        temperature: in degrees Celsius, what a cell of it starts at (:data:`TEMPERATURE_RANGE`;
+            one unit of the model's temperature is :data:`grainfall.core.DEGREES_PER_UNIT`
+            degrees).
+        fixed_temperature: its cells stay at ``temperature`` whatever touches them: a heater,
+            a cold plate (they give or take any heat; energy is conserved without them).
     """
 
     name: str
@@ -62,6 +80,10 @@ class Material:
     mobility: float = 1.0
     repose: float | None = None
     cohesion: int = 0
+    conductivity: float = 0.0
+    heat_capacity: int = 1
+    temperature: float = 20.0
+    fixed_temperature: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -118,6 +140,42 @@ class Material:
                     f"material {self.name!r}: cohesion must be a height in cells in "
                     f"{lo}..{hi}, got {self.cohesion!r}"
                 )
+        self._check_heat()
+
+    def _check_heat(self) -> None:
+        if not _is_real(self.conductivity) or not 0.0 <= self.conductivity <= 1.0:
+            raise ValueError(
+                f"material {self.name!r}: conductivity must be in [0, 1], got {self.conductivity!r}"
+            )
+        lo, hi = HEAT_CAPACITY_RANGE
+        if not _is_int(self.heat_capacity) or not lo <= self.heat_capacity <= hi:
+            raise ValueError(
+                f"material {self.name!r}: heat_capacity must be an integer in {lo}..{hi}, "
+                f"got {self.heat_capacity!r}"
+            )
+        if not isinstance(self.fixed_temperature, bool):
+            raise ValueError(
+                f"material {self.name!r}: fixed_temperature must be true or false, "
+                f"got {self.fixed_temperature!r}"
+            )
+        if self.fixed_temperature and self.conductivity == 0:
+            raise ValueError(
+                f"material {self.name!r}: a fixed temperature needs a conductivity above 0 "
+                "(without one it has no temperature)"
+            )
+        lo_c, hi_c = TEMPERATURE_RANGE
+        top = TEMPERATURE_ZERO + DEGREES_PER_UNIT * (255 // self.heat_capacity)
+        if not _is_real(self.temperature) or not lo_c <= self.temperature <= min(hi_c, top):
+            raise ValueError(
+                f"material {self.name!r}: temperature must be in {lo_c:g}..{min(hi_c, top):g} "
+                f"degrees Celsius for a heat capacity of {self.heat_capacity}, "
+                f"got {self.temperature!r}"
+            )
+
+    @property
+    def has_heat(self) -> bool:
+        """Whether its cells have a temperature (a conductivity above 0)."""
+        return self.conductivity > 0
 
     def to_dict(self) -> dict:
         return {
@@ -128,6 +186,16 @@ class Material:
             "mobility": self.mobility,
             **({"repose": self.repose} if self.repose is not None else {}),
             **({"cohesion": self.cohesion} if self.cohesion else {}),
+            **(
+                {
+                    "conductivity": self.conductivity,
+                    "heat_capacity": self.heat_capacity,
+                    "temperature": self.temperature,
+                    **({"fixed_temperature": True} if self.fixed_temperature else {}),
+                }
+                if self.has_heat
+                else {}
+            ),
         }
 
 
@@ -181,18 +249,80 @@ class Reaction:
     @classmethod
     def from_dict(cls, data: object, where: str) -> Reaction:
         """Inverse of :meth:`to_dict`; errors start with ``where`` (say ``reactions[0]``)."""
-        if not isinstance(data, Mapping):
-            raise ValueError(f"{where} must be a table of fields, got {data!r}")
-        unknown = set(data) - {"reactants", "products", "probability"}
-        if unknown:
-            raise ValueError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
-        missing = {"reactants", "products"} - set(data)
-        if missing:
-            raise ValueError(f"{where}: missing field(s) {', '.join(sorted(missing))}")
-        try:
-            return cls(**data)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: {exc}") from None
+        return _from_fields(cls, data, where, {"reactants", "products"}, {"probability"})
+
+
+@dataclass(frozen=True)
+class PhaseChange:
+    """A material that turns into another as it warms past a temperature, and back as it
+    cools below it: ice melts to water at 0 degrees, and water freezes to ice.
+
+    A cell of ``low`` that warms to ``temperature`` stays at it while it takes ``latent``
+    energy units more, then becomes ``high``; a cell of ``high`` that cools to it stays at it
+    while it gives ``latent`` units up, then becomes ``low`` (the energy a cell holds, its
+    material's share included, is conserved: :class:`grainfall.rules.Heat`).
+
+    Attributes:
+        low: the material below ``temperature`` (a name).
+        high: the material above it (a name); both have a conductivity above 0.
+        temperature: degrees Celsius.
+        latent: the latent heat, in energy units (an integer, at least 1).
+    """
+
+    low: str
+    high: str
+    temperature: float
+    latent: int
+
+    def __post_init__(self) -> None:
+        for field_name in ("low", "high"):
+            name = getattr(self, field_name)
+            if not isinstance(name, str) or not name:
+                raise ValueError(f"phase change {field_name} must be a material name, got {name!r}")
+        if self.low == self.high:
+            raise ValueError(f"phase change {self}: low and high must differ, got {self.low!r}")
+        if not _is_real(self.temperature) or not math.isfinite(self.temperature):
+            raise ValueError(
+                f"phase change {self}: temperature must be a number of degrees Celsius, "
+                f"got {self.temperature!r}"
+            )
+        if not _is_int(self.latent) or self.latent < 1:
+            raise ValueError(
+                f"phase change {self}: latent must be an integer of energy units >= 1, "
+                f"got {self.latent!r}"
+            )
+
+    def __str__(self) -> str:
+        return f"{self.low} <-> {self.high}"
+
+    def to_dict(self) -> dict:
+        return {
+            "low": self.low,
+            "high": self.high,
+            "temperature": self.temperature,
+            "latent": self.latent,
+        }
+
+    @classmethod
+    def from_dict(cls, data: object, where: str) -> PhaseChange:
+        """Inverse of :meth:`to_dict`; errors start with ``where`` (say ``phase_changes[0]``)."""
+        return _from_fields(cls, data, where, {"low", "high", "temperature", "latent"}, set())
+
+
+def _from_fields(cls, data: object, where: str, required: set[str], optional: set[str]):
+    """``cls(**data)`` for a table of fields read from a file; errors start with ``where``."""
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{where} must be a table of fields, got {data!r}")
+    unknown = set(data) - required - optional
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
+    missing = required - set(data)
+    if missing:
+        raise ValueError(f"{where}: missing field(s) {', '.join(sorted(missing))}")
+    try:
+        return cls(**data)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
 
 
 #: The angles of repose, in degrees, that a material may ask for: the sliding pass holds
@@ -201,10 +331,19 @@ REPOSE_RANGE = (20.0, 70.0)
 #: The heights in cells of a vertical face that a cohesive material may hold (the sliding pass
 #: then reads that far down beside a grain).
 COHESION_RANGE = (0, 16)
+#: The heat capacities a material may have, in energy units per unit of temperature (an aux
+#: byte holds a cell's energy, at most 255 units).
+HEAT_CAPACITY_RANGE = (1, 4)
+#: The temperatures, in degrees Celsius, of the model's 256 units of temperature.
+TEMPERATURE_RANGE = (TEMPERATURE_ZERO, TEMPERATURE_ZERO + 255 * DEGREES_PER_UNIT)
 
 
 def _is_real(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -219,11 +358,18 @@ class MaterialTable:
     ``reactions``: :class:`Reaction` s between touching materials of the table (at most one
     per pair of reactants, in either order; the solid of id 1 is the box's boundary too, so it
     cannot react: declare another solid for that).
+
+    Heat: where a material has a conductivity above 0, each cell of the table carries its
+    energy in an aux byte beside the grid, heat flows between touching cells
+    (:data:`grainfall.core.HEAT_SALT`), and ``phase_changes`` (:class:`PhaseChange` s) turn a
+    material into another as it warms or cools. The aux byte holds either a fall or an energy,
+    so a table has momentum or heat, not both; the solid of id 1 (the boundary) has no heat.
     """
 
     materials: tuple[Material, ...]
     momentum: bool = False
     reactions: tuple[Reaction, ...] = ()
+    phase_changes: tuple[PhaseChange, ...] = ()
     _ids: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -267,6 +413,7 @@ class MaterialTable:
             densities[m.density] = m.name
         object.__setattr__(self, "_ids", ids)
         object.__setattr__(self, "reactions", self._checked_reactions())
+        object.__setattr__(self, "phase_changes", self._checked_phase_changes())
 
     def _checked_reactions(self) -> tuple[Reaction, ...]:
         reactions = tuple(self.reactions) if isinstance(self.reactions, tuple | list) else None
@@ -293,6 +440,76 @@ class MaterialTable:
                 raise ValueError(f"reactions {pairs[pair]} and {r} have the same reactants")
             pairs[pair] = r
         return reactions
+
+    def _checked_phase_changes(self) -> tuple[PhaseChange, ...]:
+        changes = self.phase_changes
+        changes = tuple(changes) if isinstance(changes, tuple | list) else None
+        if changes is None or not all(isinstance(c, PhaseChange) for c in changes):
+            raise TypeError(
+                f"phase_changes must be a sequence of PhaseChange objects, got "
+                f"{self.phase_changes!r}"
+            )
+        if self.has_heat and self.momentum:
+            raise ValueError(
+                "a material table has momentum or heat, not both: a cell's one aux byte holds "
+                "its fall or its energy"
+            )
+        boundary = self.materials[SOLID_ID]
+        if boundary.has_heat:
+            raise ValueError(
+                f"material {boundary.name!r} (id {SOLID_ID}) is also the box's boundary and has "
+                "no heat; give the conductivity to another solid material"
+            )
+        sides: dict[tuple[str, str], PhaseChange] = {}
+        for c in changes:
+            for name in (c.low, c.high):
+                if name not in self._ids:
+                    raise ValueError(
+                        f"phase change {c}: unknown material {name!r} "
+                        f"(this table has: {', '.join(self.names)})"
+                    )
+                m = self[name]
+                if not m.has_heat or m.fixed_temperature:
+                    raise ValueError(
+                        f"phase change {c}: material {name!r} needs a conductivity above 0 and "
+                        "no fixed temperature"
+                    )
+            for side, name in (("low", c.low), ("high", c.high)):
+                if (side, name) in sides:
+                    raise ValueError(
+                        f"phase changes {sides[side, name]} and {c}: {name!r} is the {side} "
+                        "side of both (a material melts or freezes one way)"
+                    )
+                sides[side, name] = c
+            low, high, units = self[c.low], self[c.high], heat_units(c.temperature)
+            if not 0 < units * low.heat_capacity + c.latent <= 255:
+                raise ValueError(
+                    f"phase change {c}: {c.low!r} at {c.temperature:g} degrees with a latent heat "
+                    f"of {c.latent} needs {units * low.heat_capacity + c.latent} energy units, "
+                    "more than a cell's 255"
+                )
+            if units * high.heat_capacity - c.latent < 1:
+                raise ValueError(
+                    f"phase change {c}: {c.high!r} at {c.temperature:g} degrees holds "
+                    f"{units * high.heat_capacity} energy units, not more than the latent heat "
+                    f"{c.latent}"
+                )
+        for m in self.materials:
+            below, above = sides.get(("high", m.name)), sides.get(("low", m.name))
+            lo = heat_units(below.temperature) if below else 0
+            hi = heat_units(above.temperature) if above else 255 // m.heat_capacity
+            if below and above and lo >= hi:
+                raise ValueError(
+                    f"phase changes {below} and {above}: {m.name!r} would exist from "
+                    f"{below.temperature:g} to {above.temperature:g} degrees"
+                )
+            if m.has_heat and not lo <= heat_units(m.temperature) <= hi:
+                raise ValueError(
+                    f"material {m.name!r}: temperature {m.temperature:g} lies outside the "
+                    f"range its phase changes leave it ({TEMPERATURE_ZERO + lo * DEGREES_PER_UNIT:g}"
+                    f"..{TEMPERATURE_ZERO + hi * DEGREES_PER_UNIT:g} degrees)"
+                )
+        return changes
 
     def __len__(self) -> int:
         return len(self.materials)
@@ -351,16 +568,43 @@ class MaterialTable:
         """A new table in which nothing reacts."""
         return dataclasses.replace(self, reactions=())
 
+    def with_phase_changes(self, *changes: PhaseChange) -> MaterialTable:
+        """A new table with ``changes`` added to its own."""
+        return dataclasses.replace(self, phase_changes=(*self.phase_changes, *changes))
+
+    def without_heat(self) -> MaterialTable:
+        """A new table in which nothing has a temperature (no conductivity, no fixed
+        temperature, no phase changes)."""
+        return dataclasses.replace(
+            self,
+            materials=tuple(
+                dataclasses.replace(m, conductivity=0.0, fixed_temperature=False)
+                for m in self.materials
+            ),
+            phase_changes=(),
+        )
+
+    @property
+    def has_heat(self) -> bool:
+        """Whether a material of this table has a temperature (a conductivity above 0)."""
+        return any(m.has_heat for m in self.materials)
+
     @property
     def has_aux(self) -> bool:
-        """Whether a grid of this table carries an aux byte per cell beside it (momentum)."""
-        return self.momentum
+        """Whether a grid of this table carries an aux byte per cell beside it: a fall
+        (momentum) or an energy (heat)."""
+        return self.momentum or self.has_heat
 
     def to_dict(self) -> dict:
         return {
             "materials": [m.to_dict() for m in self.materials],
             **({"momentum": True} if self.momentum else {}),
             **({"reactions": [r.to_dict() for r in self.reactions]} if self.reactions else {}),
+            **(
+                {"phase_changes": [c.to_dict() for c in self.phase_changes]}
+                if self.phase_changes
+                else {}
+            ),
         }
 
     @classmethod
@@ -378,19 +622,24 @@ class MaterialTable:
         for i, entry in enumerate(entries):
             if not isinstance(entry, Mapping):
                 raise ValueError(f"materials[{i}] must be a table of fields, got {entry!r}")
-            fields = {"name", "kind", "density", "color", "mobility", "repose", "cohesion"}
-            unknown = set(entry) - fields
-            if unknown:
-                raise ValueError(f"materials[{i}]: unknown field(s) {', '.join(sorted(unknown))}")
-            missing = {"name", "kind", "density"} - set(entry)
-            if missing:
-                raise ValueError(f"materials[{i}]: missing field(s) {', '.join(sorted(missing))}")
-            mats.append(Material(**entry))
-        listed = data.get("reactions", [])
-        if not isinstance(listed, list):
-            raise ValueError(f"a material table's 'reactions' must be a list, got {listed!r}")
-        reactions = tuple(Reaction.from_dict(r, f"reactions[{i}]") for i, r in enumerate(listed))
-        return cls(tuple(mats), momentum, reactions)
+            optional = {"color", "mobility", "repose", "cohesion", "conductivity",
+                        "heat_capacity", "temperature", "fixed_temperature"}  # fmt: skip
+            fields = _from_fields(dict, entry, f"materials[{i}]", {"name", "kind", "density"},
+                                  optional)  # fmt: skip
+            mats.append(Material(**fields))
+        listed = {}
+        for key in ("reactions", "phase_changes"):
+            listed[key] = data.get(key, [])
+            if not isinstance(listed[key], list):
+                raise ValueError(f"a material table's {key!r} must be a list, got {listed[key]!r}")
+        reactions = tuple(
+            Reaction.from_dict(r, f"reactions[{i}]") for i, r in enumerate(listed["reactions"])
+        )
+        changes = tuple(
+            PhaseChange.from_dict(c, f"phase_changes[{i}]")
+            for i, c in enumerate(listed["phase_changes"])
+        )
+        return cls(tuple(mats), momentum, reactions, changes)
 
 
 VOID = Material("void", Kind.VOID, 1.2, (0, 0, 0, 0))
@@ -424,6 +673,27 @@ STEAM = Material("steam", Kind.GAS, 0.6, (235, 235, 245, 70))
 QUENCH = Reaction(("lava", "water"), ("stone", "steam"))
 #: Lava in the open air crusts over, slowly.
 CRUST = Reaction(("lava", "void"), ("stone", "void"), probability=0.05)
+
+
+#: Frozen water: a solid that melts at 0 degrees (:data:`MELTING`), for tables whose water
+#: has heat (a conductivity, and a heat capacity of 2 beside ice's 1).
+ICE = Material(
+    "ice", Kind.SOLID, 917.0, (200, 230, 255, 220), conductivity=0.5, temperature=-20.0
+)
+#: Ice melts to water (with heat) at 0 degrees, taking 20 energy units a cell.
+MELTING = PhaseChange("ice", "water", 0.0, 20)
+#: Water (with heat) boils to steam (with heat) at 100 degrees, taking 40 energy units a cell.
+BOILING = PhaseChange("water", "steam", 100.0, 40)
+#: A solid held at 300 degrees: a hot plate.
+HOT_PLATE = Material(
+    "hot plate", Kind.SOLID, 7800.0, (200, 60, 30, 255), conductivity=1.0, temperature=300.0,
+    fixed_temperature=True,
+)  # fmt: skip
+#: A solid held at 0 degrees: a cold plate, a lid that steam condenses on.
+COLD_PLATE = Material(
+    "cold plate", Kind.SOLID, 2700.0, (150, 170, 200, 255), conductivity=1.0, temperature=0.0,
+    fixed_temperature=True,
+)  # fmt: skip
 
 
 def default() -> MaterialTable:

@@ -59,6 +59,8 @@ import numba
 import numpy as np
 
 from .core import (
+    DEGREES_PER_UNIT,
+    HEAT_SCALE,
     IDENTITY,
     INVERSE_SYMMETRIES,
     MAX_MATERIALS,
@@ -68,7 +70,9 @@ from .core import (
     SLIDE_DIRECTIONS,
     SLIDE_REACH,
     SLIDE_SLACK,
+    TEMPERATURE_ZERO,
     THRESHOLD_SHIFT,
+    heat_units,
     material_counts,
 )
 from .files import write_atomic
@@ -138,6 +142,56 @@ class Momentum:
 
 
 @dataclass(frozen=True, eq=False)
+class Heat:
+    """How the block steps move heat in a table with heat (``MaterialTable.has_heat``;
+    :data:`grainfall.core.HEAT_SALT` specifies it). A cell of a material that holds heat keeps
+    its energy ``e`` in its aux byte; every other cell's byte is 0.
+
+    Attributes:
+        conducts: ``bool``, ``(8,)``: the materials that hold heat.
+        conductance: ``uint32``, ``(8, 8)``: ``K`` of a pair, ``65536 * r * ca * cb / (ca +
+            cb) / HEAT_SCALE`` rounded, ``r`` the harmonic mean of their conductivities and
+            ``c`` their heat capacities: the share of the way to an even temperature that one
+            exchange goes is ``r``.
+        temperature: ``uint16``, ``(8, 256)``: the temperature of a cell of ``m`` holding
+            ``e``, in ``HEAT_SCALE`` ths of a unit: ``HEAT_SCALE * e / heat_capacity``, or a
+            phase change's temperature over the ``latent`` units of energy beside it (below it
+            for the high material, above it for the low).
+        phase: ``uint16``, ``(8, 256)``: what a cell of ``m`` holding ``e`` becomes after its
+            exchanges, ``material | energy << 8``: itself, or past a phase change the other
+            material with the same energy counted from that one's :attr:`base`; a material of
+            fixed temperature goes back to it.
+        fresh: ``uint8``, ``(8,)``: the energy of a cell written anew (its material's
+            temperature); 0 for materials without heat.
+        base: ``int64``, ``(8,)``: the energy a material holds beside its cells' bytes (latent
+            heats along its phase changes): ``sum(e + base[m])`` over the cells that hold heat
+            is conserved, but for what materials of fixed temperature give or take.
+    """
+
+    conducts: np.ndarray
+    conductance: np.ndarray
+    temperature: np.ndarray
+    phase: np.ndarray
+    fresh: np.ndarray
+    base: np.ndarray
+
+    def energy(self, cells: np.ndarray, aux: np.ndarray) -> int:
+        """The energy of a grid (``uint8`` cells and aux bytes of one shape): ``sum(e +
+        base[m])`` over its cells that hold heat."""
+        m = cells & 7
+        held = self.conducts[m]
+        return int(aux[held].astype(np.int64).sum() + self.base[m[held]].sum())
+
+    def degrees(self, cells: np.ndarray, aux: np.ndarray) -> np.ndarray:
+        """The temperature of each cell in degrees Celsius (``float64``, the grid's shape;
+        NaN where the material holds no heat)."""
+        m = cells & 7
+        units = self.temperature[m, aux].astype(np.float64) / HEAT_SCALE
+        out = TEMPERATURE_ZERO + DEGREES_PER_UNIT * units
+        return np.where(self.conducts[m], out, np.nan)
+
+
+@dataclass(frozen=True, eq=False)
 class Rules:
     """A compiled transition table.
 
@@ -155,6 +209,7 @@ class Rules:
             ``a`` and a later one of ``b`` in a block (:data:`~grainfall.core.REACTION_EDGES`),
             ``c | d << 3 | threshold << 8 | REACTS`` where they react to ``c`` and ``d``, 0
             where they do not; None for a table without reactions.
+        heat: how heat moves and materials change phase, or None (a table without heat).
     """
 
     materials: MaterialTable
@@ -165,6 +220,25 @@ class Rules:
     sliding: tuple[Sliding, ...] = ()
     momentum: Momentum | None = None
     reactions: np.ndarray | None = None
+    heat: Heat | None = None
+
+    @property
+    def has_aux(self) -> bool:
+        """Whether each cell carries an aux byte: a fall (momentum) or an energy (heat)."""
+        return self.momentum is not None or self.heat is not None
+
+    @property
+    def fresh_aux(self) -> np.ndarray:
+        """The aux byte of a cell written anew, by material: ``uint8``, ``(8,)`` (with heat
+        its material's energy, :attr:`Heat.fresh`; else 0: at rest)."""
+        return self.heat.fresh if self.heat is not None else np.zeros(MAX_MATERIALS, np.uint8)
+
+    def fresh_state(self, old: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """The ``uint16`` states (aux byte high) of ``values`` (``uint8`` cells) written over
+        ``old`` (the states there, one shape): a cell written unchanged keeps its aux byte, one
+        written anew gets :attr:`fresh_aux`."""
+        fresh = values.astype(np.uint16) | self.fresh_aux[values & 7].astype(np.uint16) << 8
+        return np.where((old & 0xFF) == values, old, fresh)
 
     def index(self, block_materials) -> int:
         """Index of a block state given its 8 material ids in cell order."""
@@ -206,11 +280,13 @@ class Rules:
 
     @cached_property
     def products(self) -> frozenset[int]:
-        """The ids of the materials that a reaction makes (none without reactions)."""
-        if self.reactions is None:
-            return frozenset()
-        entries = self.reactions[self.reactions != 0]
-        return frozenset(int(m) for m in np.concatenate([entries & 7, (entries >> 3) & 7]))
+        """The ids of the materials that a reaction or a phase change makes (none without
+        either)."""
+        made = [self.materials.id(n) for c in self.materials.phase_changes for n in (c.low, c.high)]
+        if self.reactions is not None:
+            entries = self.reactions[self.reactions != 0]
+            made += [int(m) for m in np.concatenate([entries & 7, (entries >> 3) & 7])]
+        return frozenset(made)
 
 
 def cache_dir() -> Path:
@@ -250,10 +326,15 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
     key = rules_key(materials, radix)
     # what shapes the rules beside the table
     shaping = (
-        tuple((m.repose, m.cohesion) for m in materials),
+        tuple(
+            (m.repose, m.cohesion, m.conductivity, m.heat_capacity, m.temperature,
+             m.fixed_temperature)
+            for m in materials
+        ),
         materials.momentum,
         materials.reactions,
-    )
+        materials.phase_changes,
+    )  # fmt: skip
     if cache and (key, shaping) in _memory_cache:
         return _memory_cache[key, shaping]
     path = cache_dir() / f"rules-{key}.npy"
@@ -264,7 +345,7 @@ def compile(materials: MaterialTable, *, full: bool = False, cache: bool = True)
             _save_cached(path, table)
     rules = Rules(
         materials, radix, table, key, levelling_of(materials), sliding_of(materials),
-        momentum_of(materials), reactions_of(materials),
+        momentum_of(materials), reactions_of(materials), heat_of(materials),
     )  # fmt: skip
     if cache:
         _memory_cache[key, shaping] = rules
@@ -354,6 +435,60 @@ def reactions_of(materials: MaterialTable) -> np.ndarray | None:
         out[a, b] = c | d << 3 | threshold << 8 | REACTS
         out[b, a] = d | c << 3 | threshold << 8 | REACTS
     return out
+
+
+def heat_of(materials: MaterialTable) -> Heat | None:
+    """:attr:`Rules.heat` of ``materials`` (None without heat)."""
+    if not materials.has_heat:
+        return None
+    n = MAX_MATERIALS
+    conducts = np.zeros(n, dtype=np.bool_)
+    conductance = np.zeros((n, n), dtype=np.uint32)
+    temperature = np.zeros((n, 256), dtype=np.uint16)
+    energies = np.arange(256)
+    phase = np.tile(np.arange(n, dtype=np.uint16)[:, None], 256) | energies.astype(np.uint16) << 8
+    fresh = np.zeros(n, dtype=np.uint8)
+    base = np.zeros(n, dtype=np.int64)
+    mats = list(materials)
+    for a, ma in enumerate(mats):
+        conducts[a] = ma.has_heat
+        if ma.has_heat:
+            fresh[a] = heat_units(ma.temperature) * ma.heat_capacity
+        for b, mb in enumerate(mats):
+            if ma.has_heat and mb.has_heat:
+                r = 2 * ma.conductivity * mb.conductivity / (ma.conductivity + mb.conductivity)
+                ca, cb = ma.heat_capacity, mb.heat_capacity
+                conductance[a, b] = round(65536 * r * ca * cb / (ca + cb) / HEAT_SCALE)
+    below = {materials.id(c.high): c for c in materials.phase_changes}  # what m freezes to
+    above = {materials.id(c.low): c for c in materials.phase_changes}  # what m melts to
+    for start in range(len(mats)):
+        m = start
+        while m in above and start not in below:  # up each chain of changes from its bottom
+            c = above[m]
+            high, units = materials.id(c.high), heat_units(c.temperature)
+            base[high] = base[m] + units * mats[m].heat_capacity + c.latent
+            base[high] -= units * mats[high].heat_capacity
+            m = high
+    for m, mat in enumerate(mats):
+        if not mat.has_heat:
+            continue
+        cap = mat.heat_capacity
+        temperature[m] = HEAT_SCALE * energies // cap
+        if mat.fixed_temperature:
+            phase[m] = m | int(fresh[m]) << 8
+            continue
+        for c, side in ((below.get(m), -1), (above.get(m), 1)):
+            if c is None:
+                continue
+            units = heat_units(c.temperature)
+            at = units * cap  # the energy at the change's temperature
+            other = materials.id(c.low if side < 0 else c.high)
+            plateau = energies < at if side < 0 else energies >= at
+            temperature[m, plateau] = HEAT_SCALE * units
+            beyond = energies < at - c.latent if side < 0 else energies >= at + c.latent
+            carried = np.clip(energies + base[m] - base[other], 0, 255).astype(np.uint16)
+            phase[m, beyond] = other | carried[beyond] << 8
+    return Heat(conducts, conductance, temperature, phase, fresh, base)
 
 
 def _sinks_into(materials: MaterialTable, mover) -> np.ndarray:

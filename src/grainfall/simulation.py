@@ -34,10 +34,11 @@ class Simulation:
             change are skipped until a cell near them changes or is written (the cpu
             backend; the others step every block). The result is the same either way;
             ``False`` steps every block, for comparison.
-        aux: with a table with momentum (``MaterialTable.momentum``), the cells' aux bytes
-            (``uint8``, the grid's shape: each falling cell's fall, :mod:`grainfall.backends.
-            reference`) to start from, as a saved run holds them; zeros (every cell at rest)
-            if None. A table without momentum has none.
+        aux: with a table with aux bytes (``MaterialTable.has_aux``), the cells' aux bytes
+            (``uint8``, the grid's shape) to start from, as a saved run holds them: with
+            momentum each falling cell's fall (:mod:`grainfall.backends.reference`; zeros,
+            every cell at rest, if None), with heat each cell's energy (every cell at its
+            material's temperature if None). A table without either has none.
 
     >>> import grainfall
     >>> sim = grainfall.Simulation(grainfall.scenes.bowl(16), backend="cpu")
@@ -70,7 +71,9 @@ class Simulation:
         self.rules = rules.compile(self.materials)
         has_aux = self.materials.has_aux
         if aux is not None:
-            aux = check_aux(aux, cells.shape, has_aux)
+            aux = check_aux(aux, cells.shape, has_aux, cells, self.rules)
+        elif self.rules.heat is not None:
+            aux = self.rules.fresh_aux[cells & MATERIAL_MASK]
         backend_class = backends.resolve(backend)
         self.backend_name = backend_class.name
         self._backend = backend_class(cells, self.rules, sparse=bool(sparse))
@@ -136,14 +139,32 @@ class Simulation:
     @property
     def aux(self) -> np.ndarray | None:
         """A copy of the cells' aux bytes (``uint8``, ``(nz, ny, nx)``: with momentum, each
-        cell's fall), or None for a table without them. A cell written anew (by
-        :attr:`cells`, :meth:`set_region` or a source) starts at 0, at rest."""
+        cell's fall; with heat, its energy), or None for a table without them. A cell written
+        anew (by :attr:`cells`, :meth:`set_region` or a source) starts at rest, at its
+        material's temperature (``Rules.fresh_aux``)."""
         return self._backend.get_aux() if self.materials.has_aux else None
 
     @aux.setter
     def aux(self, aux: np.ndarray) -> None:
-        self._backend.set_aux(check_aux(aux, self.shape, self.materials.has_aux))
+        self._backend.set_aux(
+            check_aux(aux, self.shape, self.materials.has_aux, self.cells, self.rules)
+        )
         self._changed()
+
+    @property
+    def temperature(self) -> np.ndarray | None:
+        """Each cell's temperature in degrees Celsius (``float64``, ``(nz, ny, nx)``; NaN
+        where its material holds no heat), or None for a table without heat."""
+        heat = self.rules.heat
+        return None if heat is None else heat.degrees(self.cells, self._backend.get_aux())
+
+    @property
+    def energy(self) -> int | None:
+        """The heat in the grid in energy units (``Rules.heat.energy``), or None for a table
+        without heat: constant but for what materials of fixed temperature give or take and
+        what cells sources and reactions make or remove."""
+        heat = self.rules.heat
+        return None if heat is None else heat.energy(self.cells, self._backend.get_aux())
 
     def get_region(self, region: tuple[slice, slice, slice]) -> np.ndarray:
         """A copy of the cells over ``(z, y, x)`` slices (steps of 1)."""
@@ -223,16 +244,38 @@ def counts(cells: np.ndarray, materials: MaterialTable) -> dict[str, int]:
     return {m.name: int(tally[i]) for i, m in enumerate(materials)}
 
 
-def check_aux(aux: object, shape: tuple[int, ...], has_aux: bool) -> np.ndarray:
-    """``aux`` as aux bytes of a grid of ``shape``, or raise naming what is wrong."""
+def check_aux(
+    aux: object,
+    shape: tuple[int, ...],
+    has_aux: bool,
+    cells: np.ndarray | None = None,
+    compiled: rules.Rules | None = None,
+) -> np.ndarray:
+    """``aux`` as aux bytes of a grid of ``shape``, or raise naming what is wrong; with
+    ``cells`` and ``compiled`` rules with heat, also that each energy lies within its cell's
+    material (past a phase change it would be another material's)."""
     if not has_aux:
-        raise InputError("this material table has no aux bytes (only a table with momentum has)")
+        raise InputError(
+            "this material table has no aux bytes (only a table with momentum or heat has)"
+        )
     aux = np.asarray(aux)
     if aux.dtype != AUX_DTYPE or aux.shape != tuple(shape):
         raise InputError(
             f"aux must be a uint8 array of the grid's shape {tuple(shape)}, "
             f"got {aux.dtype} {aux.shape}"
         )
+    heat = compiled.heat if compiled is not None else None
+    if heat is not None and cells is not None:
+        m = cells & MATERIAL_MASK
+        state = m.astype(np.uint16) | aux.astype(np.uint16) << 8
+        wrong = heat.conducts[m] & (heat.phase[m, aux] != state)
+        if wrong.any():
+            where = tuple(int(i) for i in np.argwhere(wrong)[0])
+            name = compiled.materials[int(m[where])].name
+            raise InputError(
+                f"aux holds energy {int(aux[where])} at (z, y, x) = {where}, beyond what a cell "
+                f"of {name!r} holds (its phase changes or its fixed temperature)"
+            )
     return aux
 
 

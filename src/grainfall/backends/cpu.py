@@ -17,6 +17,8 @@ from ..core import (
     FALL_AGE_MAX,
     FALL_AGES,
     FALL_GAIN,
+    HEAT_DEAD,
+    HEAT_SALT,
     IDENTITY,
     OFFSETS,
     REACTION_EDGES,
@@ -45,7 +47,7 @@ ALL_AWAKE = 2  # a row of bricks along x with every brick awake (1: some)
 @numba.njit(cache=True, inline="always")
 def _step_blocks(
     rows, words, x_first, jx_lo, jx_hi, ky, v, table, symmetries, weights, marks, x_last, fall,
-    falling, reactions,
+    falling, reactions, heating,
 ):  # fmt: skip
     """Step blocks ``jx_lo .. jx_hi - 1`` of one block row.
 
@@ -54,13 +56,15 @@ def _step_blocks(
     ``marks`` (uint8, one per brick along x) is not empty, a block that changes marks the
     bricks along x that its cells lie in (``x_last``: the grid's nx). ``fall``
     (:func:`_fall_rows`): the same rows of the aux bytes and what momentum needs, or empty
-    rows for a table without momentum; ``falling``: 1 with momentum, None without (numba
+    rows for a table without aux bytes; ``falling``: 1 with momentum, None without (numba
     compiles a kernel for each, and prunes the branches on it: the kernel without momentum
-    has no fall in it); ``reactions``: ``Rules.reactions``, or None (no reaction compiled in).
+    has no fall in it); ``reactions``: ``Rules.reactions``, or None (no reaction compiled in);
+    ``heating``: 1 with heat, None without (:func:`_conduct`, pruned alike).
     """
     row0, row1, row2, row3 = rows
     word0, word1, word2, word3 = words
-    aux_rows, aux_words, va, fa, fb, scratch, movers, sinks, gain = fall
+    aux_rows, aux_words, va, fa, fb, scratch, movers, sinks, gain, heat = fall
+    fresh, conducts = heat[0], heat[1]
     aux0, aux1, aux2, aux3 = aux_rows
     jx = jx_lo
     checked_word, uniform_word = -1, False
@@ -77,6 +81,12 @@ def _step_blocks(
                 uniform_word = (
                     aux_words[0][w] | aux_words[1][w] | aux_words[2][w] | aux_words[3][w]
                 ) == 0
+            if heating is not None and uniform_word and conducts[a & 7]:  # one temperature
+                e = aux_words[0][w]
+                uniform_word = (
+                    e == aux_words[1][w] and e == aux_words[2][w] and e == aux_words[3][w]
+                    and e == (e & 0xFF) * _REPEAT_BYTE
+                )  # fmt: skip
         if uniform_word:
             if x <= 8 * w + 6:
                 jx = (8 * w + 8 - x_first) // 2  # first block that reaches the next word
@@ -84,7 +94,10 @@ def _step_blocks(
             b = row0[x]
             if row0[x + 1] == b and row1[x + 1] == b and row2[x + 1] == b and row3[x + 1] == b:
                 no_fall = falling is None or not movers[b & 7]
-                if no_fall or (aux0[x + 1] | aux1[x + 1] | aux2[x + 1] | aux3[x + 1]) == 0:
+                no_heat = heating is None or not conducts[b & 7]
+                if no_heat and (
+                    no_fall or (aux0[x + 1] | aux1[x + 1] | aux2[x + 1] | aux3[x + 1]) == 0
+                ):
                     jx += 1
                     continue
         v[0], v[1], v[2], v[3] = row0[x], row0[x + 1], row1[x], row1[x + 1]
@@ -99,15 +112,17 @@ def _step_blocks(
             and v[6] == b
             and v[7] == b
             and not (falling is not None and movers[b & 7])  # movers may end their falls
+            and not (heating is not None and conducts[b & 7] and not _even(aux_rows, x))
         ):
             jx += 1
             continue
         h = _mix32(ky ^ jx)
         s = h & 7
         held = 0
-        if falling is not None:
+        if falling is not None or heating is not None:
             va[0], va[1], va[2], va[3] = aux0[x], aux0[x + 1], aux1[x], aux1[x + 1]
             va[4], va[5], va[6], va[7] = aux2[x], aux2[x + 1], aux3[x], aux3[x + 1]
+        if falling is not None:
             held = _age_falls(v, va, fa, fb, movers, sinks, gain)
         index = 0
         for p in range(8):
@@ -130,13 +145,16 @@ def _step_blocks(
             o7 = v[sym[(entry >> 21) & 7]]
             if falling is not None:
                 _permute_falls(fa, fb, entry, sym, scratch)
+            if falling is not None or heating is not None:
                 _permute_cells(va, entry, sym)
             # logical cell c goes to physical cell sym[c]
             v[sym[0]], v[sym[1]], v[sym[2]], v[sym[3]] = o0, o1, o2, o3
             v[sym[4]], v[sym[5]], v[sym[6]], v[sym[7]] = o4, o5, o6, o7
         if falling is not None:
             _store_falls(v, va, fa, fb, movers)
-        if reactions is not None and _react(v, va, _mix32(h ^ REACTION_SALT), reactions, falling):
+        if reactions is not None and _react(v, va, _mix32(h ^ REACTION_SALT), reactions, fresh):
+            moved = True
+        if heating is not None and _conduct(v, va, h, heat):
             moved = True
         if moved:
             row0[x], row0[x + 1], row1[x], row1[x + 1] = v[0], v[1], v[2], v[3]
@@ -144,13 +162,13 @@ def _step_blocks(
             if marks.size:  # the bricks of its cells: interior x - 1 and x
                 marks[max(x - 1, 0) >> BRICK_SHIFT] = 1
                 marks[min(x, x_last - 1) >> BRICK_SHIFT] = 1
-        if falling is not None:
+        if falling is not None or heating is not None:
             if marks.size and (
                 aux0[x] != va[0] or aux0[x + 1] != va[1] or aux1[x] != va[2]
                 or aux1[x + 1] != va[3] or aux2[x] != va[4] or aux2[x + 1] != va[5]
                 or aux3[x] != va[6] or aux3[x + 1] != va[7]
             ):  # fmt: skip
-                marks[max(x - 1, 0) >> BRICK_SHIFT] = 1  # a fall changed: its bricks stay awake
+                marks[max(x - 1, 0) >> BRICK_SHIFT] = 1  # an aux byte changed: bricks stay awake
                 marks[min(x, x_last - 1) >> BRICK_SHIFT] = 1
             aux0[x], aux0[x + 1], aux1[x], aux1[x + 1] = va[0], va[1], va[2], va[3]
             aux2[x], aux2[x + 1], aux3[x], aux3[x + 1] = va[4], va[5], va[6], va[7]
@@ -221,10 +239,11 @@ def _store_falls(v, va, fa, fb, movers):
 
 
 @numba.njit(cache=True, inline="always")
-def _react(v, va, r, reactions, falling):
+def _react(v, va, r, reactions, fresh):
     """The reaction of one block (cells ``v``, aux bytes ``va``, physical order) after its
-    move, ``r`` its reaction hash (:data:`grainfall.core.REACTION_EDGES`); whether its cells
-    changed."""
+    move, ``r`` its reaction hash (:data:`grainfall.core.REACTION_EDGES`); a product's aux
+    byte is ``fresh`` of its material (``Rules.fresh_aux``; empty: no aux bytes); whether its
+    cells changed."""
     e = (r >> 8) % _EDGES.shape[0]
     p, q = _EDGES[e, 0], _EDGES[e, 1]
     entry = np.int64(reactions[v[p] & 7, v[q] & 7])
@@ -232,14 +251,61 @@ def _react(v, va, r, reactions, falling):
         return False
     v[p] = (v[p] & TAG_MASK) | (entry & 7)
     v[q] = (v[q] & TAG_MASK) | ((entry >> 3) & 7)
-    if falling is not None:
-        va[p], va[q] = 0, 0  # a new material at rest
+    if fresh.size:
+        va[p], va[q] = fresh[v[p] & 7], fresh[v[q] & 7]  # a new material at rest
     return True
+
+
+@numba.njit(cache=True, inline="always")
+def _even(aux_rows, x):
+    """Whether the aux bytes of the block at ``x`` of a block row's 4 aux rows are equal."""
+    e = aux_rows[0][x]
+    same = aux_rows[0][x + 1] == e
+    for r in range(1, 4):
+        same = same and aux_rows[r][x] == e and aux_rows[r][x + 1] == e
+    return same
+
+
+@numba.njit(cache=True, inline="always")
+def _conduct(v, va, h, heat):
+    """Heat flow and phase changes in one block (cells ``v``, energies ``va``, physical order;
+    ``h`` its hash; ``heat``: ``Rules.heat``'s ``(fresh, conducts, conductance, temperature,
+    phase)``), as :data:`grainfall.core.HEAT_SALT` specifies; whether its cells changed."""
+    conducts, conductance, temperature, phase = heat[1], heat[2], heat[3], heat[4]
+    warm = False
+    for p in range(8):
+        warm = warm or conducts[v[p] & 7]
+    if not warm:
+        return False
+    for i in range(_EDGES.shape[0]):
+        p, q = _EDGES[i, 0], _EDGES[i, 1]
+        mp, mq = v[p] & 7, v[q] & 7
+        if not (conducts[mp] and conducts[mq]):
+            continue
+        d = np.int64(temperature[mp, va[p]]) - np.int64(temperature[mq, va[q]])
+        if abs(d) <= HEAT_DEAD:
+            continue
+        random16 = (_mix32(h ^ HEAT_SALT ^ (i >> 1)) >> (16 * (i & 1))) & 0xFFFF
+        f = (np.int64(conductance[mp, mq]) * abs(d) + random16) >> 16
+        hot, cold = (p, q) if d > 0 else (q, p)
+        f = min(f, np.int64(va[hot]), 255 - np.int64(va[cold]))
+        va[hot] = np.int64(va[hot]) - f
+        va[cold] = np.int64(va[cold]) + f
+    changed = False
+    for p in range(8):
+        m = v[p] & 7
+        if conducts[m]:
+            after = np.int64(phase[m, va[p]])
+            if (after & 7) != m:
+                v[p] = (v[p] & TAG_MASK) | (after & 7)
+                changed = True
+            va[p] = after >> 8
+    return changed
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights, offsets, falls,
-         falling, reactions):  # fmt: skip
+         falling, reactions, heating):  # fmt: skip
     """Advance the padded ``grid`` (uint8, (nz+2, ny+2, nxp)) by ``n`` steps from ``t0``,
     stepping every block.
 
@@ -266,7 +332,7 @@ def _run(grid, words, shape, jz_origin, t0, n, seed, table, symmetries, weights,
             v = np.empty(8, dtype=np.uint8)
             fall = _fall_rows(falls, z, y, _fall_scratch(falls, none))
             _step_blocks(rows, row_words, 1 - ox, 0, nbx, ky, v, table, symmetries, weights,
-                         no_marks, nx, fall, falling, reactions)  # fmt: skip
+                         no_marks, nx, fall, falling, reactions, heating)  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always")
@@ -291,19 +357,21 @@ def _scratch(n):
 @numba.njit(cache=True, inline="always")
 def _fall_rows(falls, z, y, scratch):
     """What :func:`_step_blocks` needs of momentum for the block row of padded rows ``(z,
-    y)`` to ``(z + 1, y + 1)``: ``falls`` is ``(aux, aux_words, movers, sinks, gain)``, the
-    padded aux bytes (uint8, the grid's shape, or empty without momentum) and their int64
-    view, ``Momentum.movers``, ``Momentum.sinks_into`` and ``FALL_GAIN``; ``scratch``:
+    y)`` to ``(z + 1, y + 1)``: ``falls`` is ``(aux, aux_words, movers, sinks, gain, *heat)``,
+    the padded aux bytes (uint8, the grid's shape, or empty without aux bytes) and their int64
+    view, ``Momentum.movers``, ``Momentum.sinks_into``, ``FALL_GAIN`` and the 5 tables of heat
+    (:func:`_heat_tables`; one flat tuple: a parallel loop takes no nested one); ``scratch``:
     :func:`_fall_scratch`."""
-    aux, aux_words, movers, sinks, gain = falls
+    aux, aux_words, movers, sinks, gain = falls[0], falls[1], falls[2], falls[3], falls[4]
+    heat = (falls[5], falls[6], falls[7], falls[8], falls[9])
     va, fa, fb, moved = scratch
     if aux.size == 0:
         empty, no_words = aux.ravel(), aux_words.ravel()
         no_rows = (no_words, no_words, no_words, no_words)
-        return (empty, empty, empty, empty), no_rows, va, fa, fb, moved, movers, sinks, gain
+        return (empty, empty, empty, empty), no_rows, va, fa, fb, moved, movers, sinks, gain, heat
     rows = (aux[z, y], aux[z, y + 1], aux[z + 1, y], aux[z + 1, y + 1])
     words = (aux_words[z, y], aux_words[z, y + 1], aux_words[z + 1, y], aux_words[z + 1, y + 1])
-    return rows, words, va, fa, fb, moved, movers, sinks, gain
+    return rows, words, va, fa, fb, moved, movers, sinks, gain, heat
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
@@ -322,6 +390,7 @@ def _run_sparse(
     falls,
     falling,
     reactions,
+    heating,
     quiet,
     bricks,
     n_awake,
@@ -377,7 +446,7 @@ def _run_sparse(
                 fall = _fall_rows(falls, z, y, scratch)
                 _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights,
                                  row_marks, nx, awake, row_awake, bricks_rows, fall,
-                                 falling, reactions)  # fmt: skip
+                                 falling, reactions, heating)  # fmt: skip
                 _mark_bricks(marks, row_marked, row_marks, bricks_rows)
         n_awake = 0
         changed_here = 0
@@ -397,7 +466,7 @@ def _run_sparse(
 
 @numba.njit(cache=True, inline="always")
 def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights, row_marks,
-                     nx, awake, row_awake, bricks_rows, fall, falling, reactions):  # fmt: skip
+                     nx, awake, row_awake, bricks_rows, fall, falling, reactions, heating):  # fmt: skip
     """Step the blocks of one block row that have a cell in an awake brick: runs of bricks
     along x awake in the block row's brick rows ``bricks_rows`` (``(bza, bzb, bya, byb)``;
     with ``ox = 1`` blocks straddle bricks, so a run takes one more block), or the whole row
@@ -423,7 +492,7 @@ def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights
         # one call site: the block step is inlined once into the sparse kernel, which
         # halves what a machine's first run compiles of it
         _step_blocks(rows, row_words, 1 - ox, lo, hi, ky, v, table, symmetries, weights,
-                     row_marks, nx, fall, falling, reactions)  # fmt: skip
+                     row_marks, nx, fall, falling, reactions, heating)  # fmt: skip
         bx = end
 
 
@@ -446,7 +515,7 @@ def _mark_bricks(marks, row_marked, row_marks, bricks_rows):
 def _settle_brick_row(grid, shape, bz, by, bricks, quiet, quiet_weight, falls):
     """After a step, the bricks of brick row ``(bz, by)``: a marked brick wakes, an awake one
     unmarked for ``CALM_STEPS`` steps is checked and sleeps if quiet (and, with momentum, none
-    of its movers keeps a fall). Returns ``(woken, awake)``: the bricks marked, the bricks
+    of its movers keeps a fall; with heat, no heat flows near it). Returns ``(woken, awake)``: the bricks marked, the bricks
     awake after it."""
     awake, calm, marks = bricks[0], bricks[1], bricks[2]
     woken = row_any = 0
@@ -461,6 +530,7 @@ def _settle_brick_row(grid, shape, bz, by, bricks, quiet, quiet_weight, falls):
             if calm[bz, by, bx] >= CALM_STEPS:
                 if _brick_is_quiet(grid, shape, bz, by, bx, quiet, quiet_weight) and not (
                     _brick_falls(grid, shape, bz, by, bx, falls)
+                    or _brick_warms(grid, shape, bz, by, bx, falls)
                 ):
                     awake[bz, by, bx] = 0
                 else:
@@ -511,6 +581,38 @@ def _brick_falls(grid, shape, bz, by, bx, falls):
     return False
 
 
+@numba.njit(cache=True)
+def _brick_warms(grid, shape, bz, by, bx, falls):
+    """Whether heat may flow in a block that meets brick ``(bz, by, bx)``: two touching cells
+    that hold heat, within a cell of the brick, differ by more than ``HEAT_DEAD`` (``falls``:
+    :func:`_fall_rows`; a cell's energy always lies within its material, so no phase changes
+    where no heat flows)."""
+    aux, conducts, temperature = falls[0], falls[6], falls[8]
+    if aux.size == 0 or conducts.size == 0:
+        return False
+    lo_z, lo_y, lo_x = max(bz * BRICK, 1), max(by * BRICK, 1), max(bx * BRICK, 1)
+    hi_z = min(bz * BRICK + BRICK + 1, shape[0])
+    hi_y = min(by * BRICK + BRICK + 1, shape[1])
+    hi_x = min(bx * BRICK + BRICK + 1, shape[2])
+    for z in range(lo_z, hi_z + 1):  # padded coordinates: the brick and a cell around it
+        for y in range(lo_y, hi_y + 1):
+            for x in range(lo_x, hi_x + 1):
+                m = grid[z, y, x] & 7
+                if not conducts[m]:
+                    continue
+                here = np.int64(temperature[m, aux[z, y, x]])
+                for dz, dy, dx in ((1, 0, 0), (0, 1, 0), (0, 0, 1)):
+                    z1, y1, x1 = z + dz, y + dy, x + dx
+                    if z1 > hi_z or y1 > hi_y or x1 > hi_x:
+                        continue
+                    n = grid[z1, y1, x1] & 7
+                    if conducts[n]:
+                        there = np.int64(temperature[n, aux[z1, y1, x1]])
+                        if abs(here - there) > HEAT_DEAD:
+                            return True
+    return False
+
+
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _copy_interior(grid, out):
     """``out[:] = grid[1:-1, 1:-1, 1:nx+1]``, on the worker threads that just stepped (a numpy
@@ -519,6 +621,17 @@ def _copy_interior(grid, out):
     for z in numba.prange(nz):
         for y in range(ny):
             out[z, y, :] = grid[z + 1, y + 1, 1 : nx + 1]
+
+
+def _heat_tables(rules: Rules) -> tuple:
+    """``(fresh, conducts, conductance, temperature, phase)``: ``Rules.fresh_aux`` and the
+    arrays of ``Rules.heat`` as :func:`_conduct` reads them (empty without heat)."""
+    heat = rules.heat
+    if heat is None:
+        return (rules.fresh_aux if rules.has_aux else np.zeros(0, np.uint8),
+                np.zeros(0, np.bool_), np.zeros((0, 0), np.uint32), np.zeros((0, 0), np.uint16),
+                np.zeros((0, 0), np.uint16))  # fmt: skip
+    return heat.fresh, heat.conducts, heat.conductance, heat.temperature, heat.phase
 
 
 class CpuBackend(Backend):
@@ -539,8 +652,8 @@ class CpuBackend(Backend):
         self._words = self._grid.view(np.int64)
         self._rules = rules
         self._weights = rules.weights
-        # with momentum, the aux bytes in a grid of their own, padded alike (0 outside)
-        self._aux = np.zeros(self._grid.shape if rules.momentum else (0, 0, 0), np.uint8)
+        # with aux bytes, they lie in a grid of their own, padded alike (0 outside)
+        self._aux = np.zeros(self._grid.shape if rules.has_aux else (0, 0, 0), np.uint8)
         momentum = rules.momentum or Momentum(np.zeros(8, np.bool_), np.zeros((8, 8), np.bool_))
         self._falls = (
             self._aux,
@@ -548,6 +661,7 @@ class CpuBackend(Backend):
             momentum.movers,
             momentum.sinks_into,
             FALL_GAIN,
+            *_heat_tables(rules),
         )
         self.sparse = sparse
         if sparse:
@@ -578,7 +692,8 @@ class CpuBackend(Backend):
         numba.set_num_threads(cores.share().threads())
         args = (self._grid, self._words, self._shape, self._jz_origin, t, n, seed)
         args += (self._rules.table, SYMMETRIES, self._weights, _OFFSETS, self._falls)
-        args += (1 if self._aux.size else None, self._rules.reactions)
+        args += (1 if self._rules.momentum else None, self._rules.reactions)
+        args += (1 if self._rules.heat else None,)
         if not self.sparse:
             _run(*args)
             return
@@ -641,9 +756,11 @@ class CpuBackend(Backend):
             self._wake(...)
 
     def _write(self, region, values) -> None:
-        """Write cells; a cell written anew starts with aux 0 (at rest)."""
+        """Write cells; a cell written anew gets ``Rules.fresh_aux`` of its material."""
         if self._aux.size:
-            self._interior(self._aux)[region][self._interior()[region] != values] = 0
+            anew = self._interior()[region] != values
+            fresh = self._rules.fresh_aux[np.asarray(values) & 7]
+            self._interior(self._aux)[region][anew] = np.broadcast_to(fresh, anew.shape)[anew]
         self._interior()[region] = values
 
     def get_region(self, region):

@@ -13,11 +13,11 @@ on the device too (:mod:`grainfall.backends.cuda_passes`, the twin of the wgpu b
 ``passes.wgsl``), so steady stepping moves no cells between host and device (:attr:`traffic`
 counts what does); regions (sources, the brush) copy only the layers they span.
 
-With momentum (``MaterialTable.momentum``) the device grid is ``uint16``, a cell and its aux
+With aux bytes (momentum or heat) the device grid is ``uint16``, a cell and its aux
 byte as one (as the reference keeps them), so that every kernel, the passes' included, moves
 the byte with its cell; the fall itself is the cpu backend's numba code, compiled for the
-device, and so is a table's reactions (``cpu._react``, on the wide cells: a product's aux byte
-is 0).
+device, and so are a table's reactions and heat (``cpu._react`` and ``cpu._conduct``, on the
+cells and aux bytes apart).
 
 ``backend="auto"`` prefers this backend on a machine with an NVIDIA GPU; the simulator is
 never chosen automatically.
@@ -62,29 +62,32 @@ _age_falls = cuda.jit(device=True, inline=True)(cpu._age_falls.py_func)
 _permute_falls = cuda.jit(device=True, inline=True)(cpu._permute_falls.py_func)
 _store_falls = cuda.jit(device=True, inline=True)(cpu._store_falls.py_func)
 _react = cuda.jit(device=True, inline=True)(cpu._react.py_func)
+_conduct = cuda.jit(device=True, inline=True)(cpu._conduct.py_func)
 
 
 @cuda.jit
 def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, weights, falls,
-          reactions):  # fmt: skip
+          reactions, heat):  # fmt: skip
     """One step's blocks, one per thread: ``grid`` is the padded grid (uint8, (nz+2, ny+2,
-    nx+2); with momentum uint16, each cell's aux byte high); ``weights[s, p]`` the base-radix
+    nx+2); with aux bytes uint16, each cell's aux byte high); ``weights[s, p]`` the base-radix
     weight of physical cell ``p`` under symmetry ``s``; ``falls``: ``Momentum.movers`` and
     ``Momentum.sinks_into`` as uint8 (empty without momentum) and ``FALL_GAIN``;
-    ``reactions``: ``Rules.reactions`` (empty without reactions)."""
+    ``reactions``: ``Rules.reactions`` (empty without reactions); ``heat``: the cpu backend's
+    tables of heat (``cpu._heat_tables``; empty without heat)."""
     jx, jy, jz = cuda.grid(3)
     if jx >= nbx or jy >= nby or jz >= nbz:
         return
     movers, sinks, gain = falls
     momentum = movers.size > 0
     reacting = reactions.size > 0
+    heating = heat[1].size > 0
     z, y, x = 1 - oz + 2 * jz, 1 - oy + 2 * jy, 1 - ox + 2 * jx
     v = cuda.local.array(8, dtype=np.uint16)
     for c in range(8):
         v[c] = grid[z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)]
     same = True
     for c in range(1, 8):
-        same = same and v[c] == v[0]
+        same = same and v[c] == v[0]  # with heat: one material at one temperature
     if same and not (momentum and v[0] >> 8 and movers[v[0] & 7]):  # no fall to end in it
         return
     h = _mix32(_mix32(_mix32(key ^ (jz + jz_origin)) ^ jy) ^ jx)
@@ -104,8 +107,8 @@ def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, we
     entry = np.int64(table[index])
     out = cuda.local.array(8, dtype=np.uint16)
     if entry == IDENTITY or ((h >> 8) & 0xFF) < (entry >> THRESHOLD_SHIFT):
-        entry = IDENTITY  # nothing moves (but falls may change, and cells react)
-        if not (momentum or reacting):
+        entry = IDENTITY  # nothing moves (but falls may change, cells react, heat flows)
+        if not (momentum or reacting or heating):
             return
     for c in range(8):
         # logical cell c (physical symmetries[s, c]) receives logical cell src(c)
@@ -118,8 +121,16 @@ def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, we
         _store_falls(cells, va, fa, fb, movers)
         for p in range(8):
             out[p] = cells[p] | (np.uint16(va[p]) << 8)
-    if reacting:  # on the wide cells: a product's tags kept, its aux byte 0
-        _react(out, va, _mix32(h ^ REACTION_SALT), reactions, 1)
+    if heating:  # the cells and their energies apart, as the cpu backend keeps them
+        for p in range(8):
+            cells[p], va[p] = out[p] & 0xFF, out[p] >> 8
+        if reacting:
+            _react(cells, va, _mix32(h ^ REACTION_SALT), reactions, heat[0])
+        _conduct(cells, va, h, heat)
+        for p in range(8):
+            out[p] = cells[p] | (np.uint16(va[p]) << 8)
+    elif reacting:  # on the wide cells: a product's tags kept, its aux byte 0 (at rest)
+        _react(out, va, _mix32(h ^ REACTION_SALT), reactions, heat[0])
     for c in range(8):
         grid[z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)] = out[c]
 
@@ -155,8 +166,8 @@ class CudaBackend(LayeredBackend):
         nz, ny, nx = cells.shape
         self._shape = (nz, ny, nx)
         self._padded = (nz + 2, ny + 2, nx + 2)
-        # with momentum a cell and its aux byte as one uint16 (the aux byte high)
-        self._dtype = np.uint16 if rules.momentum else np.uint8
+        # with aux bytes a cell and its byte as one uint16 (the aux byte high)
+        self._dtype = np.uint16 if rules.has_aux else np.uint8
         self._grid = cuda.device_array(self._padded, dtype=self._dtype)
         self._filled = False  # until set_cells
         momentum = rules.momentum
@@ -171,6 +182,7 @@ class CudaBackend(LayeredBackend):
         self._table = cuda.to_device(rules.table)
         reactions = rules.reactions if rules.reactions is not None else np.zeros((0, 0), np.uint32)
         self._reactions = cuda.to_device(reactions)
+        self._heat = tuple(cuda.to_device(a) for a in cpu._heat_tables(rules))
         self._symmetries = cuda.to_device(SYMMETRIES)
         self._weights = cuda.to_device(rules.weights)
         #: Why the passes run on the host (None: they run on the device).
@@ -192,6 +204,7 @@ class CudaBackend(LayeredBackend):
                 self._grid, counts[2], counts[1], counts[0], self._jz_origin, oz, oy, ox,
                 step_key(i, seed),
                 self._table, self._symmetries, self._weights, self._falls, self._reactions,
+                self._heat,
             )  # fmt: skip
         cuda.synchronize()
 
@@ -225,9 +238,9 @@ class CudaBackend(LayeredBackend):
         padded = np.full(self._padded, SOLID_ID, dtype=self._dtype)
         nz, ny, nx = self._shape
         interior = (slice(1, nz + 1), slice(1, ny + 1), slice(1, nx + 1))
-        if self._dtype == np.uint16 and self._filled:  # a cell written unchanged keeps its
-            old = self._read_layers(0, nz)  # aux byte, one written anew starts at rest
-            cells = np.where((old & 0xFF) == cells, old, cells)
+        if self._dtype == np.uint16:  # a cell written unchanged keeps its aux byte
+            old = self._read_layers(0, nz) if self._filled else np.zeros_like(padded[interior])
+            cells = self._rules.fresh_state(old, cells)
         padded[interior] = cells
         self._grid.copy_to_device(padded)
         self._filled = True

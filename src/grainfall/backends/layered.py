@@ -95,8 +95,15 @@ class LayeredBackend(Backend):
 
     def set_region(self, region, values, layers: np.ndarray | None = None):
         """(``layers``: the layers the region spans as they are now, where the caller holds
-        them.) A cell written anew starts with aux 0; one written unchanged keeps its byte."""
-        self._put(region, lambda old: np.where((old & 0xFF) == values, old, values), layers)
+        them.) A cell written anew gets ``Rules.fresh_aux``; one written unchanged keeps its
+        byte."""
+
+        def written(old):
+            if old.dtype == np.uint16:
+                return self._rules.fresh_state(old, np.asarray(values))
+            return np.broadcast_to(values, old.shape)
+
+        self._put(region, written, layers)
         self._note_written(np.asarray(values), whole=False)
 
     def get_state(self, region):

@@ -46,6 +46,10 @@ own and looks at one pair of its cells that touch by a face: where they are the 
 a reaction and the hash passes its threshold, they become its products
 (:data:`~grainfall.core.REACTION_EDGES` says how, bit for bit).
 
+With heat (``MaterialTable.has_heat``), each cell's aux byte holds its energy, and each block
+then lets heat flow between its touching cells and its cells change phase
+(:data:`~grainfall.core.HEAT_SALT` says how, bit for bit; ``Rules.heat`` holds the tables).
+
 The levelling pass gives liquids hydrostatics, which no rule inside a 2x2x2 block can: a
 column released in a tank spreads to a level surface, and water in a U-tube stands at one
 height on both sides. For each fluid of ``rules.levelling`` in turn (by id), on the grid as the
@@ -84,6 +88,8 @@ from scipy import ndimage
 from ..core import (
     FALL_AGE_MAX,
     FALL_GAIN,
+    HEAT_DEAD,
+    HEAT_SALT,
     INVERSE_SYMMETRIES,
     MATERIAL_MASK,
     PERM_MASK,
@@ -108,7 +114,7 @@ from ..core import (
     split,
     widen,
 )
-from ..rules import Levelling, Rules
+from ..rules import Heat, Levelling, Rules
 from . import sliding
 from .base import Backend, block_layer_origin
 
@@ -121,7 +127,7 @@ _FACES = ndimage.generate_binary_structure(3, 1)  # 6-connectivity
 
 
 def step(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
-    """Step ``t`` of ``cells`` (``uint8``, ``(nz, ny, nx)``; with momentum, ``uint16`` from
+    """Step ``t`` of ``cells`` (``uint8``, ``(nz, ny, nx)``; with aux bytes, ``uint16`` from
     :func:`~grainfall.core.widen`); returns a new array."""
     cells = block_step(cells, rules, t, seed)
     return passes(cells, rules, t, seed) if levels_after(t) else cells
@@ -164,7 +170,9 @@ def block_step(
         logical = (logical & 0xFF) | (falls << 8).astype(np.uint16)
     physical = np.take_along_axis(logical, INVERSE_SYMMETRIES[symmetry], axis=1)
     if rules.reactions is not None:
-        _react(physical, h, rules.reactions)
+        _react(physical, h, rules.reactions, rules.fresh_aux)
+    if rules.heat is not None:
+        _conduct(physical, h, rules.heat)
 
     out = physical.reshape(bz, by, bx, 2, 2, 2).transpose(0, 3, 1, 4, 2, 5)
     out = out.reshape(padded.shape)
@@ -196,20 +204,50 @@ def _fall(logical, material, rules: Rules):
     return age, balance, held
 
 
-def _react(physical: np.ndarray, h: np.ndarray, reactions: np.ndarray) -> None:
+def _react(physical: np.ndarray, h: np.ndarray, reactions: np.ndarray, fresh: np.ndarray) -> None:
     """The reactions of blocks of ``physical`` cells (``(blocks, 8)``, ``uint8``, or
     ``uint16`` with aux bytes high) of hashes ``h`` (``uint32``, ``(blocks,)``), in place
-    (:data:`~grainfall.core.REACTION_EDGES`)."""
+    (:data:`~grainfall.core.REACTION_EDGES`); a product's aux byte is ``fresh`` of its
+    material (``Rules.fresh_aux``)."""
     r = mix32(h ^ np.uint32(REACTION_SALT))
     edge = _EDGES[(r >> 8) % len(_EDGES)]
     rows = np.arange(len(physical))
     p, q = physical[rows, edge[:, 0]], physical[rows, edge[:, 1]]
     entry = reactions[p & MATERIAL_MASK, q & MATERIAL_MASK]
     fires = ((entry & REACTS) != 0) & ((r & 0xFF) >= ((entry >> 8) & 0xFF))
-    # a product keeps its cell's tags, and its aux byte is 0 (TAG_MASK clears it)
+    # a product keeps its cell's tags, and its aux byte is fresh (TAG_MASK clears the old)
     products = (entry & MATERIAL_MASK, (entry >> 3) & MATERIAL_MASK)
     for cells, column, product in zip((p, q), edge.T, products, strict=True):
-        physical[rows[fires], column[fires]] = (cells[fires] & TAG_MASK) | product[fires]
+        made = product[fires]
+        state = (cells[fires] & TAG_MASK) | made
+        if physical.dtype == np.uint16:
+            state = state | fresh[made].astype(np.uint16) << 8
+        physical[rows[fires], column[fires]] = state
+
+
+def _conduct(physical: np.ndarray, h: np.ndarray, heat: Heat) -> None:
+    """Heat flow and phase changes in blocks of ``physical`` cells (``uint16``, ``(blocks,
+    8)``, each cell's energy in its high byte) of hashes ``h`` (``uint32``, ``(blocks,)``),
+    in place (:data:`~grainfall.core.HEAT_SALT`)."""
+    words = [mix32(h ^ np.uint32(HEAT_SALT ^ j)).astype(np.int64) for j in range(6)]
+    m = (physical & MATERIAL_MASK).astype(np.int64)
+    e = (physical >> 8).astype(np.int64)
+    warm = heat.conducts[m]
+    for i, (p, q) in enumerate(REACTION_EDGES):
+        random16 = (words[i >> 1] >> (16 * (i & 1))) & 0xFFFF
+        mp, mq = m[:, p], m[:, q]
+        d = heat.temperature[mp, e[:, p]].astype(np.int64) - heat.temperature[mq, e[:, q]]
+        f = (heat.conductance[mp, mq].astype(np.int64) * np.abs(d) + random16) >> 16
+        hot_p = d > 0
+        hot, cold = np.where(hot_p, e[:, p], e[:, q]), np.where(hot_p, e[:, q], e[:, p])
+        f = np.minimum(f, np.minimum(hot, 255 - cold))
+        f = np.where(warm[:, p] & warm[:, q] & (np.abs(d) > HEAT_DEAD), f, 0)
+        flow = np.where(hot_p, f, -f)  # from p to q
+        e[:, p] -= flow
+        e[:, q] += flow
+    after = heat.phase[m, e].astype(np.uint16)
+    changed = (physical & TAG_MASK) | (after & MATERIAL_MASK) | (after >> 8) << 8
+    physical[:] = np.where(warm, changed, physical)
 
 
 def passes(cells: np.ndarray, rules: Rules, t: int, seed: int) -> np.ndarray:
@@ -316,8 +354,8 @@ class ReferenceBackend(Backend):
     ) -> None:
         self._jz_origin = block_layer_origin(z_origin)
         self._rules = rules
-        # with momentum, each cell and its aux byte as one uint16 (widen): moves carry both
-        self._cells = np.zeros(cells.shape, np.uint16 if rules.momentum else np.uint8)
+        # with aux bytes, each cell and its byte as one uint16 (widen): moves carry both
+        self._cells = np.zeros(cells.shape, np.uint16 if rules.has_aux else np.uint8)
         self.set_cells(cells)
 
     def run_blocks(self, t: int, n: int, seed: int) -> None:
@@ -335,12 +373,12 @@ class ReferenceBackend(Backend):
         self._note_written(cells, whole=True)
 
     def get_aux(self) -> np.ndarray:
-        if self._rules.momentum is None:
+        if not self._rules.has_aux:
             return super().get_aux()
         return split(self._cells)[1]
 
     def set_aux(self, aux: np.ndarray) -> None:
-        if self._rules.momentum is None:
+        if not self._rules.has_aux:
             super().set_aux(aux)
         self._cells = widen(self.get_cells(), aux)
 
@@ -348,10 +386,11 @@ class ReferenceBackend(Backend):
         return cells_of(self._cells[region])
 
     def set_region(self, region, values):
-        # a cell written anew starts with aux 0 (at rest); one written unchanged keeps it
         old = self._cells[region]
-        kept = np.where((old & 0xFF) == values, old, 0)
-        self._cells[region] = (kept & ~np.uint16(0xFF)) | values
+        if old.dtype == np.uint16:
+            self._cells[region] = self._rules.fresh_state(old, values)
+        else:
+            self._cells[region] = values
         self._note_written(np.asarray(values), whole=False)
 
     def get_state(self, region):

@@ -514,10 +514,10 @@ class WgpuBackend(LayeredBackend):
         nz, ny, nx = self._shape
         padded = np.full(self._padded, SOLID_ID, dtype=np.uint8)
         padded[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = cells
-        if self._aux_at:  # a cell written unchanged keeps its aux byte, one written anew is 0
+        if self._aux_at:  # a cell written unchanged keeps its aux byte, one anew is fresh
             old = self._read_layers(0, nz)
             aux = np.zeros(self._padded, dtype=np.uint8)
-            aux[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = np.where((old & 0xFF) == cells, old >> 8, 0)
+            aux[1 : nz + 1, 1 : ny + 1, 1 : nx + 1] = self._rules.fresh_state(old, cells) >> 8
             self._write_padded(aux, 0, aux=True)
         self._write_padded(padded, 0)
         self._note_written(cells, whole=True)
