@@ -29,13 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, backends, distributed, recording, scenes
+from . import __version__, backends, distributed, recording, rules, scenes
 from .backends.cores import fixed_threads
 from .core import MAX_STEP
 from .errors import GrainfallError, InputError
 from .files import write_atomic
 from .io import runs
 from .io.runs import open_run
+from .materials import MaterialTable
 from .scenes import Scene, SceneError
 from .simulation import counts
 
@@ -322,6 +323,10 @@ def add_picture_options(parser: argparse.ArgumentParser) -> None:
         "--speed", action="store_true",
         help="colour cells by how fast they fall, to red at one cell per step (momentum)",
     )  # fmt: skip
+    parser.add_argument(
+        "--temperature", action="store_true",
+        help="colour cells by temperature, blue at -40 C to red at 240 C (heat)",
+    )  # fmt: skip
 
 
 def check_picture_options(args: argparse.Namespace) -> None:
@@ -334,16 +339,25 @@ def check_picture_options(args: argparse.Namespace) -> None:
         raise InputError(f"--video {args.video}: the file name must end in .mp4")
     for flag in ("png", "video"):
         check_output_folder(f"--{flag}", getattr(args, flag))
-    if args.speed and not (args.png or args.video):
-        raise InputError("--speed colours the pictures: give --png FILE and/or --video FILE.mp4")
+    for flag in ("speed", "temperature"):
+        if getattr(args, flag) and not (args.png or args.video):
+            raise InputError(
+                f"--{flag} colours the pictures: give --png FILE and/or --video FILE.mp4"
+            )
+    if args.speed and args.temperature:
+        raise InputError("--speed and --temperature: a picture is coloured by one of them")
     args.camera = Camera(args.azimuth, args.elevation, args.distance, args.fov)
 
 
-def check_speeds(args: argparse.Namespace, has_aux: bool, what: str) -> None:
-    """Refuse --speed, before any work, for a run (``what``) whose table keeps no speeds."""
-    if args.speed and not has_aux:
+def check_speeds(args: argparse.Namespace, table: MaterialTable, what: str) -> None:
+    """Refuse --speed or --temperature, before any work, for a run or scene (``what``) whose
+    table keeps no speeds or no temperatures."""
+    if args.speed and not table.momentum:
         raise InputError(f"--speed: {what} keeps no speeds (its table has no momentum: run "
                          "the scene with --momentum)")  # fmt: skip
+    if args.temperature and not table.has_heat:
+        raise InputError(f"--temperature: {what} keeps no temperatures (no material of its "
+                         "table has a conductivity)")  # fmt: skip
 
 
 def check_output_folder(flag: str, path: Path | None) -> None:
@@ -374,11 +388,13 @@ def write_pictures(
         return
     run = open_run(run_path)
     size = (args.width, args.height)
-    check_speeds(args, run.has_aux, str(run.path))
+    check_speeds(args, run.materials, str(run.path))
+    heat = rules.compile(run.materials).heat if args.temperature else None
 
     def picture(k: int) -> np.ndarray:
         speed = run.aux(k) if args.speed else None
-        return render.image(run.frame(k), run.materials, args.camera, size, speed)
+        degrees = heat.degrees(run.frame(k), run.aux(k)) if heat is not None else None
+        return render.image(run.frame(k), run.materials, args.camera, size, speed, degrees)
 
     if args.png:
         pixels = np.concatenate([picture(k) for k in frames], axis=1)
@@ -408,6 +424,11 @@ def resolve_scene(name: str, size: int | None, momentum: bool = False) -> Scene:
         scene = Scene.load(path)
     else:
         scene = scenes.builtin(name, size)
+    if momentum and scene.materials.has_heat:
+        raise InputError(
+            f"--momentum: scene {scene.name} has heat, and a material table has momentum or "
+            "heat, not both (a cell's one aux byte holds its fall or its energy)"
+        )
     if momentum:
         scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
     return scene
@@ -443,7 +464,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if args.seed is not None:
                 raise InputError("--resume keeps the run's own seed: --seed does not apply")
             run = open_run(args.resume)
-            check_speeds(args, run.has_aux, str(run.path))
+            check_speeds(args, run.materials, str(run.path))
             k = runs.resume_point(run, args.from_frame)  # a frame that cannot be read: refused
             total = args.steps or run.attrs["steps"]
             say(f"resuming {run.path} at step {run.steps[k]} of {total}{_on(comm)}")
@@ -455,7 +476,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if args.from_frame is not None:
                 raise InputError("--from-frame applies to --resume")
             scene = resolve_scene(args.scene, args.size, args.momentum)
-            check_speeds(args, scene.materials.has_aux, f"scene {scene.name}")
+            check_speeds(args, scene.materials, f"scene {scene.name}")
             out = args.out or fresh_run_path(scene.name)
             check_output_folder("--out", out)
             backend = backends.resolve(args.backend).name
@@ -649,10 +670,14 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"run        {run.path}")
     print(f"scene      {a.get('scene_name', '?')}, {nx}x{ny}x{nz} cells")
     momentum = ", with momentum (aux bytes saved)" if run.materials.momentum else ""
+    momentum += ", with heat (energies saved)" if run.materials.has_heat else ""
     print(f"materials  {', '.join(run.materials.names)}{momentum}")
     if run.materials.reactions:
         said = (f"{r} ({r.probability:g})" for r in run.materials.reactions)
         print(f"reactions  {', '.join(said)}")
+    if run.materials.phase_changes:
+        said = (f"{c} at {c.temperature:g} C" for c in run.materials.phase_changes)
+        print(f"phases     {', '.join(said)}")
     print(f"seed       {a['seed']}, backend {a['backend']}, grainfall {a.get('version', '?')}")
     if run.steps:
         done = "complete" if run.steps[-1] >= a["steps"] else "stopped early"

@@ -504,10 +504,10 @@ class MaterialTable:
                     f"{below.temperature:g} to {above.temperature:g} degrees"
                 )
             if m.has_heat and not lo <= heat_units(m.temperature) <= hi:
+                low, high = (TEMPERATURE_ZERO + u * DEGREES_PER_UNIT for u in (lo, hi))
                 raise ValueError(
                     f"material {m.name!r}: temperature {m.temperature:g} lies outside the "
-                    f"range its phase changes leave it ({TEMPERATURE_ZERO + lo * DEGREES_PER_UNIT:g}"
-                    f"..{TEMPERATURE_ZERO + hi * DEGREES_PER_UNIT:g} degrees)"
+                    f"range its phase changes leave it ({low:g}..{high:g} degrees)"
                 )
         return changes
 
@@ -675,18 +675,22 @@ QUENCH = Reaction(("lava", "water"), ("stone", "steam"))
 CRUST = Reaction(("lava", "void"), ("stone", "void"), probability=0.05)
 
 
-#: Frozen water: a solid that melts at 0 degrees (:data:`MELTING`), for tables whose water
-#: has heat (a conductivity, and a heat capacity of 2 beside ice's 1).
-ICE = Material(
-    "ice", Kind.SOLID, 917.0, (200, 230, 255, 220), conductivity=0.5, temperature=-20.0
-)
-#: Ice melts to water (with heat) at 0 degrees, taking 20 energy units a cell.
-MELTING = PhaseChange("ice", "water", 0.0, 20)
-#: Water (with heat) boils to steam (with heat) at 100 degrees, taking 40 energy units a cell.
-BOILING = PhaseChange("water", "steam", 100.0, 40)
-#: A solid held at 300 degrees: a hot plate.
+#: Water with heat: it conducts, and takes twice the energy of ice to warm by a degree.
+THERMAL_WATER = dataclasses.replace(WATER, conductivity=0.2, heat_capacity=2)
+#: Steam with heat, at 100 degrees when it boils off (:data:`BOILING`).
+THERMAL_STEAM = dataclasses.replace(STEAM, conductivity=0.5, heat_capacity=2, temperature=100.0)
+#: Frozen water: a solid that melts at 0 degrees (:data:`MELTING`) to :data:`THERMAL_WATER`.
+ICE = Material("ice", Kind.SOLID, 917.0, (200, 230, 255, 220), conductivity=0.5, temperature=-20.0)
+#: Ice melts to water (with heat) at 0 degrees, taking 40 energy units a cell: the energy that
+#: warms a cell of ice by 160 degrees, as with real ice (334 kJ/kg over 2.1 kJ/kg/K).
+MELTING = PhaseChange("ice", "water", 0.0, 40)
+#: Water (with heat) boils to steam (with heat) at 100 degrees, taking 90 energy units a cell:
+#: the energy that warms a cell of water by 180 degrees, a third of water's real latent heat
+#: (a cell's byte cannot hold more beside its range of temperature).
+BOILING = PhaseChange("water", "steam", 100.0, 90)
+#: A solid held at 200 degrees: a hot plate.
 HOT_PLATE = Material(
-    "hot plate", Kind.SOLID, 7800.0, (200, 60, 30, 255), conductivity=1.0, temperature=300.0,
+    "hot plate", Kind.SOLID, 7800.0, (200, 60, 30, 255), conductivity=1.0, temperature=200.0,
     fixed_temperature=True,
 )  # fmt: skip
 #: A solid held at 0 degrees: a cold plate, a lid that steam condenses on.

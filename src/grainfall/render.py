@@ -11,7 +11,7 @@ materials stop it and are lit by a directional light with a shadow ray and an am
 translucent ones (colour alpha below 255: water, gas) tint what lies behind them; the floor
 below the grid takes shadows too. A cell's colour is looked up by its whole byte (a palette of
 256: the material in the low 3 bits), so that the same kernel draws a cell's material or, with
-momentum, its speed (:func:`image`'s ``speed``).
+momentum, its speed (:func:`image`'s ``speed``), or with heat its temperature.
 """
 
 from __future__ import annotations
@@ -37,6 +37,11 @@ _SKY_BOTTOM = np.array([0.95, 0.96, 0.97])
 FAST = (0.93, 0.16, 0.10)
 #: Speeds are drawn in this many shades (the high 5 bits of a cell's palette index).
 _SHADES = 32
+#: Temperatures are drawn from :data:`COLD` at the first of these (degrees Celsius) through
+#: :data:`MILD` at the second to :data:`HOT` at the third, in 32 shades, over a quarter of
+#: the material's own colour.
+TEMPERATURE_SCALE = (-40.0, 20.0, 240.0)
+COLD, MILD, HOT = (0.15, 0.35, 0.95), (0.92, 0.92, 0.88), (0.95, 0.20, 0.05)
 
 
 @dataclass(frozen=True)
@@ -95,6 +100,7 @@ def image(
     camera: Camera | None = None,
     size: tuple[int, int] = (640, 480),
     speed: np.ndarray | None = None,
+    temperature: np.ndarray | None = None,
 ) -> np.ndarray:
     """Render ``cells`` (``uint8``, ``(nz, ny, nx)``): an ``(H, W, 3)`` uint8 image of ``size``
     ``(W, H)``, each material in its colour.
@@ -102,6 +108,9 @@ def image(
     ``speed``: the cells' aux bytes (a table with momentum: ``Simulation.aux``, ``Run.aux``;
     ``uint8``, the cells' shape); each cell is then drawn by its fall's speed, from its
     material's colour at rest to :data:`FAST` at one cell per step (in 32 shades).
+    ``temperature``: the cells' temperatures in degrees Celsius (a table with heat:
+    ``Simulation.temperature``, ``Heat.degrees``; ``float``, the cells' shape, NaN where a cell
+    has none); each cell that has one is then drawn by it (:data:`TEMPERATURE_SCALE`).
     """
     table = default() if materials is None else materials
     camera = Camera() if camera is None else camera
@@ -116,6 +125,18 @@ def image(
             f"speed must be the cells' aux bytes, uint8 of shape {cells.shape}, got "
             f"{getattr(speed, 'dtype', type(speed).__name__)} {getattr(speed, 'shape', '')}"
         )
+    if temperature is not None and not (
+        isinstance(temperature, np.ndarray)
+        and temperature.dtype.kind == "f"
+        and temperature.shape == cells.shape
+    ):
+        raise InputError(
+            f"temperature must be the cells' degrees, floats of shape {cells.shape}, got "
+            f"{getattr(temperature, 'dtype', type(temperature).__name__)} "
+            f"{getattr(temperature, 'shape', '')}"
+        )
+    if speed is not None and temperature is not None:
+        raise InputError("a picture is coloured by speed or by temperature, not both")
     colours = np.zeros((8, 4), dtype=np.float64)
     for i, m in enumerate(table):
         colours[i] = np.array(m.color, float) / 255.0
@@ -127,6 +148,19 @@ def image(
         age, _ = fall_state(speed.astype(np.int64))
         shades = (age * (_SHADES - 1) + FALL_AGE_MAX // 2) // FALL_AGE_MAX
         cells = ((cells & MATERIAL_MASK) | (shades << 3)).astype(np.uint8)
+    if temperature is not None:
+        heated = np.array([m.has_heat for m in table] + [False] * (8 - len(table)))
+        scale = _temperature_colours()
+        own = rgba[:, :3].copy()
+        rgba[:, :3] = np.where(heated[np.arange(256) & MATERIAL_MASK, None],
+                               0.25 * own + 0.75 * scale[np.arange(256) >> 3], own)  # fmt: skip
+        # a translucent material (water, steam) shows its temperature more opaque
+        opaque = heated[np.arange(256) & MATERIAL_MASK] & (np.arange(256) & MATERIAL_MASK != 0)
+        rgba[:, 3] = np.where(opaque, np.maximum(rgba[:, 3], 0.75), rgba[:, 3])
+        cold, _, hot = TEMPERATURE_SCALE
+        level = np.clip((np.nan_to_num(temperature, nan=cold) - cold) / (hot - cold), 0, 1)
+        shades = np.round(level * (_SHADES - 1)).astype(np.uint8)
+        cells = ((cells & MATERIAL_MASK) | (shades << 3)).astype(np.uint8)
     eye, forward, right, up = camera.frame(cells.shape, width / height)
     bricks = occupied_bricks(cells)
     out = np.empty((height, width, 3), dtype=np.uint8)
@@ -134,6 +168,17 @@ def image(
     _render(cells, bricks, rgba, eye, forward, right, up, tan_half, _LIGHT, _SKY_TOP,
             _SKY_BOTTOM, out)  # fmt: skip
     return out
+
+
+def _temperature_colours() -> np.ndarray:
+    """The colour of each of the 32 shades of temperature: ``float64``, ``(32, 3)``."""
+    cold, mild, hot = TEMPERATURE_SCALE
+    degrees = cold + (hot - cold) * np.arange(_SHADES) / (_SHADES - 1)
+    below = np.clip((degrees - cold) / (mild - cold), 0, 1)[:, None]
+    above = np.clip((degrees - mild) / (hot - mild), 0, 1)[:, None]
+    warm = np.array(MILD) + above * (np.array(HOT) - np.array(MILD))
+    return np.where(degrees[:, None] <= mild, np.array(COLD) + below * (np.array(MILD) -
+                    np.array(COLD)), warm)  # fmt: skip
 
 
 def occupied_bricks(cells: np.ndarray) -> np.ndarray:

@@ -466,7 +466,8 @@ def _run_sparse(
 
 @numba.njit(cache=True, inline="always")
 def _step_awake_runs(rows, row_words, ox, nbx, ky, v, table, symmetries, weights, row_marks,
-                     nx, awake, row_awake, bricks_rows, fall, falling, reactions, heating):  # fmt: skip
+                     nx, awake, row_awake, bricks_rows, fall, falling, reactions,
+                     heating):  # fmt: skip
     """Step the blocks of one block row that have a cell in an awake brick: runs of bricks
     along x awake in the block row's brick rows ``bricks_rows`` (``(bza, bzb, bya, byb)``;
     with ``ox = 1`` blocks straddle bricks, so a run takes one more block), or the whole row
@@ -515,8 +516,8 @@ def _mark_bricks(marks, row_marked, row_marks, bricks_rows):
 def _settle_brick_row(grid, shape, bz, by, bricks, quiet, quiet_weight, falls):
     """After a step, the bricks of brick row ``(bz, by)``: a marked brick wakes, an awake one
     unmarked for ``CALM_STEPS`` steps is checked and sleeps if quiet (and, with momentum, none
-    of its movers keeps a fall; with heat, no heat flows near it). Returns ``(woken, awake)``: the bricks marked, the bricks
-    awake after it."""
+    of its movers keeps a fall; with heat, no heat flows near it). Returns ``(woken, awake)``:
+    the bricks marked, the bricks awake after it."""
     awake, calm, marks = bricks[0], bricks[1], bricks[2]
     woken = row_any = 0
     for bx in range(awake.shape[2]):

@@ -18,11 +18,13 @@
 // `finish` sizes the next step's dispatches (a workgroup per entry), so a settled grid
 // dispatches nothing.
 //
-// With momentum (G.aux_at > 0) each cell's aux byte lies in the same buffer from word
-// G.aux_at, laid out as the cells; a block step falls first (`age_falls`, the reference's
-// _fall), moves the bytes with their cells, and a brick whose movers keep a fall stays awake.
-// The block steps' pipeline sets WITH_AUX then, so that without momentum the compiler drops
-// the fall's code (a grid without momentum steps as fast as before there was any).
+// With aux bytes (momentum or heat: G.aux_at > 0) each cell's aux byte lies in the same
+// buffer from word G.aux_at, laid out as the cells, and a block step moves the bytes with
+// their cells (the pipeline sets WITH_AUX). With momentum (WITH_FALLS) a block step falls
+// first (`age_falls`, the reference's _fall), and a brick whose movers keep a fall stays
+// awake; without it the compiler drops the fall's code (a grid without momentum steps as fast
+// as before there was any). With heat (WITH_HEAT; consts from CONSTS_HEAT) a block step ends
+// with `conduct`, the reference's _conduct, and a brick near a flow of heat stays awake.
 // With reactions (consts from CONSTS_REACTIONS) the pipeline sets WITH_REACTIONS: after its
 // move a block looks at one pair of its touching cells, which may turn into a reaction's
 // products (the reference's _react).
@@ -45,7 +47,9 @@
 @group(0) @binding(BINDING_G) var<uniform> G: Grid;
 
 override WITH_AUX: bool = false;
+override WITH_FALLS: bool = false;
 override WITH_REACTIONS: bool = false;
+override WITH_HEAT: bool = false;
 
 const NONE: u32 = 0xFFFFFFFFu;
 const REPEAT: u32 = 0x01010101u;
@@ -168,12 +172,16 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             uniform_span = uniform_span && (b[r] & 0xFFu) == (first & 0xFFu);
         }
     }
-    // a uniform span of a mover may end falls (its aux bytes decide); of anything else, not
-    let movers_span = with_aux && is_mover(first & 7u);
-    if (uniform_span && !movers_span) {
+    // a uniform span of a mover may end falls (its aux bytes decide), one that holds heat
+    // may hold it unevenly (they decide too); of anything else, not
+    let movers_span = WITH_FALLS && is_mover(first & 7u);
+    let warm_span = WITH_HEAT && conducts(first & 7u);
+    if (uniform_span && !movers_span && !warm_span) {
         return;
     }
     var any_aux = 0u;
+    let aux_first = select(0u, cells[G.aux_at + rows[0] + w], with_aux);
+    var even_aux = aux_first == (aux_first & 0xFFu) * REPEAT;  // one byte throughout
     for (var r = 0u; r < 4u; r++) {
         aux_a[r] = 0u;
         aux_b[r] = 0u;
@@ -184,8 +192,13 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             }
         }
         any_aux |= aux_a[r] | (aux_b[r] & 0xFFu);
+        even_aux = even_aux && aux_a[r] == aux_first;
+        even_aux = even_aux && (!straddles || (aux_b[r] & 0xFFu) == (aux_first & 0xFFu));
     }
-    if (uniform_span && any_aux == 0u) {  // movers at rest stay at rest
+    if (uniform_span && movers_span && any_aux == 0u) {  // movers at rest stay at rest
+        return;
+    }
+    if (uniform_span && warm_span && even_aux) {  // one temperature: no heat flows
         return;
     }
 
@@ -209,10 +222,14 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             va = block_bytes(aux_a, aux_b, b0, spill);
         }
         var same = true;
+        var same_aux = true;
         for (var c = 1u; c < 8u; c++) {
             same = same && v[c] == v[0];
+            same_aux = same_aux && va[c] == va[0];
         }
-        if (same && !(with_aux && is_mover(v[0] & 7u))) {  // movers of one kind may end falls
+        // movers of one kind may end falls, cells of one kind that hold heat differ in it
+        let warm = WITH_HEAT && conducts(v[0] & 7u) && !same_aux;
+        if (same && !(WITH_FALLS && is_mover(v[0] & 7u)) && !warm) {
             continue;
         }
         let h = mix32(key_row ^ jx);
@@ -220,13 +237,13 @@ fn step_word(w: u32, jy: u32, gz: u32) {
         var fa: array<i32, 8>;  // the cells' falls: ages and balances
         var fb: array<i32, 8>;
         var held_cells = 0u;
-        if (with_aux) {
+        if (WITH_FALLS) {
             held_cells = age_falls(v, va, &fa, &fb);
         }
         var index = 0u;
         for (var p = 0u; p < 8u; p++) {
             var m = v[p] & 7u;
-            if (with_aux && ((held_cells >> p) & 1u) != 0u) {
+            if (WITH_FALLS && ((held_cells >> p) & 1u) != 0u) {
                 m = SOLID_ID;  // the look-up sees a held cell as a solid
             }
             index += m * consts[64u + 8u * s + p];
@@ -249,6 +266,8 @@ fn step_word(w: u32, jy: u32, gz: u32) {
                 moved[into] = v[out_of];
                 if (with_aux) {
                     moved_aux[into] = va[out_of];
+                }
+                if (WITH_FALLS) {
                     moved_fa[into] = fa[out_of];
                     moved_fb[into] = fb[out_of] - i32(c < 4u && src >= 4u);  // came down: a cell spent
                 }
@@ -256,7 +275,7 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             fa = moved_fa;
             fb = moved_fb;
         }
-        if (with_aux) {
+        if (WITH_FALLS) {
             for (var p = 0u; p < 8u; p++) {
                 if (is_mover(moved[p] & 7u)) {
                     moved_aux[p] = fall_byte(fa[p], fb[p]);
@@ -275,9 +294,13 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             if (reacts) {
                 moved[p] = (moved[p] & TAG_MASK) | (product & 7u);
                 moved[q] = (moved[q] & TAG_MASK) | ((product >> 3u) & 7u);
-                moved_aux[p] = 0u;  // a new material at rest
-                moved_aux[q] = 0u;
+                moved_aux[p] = fresh_aux(moved[p] & 7u);  // a new material at rest
+                moved_aux[q] = fresh_aux(moved[q] & 7u);
             }
+        }
+        if (WITH_HEAT) {
+            let phased = conduct(&moved, &moved_aux, h);
+            reacts = reacts || phased;
         }
         if (moves || reacts) {
             let cells_put = put_block(Words(a, b), b0, spill, moved);
@@ -369,6 +392,104 @@ fn put_block(words: Words, b0: u32, spill: bool, v: array<u32, 8>) -> Words {
         }
     }
     return out;
+}
+
+fn conducts(m: u32) -> bool {
+    return ((consts[CONSTS_HEAT] >> m) & 1u) != 0u;
+}
+
+// The aux byte of a cell of material m written anew (Rules.fresh_aux).
+fn fresh_aux(m: u32) -> u32 {
+    return consts[CONSTS_HEAT + 1u + m];
+}
+
+// Entry [m, e] of a table of heat stored as half-words from consts word `at`.
+fn heat_entry(at: u32, m: u32, e: u32) -> u32 {
+    return (consts[CONSTS_HEAT + at + 128u * m + (e >> 1u)] >> (16u * (e & 1u))) & 0xFFFFu;
+}
+
+// Heat flow and phase changes in one block (cells v, energies va, physical order; h its
+// hash), as _conduct in cpu.py; whether a cell changed material.
+fn conduct(v: ptr<function, array<u32, 8>>, va: ptr<function, array<u32, 8>>, h: u32) -> bool {
+    for (var i = 0u; i < REACTION_PAIRS; i++) {
+        let p = u32(REACTION_P[i]);
+        let q = u32(REACTION_Q[i]);
+        let mp = (*v)[p] & 7u;
+        let mq = (*v)[q] & 7u;
+        if (!(conducts(mp) && conducts(mq))) {
+            continue;
+        }
+        let tp = heat_entry(HEAT_TEMPERATURE, mp, (*va)[p]);
+        let tq = heat_entry(HEAT_TEMPERATURE, mq, (*va)[q]);
+        let d = max(tp, tq) - min(tp, tq);
+        if (d <= HEAT_DEAD) {
+            continue;
+        }
+        let random16 = (mix32(h ^ HEAT_SALT ^ (i >> 1u)) >> (16u * (i & 1u))) & 0xFFFFu;
+        var f = (consts[CONSTS_HEAT + HEAT_CONDUCTANCE + 8u * mp + mq] * d + random16) >> 16u;
+        var hot = q;
+        var cold = p;
+        if (tp > tq) {
+            hot = p;
+            cold = q;
+        }
+        f = min(f, min((*va)[hot], 255u - (*va)[cold]));
+        (*va)[hot] -= f;
+        (*va)[cold] += f;
+    }
+    var changed = false;
+    for (var p = 0u; p < 8u; p++) {
+        let m = (*v)[p] & 7u;
+        if (conducts(m)) {
+            let after = heat_entry(HEAT_PHASE, m, (*va)[p]);
+            if ((after & 7u) != m) {
+                (*v)[p] = ((*v)[p] & TAG_MASK) | (after & 7u);
+                changed = true;
+            }
+            (*va)[p] = after >> 8u;
+        }
+    }
+    return changed;
+}
+
+// Whether heat may flow in a block that meets brick (bz, by, bx), as _brick_warms in cpu.py:
+// two touching cells that hold heat, within a cell of the brick, differ by more than
+// HEAT_DEAD.
+fn brick_warms(bz: u32, by: u32, bx: u32) -> bool {
+    if (G.aux_at == 0u || consts[CONSTS_HEAT] == 0u) {
+        return false;
+    }
+    let lo = vec3<u32>(max(8u * bz, 1u), max(8u * by, 1u), max(8u * bx, 1u));
+    let hi = vec3<u32>(min(8u * bz + 9u, G.nz), min(8u * by + 9u, G.ny), min(8u * bx + 9u, G.nx));
+    for (var z = lo.x; z <= hi.x; z++) {
+        for (var y = lo.y; y <= hi.y; y++) {
+            for (var x = lo.z; x <= hi.z; x++) {
+                let m = cell_at(z, y, x) & 7u;
+                if (!conducts(m)) {
+                    continue;
+                }
+                let here = heat_entry(HEAT_TEMPERATURE, m, aux_at_cell(z, y, x));
+                for (var k = 0u; k < 3u; k++) {
+                    let n = vec3<u32>(z + u32(k == 0u), y + u32(k == 1u), x + u32(k == 2u));
+                    if (any(n > hi)) {
+                        continue;
+                    }
+                    let mn = cell_at(n.x, n.y, n.z) & 7u;
+                    if (conducts(mn)) {
+                        let there = heat_entry(HEAT_TEMPERATURE, mn, aux_at_cell(n.x, n.y, n.z));
+                        if (max(here, there) - min(here, there) > HEAT_DEAD) {
+                            return true;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    return false;
+}
+
+fn aux_at_cell(z: u32, y: u32, x: u32) -> u32 {
+    return byte_of(cells[G.aux_at + padded_word(z, y, x)], x & 3u);
 }
 
 fn is_mover(m: u32) -> bool {
@@ -517,7 +638,7 @@ fn settle(@builtin(global_invocation_id) gid: vec3<u32>) {
         var calm = ((state >> CALM_SHIFT) & CALM_MASK) + 1u;
         if (calm >= CALM_STEPS) {
             calm = 0u;
-            if (brick_is_quiet(bz, by, bx) && !brick_falls(bz, by, bx)) {  // asleep
+            if (brick_is_quiet(bz, by, bx) && !brick_falls(bz, by, bx) && !brick_warms(bz, by, bx)) {  // asleep
                 state &= ~(AWAKE | (0xFFu << HOLDS_SHIFT));
                 state |= brick_holds(bz, by, bx) << HOLDS_SHIFT;
             }

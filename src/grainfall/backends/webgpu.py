@@ -16,9 +16,9 @@ which is refreshed before a step whose blocks cross the cut and copied back afte
 grid, and one whose pass buffers would not fit a binding, runs the passes on the host
 (:mod:`grainfall.backends.host_passes`) and reads the grid back for each.
 
-With momentum, each cell's aux byte lies in the same buffer after the cells, padded and packed
-alike (from word ``Grid.aux_at``), so the step and the passes move it with its cell; such a
-grid must fit one slab.
+With aux bytes (momentum or heat), each cell's aux byte lies in the same buffer after the
+cells, padded and packed alike (from word ``Grid.aux_at``), so the step and the passes move it
+with its cell; such a grid must fit one slab.
 """
 
 from __future__ import annotations
@@ -208,14 +208,14 @@ class WgpuBackend(LayeredBackend):
         limit = min(binding_limit, buffer_limit, max_binding or binding_limit)
         self.slabs = plan_slabs(self._padded[0], layer_bytes, limit // 4 * 4)
         self._layer_bytes = layer_bytes
-        #: The word of the buffer where the aux bytes begin (0: no momentum, no aux bytes).
+        #: The word of the buffer where the aux bytes begin (0: no aux bytes).
         self._aux_at = 0
-        if rules.momentum is not None:
+        if rules.has_aux:
             grid_bytes = self._padded[0] * layer_bytes
             if len(self.slabs) > 1 or 2 * grid_bytes > limit:
                 raise BackendUnavailable(
-                    f"the wgpu backend steps momentum only where the cells and their aux "
-                    f"bytes fit one storage binding ({2 * grid_bytes} bytes, over {limit})"
+                    f"the wgpu backend steps momentum and heat only where the cells and their "
+                    f"aux bytes fit one storage binding ({2 * grid_bytes} bytes, over {limit})"
                 )
             self._aux_at = grid_bytes // 4
         usage = wgpu.BufferUsage
@@ -282,7 +282,9 @@ class WgpuBackend(LayeredBackend):
                 "entry_point": "step_sparse" if self.sparse else "step",
                 "constants": {
                     "WITH_AUX": int(self._aux_at != 0),
+                    "WITH_FALLS": int(self._rules.momentum is not None),
                     "WITH_REACTIONS": int(self._rules.reactions is not None),
+                    "WITH_HEAT": int(self._rules.heat is not None),
                 },
             },
         )

@@ -150,8 +150,8 @@ def page_plan(rules, shape: tuple[int, int, int]) -> dict:
     layout = Layout(tuple(int(n) for n in shape))
     padded = padded_shape(shape)
     table, _ = passes.tables(rules)
-    # with momentum, the aux bytes after the cells in their buffer (webgpu.py)
-    aux_at = int(np.prod(padded)) // 4 if rules.momentum is not None else 0
+    # with aux bytes, they lie after the cells in their buffer (webgpu.py)
+    aux_at = int(np.prod(padded)) // 4 if rules.has_aux else 0
     return {
         "padded": list(padded),
         "pad": SOLID_ID,  # what the border around the grid holds
@@ -164,7 +164,10 @@ def page_plan(rules, shape: tuple[int, int, int]) -> dict:
         "brick_passes": {name: list(bound) for name, bound in BRICK_PASSES.items()},
         "grid": layout.grid_words(padded[2] // 4, padded[1], rules.radix, aux_at).tolist(),
         "aux_at": aux_at,
+        "momentum": rules.momentum is not None,  # step.wgsl's WITH_FALLS
         "reactions": rules.reactions is not None,  # step.wgsl's WITH_REACTIONS
+        "heat": rules.heat is not None,  # step.wgsl's WITH_HEAT
+        "fresh": [int(a) for a in rules.fresh_aux],  # a cell's aux byte when written anew
         "products": sorted(rules.products),  # materials a reaction makes: their passes run
         "bricks": layout.bricks,
         "brick_rows": layout.brick_rows,

@@ -47,8 +47,9 @@ class DistributedSimulation:
         sources: ``sources(lo, hi)`` gives the emitters and drains of those layers.
         comm: an ``mpi4py`` communicator (``MPI.COMM_WORLD`` if None).
         unit: slabs are whole multiples of this many layers (the zarr chunk depth of a run).
-        aux: with a table with aux bytes (momentum), ``aux(lo, hi)`` gives those layers' aux
-            bytes (``uint8``, as ``build`` gives the cells; None: every cell at rest).
+        aux: with a table with aux bytes (momentum or heat), ``aux(lo, hi)`` gives those
+            layers' aux bytes (``uint8``, as ``build`` gives the cells; None: every cell at
+            rest, at its material's temperature).
 
     Under ``mpirun -n 4 python -m mpi4py script.py`` (which ends every process when one
     fails), with ``script.py``::
@@ -99,7 +100,11 @@ class DistributedSimulation:
         self.backend_name = backend_class.name
         self._backend = backend_class(cells, self.rules, sparse=bool(sparse), z_origin=first)
         if aux is not None:
-            self._backend.set_aux(check_aux(aux(first, end), cells.shape, self.materials.has_aux))
+            held_aux = aux(first, end)
+            check_aux(held_aux, cells.shape, self.materials.has_aux, cells, self.rules)
+            self._backend.set_aux(held_aux)
+        elif self.rules.heat is not None:  # every cell at its material's temperature
+            self._backend.set_aux(self.rules.fresh_aux[cells & 7])
         del cells
         self.sources = tuple(
             _held(s, self.part.below)

@@ -102,6 +102,34 @@ def volcano(n: int = 64) -> Scene:
     )
 
 
+def kettle(n: int = 64) -> Scene:
+    """A pot of water on a hot plate beside a block of ice, under a cold lid.
+
+    The plate (held at 200 degrees) warms the water over it until it boils; the steam rises,
+    gives its heat to the water it passes or to the lid (held at 0 degrees), and condenses
+    to water that falls back; the water melts the ice (heat, phase changes ``MELTING`` and
+    ``BOILING``)."""
+    table = mats.MaterialTable(
+        (mats.VOID, mats.SOLID, mats.THERMAL_WATER, mats.THERMAL_STEAM, mats.ICE,
+         mats.HOT_PLATE, mats.COLD_PLATE),
+        phase_changes=(mats.MELTING, mats.BOILING),
+    )  # fmt: skip
+    ny, nz = n // 2, n // 2
+    floor = max(1, n // 32)
+    return Scene(
+        (n, ny, nz),
+        materials=table,
+        shapes=[
+            Box("hot plate", lo=(0, 0, 0), hi=(0.45 * n, ny, floor)),
+            Box("solid", lo=(0.45 * n, 0, 0), hi=(n, ny, floor)),
+            Box("water", lo=(0, 0, floor), hi=(n, ny, 0.4 * nz)),
+            Box("ice", lo=(0.65 * n, 0.25 * ny, floor), hi=(0.9 * n, 0.75 * ny, 0.65 * nz)),
+            Box("cold plate", lo=(0, 0, nz - floor), hi=(n, ny, nz)),
+        ],
+        name="kettle",
+    )
+
+
 def sandcastle(n: int = 64) -> Scene:
     """A castle of wet sand by the sea, standing as no dry sand could, drying and crumbling.
 
@@ -189,4 +217,5 @@ BUILTIN: dict[str, Callable[[int], Scene]] = {
     "silo": silo,
     "volcano": volcano,
     "sandcastle": sandcastle,
+    "kettle": kettle,
 }

@@ -19,6 +19,12 @@ A scene file::
     products = ["stone", "steam"]
     probability = 1.0              # per step a touching pair reacts with probability / 24
 
+    [[phase_changes]]              # optional: materials with heat (a conductivity) that melt,
+    low = "ice"                    # freeze, boil, condense
+    high = "water"
+    temperature = 0.0              # degrees Celsius
+    latent = 40                    # energy units
+
     [[shapes]]                     # later shapes are drawn over earlier ones
     type = "box"
     material = "sand"
@@ -218,10 +224,12 @@ class Scene:
         out: dict[str, Any] = {"grid": {"size": list(self.size)}}
         if self.materials.momentum:
             out["physics"] = {"momentum": True}
-        if self.materials.without_momentum().without_reactions() != default():
-            out["materials"] = self.materials.to_dict()["materials"]
-        if self.materials.reactions:
-            out["reactions"] = self.materials.to_dict()["reactions"]
+        table = self.materials.to_dict()
+        if MaterialTable(self.materials.materials) != default():
+            out["materials"] = table["materials"]
+        for key in ("reactions", "phase_changes"):
+            if key in table:
+                out[key] = table[key]
         out["shapes"] = [s.to_dict() for s in self.shapes]
         if self.emitters:
             out["emitters"] = [f.to_dict() for f in self.emitters]
@@ -237,7 +245,7 @@ class Scene:
         if "physics" in data:
             lines += ["", "[physics]"]
             lines += [f"{k} = {_toml_value(v)}" for k, v in data["physics"].items()]
-        for key in ("materials", "reactions", "shapes", "emitters", "drains"):
+        for key in ("materials", "reactions", "phase_changes", "shapes", "emitters", "drains"):
             for table in data.get(key, []):
                 lines += ["", f"[[{key}]]"]
                 lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
@@ -253,7 +261,8 @@ class Scene:
         base_dir = Path(base_dir)
         if not isinstance(data, Mapping):
             raise SceneError(f"{name}: expected a table at the top level")
-        sections = {"grid", "physics", "materials", "reactions", "shapes", "emitters", "drains"}
+        sections = {"grid", "physics", "materials", "reactions", "phase_changes", "shapes",
+                    "emitters", "drains"}  # fmt: skip
         unknown = sorted(set(data) - sections)
         if unknown:
             raise SceneError(f"{name}: unknown section(s) {', '.join(unknown)}")
@@ -265,10 +274,11 @@ class Scene:
             raise SceneError(f"{name}: unknown field(s) in [grid]: {', '.join(extra)}")
         size = _check_size(grid["size"], f"{name}: grid.size")
         materials = default()
-        if "materials" in data or "reactions" in data:
+        if {"materials", "reactions", "phase_changes"} & set(data):
             table = {"materials": data.get("materials", default().to_dict()["materials"])}
-            if "reactions" in data:
-                table["reactions"] = data["reactions"]
+            for key in ("reactions", "phase_changes"):
+                if key in data:
+                    table[key] = data[key]
             try:
                 materials = MaterialTable.from_dict(table)
             except (ValueError, TypeError) as exc:
@@ -282,6 +292,11 @@ class Scene:
         momentum = physics.get("momentum", False)
         if not isinstance(momentum, bool):
             raise SceneError(f"{name}: physics.momentum must be true or false, got {momentum!r}")
+        if momentum and materials.has_heat:
+            raise SceneError(
+                f"{name}: physics.momentum: a material table has momentum or heat, not both (a "
+                "cell's one aux byte holds its fall or its energy)"
+            )
         if momentum:
             materials = materials.with_momentum()
         shapes = [

@@ -88,7 +88,12 @@ export class GpuGrid {
     });
     this.stepPipeline = device.createComputePipeline({
       layout: device.createPipelineLayout({ bindGroupLayouts: [this.stepLayout] }),
-      compute: { module: step, entryPoint: "step_sparse", constants: { WITH_AUX: this.auxAt ? 1 : 0, WITH_REACTIONS: this.gpu.reactions ? 1 : 0 } },
+      compute: { module: step, entryPoint: "step_sparse", constants: {
+        WITH_AUX: this.auxAt ? 1 : 0,
+        WITH_FALLS: this.gpu.momentum ? 1 : 0,
+        WITH_REACTIONS: this.gpu.reactions ? 1 : 0,
+        WITH_HEAT: this.gpu.heat ? 1 : 0,
+      } },
     });
     // the brick passes of sparse stepping, each with the bindings it uses (webgpu_bricks.py)
     const resources = { cells: this.cells, consts: this.consts, bricks: this.bricks, quiet: this.quiet, control_out: this.control,
@@ -267,12 +272,13 @@ export class GpuGrid {
     if (!aux) this.wake(z, z + k - 1);
   }
 
-  // With momentum: the cells of layers z .. that `after` (Uint8Array, as readLayers gives
-  // them) writes anew over `before` start at rest (aux 0); the others keep their fall.
+  // With aux bytes: the cells of layers z .. that `after` (Uint8Array, as readLayers gives
+  // them) writes anew over `before` start fresh (at rest, at their material's temperature:
+  // gpu.fresh); the others keep their byte.
   async restWritten(z, before, after) {
     const [nx, ny] = this.dims;
     const aux = await this.readLayers(z, z + after.length / (nx * ny), true);
-    for (let i = 0; i < aux.length; i++) if (before[i] !== after[i]) aux[i] = 0;
+    for (let i = 0; i < aux.length; i++) if (before[i] !== after[i]) aux[i] = this.gpu.fresh[after[i] & 7];
     this.writeLayers(aux, z, true);
   }
 
@@ -293,7 +299,10 @@ export class GpuGrid {
     const solid = new Uint8Array(this.layerBytes).fill(this.gpu.pad);
     this.device.queue.writeBuffer(this.cells, 0, solid);
     this.device.queue.writeBuffer(this.cells, (this.padded[0] - 1) * this.layerBytes, solid);
-    if (this.auxAt) this.device.queue.writeBuffer(this.cells, 4 * this.auxAt, new Uint8Array(4 * this.auxAt));  // at rest
+    if (this.auxAt) {  // every cell fresh: at rest, at its material's temperature
+      this.device.queue.writeBuffer(this.cells, 4 * this.auxAt, new Uint8Array(4 * this.auxAt));
+      this.writeLayers(cells.map((c) => this.gpu.fresh[c & 7]), 0, true);
+    }
     this.writeLayers(cells, 0);
   }
 
