@@ -19,29 +19,41 @@ import statistics
 import time
 from collections.abc import Callable
 
-from grainfall import backends, scenes
+from grainfall import Simulation, backends, scenes
 from grainfall.scenes import Scene
 
 
-def steps_per_second(scene: Scene, steps: int, backend: str) -> float:
+def steps_per_second(
+    scene: Scene, steps: int, backend: str, prepare: Callable[[Simulation], None] | None = None
+) -> float:
     """Steps per second of ``scene`` from step 0 to ``steps`` (the first step, which compiles
-    kernels and makes buffers, untimed)."""
+    kernels and makes buffers, untimed); ``prepare`` changes the simulation first."""
     sim = scene.simulation(backend=backend)
+    if prepare is not None:
+        prepare(sim)
     sim.step(1)
     start = time.perf_counter()
     sim.step(steps - 1)
     return (steps - 1) / (time.perf_counter() - start)
 
 
+#: The built-in scenes whose tables may have momentum (a table has momentum or heat).
+MOMENTUM_SCENES = [n for n in scenes.BUILTIN if not scenes.builtin(n).materials.has_heat]
+
+
 def without_and_with(
-    scene_with: Callable[[bool], Scene], steps: int, backend: str, repeat: int
+    scene_with: Callable[[bool], Scene],
+    steps: int,
+    backend: str,
+    repeat: int,
+    prepare: Callable[[Simulation], None] | None = None,
 ) -> tuple[float, float]:
     """Median steps per second of ``scene_with(False)`` and ``scene_with(True)``, ``repeat``
-    runs of each, alternately."""
+    runs of each, alternately (``prepare``: as :func:`steps_per_second`'s)."""
     runs: dict[bool, list[float]] = {False: [], True: []}
     for _ in range(repeat):
         for on in (False, True):
-            runs[on].append(steps_per_second(scene_with(on), steps, backend))
+            runs[on].append(steps_per_second(scene_with(on), steps, backend, prepare))
     return statistics.median(runs[False]), statistics.median(runs[True])
 
 
@@ -70,7 +82,7 @@ def main() -> None:
     print("backend size scene        without (steps/s)  with (steps/s)  with / without")
     for backend in names:
         for n in args.sizes:
-            for name in scenes.BUILTIN:
+            for name in MOMENTUM_SCENES:
                 plain, moving = without_and_with(
                     with_momentum(name, n), args.steps, backend, args.repeat
                 )

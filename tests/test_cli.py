@@ -436,3 +436,31 @@ def test_momentum_and_size_apply_to_scenes_not_to_saved_runs(tmp_path, capsys):
             assert f"{option[0]} applies to scenes, not to saved runs" in err
             assert len(err.splitlines()) == 1
     assert not (tmp_path / "site").exists()
+
+
+def test_temperature_colours_the_pictures_of_a_run_with_heat_refused_without(tmp_path, capsys):
+    import imageio.v3 as iio
+
+    plain, warm = tmp_path / "plain.png", tmp_path / "warm.png"
+    out = tmp_path / "k.zarr"
+    args = ["run", "kettle", "--size", "16", "--steps", "40", "--every", "20", "--out", str(out)]
+    assert main([*args, "--png", str(plain)]) == 0
+    assert main(["render", str(out), "--temperature", "--png", str(warm)]) == 0
+    assert not np.array_equal(iio.imread(plain), iio.imread(warm))
+    capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "with heat (energies saved)" in said and "ice <-> water at 0 C" in said
+    refused = [
+        (["run", "pile", "--size", "16", "--temperature", "--png", str(tmp_path / "x.png"),
+          "--out", str(tmp_path / "x.zarr")], "--temperature: scene pile keeps no temperatures"),
+        (["run", "kettle", "--size", "16", "--momentum", "--out", str(tmp_path / "x.zarr")],
+         "--momentum: scene kettle has heat"),
+        (["render", str(out), "--temperature", "--speed", "--png", str(tmp_path / "x.png")],
+         "a picture is coloured by one of them"),
+    ]  # fmt: skip
+    for command, message in refused:
+        assert main(command) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "x.zarr").exists() and not (tmp_path / "x.png").exists()

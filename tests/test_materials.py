@@ -1,7 +1,9 @@
+import dataclasses
+
 import pytest
 
 from grainfall import materials
-from grainfall.materials import Kind, Material, MaterialTable, Reaction
+from grainfall.materials import Kind, Material, MaterialTable, PhaseChange, Reaction
 
 
 def test_default_table_follows_the_design():
@@ -151,3 +153,70 @@ def test_cohesion_round_trips_and_goes_with_the_angle_of_repose():
     table = materials.default().with_material(materials.WET_SAND)
     assert MaterialTable.from_dict(table.to_dict())["wet sand"].cohesion == 12
     assert table.without_repose()["wet sand"].cohesion == 0
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"conductivity": 1.5}, r"'mud': conductivity must be in \[0, 1\], got 1.5"),
+        ({"conductivity": 0.5, "heat_capacity": 5}, r"heat_capacity must be an integer in 1..4"),
+        ({"fixed_temperature": True}, r"a fixed temperature needs a conductivity above 0"),
+        (
+            {"conductivity": 0.5, "heat_capacity": 4, "temperature": 200.0},
+            r"temperature must be in -100..152 degrees Celsius for a heat capacity of 4",
+        ),
+    ],
+)
+def test_bad_heat_fields_are_refused(fields, message):
+    with pytest.raises(ValueError, match=message):
+        Material("mud", "liquid", 1200.0, **fields)
+
+
+def kettle_table() -> MaterialTable:
+    return MaterialTable(
+        (materials.VOID, materials.SOLID, materials.THERMAL_WATER, materials.THERMAL_STEAM,
+         materials.ICE),
+        phase_changes=(materials.MELTING, materials.BOILING),
+    )  # fmt: skip
+
+
+def test_phase_changes_round_trip_through_dict_and_name_what_is_wrong():
+    table = kettle_table()
+    assert table.has_heat and table.has_aux
+    assert MaterialTable.from_dict(table.to_dict()) == table
+    assert not table.without_heat().has_aux and table.without_heat().phase_changes == ()
+    bad = [
+        (PhaseChange("ice", "mud", 0.0, 10), r"ice <-> mud: unknown material 'mud'"),
+        (PhaseChange("ice", "steam", 50.0, 10), r"'ice' is the low side of both"),
+        (PhaseChange("steam", "ice", 150.0, 10), r"'steam' is the low side of both|would exist"),
+    ]
+    for change, message in bad:
+        with pytest.raises(ValueError, match=message):
+            table.with_phase_changes(change)
+    with pytest.raises(ValueError, match=r"'ice' at 0 degrees with a latent heat of 250 needs"):
+        dataclasses.replace(table, phase_changes=(PhaseChange("ice", "water", 0.0, 250),))
+    with pytest.raises(ValueError, match=r"needs a conductivity above 0"):
+        dataclasses.replace(table.with_material(materials.SAND),
+                            phase_changes=(PhaseChange("sand", "water", 0.0, 5),))  # fmt: skip
+    with pytest.raises(ValueError, match=r"latent must be an integer of energy units >= 1"):
+        PhaseChange("ice", "water", 0.0, 0)
+    with pytest.raises(ValueError, match=r"phase_changes\[0\]: missing field\(s\) latent"):
+        MaterialTable.from_dict(
+            {**table.to_dict(), "phase_changes": [{"low": "ice", "high": "water",
+                                                   "temperature": 0.0}]}
+        )  # fmt: skip
+
+
+def test_a_table_has_momentum_or_heat_and_the_boundary_has_no_heat():
+    with pytest.raises(ValueError, match=r"momentum or heat, not both"):
+        kettle_table().with_momentum()
+    warm_boundary = dataclasses.replace(materials.SOLID, conductivity=0.5)
+    with pytest.raises(ValueError, match=r"'solid' \(id 1\) is also the box's boundary"):
+        MaterialTable((materials.VOID, warm_boundary))
+    with pytest.raises(ValueError, match=r"'water': temperature 120 lies outside the range"):
+        dataclasses.replace(
+            kettle_table(),
+            materials=(*kettle_table().materials[:2],
+                       dataclasses.replace(materials.THERMAL_WATER, temperature=120.0),
+                       *kettle_table().materials[3:]),
+        )  # fmt: skip

@@ -35,6 +35,18 @@ def test_a_run_that_reacts_keeps_its_reactions_and_resumes_to_the_same_run(tmp_p
     assert not np.array_equal(a.frame(0), a.frame(-1))
 
 
+def test_a_run_with_heat_keeps_its_energies_and_resumes_to_the_same_run(tmp_path):
+    scene = scenes.builtin("kettle", 24)
+    whole = recording.record(scene, tmp_path / "whole.zarr", 240, 80, progress=False)
+    part = recording.record(scene, tmp_path / "part.zarr", 160, 80, progress=False)
+    assert open_run(part.path).materials == scene.materials
+    resumed = recording.resume(part.path, steps=240, progress=False)
+    a, b = open_run(whole.path), open_run(resumed.path)
+    assert a.has_aux and np.array_equal(a.aux(-1), b.aux(-1))
+    assert np.array_equal(a.frame(-1), b.frame(-1))
+    assert not np.array_equal(a.aux(0), a.aux(-1)), "heat flowed"
+
+
 def test_a_simulation_records_as_it_is_and_one_with_sources_is_refused(tmp_path):
     sim = Simulation(scenes.bowl(16), backend="cpu")
     sim.step(5)

@@ -115,6 +115,32 @@ def test_with_speeds_a_cell_is_drawn_by_how_fast_it_falls():
         render.image(cells, table, camera, (20, 15), speed=speeds[:3])
 
 
+def test_with_temperatures_a_cell_that_has_one_is_drawn_by_it():
+    """Ice at -40 degrees blue, at 240 red; walls (no heat) unchanged; NaN for no heat."""
+    table = materials.MaterialTable((materials.VOID, materials.SOLID, materials.ICE))
+    cells = np.zeros((24, 32, 32), np.uint8)
+    cells[:6, :, :16] = table.id("ice")
+    cells[:6, :, 16:] = table.id("solid")
+    camera = render.Camera(azimuth=0, elevation=60)
+    left, right = (slice(None), slice(0, 100)), (slice(None), slice(100, 200))
+    degrees = np.full(cells.shape, np.nan)
+    pictures = {}
+    for t in (-40.0, 240.0):
+        degrees[cells == table.id("ice")] = t
+        pictures[t] = render.image(cells, table, camera, (200, 150), temperature=degrees)
+    plain = render.image(cells, table, camera, (200, 150))
+    blue, red = (pictures[t][left].astype(int) for t in (-40.0, 240.0))
+    assert ((blue[..., 2] - blue[..., 0]) > 60).sum() > 2000, "cold: blue"
+    assert ((red[..., 0] - red[..., 2]) > 60).sum() > 2000, "hot: red"
+    assert ((blue[..., 0] - blue[..., 2]) > 60).sum() == 0
+    assert np.array_equal(pictures[240.0][right], plain[right])  # the solid half, unchanged
+    with pytest.raises(InputError, match="temperature must be the cells' degrees, floats"):
+        render.image(cells, table, camera, (20, 15), temperature=degrees[:3])
+    with pytest.raises(InputError, match="by speed or by temperature, not both"):
+        render.image(cells, table, camera, (20, 15), speed=np.zeros_like(cells),
+                     temperature=degrees)  # fmt: skip
+
+
 def test_same_input_same_image_and_the_default_camera_frames_the_grid():
     cells = scenes.bowl(24)
     a = render.image(cells, size=(100, 80))

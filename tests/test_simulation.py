@@ -105,3 +105,19 @@ def test_a_step_count_past_the_largest_counter_is_refused():
         sim.step(2)
     with pytest.raises(InputError, match="2\\*\\*62"):
         Simulation(scenes.bowl(8), t=2**63)
+
+
+def test_energies_beyond_their_material_are_refused_in_one_line():
+    table = materials.MaterialTable(
+        (materials.VOID, materials.SOLID, materials.THERMAL_WATER, materials.ICE),
+        phase_changes=(materials.MELTING,),
+    )
+    cells = np.full((4, 4, 4), table.id("ice"), np.uint8)
+    sim = Simulation(cells, table, backend="reference")
+    assert np.all(sim.aux == 20) and np.allclose(sim.temperature, -20.0)
+    aux = sim.aux
+    aux[1, 2, 3] = 200  # past ice's melting and its latent heat: water's energy
+    with pytest.raises(InputError, match=r"aux holds energy 200 at \(z, y, x\) = \(1, 2, 3\), "
+                       r"beyond what a cell of 'ice' holds"):  # fmt: skip
+        sim.aux = aux
+    assert np.all(sim.aux == 20), "the refused bytes were not written"

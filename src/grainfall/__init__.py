@@ -24,6 +24,7 @@ _NAMES = {
     "Material": "materials",
     "MaterialTable": "materials",
     "Reaction": "materials",
+    "PhaseChange": "materials",
     "Simulation": "simulation",
     "GrainfallError": "errors",
     "show": "notebook",

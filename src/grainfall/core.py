@@ -130,7 +130,7 @@ REACTS = 1 << 16
 #: e]`` in :data:`HEAT_SCALE` ths of a unit (``e / heat_capacity`` units, or a phase change's
 #: temperature while the cell takes or gives its latent heat). After its move and reactions,
 #: each block takes its 12 pairs of touching cells in the order of :data:`REACTION_EDGES`; a
-#: pair that both hold heat and differ by more than :data:`HEAT_DEAD` moves ``f = (K * |d| +
+#: pair that both hold heat and differ by at least :data:`HEAT_DEAD` moves ``f = (K * |d| +
 #: u) >> 16`` units from the warmer to the cooler (``d`` the difference, ``K`` =
 #: ``Heat.conductance`` of their materials, ``u`` 16 random bits: bits ``16 (i & 1)`` on of
 #: ``mix32(h ^ HEAT_SALT ^ (i >> 1))`` for pair ``i``, ``h`` the block's hash; ``f`` at most
@@ -139,8 +139,10 @@ REACTS = 1 << 16
 #: or the material of a phase change that its energy passed, with the energy it brings.
 HEAT_SALT = 0x510E527F
 HEAT_SCALE = 12  # divisible by every heat capacity, 1..4: temperatures are exact integers
-#: Touching cells whose temperatures differ by at most this (a unit) exchange nothing, so a
-#: body of one temperature give or take a unit is at rest (and may sleep).
+#: Touching cells whose temperatures differ by less than this (a unit) exchange nothing: a
+#: body of a heat capacity above 1 whose energies differ by at most a unit from cell to cell
+#: is at rest (and may sleep), while cells of heat capacity 1 exchange down to a single unit
+#: (no gradient is too gentle to carry heat).
 HEAT_DEAD = HEAT_SCALE
 #: The model's temperature unit 0 in degrees Celsius, and the degrees of one unit.
 TEMPERATURE_ZERO = -100.0

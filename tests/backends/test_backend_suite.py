@@ -135,8 +135,8 @@ SCENE_SIZE, SCENE_STEPS = (10, 24) if SIMULATED else (24, 96)
 @functools.cache
 def _scene_run(name: str, backend: str):
     """A built-in scene with tags, its sources and a stroke of water and grains (its first
-    granular material: sand, or the volcano's stone) half-way: ``(cells, source totals)`` at
-    the end."""
+    granular material: sand, or the volcano's stone; the kettle's ice, a solid, where it has
+    none) half-way: ``(cells, aux bytes or None, source totals)`` at the end."""
     scene = scenes.builtin(name, SCENE_SIZE)
     cells = scene.cells()
     cells[::2, 1::3, ::2] |= 0b10000
@@ -145,22 +145,32 @@ def _scene_run(name: str, backend: str):
     nz, ny, _ = sim.shape
     ball = (slice(nz // 2, nz // 2 + 3), slice(ny // 2 - 2, ny // 2 + 1), slice(1, 4))
     stroke = np.full((3, 3, 3), scene.materials.id("water"), np.uint8)
-    stroke[1] = next(i for i, m in enumerate(scene.materials) if m.kind == "granular")
+    kinds = [m.kind for m in scene.materials]
+    stroke[1] = kinds.index("granular") if "granular" in kinds else kinds.index("solid", 2)
     sim.set_region(ball, stroke)
     sim.step(SCENE_STEPS - SCENE_STEPS // 2)
-    return sim.cells, sim.source_totals
+    return sim.cells, sim.aux, sim.source_totals
 
 
 @pytest.mark.parametrize("name", sorted(scenes.BUILTIN))
 def test_every_builtin_scene_with_its_sources_and_a_stroke_equals_the_reference(backend, name):
-    cells, totals = _scene_run(name, backend)
-    expected, expected_totals = _scene_run(name, "reference")
+    cells, aux, totals = _scene_run(name, backend)
+    expected, expected_aux, expected_totals = _scene_run(name, "reference")
     assert np.array_equal(cells, expected)
+    assert (aux is None and expected_aux is None) or np.array_equal(aux, expected_aux)
     assert totals == expected_totals
 
 
-@pytest.mark.parametrize("momentum", [False, True], ids=["plain", "momentum"])
-@pytest.mark.parametrize("name", sorted(scenes.BUILTIN))
+# every built-in scene as it is, and with momentum where its table may have it (not with heat)
+PLAIN_AND_MOMENTUM = [
+    pytest.param(name, momentum, id=f"{name}-{'momentum' if momentum else 'plain'}")
+    for name in sorted(scenes.BUILTIN)
+    for momentum in (False, True)
+    if not (momentum and scenes.builtin(name).materials.has_heat)
+]
+
+
+@pytest.mark.parametrize(("name", "momentum"), PLAIN_AND_MOMENTUM)
 def test_steady_stepping_moves_no_cells_but_those_of_the_sources_layers(backend, name, momentum):
     # the passes run where the grid lives: what crosses to a device is the sources' regions
     # (with momentum, their aux bytes too)
@@ -176,7 +186,7 @@ def test_steady_stepping_moves_no_cells_but_those_of_the_sources_layers(backend,
     for source in sim.sources:  # each action reads the layers of its region, and writes them
         layers = len(range(sim.shape[0])[source.region[0]])
         actions = sim.t // source.every - first // source.every
-        allowed += actions * 2 * layers * ny * nx * (2 if momentum else 1)
+        allowed += actions * 2 * layers * ny * nx * (2 if sim.materials.has_aux else 1)
     assert sim.traffic.cells - before <= allowed
 
 

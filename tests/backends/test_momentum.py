@@ -56,7 +56,11 @@ def test_a_landed_cell_comes_to_rest(backend):
     assert sim.cells[0, 1, 1] == SAND and not sim.aux.any()
 
 
-@pytest.mark.parametrize("name", sorted(scenes.BUILTIN))
+# a table has momentum or heat, not both: the scenes whose tables may have momentum
+MOMENTUM_SCENES = [n for n in sorted(scenes.BUILTIN) if not scenes.builtin(n).materials.has_heat]
+
+
+@pytest.mark.parametrize("name", MOMENTUM_SCENES)
 def test_every_builtin_scene_with_momentum_equals_the_reference_and_keeps_its_counts(backend, name):
     scene = scenes.builtin(name, SCENE_SIZE)
     scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())

@@ -61,6 +61,8 @@ def mpirun(n: int, *command: str, timeout: float = 300) -> subprocess.CompletedP
         (3, "volcano", 48, 160, "cpu", 5, 0),  # reactions in blocks across the slabs' borders
         (2, "volcano", 32, 120, "wgpu", 2, 0),
         (3, "sandcastle", 48, 240, "cpu", 4, 0),  # cohesive walls across the slabs' borders
+        (3, "kettle", 48, 160, "cpu", 5, 0),  # heat through the halos, boiling across borders
+        (2, "kettle", 32, 100, "wgpu", 2, 0),
     ],
 )
 def test_a_distributed_run_equals_one_process(processes, scene, size, steps, backend, seed,

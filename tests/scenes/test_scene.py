@@ -148,6 +148,15 @@ hi = [8, 8, 2]
             GOOD + "[[reactions]]\nreactants = ['sand']\nproducts = ['gas', 'gas']\n",
             r"bad.toml: reactions\[0\]: reaction reactants must be two material names",
         ),
+        (
+            GOOD + "[[phase_changes]]\nlow = 'sand'\nhigh = 'water'\ntemperature = 0.0\n"
+            "latent = 5\n",
+            r"bad.toml: phase change sand <-> water: material 'sand' needs a conductivity above 0",
+        ),
+        (
+            GOOD + "[[phase_changes]]\nlow = 'sand'\nhigh = 'water'\ntemperature = 0.0\n",
+            r"bad.toml: phase_changes\[0\]: missing field\(s\) latent",
+        ),
     ],
 )
 def test_malformed_scene_files_get_one_clear_error(tmp_path, text, message):
@@ -220,3 +229,16 @@ def test_the_example_campfire_burns_its_wood_to_ash_and_smoke(examples):
     assert sum(counts.values()) == sum(start.values())
     smoke = (sim.cells & 7) == scene.materials.id("smoke")
     assert np.nonzero(smoke)[0].mean() > sim.shape[0] / 2, "the smoke rose"
+
+
+def test_a_scene_with_heat_round_trips_through_a_file_and_refuses_momentum(tmp_path):
+    scene = scenes.builtin("kettle", 16)
+    path = tmp_path / "kettle.toml"
+    scene.save(path)
+    loaded = Scene.load(path)
+    assert loaded.materials == scene.materials and loaded.materials.phase_changes
+    assert np.array_equal(loaded.cells(), scene.cells())
+    path.write_text(path.read_text().replace("[grid]", "[physics]\nmomentum = true\n\n[grid]"))
+    with pytest.raises(SceneError, match=r"kettle.toml: physics.momentum: a material table has "
+                       r"momentum or heat, not both"):  # fmt: skip
+        Scene.load(path)

@@ -22,6 +22,7 @@ MET = [
     "stratification",
     "gas-rise",
     "conservation",
+    "heat",
 ]
 
 
@@ -36,6 +37,7 @@ def test_quick_strict_run_of_the_experiments_the_model_meets(tmp_path, capsys):
                           for m in ("collapse", "pour") for r in ("", "-round")],
         "repose": [f"repose-{name}-{m}" for name in ("sand", "gravel")
                    for m in ("collapse", "pour")],
+        "heat": ["energy", "conduction", "stefan"],
     }  # fmt: skip
     assert names == [n for e in MET for n in expands.get(e, [e])]
     for r in results:

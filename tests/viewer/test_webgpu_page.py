@@ -51,15 +51,19 @@ def reference(scene, steps, seed=0):
 @pytest.mark.parametrize(
     "name, size",
     [("dam-break", 32), ("layers", 16), ("pile", 16), ("silo", 24), ("hourglass", 16),
-     ("volcano", 24), ("sandcastle", 32)],
+     ("volcano", 24), ("sandcastle", 32), ("kettle", 24)],
 )  # fmt: skip
 def test_the_page_steps_every_kind_of_scene_as_the_reference_does(serve, page, name, size):
     # water and gas levelling, three fluids, an emitter, a drain, a funnel of sand, reactions,
-    # cohesion
+    # cohesion, heat
     scene = scenes.builtin(name, size)
     viewer, url = serve(scene)
     open_page(page, url)
-    assert np.array_equal(page_cells(page, 300), reference(scene, 300).cells.ravel())
+    expected = reference(scene, 300)
+    assert np.array_equal(page_cells(page, 300), expected.cells.ravel())
+    if scene.materials.has_heat:  # the energies too
+        aux = page.evaluate("grainfall.readAux().then((a) => Array.from(a))")
+        assert np.array_equal(np.array(aux, np.uint8), expected.aux.ravel())
     assert viewer.source.sim.t == 0, "the server stepped although the page does"
 
 

@@ -283,7 +283,7 @@ def _conduct(v, va, h, heat):
         if not (conducts[mp] and conducts[mq]):
             continue
         d = np.int64(temperature[mp, va[p]]) - np.int64(temperature[mq, va[q]])
-        if abs(d) <= HEAT_DEAD:
+        if abs(d) < HEAT_DEAD:
             continue
         random16 = (_mix32(h ^ HEAT_SALT ^ (i >> 1)) >> (16 * (i & 1))) & 0xFFFF
         f = (np.int64(conductance[mp, mq]) * abs(d) + random16) >> 16
@@ -585,7 +585,7 @@ def _brick_falls(grid, shape, bz, by, bx, falls):
 @numba.njit(cache=True)
 def _brick_warms(grid, shape, bz, by, bx, falls):
     """Whether heat may flow in a block that meets brick ``(bz, by, bx)``: two touching cells
-    that hold heat, within a cell of the brick, differ by more than ``HEAT_DEAD`` (``falls``:
+    that hold heat, within a cell of the brick, differ by at least ``HEAT_DEAD`` (``falls``:
     :func:`_fall_rows`; a cell's energy always lies within its material, so no phase changes
     where no heat flows)."""
     aux, conducts, temperature = falls[0], falls[6], falls[8]
@@ -609,7 +609,7 @@ def _brick_warms(grid, shape, bz, by, bx, falls):
                     n = grid[z1, y1, x1] & 7
                     if conducts[n]:
                         there = np.int64(temperature[n, aux[z1, y1, x1]])
-                        if abs(here - there) > HEAT_DEAD:
+                        if abs(here - there) >= HEAT_DEAD:
                             return True
     return False
 

@@ -241,7 +241,7 @@ def _conduct(physical: np.ndarray, h: np.ndarray, heat: Heat) -> None:
         hot_p = d > 0
         hot, cold = np.where(hot_p, e[:, p], e[:, q]), np.where(hot_p, e[:, q], e[:, p])
         f = np.minimum(f, np.minimum(hot, 255 - cold))
-        f = np.where(warm[:, p] & warm[:, q] & (np.abs(d) > HEAT_DEAD), f, 0)
+        f = np.where(warm[:, p] & warm[:, q] & (np.abs(d) >= HEAT_DEAD), f, 0)
         flow = np.where(hot_p, f, -f)  # from p to q
         e[:, p] -= flow
         e[:, q] += flow

@@ -422,7 +422,7 @@ fn conduct(v: ptr<function, array<u32, 8>>, va: ptr<function, array<u32, 8>>, h:
         let tp = heat_entry(HEAT_TEMPERATURE, mp, (*va)[p]);
         let tq = heat_entry(HEAT_TEMPERATURE, mq, (*va)[q]);
         let d = max(tp, tq) - min(tp, tq);
-        if (d <= HEAT_DEAD) {
+        if (d < HEAT_DEAD) {
             continue;
         }
         let random16 = (mix32(h ^ HEAT_SALT ^ (i >> 1u)) >> (16u * (i & 1u))) & 0xFFFFu;
@@ -453,7 +453,7 @@ fn conduct(v: ptr<function, array<u32, 8>>, va: ptr<function, array<u32, 8>>, h:
 }
 
 // Whether heat may flow in a block that meets brick (bz, by, bx), as _brick_warms in cpu.py:
-// two touching cells that hold heat, within a cell of the brick, differ by more than
+// two touching cells that hold heat, within a cell of the brick, differ by at least
 // HEAT_DEAD.
 fn brick_warms(bz: u32, by: u32, bx: u32) -> bool {
     if (G.aux_at == 0u || consts[CONSTS_HEAT] == 0u) {
@@ -477,7 +477,7 @@ fn brick_warms(bz: u32, by: u32, bx: u32) -> bool {
                     let mn = cell_at(n.x, n.y, n.z) & 7u;
                     if (conducts(mn)) {
                         let there = heat_entry(HEAT_TEMPERATURE, mn, aux_at_cell(n.x, n.y, n.z));
-                        if (max(here, there) - min(here, there) > HEAT_DEAD) {
+                        if (max(here, there) - min(here, there) >= HEAT_DEAD) {
                             return true;
                         }
                     }

@@ -23,6 +23,7 @@ EXPERIMENTS: dict[str, str] = {
     "stratification": "stratification",
     "gas-rise": "gas_rise",
     "conservation": "conservation",
+    "heat": "heat",
 }
 
 

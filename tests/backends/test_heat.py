@@ -1,0 +1,127 @@
+"""Heat: energy flows between touching cells and is conserved exactly, materials melt, freeze,
+boil and condense, a body at one temperature sleeps, and every backend equals the reference
+bit for bit."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from grainfall import Simulation, materials, scenes
+from grainfall.core import heat_units
+from grainfall.materials import MaterialTable, Reaction
+
+#: The backends whose settled bricks sleep (the others step every block).
+SLEEPING = {"cpu", "wgpu"}
+
+
+def kettle_table(closed: bool = False) -> MaterialTable:
+    """The kettle's materials and phase changes, sand (a grain with an angle of repose) and a
+    reaction that makes water; ``closed``: the plates not held at their temperatures and no
+    reaction, so that nothing gives or takes energy."""
+    table = scenes.builtin("kettle").materials.with_material(materials.SAND)
+    if closed:
+        plates = [dataclasses.replace(m, fixed_temperature=False) for m in table]
+        return dataclasses.replace(table, materials=tuple(plates))
+    return table.with_reactions(Reaction(("ice", "steam"), ("water", "water"), probability=0.3))
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_a_random_mix_with_heat_equals_the_reference_bit_for_bit(backend, seed):
+    table = kettle_table()
+    cells = scenes.random_fill((12, 10, 14), table, seed=seed)
+    sparse = (True, False)
+    sims = [Simulation(cells, table, backend="reference", seed=seed)]
+    sims += [Simulation(cells, table, backend=backend, seed=seed, sparse=s) for s in sparse]
+    start = sims[0].counts()
+    for _ in range(6):
+        for sim in sims:
+            sim.step(12)
+        for sim, s in zip(sims[1:], sparse, strict=True):
+            assert np.array_equal(sim.cells, sims[0].cells), (sim.t, s)
+            assert np.array_equal(sim.aux, sims[0].aux), (sim.t, s)
+    counts = sims[0].counts()
+    assert counts["ice"] < start["ice"], "the ice melts"
+    assert counts != start and sum(counts.values()) == sum(start.values())
+
+
+def test_energy_is_conserved_exactly_in_a_closed_box(backend):
+    table = kettle_table(closed=True)
+    cells = scenes.random_fill((10, 12, 16), table, seed=3)
+    sim = Simulation(cells, table, backend=backend)
+    energy, start = sim.energy, sim.counts()
+    changed = 0
+    for _ in range(8):
+        sim.step(16)
+        assert sim.energy == energy, sim.t
+        changed = max(changed, sum(abs(v - start[k]) for k, v in sim.counts().items()))
+    assert changed > 50, "phases changed (ice melted, water boiled or froze)"
+
+
+def still_water() -> tuple[np.ndarray, MaterialTable]:
+    """A tank 16 x 16 x 16 with water 8 deep at 20 degrees (a table with ice too)."""
+    table = MaterialTable(
+        (materials.VOID, materials.SOLID, materials.THERMAL_WATER, materials.ICE),
+        phase_changes=(materials.MELTING,),
+    )
+    cells = np.zeros((16, 16, 16), np.uint8)
+    cells[:8] = 2
+    return cells, table
+
+
+def test_a_warm_cell_warms_the_water_around_it_and_then_everything_sleeps(backend):
+    cells, table = still_water()
+    sims = [Simulation(cells, table, backend=b) for b in ("reference", backend)]
+    for sim in sims:
+        aux = sim.aux
+        aux[4:6, 7:9, 7:9] = 2 * heat_units(60.0)  # water's heat capacity is 2
+        sim.aux = aux
+    energy = sims[0].energy
+    for _ in range(12):
+        for sim in sims:
+            sim.step(40)
+        assert np.array_equal(sims[1].aux, sims[0].aux), sims[1].t
+    warmed = sims[1].temperature[:8]
+    assert np.count_nonzero(warmed > 21) > 40 and warmed.max() < 40, "the heat spread"
+    assert sims[1].energy == energy
+    if backend in SLEEPING:
+        sims[1].step(600)
+        assert sims[1].awake_fraction == 0.0, "no heat flows: every brick sleeps"
+
+
+def test_a_cell_written_anew_starts_at_its_materials_temperature(backend):
+    cells, table = still_water()
+    sim = Simulation(cells, table, backend=backend)
+    sim.step(4)
+    region = (slice(10, 12), slice(4, 6), slice(4, 6))
+    block = np.full((2, 2, 2), 3, np.uint8)  # ice, over void
+    block[0, 0, 0] = 0  # a void cell written unchanged
+    sim.set_region(region, block)
+    aux = sim.aux[region]
+    ice = table.id("ice")
+    assert np.all(aux[block == ice] == heat_units(materials.ICE.temperature))
+    assert aux[0, 0, 0] == 0
+    assert np.nanmax(sim.temperature[region]) == pytest.approx(-20.0)
+
+
+def test_the_kettle_boils_and_melts_its_ice():
+    scene = scenes.builtin("kettle", 32)
+    sim = scene.simulation(backend="cpu")
+    start = sim.counts()
+    sim.step(1200)
+    counts = sim.counts()
+    assert counts["ice"] < start["ice"] // 2, "the ice melted"
+    assert counts["steam"] > 0, "the water over the plate boiled"
+    water = (sim.cells & 7) == scene.materials.id("water")
+    assert np.nanmean(sim.temperature[water]) > 40.0, "the water warmed"
+
+
+def test_a_table_without_heat_has_no_aux_bytes_and_steps_as_before():
+    table = kettle_table().without_heat()
+    assert not table.has_aux
+    cells = scenes.random_fill((8, 8, 8), table, seed=1)
+    sims = [Simulation(cells, table, backend=b) for b in ("reference", "cpu")]
+    for sim in sims:
+        sim.step(20)
+    assert sims[1].aux is None and sims[1].temperature is None
+    assert np.array_equal(sims[1].cells, sims[0].cells)
