@@ -231,6 +231,18 @@ def test_the_example_campfire_burns_its_wood_to_ash_and_smoke(examples):
     assert np.nonzero(smoke)[0].mean() > sim.shape[0] / 2, "the smoke rose"
 
 
+def test_the_example_lava_lake_cools_its_lava_to_stone_and_boils_water(examples):
+    scene = Scene.load(examples / "lava-lake.toml")
+    sim = scene.simulation(backend="cpu")
+    sim.step(600)
+    counts = sim.counts()
+    assert counts["stone"] > 10 * counts["lava"] > 0, "the lava cooled to stone"
+    assert counts["steam"] > 0, "water boiled where the lava met it"
+    water = (sim.cells & 7) == scene.materials.id("water")
+    assert np.nanmax(sim.temperature[water]) > 60.0, "the lake warmed"
+    assert sim.source_totals["lava"] == counts["lava"] + counts["stone"]
+
+
 def test_a_scene_with_heat_round_trips_through_a_file_and_refuses_momentum(tmp_path):
     scene = scenes.builtin("kettle", 16)
     path = tmp_path / "kettle.toml"
