@@ -213,10 +213,21 @@ def test_a_table_has_momentum_or_heat_and_the_boundary_has_no_heat():
     warm_boundary = dataclasses.replace(materials.SOLID, conductivity=0.5)
     with pytest.raises(ValueError, match=r"'solid' \(id 1\) is also the box's boundary"):
         MaterialTable((materials.VOID, warm_boundary))
-    with pytest.raises(ValueError, match=r"'water': temperature 120 lies outside the range"):
+    with pytest.raises(ValueError, match=r"'water': temperature 120 lies outside the range its "
+                       r"phase changes leave 'water' \(0..100 degrees\)"):  # fmt: skip
         dataclasses.replace(
             kettle_table(),
             materials=(*kettle_table().materials[:2],
                        dataclasses.replace(materials.THERMAL_WATER, temperature=120.0),
                        *kettle_table().materials[3:]),
         )  # fmt: skip
+
+
+def test_the_energy_of_a_cell_at_a_temperature_is_refused_outside_its_material():
+    table = kettle_table()
+    assert table.energy("water", 20.0) == 2 * 30 and table.energy("ice", -100.0) == 0
+    with pytest.raises(ValueError, match=r"temperature 150 lies outside the range its phase "
+                       r"changes leave 'water' \(0..100 degrees\)"):  # fmt: skip
+        table.energy("water", 150.0)
+    with pytest.raises(ValueError, match=r"'void' has no temperature of its own"):
+        table.energy("void", 20.0)

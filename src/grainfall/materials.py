@@ -496,20 +496,45 @@ class MaterialTable:
                 )
         for m in self.materials:
             below, above = sides.get(("high", m.name)), sides.get(("low", m.name))
-            lo = heat_units(below.temperature) if below else 0
-            hi = heat_units(above.temperature) if above else 255 // m.heat_capacity
-            if below and above and lo >= hi:
+            if below and above and heat_units(below.temperature) >= heat_units(above.temperature):
                 raise ValueError(
                     f"phase changes {below} and {above}: {m.name!r} would exist from "
                     f"{below.temperature:g} to {above.temperature:g} degrees"
                 )
-            if m.has_heat and not lo <= heat_units(m.temperature) <= hi:
-                low, high = (TEMPERATURE_ZERO + u * DEGREES_PER_UNIT for u in (lo, hi))
-                raise ValueError(
-                    f"material {m.name!r}: temperature {m.temperature:g} lies outside the "
-                    f"range its phase changes leave it ({low:g}..{high:g} degrees)"
-                )
+            if m.has_heat:
+                self._check_within(m, m.temperature, changes, f"material {m.name!r}: temperature")
         return changes
+
+    def _check_within(
+        self, m: Material, celsius: float, changes: tuple[PhaseChange, ...], what: str
+    ) -> None:
+        """Raise ``what ... lies outside ...`` unless ``celsius`` lies within the temperatures
+        that ``changes`` leave material ``m``."""
+        below = next((c for c in changes if c.high == m.name), None)
+        above = next((c for c in changes if c.low == m.name), None)
+        lo = heat_units(below.temperature) if below else 0
+        hi = heat_units(above.temperature) if above else 255 // m.heat_capacity
+        if not lo <= heat_units(celsius) <= hi:
+            low, high = (TEMPERATURE_ZERO + u * DEGREES_PER_UNIT for u in (lo, hi))
+            raise ValueError(
+                f"{what} {celsius:g} lies outside the range its phase changes leave "
+                f"{m.name!r} ({low:g}..{high:g} degrees)"
+            )
+
+    def energy(self, name: str, celsius: float) -> int:
+        """The energy (aux byte) of a cell of material ``name`` at ``celsius`` degrees: its
+        heat capacity times the nearest unit of temperature; raises ``ValueError`` unless the
+        material holds heat (not fixed) and the temperature lies within its phases."""
+        m = self[name]
+        if not m.has_heat or m.fixed_temperature:
+            raise ValueError(
+                f"material {name!r} has no temperature of its own to give a cell (it needs a "
+                "conductivity above 0 and no fixed temperature)"
+            )
+        if not _is_real(celsius) or not math.isfinite(celsius):
+            raise ValueError(f"a temperature must be a number of degrees, got {celsius!r}")
+        self._check_within(m, celsius, self.phase_changes, "temperature")
+        return heat_units(celsius) * m.heat_capacity
 
     def __len__(self) -> int:
         return len(self.materials)

@@ -118,7 +118,7 @@ class Simulation:
                     self._apply(source)
 
     def _apply(self, source: Source) -> None:
-        changed = self._backend.edit_region(source.region, source.apply)
+        changed = self._backend.edit_region(source.region, source.apply, source.energy)
         if changed:
             name = self.materials[source.material].name
             self.source_totals[name] += changed if source.action == "emit" else -changed

@@ -28,6 +28,8 @@ class Source:
         region: ``(z, y, x)`` slices of the grid.
         mask: boolean array of the region's shape: the cells of the region that belong to it.
         every: act after every ``every``-th step.
+        energy: for an emitter of a material with heat, the energy (aux byte, 0..255) of the
+            cells it makes; None: its material's temperature (``Rules.fresh_aux``).
     """
 
     action: Literal["emit", "drain"]
@@ -35,6 +37,7 @@ class Source:
     region: Region
     mask: np.ndarray
     every: int = 1
+    energy: int | None = None
 
     def __post_init__(self) -> None:
         if self.action not in ("emit", "drain"):
@@ -42,6 +45,13 @@ class Source:
         every = self.every
         if isinstance(every, bool) or not isinstance(every, int) or not 1 <= every <= MAX_STEP:
             raise ValueError(f"source 'every' must be an integer in 1..2**62, got {every!r}")
+        energy = self.energy
+        if energy is not None and (
+            isinstance(energy, bool) or not isinstance(energy, int) or not 0 <= energy <= 255
+        ):
+            raise ValueError(f"source 'energy' must be an integer in 0..255, got {energy!r}")
+        if energy is not None and self.action != "emit":
+            raise ValueError("a source's energy is for an emitter (a drain makes void)")
 
     def apply(self, block: np.ndarray) -> int:
         """Change ``block`` (the grid over ``region``) in place; return the cells changed."""

@@ -53,7 +53,7 @@ def test_heat_on_the_cuda_simulator():
     """Heat in the device's block step: a random mix of the kettle's materials that conducts,
     melts, boils and reacts, its energies in the uint16 grid; energy conserved in a closed
     box."""
-    assert on_the_simulator("test_heat.py", "random_mix and 0- or closed_box", 900) == 2
+    assert on_the_simulator("test_heat.py", "random_mix and cuda-0 or closed_box", 900) == 2
 
 
 def _has_cuda() -> bool:

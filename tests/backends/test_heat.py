@@ -104,6 +104,32 @@ def test_a_cell_written_anew_starts_at_its_materials_temperature(backend):
     assert np.nanmax(sim.temperature[region]) == pytest.approx(-20.0)
 
 
+def hot_tap() -> scenes.Scene:
+    """A tank of water at 20 degrees under a tap that pours it at 80, beside a drain."""
+    table = still_water()[1]
+    return scenes.Scene(
+        (16, 12, 20),
+        table,
+        shapes=[scenes.Box("water", lo=(0, 0, 0), hi=(16, 12, 6))],
+        emitters=[scenes.Flow(scenes.Box("water", lo=(6, 5, 17), hi=(9, 8, 19)), "water",
+                              every=3, temperature=80.0)],  # fmt: skip
+        drains=[scenes.Flow(scenes.Box("water", lo=(0, 0, 0), hi=(2, 12, 2)), "water", every=5)],
+    )
+
+
+def test_an_emitter_pours_at_its_temperature_as_the_reference_does(backend):
+    scene = hot_tap()
+    sims = [scene.simulation(backend=b, seed=3) for b in ("reference", backend)]
+    for _ in range(4):
+        for sim in sims:
+            sim.step(30)
+        assert np.array_equal(sims[1].cells, sims[0].cells), sims[1].t
+        assert np.array_equal(sims[1].aux, sims[0].aux), sims[1].t
+    assert sims[1].source_totals == sims[0].source_totals
+    assert sims[1].source_totals["water"] != 0
+    assert np.nanmax(sims[1].temperature) > 60.0, "the tap's water is hot"
+
+
 def test_the_kettle_boils_and_melts_its_ice():
     scene = scenes.builtin("kettle", 32)
     sim = scene.simulation(backend="cpu")

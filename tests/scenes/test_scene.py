@@ -250,6 +250,22 @@ def test_a_scene_with_heat_round_trips_through_a_file_and_refuses_momentum(tmp_p
     loaded = Scene.load(path)
     assert loaded.materials == scene.materials and loaded.materials.phase_changes
     assert np.array_equal(loaded.cells(), scene.cells())
+    hot = Scene(scene.size, scene.materials, emitters=[
+        Flow(Box("water", lo=(0, 0, 6), hi=(2, 2, 7)), "water", temperature=80.0)
+    ])  # fmt: skip
+    hot.save(tmp_path / "hot.toml")
+    assert Scene.load(tmp_path / "hot.toml").emitters[0].temperature == 80.0
+    assert hot.sources()[0].energy == scene.materials.energy("water", 80.0) == 90
+    for flows, message in (
+        ({"emitters": [Flow(Box("water", lo=(0, 0, 6), hi=(2, 2, 7)), "water",
+                            temperature=150.0)]},
+         r"emitters\[0\].temperature: temperature 150 lies outside the range its phase changes "
+         r"leave 'water' \(0..100 degrees\)"),
+        ({"drains": [Flow(Box("water", lo=(0, 0, 6), hi=(2, 2, 7)), "water", temperature=50.0)]},
+         r"drains\[0\].temperature: a drain makes void"),
+    ):  # fmt: skip
+        with pytest.raises(SceneError, match=message):
+            Scene(scene.size, scene.materials, **flows)
     path.write_text(path.read_text().replace("[grid]", "[physics]\nmomentum = true\n\n[grid]"))
     with pytest.raises(SceneError, match=r"kettle.toml: physics.momentum: a material table has "
                        r"momentum or heat, not both"):  # fmt: skip

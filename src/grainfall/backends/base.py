@@ -205,11 +205,24 @@ class Backend(abc.ABC):
         cells and their aux bytes as they are (a halo layer, a cell a pass moved)."""
 
     def edit_region(
-        self, region: tuple[slice, slice, slice], edit: Callable[[np.ndarray], int]
+        self,
+        region: tuple[slice, slice, slice],
+        edit: Callable[[np.ndarray], int],
+        aux: int | None = None,
     ) -> int:
         """Let ``edit`` change a copy of the cells over ``region`` in place and return how many
         it changed, and write them back if any (a device backend moves the region's layers
-        once each way); returns that count."""
+        once each way); returns that count. ``aux``: the aux byte of the cells it changes (an
+        emitter's energy; None: ``Rules.fresh_aux``, as :meth:`set_region` gives)."""
+        if aux is not None:
+            state = self.get_state(region)
+            before = state & 0xFF
+            block = before.astype(np.uint8)
+            changed = edit(block)
+            if changed:
+                anew = np.uint16(aux) << np.uint16(8) | block.astype(np.uint16)
+                self.set_state(region, np.where(before == block, state, anew))
+            return changed
         block = self.get_region(region)
         changed = edit(block)
         if changed:

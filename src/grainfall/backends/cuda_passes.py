@@ -943,8 +943,11 @@ class CudaPasses:
     """The buffers of the passes for one cuda grid, and the program that runs them."""
 
     def __init__(self, rules, shape, grid, traffic, threads: int = passes.WORKGROUP) -> None:
-        """``threads`` per block (a divisor of 64; 256 for the scans where it is 64): the
-        simulator runs a Python thread per CUDA thread, so its tests take a few."""
+        """``threads`` per block (a divisor of 64; 256 for the scans where it is 64; a kernel of
+        one thread per item takes as many blocks more as make its workgroups of 64): the
+        simulator runs a Python thread per CUDA thread, so its tests take one (and no threads
+        of one block then race on its plain reads and writes, nor on its atomics, which the
+        simulator locks per kind of operation, not per word)."""
         layout = Layout(tuple(int(n) for n in shape))
         padded = padded_shape(shape)
         self._grid = grid
@@ -988,8 +991,8 @@ class CudaPasses:
             if 0 in blocks:
                 continue
             threads = self._threads
-            if dispatch.entry in _PER_ITEM:  # as sized: no barrier, any block size works
-                threads = passes.WORKGROUP
+            if dispatch.entry in _PER_ITEM:  # no barrier: the items in blocks of `threads`
+                blocks = (blocks[0] * (passes.WORKGROUP // threads), *blocks[1:])
             elif dispatch.entry in _ONE_BLOCK:
                 threads = 4 * threads
             elif dispatch.entry in _ONE_THREAD:

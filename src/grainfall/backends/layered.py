@@ -126,7 +126,9 @@ class LayeredBackend(Backend):
             if corners:
                 self._written(*corners)
 
-    def edit_region(self, region, edit):
+    def edit_region(self, region, edit, aux=None):
+        if aux is not None:  # through the states: the cells with their aux bytes
+            return super().edit_region(region, edit, aux)
         lo, hi, local = self._layer_span(region)
         layers = self._read_layers(lo, hi).copy()  # once: the write below needs them too
         block = cells_of(layers[local])

@@ -180,7 +180,10 @@ fn step_word(w: u32, jy: u32, gz: u32) {
         return;
     }
     var any_aux = 0u;
-    let aux_first = select(0u, cells[G.aux_at + rows[0] + w], with_aux);
+    var aux_first = 0u;
+    if (with_aux) {
+        aux_first = cells[G.aux_at + rows[0] + w];
+    }
     var even_aux = aux_first == (aux_first & 0xFFu) * REPEAT;  // one byte throughout
     for (var r = 0u; r < 4u; r++) {
         aux_a[r] = 0u;

@@ -192,7 +192,7 @@ class DistributedSimulation:
                       self.comm)  # fmt: skip
 
     def _apply(self, source: Source) -> None:
-        changed = self._backend.edit_region(source.region, source.apply)
+        changed = self._backend.edit_region(source.region, source.apply, source.energy)
         if changed:
             self._totals[source.material] += changed if source.action == "emit" else -changed
 

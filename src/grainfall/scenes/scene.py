@@ -35,6 +35,7 @@ A scene file::
     material = "sand"
     every = 1
     shape = { type = "sphere", center = [32, 32, 60], radius = 2 }
+    # temperature = 90.0           # an emitter of a material with heat: pours it this warm
 
 Shape types and their fields are those of :mod:`grainfall.scenes.shapes`.
 """
@@ -60,16 +61,22 @@ from .shapes import Array, Mix, SceneError, Shape, Vox, shape_from_dict
 
 @dataclass(frozen=True)
 class Flow:
-    """An emitter (adds ``material`` to the void cells of ``shape``) or a drain (removes it)."""
+    """An emitter (adds ``material`` to the void cells of ``shape``) or a drain (removes it);
+    an emitter of a material with heat pours it at ``temperature`` (degrees Celsius; None: the
+    material's own)."""
 
     shape: Shape
     material: str
     every: int = 1
+    temperature: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         shape = self.shape.to_dict()
         shape.pop("material", None)  # the flow's material, given once
-        return {"material": self.material, "every": self.every, "shape": shape}
+        out = {"material": self.material, "every": self.every}
+        if self.temperature is not None:
+            out["temperature"] = self.temperature
+        return {**out, "shape": shape}
 
 
 @dataclass
@@ -147,6 +154,16 @@ class Scene:
                         f"{self.name}: {kind}[{i}].material: unknown material {f.material!r} "
                         f"(this scene's table has: {', '.join(self.materials.names)})"
                     )
+                if f.temperature is not None:
+                    if kind == "drains":
+                        raise SceneError(
+                            f"{self.name}: drains[{i}].temperature: a drain makes void, which "
+                            "has no temperature"
+                        )
+                    try:
+                        self.materials.energy(f.material, f.temperature)
+                    except ValueError as exc:
+                        raise SceneError(f"{self.name}: {kind}[{i}].temperature: {exc}") from None
                 yield f"{self.name}: {kind}[{i}].shape", f.shape
 
     def cells(self, layers: tuple[int, int] | None = None) -> np.ndarray:
@@ -202,9 +219,11 @@ class Scene:
                 if layers is not None and not mask.any():
                     continue
                 region = (slice(region[0].start - lo, region[0].stop - lo), *region[1:])
-                out.append(
-                    Source(action, self.materials.id(flow.material), region, mask, flow.every)
-                )
+                energy = None
+                if flow.temperature is not None:
+                    energy = self.materials.energy(flow.material, flow.temperature)
+                m = self.materials.id(flow.material)
+                out.append(Source(action, m, region, mask, flow.every, energy))
         return out
 
     def simulation(self, backend: str = "auto", seed: int = 0, sparse: bool = True) -> Simulation:
@@ -385,7 +404,7 @@ def _list(data: Mapping, key: str, name: str) -> list:
 def _flow_from_dict(data: object, where: str, base_dir: Path) -> Flow:
     if not isinstance(data, Mapping):
         raise SceneError(f"{where}: expected a table with material and shape")
-    unknown = sorted(set(data) - {"material", "every", "shape"})
+    unknown = sorted(set(data) - {"material", "every", "temperature", "shape"})
     if unknown:
         raise SceneError(f"{where}: unknown field(s) {', '.join(unknown)}")
     material = data.get("material")
@@ -397,8 +416,13 @@ def _flow_from_dict(data: object, where: str, base_dir: Path) -> Flow:
     shape_data = data.get("shape")
     if isinstance(shape_data, Mapping):
         shape_data = {"material": material, **shape_data}
+    temperature = data.get("temperature")
+    if temperature is not None and (
+        isinstance(temperature, bool) or not isinstance(temperature, int | float)
+    ):
+        raise SceneError(f"{where}.temperature: expected degrees Celsius, got {temperature!r}")
     shape = shape_from_dict(shape_data, f"{where}.shape", base_dir)
-    return Flow(shape, material, every)
+    return Flow(shape, material, every, temperature)
 
 
 def _check_size(size: object, where: str) -> tuple[int, int, int]:

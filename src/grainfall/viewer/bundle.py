@@ -109,6 +109,7 @@ def _source_json(source) -> dict:
         "action": source.action,
         "material": int(source.material),
         "every": int(source.every),
+        "energy": source.energy,  # the aux byte of the cells it makes (null: the material's)
         "region": region,
         "mask": base64.b64encode(bits.tobytes()).decode(),
     }

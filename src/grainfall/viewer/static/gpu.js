@@ -273,12 +273,14 @@ export class GpuGrid {
   }
 
   // With aux bytes: the cells of layers z .. that `after` (Uint8Array, as readLayers gives
-  // them) writes anew over `before` start fresh (at rest, at their material's temperature:
-  // gpu.fresh); the others keep their byte.
-  async restWritten(z, before, after) {
+  // them) writes anew over `before` start with `energy` (an emitter's), or null: fresh (at
+  // rest, at their material's temperature: gpu.fresh); the others keep their byte.
+  async restWritten(z, before, after, energy = null) {
     const [nx, ny] = this.dims;
     const aux = await this.readLayers(z, z + after.length / (nx * ny), true);
-    for (let i = 0; i < aux.length; i++) if (before[i] !== after[i]) aux[i] = this.gpu.fresh[after[i] & 7];
+    for (let i = 0; i < aux.length; i++) {
+      if (before[i] !== after[i]) aux[i] = energy ?? this.gpu.fresh[after[i] & 7];
+    }
     this.writeLayers(aux, z, true);
   }
 

@@ -150,7 +150,7 @@ export class LocalSource {
   paint(stroke) {
     return this.command(async () => {
       const { region, inside } = brushRegion(this.sim.dims, [stroke.x, stroke.y, stroke.z], stroke.radius);
-      const changed = await this.sim.editRegion(region, (block) => paint(block, region, inside, stroke.tool, stroke.material, this.sim.contract));
+      const changed = await this.sim.editRegion(region, null, (block) => paint(block, region, inside, stroke.tool, stroke.material, this.sim.contract));
       this.stale = true;
       const message = { type: "painted", tool: stroke.tool, changed, center: [stroke.x, stroke.y, stroke.z],
         radius: stroke.radius, step: this.sim.t };

@@ -82,7 +82,7 @@ export class PageSimulation {
   async apply(source) {
     const empty = this.contract.void;
     const wanted = source.action === "emit" ? empty : source.material;
-    const changed = await this.editRegion(source.region, (block) => {
+    const changed = await this.editRegion(source.region, source.energy, (block) => {
       let n = 0;
       for (let i = 0; i < block.length; i++) {
         if (source.mask[i] && (block[i] & 7) === wanted) {
@@ -97,8 +97,9 @@ export class PageSimulation {
   }
 
   // Read the cells of region [[z0, z1], [y0, y1], [x0, x1]] (a Uint8Array in C order), let
-  // edit(block) change them and return the count changed, and write them back if any.
-  async editRegion(region, edit) {
+  // edit(block) change them and return the count changed, and write them back if any; with
+  // aux bytes the cells it changed get `energy` (an emitter's), or null: their material's.
+  async editRegion(region, energy, edit) {
     const [[z0, z1], [y0, y1], [x0, x1]] = region;
     const [nx, ny] = this.dims;
     const layers = await this.grid.readLayers(z0, z1);
@@ -116,7 +117,7 @@ export class PageSimulation {
       for (let z = 0; z < z1 - z0; z++) {
         for (let y = 0; y < h; y++) layers.set(block.subarray((z * h + y) * w, (z * h + y + 1) * w), (z * ny + y + y0) * nx + x0);
       }
-      if (before) await this.grid.restWritten(z0, before, layers);
+      if (before) await this.grid.restWritten(z0, before, layers, energy);
       this.grid.writeLayers(layers, z0);
       this.notePresent(block);
     }
