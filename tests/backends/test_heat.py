@@ -107,13 +107,14 @@ def test_a_cell_written_anew_starts_at_its_materials_temperature(backend):
 def hot_tap() -> scenes.Scene:
     """A tank of water at 20 degrees under a tap that pours it at 80, beside a drain."""
     table = still_water()[1]
+    tap = scenes.Box("water", lo=(6, 5, 17), hi=(9, 8, 19))
+    drain = scenes.Box("water", lo=(0, 0, 0), hi=(2, 12, 2))
     return scenes.Scene(
         (16, 12, 20),
         table,
         shapes=[scenes.Box("water", lo=(0, 0, 0), hi=(16, 12, 6))],
-        emitters=[scenes.Flow(scenes.Box("water", lo=(6, 5, 17), hi=(9, 8, 19)), "water",
-                              every=3, temperature=80.0)],  # fmt: skip
-        drains=[scenes.Flow(scenes.Box("water", lo=(0, 0, 0), hi=(2, 12, 2)), "water", every=5)],
+        emitters=[scenes.Flow(tap, "water", every=3, temperature=80.0)],
+        drains=[scenes.Flow(drain, "water", every=5)],
     )
 
 
