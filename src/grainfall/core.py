@@ -129,14 +129,16 @@ REACTS = 1 << 16
 #: energy ``e`` (0..255 units) in its aux byte, and its temperature is ``Heat.temperature[m,
 #: e]`` in :data:`HEAT_SCALE` ths of a unit (``e / heat_capacity`` units, or a phase change's
 #: temperature while the cell takes or gives its latent heat). After its move and reactions,
-#: each block takes its 12 pairs of touching cells in the order of :data:`REACTION_EDGES`; a
+#: each block (hash ``h``) draws an axis, ``a = (h >> 16) % 3`` (0: x, 1: y, 2: z), and takes
+#: its 4 pairs of cells along it, ``REACTION_EDGES[4 a + k]``, which hold each cell once: a
 #: pair that both hold heat and differ by at least :data:`HEAT_DEAD` moves ``f = (K * |d| +
-#: u) >> 16`` units from the warmer to the cooler (``d`` the difference, ``K`` =
-#: ``Heat.conductance`` of their materials, ``u`` 16 random bits: bits ``16 (i & 1)`` on of
-#: ``mix32(h ^ HEAT_SALT ^ (i >> 1))`` for pair ``i``, ``h`` the block's hash; ``f`` at most
-#: what the warmer holds and what the cooler has room for): an exact integer exchange, unbiased
-#: by the random rounding. Then each cell becomes ``Heat.phase[m, e]`` (its tags kept): itself,
-#: or the material of a phase change that its energy passed, with the energy it brings.
+#: (u << 8)) >> 16`` units from the warmer to the cooler (``d`` the difference, ``K`` =
+#: ``Heat.conductance`` of their materials, ``u`` byte ``k`` of ``mix32(h ^ HEAT_SALT)``; ``f``
+#: at most what the warmer holds and what the cooler has room for): an exact integer exchange,
+#: unbiased by the random rounding (to 1/256 of a unit). Then each cell becomes
+#: ``Heat.phase[m, e]`` (its tags kept): itself, or the material of a phase change that its
+#: energy passed, with the energy it brings (a cell whose energy did not change stays as it is:
+#: an entry of ``Heat.phase`` is always one a cell keeps).
 HEAT_SALT = 0x510E527F
 HEAT_SCALE = 12  # divisible by every heat capacity, 1..4: temperatures are exact integers
 #: Touching cells whose temperatures differ by less than this (a unit) exchange nothing: a

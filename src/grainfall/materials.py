@@ -701,9 +701,9 @@ CRUST = Reaction(("lava", "void"), ("stone", "void"), probability=0.05)
 
 
 #: Water with heat: it conducts, and takes twice the energy of ice to warm by a degree.
-THERMAL_WATER = dataclasses.replace(WATER, conductivity=0.2, heat_capacity=2)
+THERMAL_WATER = dataclasses.replace(WATER, conductivity=0.5, heat_capacity=2)
 #: Steam with heat, at 100 degrees when it boils off (:data:`BOILING`).
-THERMAL_STEAM = dataclasses.replace(STEAM, conductivity=0.5, heat_capacity=2, temperature=100.0)
+THERMAL_STEAM = dataclasses.replace(STEAM, conductivity=1.0, heat_capacity=2, temperature=100.0)
 #: Frozen water: a solid that melts at 0 degrees (:data:`MELTING`) to :data:`THERMAL_WATER`.
 ICE = Material("ice", Kind.SOLID, 917.0, (200, 230, 255, 220), conductivity=0.5, temperature=-20.0)
 #: Ice melts to water (with heat) at 0 degrees, taking 40 energy units a cell: the energy that

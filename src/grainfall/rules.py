@@ -159,8 +159,9 @@ class Heat:
             for the high material, above it for the low).
         phase: ``uint16``, ``(8, 256)``: what a cell of ``m`` holding ``e`` becomes after its
             exchanges, ``material | energy << 8``: itself, or past a phase change the other
-            material with the same energy counted from that one's :attr:`base`; a material of
-            fixed temperature goes back to it.
+            material with the same energy counted from that one's :attr:`base` (and on past its
+            next change, where that lands beyond it: an entry is always one a cell keeps); a
+            material of fixed temperature goes back to it.
         fresh: ``uint8``, ``(8,)``: the energy of a cell written anew (its material's
             temperature); 0 for materials without heat.
         base: ``int64``, ``(8,)``: the energy a material holds beside its cells' bytes (latent
@@ -488,6 +489,8 @@ def heat_of(materials: MaterialTable) -> Heat | None:
             beyond = energies < at - c.latent if side < 0 else energies >= at + c.latent
             carried = np.clip(energies + base[m] - base[other], 0, 255).astype(np.uint16)
             phase[m, beyond] = other | carried[beyond] << 8
+    for _ in range(len(mats)):  # a change that lands past the next one goes on through it
+        phase = phase[phase & 7, phase >> 8]
     return Heat(conducts, conductance, temperature, phase, fresh, base)
 
 

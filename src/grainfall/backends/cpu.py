@@ -154,15 +154,19 @@ def _step_blocks(
             _store_falls(v, va, fa, fb, movers)
         if reactions is not None and _react(v, va, _mix32(h ^ REACTION_SALT), reactions, fresh):
             moved = True
-        if heating is not None and _conduct(v, va, h, heat):
-            moved = True
+        warmed = False  # with heat: whether an energy changed (its aux bytes are then stored)
+        if heating is not None:
+            flows = _conduct(v, va, h, _mix32(h ^ HEAT_SALT), heat)
+            warmed = flows != 0
+            if flows == 2:
+                moved = True
         if moved:
             row0[x], row0[x + 1], row1[x], row1[x + 1] = v[0], v[1], v[2], v[3]
             row2[x], row2[x + 1], row3[x], row3[x + 1] = v[4], v[5], v[6], v[7]
             if marks.size:  # the bricks of its cells: interior x - 1 and x
                 marks[max(x - 1, 0) >> BRICK_SHIFT] = 1
                 marks[min(x, x_last - 1) >> BRICK_SHIFT] = 1
-        if falling is not None or heating is not None:
+        if falling is not None or (heating is not None and (moved or warmed)):
             if marks.size and (
                 aux0[x] != va[0] or aux0[x + 1] != va[1] or aux1[x] != va[2]
                 or aux1[x + 1] != va[3] or aux2[x] != va[4] or aux2[x + 1] != va[5]
@@ -267,39 +271,41 @@ def _even(aux_rows, x):
 
 
 @numba.njit(cache=True, inline="always")
-def _conduct(v, va, h, heat):
+def _conduct(v, va, h, bits, heat):
     """Heat flow and phase changes in one block (cells ``v``, energies ``va``, physical order;
-    ``h`` its hash; ``heat``: ``Rules.heat``'s ``(fresh, conducts, conductance, temperature,
-    phase)``), as :data:`grainfall.core.HEAT_SALT` specifies; whether its cells changed."""
+    ``h`` its hash, ``bits`` ``mix32(h ^ HEAT_SALT)``; ``heat``: ``Rules.heat``'s ``(fresh,
+    conducts, conductance, temperature, phase)``), as :data:`grainfall.core.HEAT_SALT`
+    specifies: 0 where nothing changed, 1 where energies did, 2 where a cell changed material
+    too. (It calls no other function: the cuda backend compiles the same Python.)"""
     conducts, conductance, temperature, phase = heat[1], heat[2], heat[3], heat[4]
-    warm = False
-    for p in range(8):
-        warm = warm or conducts[v[p] & 7]
-    if not warm:
-        return False
-    for i in range(_EDGES.shape[0]):
-        p, q = _EDGES[i, 0], _EDGES[i, 1]
+    axis = (h >> 16) % 3
+    changed = 0
+    for k in range(4):  # the block's 4 pairs along its axis: each cell in one of them
+        p, q = _EDGES[4 * axis + k, 0], _EDGES[4 * axis + k, 1]
         mp, mq = v[p] & 7, v[q] & 7
         if not (conducts[mp] and conducts[mq]):
             continue
         d = np.int64(temperature[mp, va[p]]) - np.int64(temperature[mq, va[q]])
         if abs(d) < HEAT_DEAD:
             continue
-        random16 = (_mix32(h ^ HEAT_SALT ^ (i >> 1)) >> (16 * (i & 1))) & 0xFFFF
-        f = (np.int64(conductance[mp, mq]) * abs(d) + random16) >> 16
+        byte = (bits >> (8 * k)) & 0xFF
+        f = (np.int64(conductance[mp, mq]) * abs(d) + (byte << 8)) >> 16
         hot, cold = (p, q) if d > 0 else (q, p)
         f = min(f, np.int64(va[hot]), 255 - np.int64(va[cold]))
+        if f == 0:
+            continue
         va[hot] = np.int64(va[hot]) - f
         va[cold] = np.int64(va[cold]) + f
-    changed = False
-    for p in range(8):
-        m = v[p] & 7
-        if conducts[m]:
-            after = np.int64(phase[m, va[p]])
+        changed = max(changed, 1)
+        # a cell whose energy did not change is one it keeps (Heat.phase): only these may
+        for side in range(2):
+            c = p if side == 0 else q
+            m = v[c] & 7
+            after = np.int64(phase[m, va[c]])
+            va[c] = after >> 8
             if (after & 7) != m:
-                v[p] = (v[p] & TAG_MASK) | (after & 7)
-                changed = True
-            va[p] = after >> 8
+                v[c] = (v[c] & TAG_MASK) | (after & 7)
+                changed = 2
     return changed
 
 

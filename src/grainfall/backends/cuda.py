@@ -30,6 +30,7 @@ from numba import config, cuda
 
 from ..core import (
     FALL_GAIN,
+    HEAT_SALT,
     IDENTITY,
     REACTION_SALT,
     SOLID_ID,
@@ -126,7 +127,7 @@ def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, we
             cells[p], va[p] = out[p] & 0xFF, out[p] >> 8
         if reacting:
             _react(cells, va, _mix32(h ^ REACTION_SALT), reactions, heat[0])
-        _conduct(cells, va, h, heat)
+        _conduct(cells, va, h, _mix32(h ^ HEAT_SALT), heat)
         for p in range(8):
             out[p] = cells[p] | (np.uint16(va[p]) << 8)
     elif reacting:  # on the wide cells: a product's tags kept, its aux byte 0 (at rest)

@@ -229,22 +229,25 @@ def _conduct(physical: np.ndarray, h: np.ndarray, heat: Heat) -> None:
     """Heat flow and phase changes in blocks of ``physical`` cells (``uint16``, ``(blocks,
     8)``, each cell's energy in its high byte) of hashes ``h`` (``uint32``, ``(blocks,)``),
     in place (:data:`~grainfall.core.HEAT_SALT`)."""
-    words = [mix32(h ^ np.uint32(HEAT_SALT ^ j)).astype(np.int64) for j in range(6)]
+    bits = mix32(h ^ np.uint32(HEAT_SALT)).astype(np.int64)
+    axis = (h.astype(np.int64) >> 16) % 3
+    rows = np.arange(len(physical))
     m = (physical & MATERIAL_MASK).astype(np.int64)
     e = (physical >> 8).astype(np.int64)
     warm = heat.conducts[m]
-    for i, (p, q) in enumerate(REACTION_EDGES):
-        random16 = (words[i >> 1] >> (16 * (i & 1))) & 0xFFFF
-        mp, mq = m[:, p], m[:, q]
-        d = heat.temperature[mp, e[:, p]].astype(np.int64) - heat.temperature[mq, e[:, q]]
-        f = (heat.conductance[mp, mq].astype(np.int64) * np.abs(d) + random16) >> 16
+    for k in range(4):  # the block's 4 pairs along its axis: each cell in one of them
+        p, q = _EDGES[4 * axis + k, 0], _EDGES[4 * axis + k, 1]
+        byte = (bits >> (8 * k)) & 0xFF
+        mp, mq, ep, eq = m[rows, p], m[rows, q], e[rows, p], e[rows, q]
+        d = heat.temperature[mp, ep].astype(np.int64) - heat.temperature[mq, eq]
+        f = (heat.conductance[mp, mq].astype(np.int64) * np.abs(d) + (byte << 8)) >> 16
         hot_p = d > 0
-        hot, cold = np.where(hot_p, e[:, p], e[:, q]), np.where(hot_p, e[:, q], e[:, p])
+        hot, cold = np.where(hot_p, ep, eq), np.where(hot_p, eq, ep)
         f = np.minimum(f, np.minimum(hot, 255 - cold))
-        f = np.where(warm[:, p] & warm[:, q] & (np.abs(d) >= HEAT_DEAD), f, 0)
+        f = np.where(warm[rows, p] & warm[rows, q] & (np.abs(d) >= HEAT_DEAD), f, 0)
         flow = np.where(hot_p, f, -f)  # from p to q
-        e[:, p] -= flow
-        e[:, q] += flow
+        e[rows, p] -= flow
+        e[rows, q] += flow
     after = heat.phase[m, e].astype(np.uint16)
     changed = (physical & TAG_MASK) | (after & MATERIAL_MASK) | (after >> 8) << 8
     physical[:] = np.where(warm, changed, physical)

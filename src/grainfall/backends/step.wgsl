@@ -414,9 +414,12 @@ fn heat_entry(at: u32, m: u32, e: u32) -> u32 {
 // Heat flow and phase changes in one block (cells v, energies va, physical order; h its
 // hash), as _conduct in cpu.py; whether a cell changed material.
 fn conduct(v: ptr<function, array<u32, 8>>, va: ptr<function, array<u32, 8>>, h: u32) -> bool {
-    for (var i = 0u; i < REACTION_PAIRS; i++) {
-        let p = u32(REACTION_P[i]);
-        let q = u32(REACTION_Q[i]);
+    let axis = (h >> 16u) % 3u;
+    let bits = mix32(h ^ HEAT_SALT);
+    var changed = false;
+    for (var k = 0u; k < 4u; k++) {  // the block's 4 pairs along its axis
+        let p = u32(REACTION_P[4u * axis + k]);
+        let q = u32(REACTION_Q[4u * axis + k]);
         let mp = (*v)[p] & 7u;
         let mq = (*v)[q] & 7u;
         if (!(conducts(mp) && conducts(mq))) {
@@ -428,8 +431,8 @@ fn conduct(v: ptr<function, array<u32, 8>>, va: ptr<function, array<u32, 8>>, h:
         if (d < HEAT_DEAD) {
             continue;
         }
-        let random16 = (mix32(h ^ HEAT_SALT ^ (i >> 1u)) >> (16u * (i & 1u))) & 0xFFFFu;
-        var f = (consts[CONSTS_HEAT + HEAT_CONDUCTANCE + 8u * mp + mq] * d + random16) >> 16u;
+        let byte = (bits >> (8u * k)) & 0xFFu;
+        var f = (consts[CONSTS_HEAT + HEAT_CONDUCTANCE + 8u * mp + mq] * d + (byte << 8u)) >> 16u;
         var hot = q;
         var cold = p;
         if (tp > tq) {
@@ -437,19 +440,21 @@ fn conduct(v: ptr<function, array<u32, 8>>, va: ptr<function, array<u32, 8>>, h:
             cold = q;
         }
         f = min(f, min((*va)[hot], 255u - (*va)[cold]));
+        if (f == 0u) {
+            continue;
+        }
         (*va)[hot] -= f;
         (*va)[cold] += f;
-    }
-    var changed = false;
-    for (var p = 0u; p < 8u; p++) {
-        let m = (*v)[p] & 7u;
-        if (conducts(m)) {
-            let after = heat_entry(HEAT_PHASE, m, (*va)[p]);
+        // a cell whose energy did not change is one it keeps (Heat.phase): only these may
+        for (var side = 0u; side < 2u; side++) {
+            let c = select(q, p, side == 0u);
+            let m = (*v)[c] & 7u;
+            let after = heat_entry(HEAT_PHASE, m, (*va)[c]);
+            (*va)[c] = after >> 8u;
             if ((after & 7u) != m) {
-                (*v)[p] = ((*v)[p] & TAG_MASK) | (after & 7u);
+                (*v)[c] = ((*v)[c] & TAG_MASK) | (after & 7u);
                 changed = true;
             }
-            (*va)[p] = after >> 8u;
         }
     }
     return changed;

@@ -2,12 +2,12 @@
 freezing front against the Stefan solution.
 
 Heat moves between touching cells in the block steps (:data:`grainfall.core.HEAT_SALT`):
-a pair of cells of one material of conductivity ``r`` lies in one block in half the steps
-(as the partition offsets cycle), and each time evens out a share ``r / 2`` of its
-temperature difference, the random rounding unbiased; so heat diffuses with ``D`` a little
-above ``r / 4`` cells squared per step (a pair that lies in one block two steps running
-evens out again what it just evened out), which :func:`diffusivity` computes from the
-offsets, not from a fit.
+a pair of cells of one material of conductivity ``r`` along an axis lies in one block in half
+the steps (as the partition offsets cycle), that block draws the pair's axis in a third of
+them, and then the pair evens out a share ``r / 2`` of its temperature difference, the random
+rounding unbiased; so heat diffuses with ``D`` a little above ``r / 12`` cells squared per
+step (a pair that lies in one block two steps running evens out again what it just evened
+out), which :func:`diffusivity` computes from the offsets, not from a fit.
 
 * **energy**: a closed box of the kettle's materials (its plates not held at their
   temperatures) melts, boils, condenses and freezes; ``sum(e + base[m])`` over its cells
@@ -50,13 +50,13 @@ STEFAN_PLATE = -100.0
 def diffusivity(conductivity: float) -> float:
     """The model's thermal diffusivity, cells squared per step, of a material of
     ``conductivity``: the variance growth of heat released in one cell of a line of cells that
-    pass on, in each step, a share ``conductivity / 2`` of their difference across each pair
-    of a block (the exchange's expectation, on the partition offsets of
-    :data:`grainfall.core.OFFSETS`)."""
-    steps, n = 4000, 801
+    pass on, in each step, a share ``conductivity / 6`` of their difference across each pair
+    of a block (the exchange's expectation: a share ``conductivity / 2`` along the block's
+    axis, one of three; on the partition offsets of :data:`grainfall.core.OFFSETS`)."""
+    steps, n = 12000, 801
     heat = np.zeros(n)
     heat[n // 2] = 1.0
-    share = conductivity / 2
+    share = conductivity / 6
     for t in range(steps):
         first = offset(t)[2]  # a block's cells 2 j - ox and 2 j - ox + 1: pairs from ox
         left = np.arange(first, n - 1, 2)
