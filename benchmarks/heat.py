@@ -19,15 +19,14 @@ that holds a cell's energy) to the one of the grid.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from collections.abc import Callable
 
 import numpy as np
 
-from grainfall import Simulation, backends, scenes
+from grainfall import Simulation, scenes
 from grainfall.core import MATERIAL_MASK, SOLID_ID
-from momentum import without_and_with  # benchmarks/momentum.py: the same pairs of runs
+from momentum import compare  # benchmarks/momentum.py: the same pairs of runs, the same table
 
 #: What a material that holds heat conducts in the scenes given heat here.
 CONDUCTIVITY = 0.5
@@ -72,24 +71,11 @@ def pair(name: str, n: int) -> Callable[[bool], scenes.Scene]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 128])
-    parser.add_argument("--steps", type=int, default=400)
-    parser.add_argument("--repeat", type=int, default=2, help="runs of each (median)")
-    parser.add_argument("--backends", nargs="+", default=None)
-    args = parser.parse_args()
-    names = args.backends or list(backends.available())
-    names = [b for b in names if b != "reference"]  # the specification: far too slow here
-    print("heat adds 1 byte per cell (the aux bytes) to the 1 of the grid")
-    print("backend size scene            without (steps/s)  with (steps/s)  with / without")
-    for backend in names:
-        for n in args.sizes:
-            for name in ("kettle", "layers+heat", "dam-break+heat"):
-                plain, warm = without_and_with(
-                    pair(name, n), args.steps, backend, args.repeat, uneven_warmth
-                )
-                print(f"{backend:7} {n:4} {name:16} {plain:17.1f} {warm:15.1f} "
-                      f"{warm / plain:15.2f}")  # fmt: skip
+    compare(
+        __doc__.splitlines()[0], ("kettle", "layers+heat", "dam-break+heat"), pair, [64, 128],
+        400, note="heat adds 1 byte per cell (the aux bytes) to the 1 of the grid",
+        prepare=uneven_warmth,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

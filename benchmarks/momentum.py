@@ -17,7 +17,7 @@ import argparse
 import dataclasses
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 from grainfall import Simulation, backends, scenes
 from grainfall.scenes import Scene
@@ -69,25 +69,44 @@ def with_momentum(name: str, n: int) -> Callable[[bool], Scene]:
     return scene
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[96])
-    parser.add_argument("--steps", type=int, default=600)
+def compare(
+    description: str,
+    names: Iterable[str],
+    pair: Callable[[str, int], Callable[[bool], Scene]],
+    sizes: list[int],
+    steps: int,
+    note: str | None = None,
+    prepare: Callable[[Simulation], None] | None = None,
+) -> None:
+    """The command line of a benchmark of each scene ``name`` of ``names`` without and with
+    what it measures (``pair(name, n)``, :func:`without_and_with`) on each backend present,
+    printed as a table (after ``note``); ``sizes`` and ``steps`` are its defaults."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--sizes", type=int, nargs="+", default=sizes)
+    parser.add_argument("--steps", type=int, default=steps)
     parser.add_argument("--repeat", type=int, default=2, help="runs of each (median)")
     parser.add_argument("--backends", nargs="+", default=None)
     args = parser.parse_args()
-    names = args.backends or list(backends.available())
-    names = [b for b in names if b != "reference"]  # the specification: far too slow here
-    print("momentum adds 1 byte per cell (the aux bytes) to the 1 of the grid")
-    print("backend size scene        without (steps/s)  with (steps/s)  with / without")
-    for backend in names:
+    chosen = args.backends or list(backends.available())
+    chosen = [b for b in chosen if b != "reference"]  # the specification: far too slow here
+    if note:
+        print(note)
+    print("backend size scene            without (steps/s)  with (steps/s)  with / without")
+    for backend in chosen:
         for n in args.sizes:
-            for name in MOMENTUM_SCENES:
-                plain, moving = without_and_with(
-                    with_momentum(name, n), args.steps, backend, args.repeat
+            for name in names:
+                plain, on = without_and_with(
+                    pair(name, n), args.steps, backend, args.repeat, prepare
                 )
-                print(f"{backend:7} {n:4} {name:12} {plain:17.1f} {moving:15.1f} "
-                      f"{moving / plain:15.2f}")  # fmt: skip
+                print(f"{backend:7} {n:4} {name:16} {plain:17.1f} {on:15.1f} "
+                      f"{on / plain:15.2f}")  # fmt: skip
+
+
+def main() -> None:
+    compare(
+        __doc__.splitlines()[0], MOMENTUM_SCENES, with_momentum, [96], 600,
+        note="momentum adds 1 byte per cell (the aux bytes) to the 1 of the grid",
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

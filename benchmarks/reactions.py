@@ -15,12 +15,11 @@ words).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 
-from grainfall import backends, scenes
+from grainfall import scenes
 from grainfall.scenes import Scene
-from momentum import without_and_with  # benchmarks/momentum.py: the same pairs of runs
+from momentum import compare  # benchmarks/momentum.py: the same pairs of runs, the same table
 
 
 def built_in(name: str, n: int):
@@ -38,23 +37,7 @@ def built_in(name: str, n: int):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 128])
-    parser.add_argument("--steps", type=int, default=400)
-    parser.add_argument("--repeat", type=int, default=2, help="runs of each (median)")
-    parser.add_argument("--backends", nargs="+", default=None)
-    args = parser.parse_args()
-    names = args.backends or list(backends.available())
-    names = [b for b in names if b != "reference"]  # the specification: far too slow here
-    print("backend size scene        without (steps/s)  with (steps/s)  with / without")
-    for backend in names:
-        for n in args.sizes:
-            for name in ("volcano", "sandcastle"):
-                plain, reacting = without_and_with(
-                    built_in(name, n), args.steps, backend, args.repeat
-                )
-                print(f"{backend:7} {n:4} {name:12} {plain:17.1f} {reacting:15.1f} "
-                      f"{reacting / plain:15.2f}")  # fmt: skip
+    compare(__doc__.splitlines()[0], ("volcano", "sandcastle"), built_in, [64, 128], 400)
 
 
 if __name__ == "__main__":
