@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -149,6 +150,11 @@ def test_info_names_the_reactions_of_a_run(tmp_path, capsys):
     assert main(["info", str(out)]) == 0
     said = "reactions  lava + water -> stone + steam (1), lava + void -> stone + void (0.05)"
     assert said in capsys.readouterr().out
+    fire = Path(__file__).parents[1] / "examples" / "scenes" / "campfire-in-snow.toml"
+    main(["run", str(fire), "--steps", "4", "--out", str(tmp_path / "f.zarr")])
+    capsys.readouterr()
+    assert main(["info", str(tmp_path / "f.zarr")]) == 0
+    assert "fire + wood -> fire + fire (0.2, heat +120 units each)" in capsys.readouterr().out
 
 
 def test_scenes_lists_and_writes_the_builtins(tmp_path, capsys):

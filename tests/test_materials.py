@@ -231,3 +231,17 @@ def test_the_energy_of_a_cell_at_a_temperature_is_refused_outside_its_material()
         table.energy("water", 150.0)
     with pytest.raises(ValueError, match=r"'void' has no temperature of its own"):
         table.energy("void", 20.0)
+
+
+def test_a_reactions_heat_round_trips_and_is_refused_where_nothing_holds_heat():
+    table = kettle_table().with_reactions(Reaction(("ice", "steam"), ("water", "water"), heat=-12))
+    assert MaterialTable.from_dict(table.to_dict()) == table
+    assert table.without_heat().reactions[0].heat == 0
+    with pytest.raises(ValueError, match=r"heat must be an integer of energy units in -255..255"):
+        Reaction(("ice", "steam"), ("water", "water"), heat=300)
+    with pytest.raises(ValueError, match=r"got 2.5"):
+        Reaction(("ice", "steam"), ("water", "water"), heat=2.5)
+    dry = materials.default().with_material(materials.LAVA).with_material(materials.STONE)
+    with pytest.raises(ValueError, match=r"lava \+ water -> stone \+ gas: heat 5 needs a table "
+                       r"with heat"):  # fmt: skip
+        dry.with_reactions(Reaction(("lava", "water"), ("stone", "gas"), heat=5))

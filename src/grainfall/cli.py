@@ -673,7 +673,10 @@ def cmd_info(args: argparse.Namespace) -> int:
     momentum += ", with heat (energies saved)" if run.materials.has_heat else ""
     print(f"materials  {', '.join(run.materials.names)}{momentum}")
     if run.materials.reactions:
-        said = (f"{r} ({r.probability:g})" for r in run.materials.reactions)
+        said = (
+            f"{r} ({r.probability:g}" + (f", heat {r.heat:+d} units each)" if r.heat else ")")
+            for r in run.materials.reactions
+        )
         print(f"reactions  {', '.join(said)}")
     if run.materials.phase_changes:
         said = (f"{c} at {c.temperature:g} C" for c in run.materials.phase_changes)

@@ -112,7 +112,9 @@ def cells_of(state: np.ndarray) -> np.ndarray:
 #: that touch by a face, ``REACTION_EDGES[(r >> 8) % 12]`` (physical cells ``(p, q)``, ``p <
 #: q``); where the table holds a reaction of their materials ``(a, b)`` (``Rules.reactions[a,
 #: b]``) and ``r & 0xFF`` is at least its threshold, the two become its products (their tags
-#: kept; with aux bytes, theirs 0: a new material at rest). A pair of touching cells lies in
+#: kept; with momentum, their aux bytes 0: at rest; with heat, each product's energy is its
+#: cell's plus ``Heat.reacted[a, b, side]``, clamped to ``0..255``, then ``Heat.phase`` of it:
+#: the product's material and energy). A pair of touching cells lies in
 #: one block in half the steps, so it reacts with ``1 / (2 * len(REACTION_EDGES))`` of a
 #: reaction's probability per step.
 REACTION_EDGES = (

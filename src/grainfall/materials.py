@@ -209,15 +209,24 @@ class Reaction:
     be its reactant (a catalyst: ``lava + void -> stone + void``). A reaction keeps the number
     of cells (two in, two out) and, of each material, only what its products give back.
 
+    In a table with heat each product keeps the energy of the cell it replaces and gains
+    ``heat`` units (``rules.Heat.reacted``), so a reaction with ``heat`` 0 conserves energy,
+    one with ``heat > 0`` releases ``2 * heat`` units (burning, quenching), one with ``heat <
+    0`` absorbs them; a product where a cell without heat was (the void) starts at its
+    material's temperature, and a product without heat takes none.
+
     Attributes:
         reactants: two different material names.
         products: two material names (any of the table's).
         probability: in (0, 1]: the chance that the pair, drawn in a step, reacts.
+        heat: energy units each product gains (negative: loses), an integer in -255..255;
+            only in a table with heat.
     """
 
     reactants: tuple[str, str]
     products: tuple[str, str]
     probability: float = 1.0
+    heat: int = 0
 
     def __post_init__(self) -> None:
         for field_name in ("reactants", "products"):
@@ -235,6 +244,12 @@ class Reaction:
             raise ValueError(
                 f"reaction {self}: probability must be in (0, 1], got {self.probability!r}"
             )
+        lo, hi = REACTION_HEAT_RANGE
+        if not _is_int(self.heat) or not lo <= self.heat <= hi:
+            raise ValueError(
+                f"reaction {self}: heat must be an integer of energy units in {lo}..{hi}, "
+                f"got {self.heat!r}"
+            )
 
     def __str__(self) -> str:
         return " + ".join(self.reactants) + " -> " + " + ".join(self.products)
@@ -244,12 +259,13 @@ class Reaction:
             "reactants": list(self.reactants),
             "products": list(self.products),
             "probability": self.probability,
+            **({"heat": self.heat} if self.heat else {}),
         }
 
     @classmethod
     def from_dict(cls, data: object, where: str) -> Reaction:
         """Inverse of :meth:`to_dict`; errors start with ``where`` (say ``reactions[0]``)."""
-        return _from_fields(cls, data, where, {"reactants", "products"}, {"probability"})
+        return _from_fields(cls, data, where, {"reactants", "products"}, {"probability", "heat"})
 
 
 @dataclass(frozen=True)
@@ -334,6 +350,8 @@ COHESION_RANGE = (0, 16)
 #: The heat capacities a material may have, in energy units per unit of temperature (an aux
 #: byte holds a cell's energy, at most 255 units).
 HEAT_CAPACITY_RANGE = (1, 4)
+#: The heat a reaction may give each of its products, in energy units (a byte's range).
+REACTION_HEAT_RANGE = (-255, 255)
 #: The temperatures, in degrees Celsius, of the model's 256 units of temperature.
 TEMPERATURE_RANGE = (TEMPERATURE_ZERO, TEMPERATURE_ZERO + 255 * DEGREES_PER_UNIT)
 
@@ -434,6 +452,11 @@ class MaterialTable:
                 raise ValueError(
                     f"reaction {r}: {boundary!r} (id {SOLID_ID}) is also the box's boundary and "
                     "cannot react; declare another solid material for it"
+                )
+            if r.heat and not self.has_heat:
+                raise ValueError(
+                    f"reaction {r}: heat {r.heat} needs a table with heat (a material with a "
+                    "conductivity above 0)"
                 )
             pair = frozenset(r.reactants)
             if pair in pairs:
@@ -599,13 +622,14 @@ class MaterialTable:
 
     def without_heat(self) -> MaterialTable:
         """A new table in which nothing has a temperature (no conductivity, no fixed
-        temperature, no phase changes)."""
+        temperature, no phase changes, no heat of reactions)."""
         return dataclasses.replace(
             self,
             materials=tuple(
                 dataclasses.replace(m, conductivity=0.0, fixed_temperature=False)
                 for m in self.materials
             ),
+            reactions=tuple(dataclasses.replace(r, heat=0) for r in self.reactions),
             phase_changes=(),
         )
 

@@ -167,6 +167,13 @@ class Heat:
         base: ``int64``, ``(8,)``: the energy a material holds beside its cells' bytes (latent
             heats along its phase changes): ``sum(e + base[m])`` over the cells that hold heat
             is conserved, but for what materials of fixed temperature give or take.
+        reacted: ``int64``, ``(8, 8, 2)``: for the reaction of a cell of ``a`` with a later one
+            of ``b`` in a block (``Rules.reactions[a, b]``), what each cell's energy gains as it
+            becomes its product (``[a, b, 0]`` where ``a`` was, ``[a, b, 1]`` where ``b`` was):
+            ``base[a] - base[c] + heat`` where ``a`` holds heat (the energy kept), ``fresh[c] +
+            heat`` where it does not (its byte is 0), ``-256`` where the product ``c`` holds
+            none; the sum is clamped to ``0..255``, then taken through :attr:`phase`. Zeros
+            where nothing reacts.
     """
 
     conducts: np.ndarray
@@ -175,6 +182,14 @@ class Heat:
     phase: np.ndarray
     fresh: np.ndarray
     base: np.ndarray
+    reacted: np.ndarray
+
+    @property
+    def changes(self) -> np.ndarray:
+        """``bool``, ``(8,)``: the materials whose cells :attr:`phase` may change (a phase
+        change or a fixed temperature); the others' entries are the cells as they are."""
+        kept = np.arange(8, dtype=np.uint16)[:, None] | np.arange(256, dtype=np.uint16) << 8
+        return (self.phase != kept).any(axis=1)
 
     def energy(self, cells: np.ndarray, aux: np.ndarray) -> int:
         """The energy of a grid (``uint8`` cells and aux bytes of one shape): ``sum(e +
@@ -491,7 +506,14 @@ def heat_of(materials: MaterialTable) -> Heat | None:
             phase[m, beyond] = other | carried[beyond] << 8
     for _ in range(len(mats)):  # a change that lands past the next one goes on through it
         phase = phase[phase & 7, phase >> 8]
-    return Heat(conducts, conductance, temperature, phase, fresh, base)
+    reacted = np.zeros((n, n, 2), dtype=np.int64)
+    for r in materials.reactions:
+        ids = [materials.id(name) for name in (*r.reactants, *r.products)]
+        for a, b, c, d in (ids, (ids[1], ids[0], ids[3], ids[2])):
+            for side, (was, made) in enumerate(((a, c), (b, d))):
+                kept = base[was] - base[made] if conducts[was] else int(fresh[made])
+                reacted[a, b, side] = kept + r.heat if conducts[made] else -256
+    return Heat(conducts, conductance, temperature, phase, fresh, base, reacted)
 
 
 def _sinks_into(materials: MaterialTable, mover) -> np.ndarray:

@@ -52,8 +52,9 @@ def test_reactions_on_the_cuda_simulator():
 def test_heat_on_the_cuda_simulator():
     """Heat in the device's block step: a random mix of the kettle's materials that conducts,
     melts, boils and reacts, its energies in the uint16 grid; energy conserved in a closed
-    box."""
-    assert on_the_simulator("test_heat.py", "random_mix and cuda-0 or closed_box", 900) == 2
+    box, and a reaction's heat given to its products."""
+    select = "random_mix and cuda-0 or closed_box or gives_each_product and cuda-6"
+    assert on_the_simulator("test_heat.py", select, 900) == 3
 
 
 def _has_cuda() -> bool:

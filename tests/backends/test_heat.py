@@ -6,10 +6,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from lockstep import step_beside_the_reference
 
 from grainfall import Simulation, materials, scenes
 from grainfall.core import heat_units
-from grainfall.materials import MaterialTable, Reaction
+from grainfall.materials import Material, MaterialTable, Reaction
 
 #: The backends whose settled bricks sleep (the others step every block).
 SLEEPING = {"cpu", "wgpu"}
@@ -23,24 +24,17 @@ def kettle_table(closed: bool = False) -> MaterialTable:
     if closed:
         plates = [dataclasses.replace(m, fixed_temperature=False) for m in table]
         return dataclasses.replace(table, materials=tuple(plates))
-    return table.with_reactions(Reaction(("ice", "steam"), ("water", "water"), probability=0.3))
+    return table.with_reactions(
+        Reaction(("ice", "steam"), ("water", "water"), probability=0.3, heat=30)
+    )
 
 
 @pytest.mark.parametrize("seed", [0, 7])
 def test_a_random_mix_with_heat_equals_the_reference_bit_for_bit(backend, seed):
     table = kettle_table()
     cells = scenes.random_fill((12, 10, 14), table, seed=seed)
-    sparse = (True, False)
-    sims = [Simulation(cells, table, backend="reference", seed=seed)]
-    sims += [Simulation(cells, table, backend=backend, seed=seed, sparse=s) for s in sparse]
-    start = sims[0].counts()
-    for _ in range(6):
-        for sim in sims:
-            sim.step(12)
-        for sim, s in zip(sims[1:], sparse, strict=True):
-            assert np.array_equal(sim.cells, sims[0].cells), (sim.t, s)
-            assert np.array_equal(sim.aux, sims[0].aux), (sim.t, s)
-    counts = sims[0].counts()
+    start = Simulation(cells, table, backend="reference").counts()
+    counts = step_beside_the_reference(cells, table, backend, seed, aux=True).counts()
     assert counts["ice"] < start["ice"], "the ice melts"
     assert counts != start and sum(counts.values()) == sum(start.values())
 
@@ -56,6 +50,33 @@ def test_energy_is_conserved_exactly_in_a_closed_box(backend):
         assert sim.energy == energy, sim.t
         changed = max(changed, sum(abs(v - start[k]) for k, v in sim.counts().items()))
     assert changed > 50, "phases changed (ice melted, water boiled or froze)"
+
+
+def reacting_mix(heat: int) -> tuple[np.ndarray, MaterialTable]:
+    """A random mix of an acid, a solid it dissolves (``acid + lime -> brine + brine`` with
+    ``heat``) and their brine, all holding heat, none changing phase."""
+    acid = Material("acid", "liquid", 1200.0, conductivity=0.5, heat_capacity=2)
+    lime = Material("lime", "solid", 2200.0, conductivity=0.5)
+    brine = Material("brine", "liquid", 1100.0, conductivity=0.5, heat_capacity=2)
+    table = MaterialTable((materials.VOID, materials.SOLID, acid, lime, brine)).with_reactions(
+        Reaction(("acid", "lime"), ("brine", "brine"), probability=0.5, heat=heat)
+    )
+    return scenes.random_fill((10, 12, 16), table, seed=5), table
+
+
+@pytest.mark.parametrize("heat", [0, 6, -6])
+def test_a_reaction_gives_each_product_its_heat_and_the_energy_it_replaces(backend, heat):
+    cells, table = reacting_mix(heat)
+    sims = [Simulation(cells, table, backend=b, seed=2) for b in ("reference", backend)]
+    energy, brine = sims[0].energy, sims[0].counts()["brine"]
+    for _ in range(4):
+        for sim in sims:
+            sim.step(16)
+        assert np.array_equal(sims[1].cells, sims[0].cells), sims[1].t
+        assert np.array_equal(sims[1].aux, sims[0].aux), sims[1].t
+        reactions = (sims[1].counts()["brine"] - brine) // 2
+        assert sims[1].energy == energy + 2 * heat * reactions, sims[1].t
+    assert reactions > 20, "the acid dissolved the lime"
 
 
 def still_water() -> tuple[np.ndarray, MaterialTable]:

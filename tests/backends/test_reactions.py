@@ -3,6 +3,7 @@ backend equals the reference bit for bit."""
 
 import numpy as np
 import pytest
+from lockstep import step_beside_the_reference
 
 from grainfall import Simulation, materials, scenes
 from grainfall.core import REACTION_EDGES
@@ -29,21 +30,12 @@ def volcano_table(momentum: bool = False) -> materials.MaterialTable:
 def test_a_random_mix_that_reacts_equals_the_reference_bit_for_bit(backend, momentum, seed):
     table = volcano_table(momentum)
     cells = scenes.random_fill((12, 10, 14), table, seed=seed)
-    sparse = (True, False)
-    sims = [Simulation(cells, table, backend="reference", seed=seed)]
-    sims += [Simulation(cells, table, backend=backend, seed=seed, sparse=s) for s in sparse]
-    start = sims[0].counts()
-    for _ in range(6):
-        for sim in sims:
-            sim.step(12)
-        for sim, s in zip(sims[1:], sparse, strict=True):
-            assert np.array_equal(sim.cells, sims[0].cells), (sim.t, s)
-            if momentum:
-                assert np.array_equal(sim.aux, sims[0].aux), (sim.t, s)
-    counts = sims[0].counts()
+    start = Simulation(cells, table, backend="reference").counts()
+    reference = step_beside_the_reference(cells, table, backend, seed, aux=momentum)
+    counts = reference.counts()
     assert counts["stone"] > start["stone"] and counts["lava"] < start["lava"]
     assert sum(counts.values()) == sum(start.values())
-    tags = [np.bincount((c >> 3).ravel(), minlength=32) for c in (cells, sims[0].cells)]
+    tags = [np.bincount((c >> 3).ravel(), minlength=32) for c in (cells, reference.cells)]
     assert np.array_equal(*tags), "a cell that reacts keeps its tags"
 
 

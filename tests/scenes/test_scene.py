@@ -231,6 +231,23 @@ def test_the_example_campfire_burns_its_wood_to_ash_and_smoke(examples):
     assert np.nonzero(smoke)[0].mean() > sim.shape[0] / 2, "the smoke rose"
 
 
+def test_the_example_campfire_in_snow_heats_by_its_reactions_and_melts_the_snow(examples):
+    scene = Scene.load(examples / "campfire-in-snow.toml")
+    sim = scene.simulation(backend="cpu")
+    sim.step(900)
+    counts, ids = sim.counts(), sim.cells & 7
+    assert counts["water"] > 1000, "the snow melted"
+    water = np.nonzero(ids == scene.materials.id("water"))
+    centre = np.array(sim.shape[1:]) / 2
+    assert np.all(np.abs(np.array([water[1].mean(), water[2].mean()]) - centre) < 4), (
+        "it melted under the fire"
+    )
+    fire = ids == scene.materials.id("fire")
+    assert np.nanmean(sim.temperature[fire]) > 150.0, "each flame lit releases its heat"
+    snow = ids == scene.materials.id("snow")
+    assert np.nanmax(sim.temperature[snow]) <= 0.0, "snow is never above its melting point"
+
+
 def test_the_example_lava_lake_cools_its_lava_to_stone_and_boils_water(examples):
     scene = Scene.load(examples / "lava-lake.toml")
     sim = scene.simulation(backend="cpu")

@@ -64,7 +64,7 @@ def _step_blocks(
     row0, row1, row2, row3 = rows
     word0, word1, word2, word3 = words
     aux_rows, aux_words, va, fa, fb, scratch, movers, sinks, gain, heat = fall
-    fresh, conducts = heat[0], heat[1]
+    conducts = heat[1]
     aux0, aux1, aux2, aux3 = aux_rows
     jx = jx_lo
     checked_word, uniform_word = -1, False
@@ -103,7 +103,7 @@ def _step_blocks(
         v[0], v[1], v[2], v[3] = row0[x], row0[x + 1], row1[x], row1[x + 1]
         v[4], v[5], v[6], v[7] = row2[x], row2[x + 1], row3[x], row3[x + 1]
         b = v[0]
-        if (
+        same = (
             v[1] == b
             and v[2] == b
             and v[3] == b
@@ -111,6 +111,9 @@ def _step_blocks(
             and v[5] == b
             and v[6] == b
             and v[7] == b
+        )
+        if (
+            same
             and not (falling is not None and movers[b & 7])  # movers may end their falls
             and not (heating is not None and conducts[b & 7] and not _even(aux_rows, x))
         ):
@@ -124,14 +127,16 @@ def _step_blocks(
             va[4], va[5], va[6], va[7] = aux2[x], aux2[x + 1], aux3[x], aux3[x + 1]
         if falling is not None:
             held = _age_falls(v, va, fa, fb, movers, sinks, gain)
-        index = 0
-        for p in range(8):
-            index += (v[p] & 7) * weights[s, p]
-        if held:  # the look-up sees held cells as solids
-            for p in range(4, 8):
-                if (held >> p) & 1:
-                    index += (SOLID_ID - (v[p] & 7)) * weights[s, p]
-        entry = np.int64(table[index])
+        entry = np.int64(IDENTITY)  # a block of one state moves nothing (and holds no fall)
+        if not same:
+            index = 0
+            for p in range(8):
+                index += (v[p] & 7) * weights[s, p]
+            if held:  # the look-up sees held cells as solids
+                for p in range(4, 8):
+                    if (held >> p) & 1:
+                        index += (SOLID_ID - (v[p] & 7)) * weights[s, p]
+            entry = np.int64(table[index])
         moved = entry != IDENTITY and ((h >> 8) & 0xFF) >= (entry >> THRESHOLD_SHIFT)
         if moved:
             sym = symmetries[s]
@@ -152,7 +157,7 @@ def _step_blocks(
             v[sym[4]], v[sym[5]], v[sym[6]], v[sym[7]] = o4, o5, o6, o7
         if falling is not None:
             _store_falls(v, va, fa, fb, movers)
-        if reactions is not None and _react(v, va, _mix32(h ^ REACTION_SALT), reactions, fresh):
+        if reactions is not None and _react(v, va, _mix32(h ^ REACTION_SALT), reactions, heat):
             moved = True
         warmed = False  # with heat: whether an energy changed (its aux bytes are then stored)
         if heating is not None:
@@ -243,20 +248,31 @@ def _store_falls(v, va, fa, fb, movers):
 
 
 @numba.njit(cache=True, inline="always")
-def _react(v, va, r, reactions, fresh):
+def _react(v, va, r, reactions, heat):
     """The reaction of one block (cells ``v``, aux bytes ``va``, physical order) after its
-    move, ``r`` its reaction hash (:data:`grainfall.core.REACTION_EDGES`); a product's aux
-    byte is ``fresh`` of its material (``Rules.fresh_aux``; empty: no aux bytes); whether its
-    cells changed."""
+    move, ``r`` its reaction hash (:data:`grainfall.core.REACTION_EDGES`); ``heat``: the
+    tables of :func:`_heat_tables`. With heat a product's energy is its cell's plus
+    ``Heat.reacted``, clamped to a byte, through ``Heat.phase``; with momentum its aux byte is
+    0 (at rest). Whether its cells changed. (It calls no other function: the cuda backend
+    compiles the same Python.)"""
     e = (r >> 8) % _EDGES.shape[0]
     p, q = _EDGES[e, 0], _EDGES[e, 1]
-    entry = np.int64(reactions[v[p] & 7, v[q] & 7])
+    a, b = v[p] & 7, v[q] & 7
+    entry = np.int64(reactions[a, b])
     if entry == 0 or (r & 0xFF) < ((entry >> 8) & 0xFF):
         return False
     v[p] = (v[p] & TAG_MASK) | (entry & 7)
     v[q] = (v[q] & TAG_MASK) | ((entry >> 3) & 7)
-    if fresh.size:
-        va[p], va[q] = fresh[v[p] & 7], fresh[v[q] & 7]  # a new material at rest
+    phase, reacted = heat[4], heat[5]
+    if reacted.size:
+        for side in range(2):
+            c = p if side == 0 else q
+            energy = min(max(np.int64(va[c]) + reacted[a, b, side], 0), 255)
+            after = np.int64(phase[v[c] & 7, energy])
+            v[c] = (v[c] & TAG_MASK) | (after & 7)
+            va[c] = after >> 8
+    elif heat[0].size:
+        va[p], va[q] = 0, 0  # momentum: a new material at rest
     return True
 
 
@@ -273,11 +289,12 @@ def _even(aux_rows, x):
 @numba.njit(cache=True, inline="always")
 def _conduct(v, va, h, bits, heat):
     """Heat flow and phase changes in one block (cells ``v``, energies ``va``, physical order;
-    ``h`` its hash, ``bits`` ``mix32(h ^ HEAT_SALT)``; ``heat``: ``Rules.heat``'s ``(fresh,
-    conducts, conductance, temperature, phase)``), as :data:`grainfall.core.HEAT_SALT`
+    ``h`` its hash, ``bits`` ``mix32(h ^ HEAT_SALT)``; ``heat``: the tables of
+    :func:`_heat_tables`), as :data:`grainfall.core.HEAT_SALT`
     specifies: 0 where nothing changed, 1 where energies did, 2 where a cell changed material
     too. (It calls no other function: the cuda backend compiles the same Python.)"""
     conducts, conductance, temperature, phase = heat[1], heat[2], heat[3], heat[4]
+    changes = heat[6]
     axis = (h >> 16) % 3
     changed = 0
     for k in range(4):  # the block's 4 pairs along its axis: each cell in one of them
@@ -301,6 +318,8 @@ def _conduct(v, va, h, bits, heat):
         for side in range(2):
             c = p if side == 0 else q
             m = v[c] & 7
+            if not changes[m]:
+                continue
             after = np.int64(phase[m, va[c]])
             va[c] = after >> 8
             if (after & 7) != m:
@@ -365,11 +384,11 @@ def _fall_rows(falls, z, y, scratch):
     """What :func:`_step_blocks` needs of momentum for the block row of padded rows ``(z,
     y)`` to ``(z + 1, y + 1)``: ``falls`` is ``(aux, aux_words, movers, sinks, gain, *heat)``,
     the padded aux bytes (uint8, the grid's shape, or empty without aux bytes) and their int64
-    view, ``Momentum.movers``, ``Momentum.sinks_into``, ``FALL_GAIN`` and the 5 tables of heat
+    view, ``Momentum.movers``, ``Momentum.sinks_into``, ``FALL_GAIN`` and the 7 tables of heat
     (:func:`_heat_tables`; one flat tuple: a parallel loop takes no nested one); ``scratch``:
     :func:`_fall_scratch`."""
     aux, aux_words, movers, sinks, gain = falls[0], falls[1], falls[2], falls[3], falls[4]
-    heat = (falls[5], falls[6], falls[7], falls[8], falls[9])
+    heat = (falls[5], falls[6], falls[7], falls[8], falls[9], falls[10], falls[11])
     va, fa, fb, moved = scratch
     if aux.size == 0:
         empty, no_words = aux.ravel(), aux_words.ravel()
@@ -631,14 +650,18 @@ def _copy_interior(grid, out):
 
 
 def _heat_tables(rules: Rules) -> tuple:
-    """``(fresh, conducts, conductance, temperature, phase)``: ``Rules.fresh_aux`` and the
-    arrays of ``Rules.heat`` as :func:`_conduct` reads them (empty without heat)."""
+    """``(fresh, conducts, conductance, temperature, phase, reacted, changes)``:
+    ``Rules.fresh_aux`` and the arrays of ``Rules.heat`` as :func:`_conduct` and
+    :func:`_react` read them (``changes``: ``Heat.changes``). Empty without heat (``fresh``
+    empty without aux bytes)."""
     heat = rules.heat
     if heat is None:
         return (rules.fresh_aux if rules.has_aux else np.zeros(0, np.uint8),
                 np.zeros(0, np.bool_), np.zeros((0, 0), np.uint32), np.zeros((0, 0), np.uint16),
-                np.zeros((0, 0), np.uint16))  # fmt: skip
-    return heat.fresh, heat.conducts, heat.conductance, heat.temperature, heat.phase
+                np.zeros((0, 0), np.uint16), np.zeros((0, 0, 0), np.int64),
+                np.zeros(0, np.bool_))  # fmt: skip
+    return (heat.fresh, heat.conducts, heat.conductance, heat.temperature, heat.phase,
+            heat.reacted, heat.changes)  # fmt: skip
 
 
 class CpuBackend(Backend):

@@ -126,12 +126,12 @@ def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, we
         for p in range(8):
             cells[p], va[p] = out[p] & 0xFF, out[p] >> 8
         if reacting:
-            _react(cells, va, _mix32(h ^ REACTION_SALT), reactions, heat[0])
+            _react(cells, va, _mix32(h ^ REACTION_SALT), reactions, heat)
         _conduct(cells, va, h, _mix32(h ^ HEAT_SALT), heat)
         for p in range(8):
             out[p] = cells[p] | (np.uint16(va[p]) << 8)
     elif reacting:  # on the wide cells: a product's tags kept, its aux byte 0 (at rest)
-        _react(out, va, _mix32(h ^ REACTION_SALT), reactions, heat[0])
+        _react(out, va, _mix32(h ^ REACTION_SALT), reactions, heat)
     for c in range(8):
         grid[z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)] = out[c]
 

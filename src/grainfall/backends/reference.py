@@ -170,7 +170,7 @@ def block_step(
         logical = (logical & 0xFF) | (falls << 8).astype(np.uint16)
     physical = np.take_along_axis(logical, INVERSE_SYMMETRIES[symmetry], axis=1)
     if rules.reactions is not None:
-        _react(physical, h, rules.reactions, rules.fresh_aux)
+        _react(physical, h, rules.reactions, rules.heat)
     if rules.heat is not None:
         _conduct(physical, h, rules.heat)
 
@@ -204,25 +204,29 @@ def _fall(logical, material, rules: Rules):
     return age, balance, held
 
 
-def _react(physical: np.ndarray, h: np.ndarray, reactions: np.ndarray, fresh: np.ndarray) -> None:
+def _react(physical: np.ndarray, h: np.ndarray, reactions: np.ndarray, heat: Heat | None) -> None:
     """The reactions of blocks of ``physical`` cells (``(blocks, 8)``, ``uint8``, or
     ``uint16`` with aux bytes high) of hashes ``h`` (``uint32``, ``(blocks,)``), in place
-    (:data:`~grainfall.core.REACTION_EDGES`); a product's aux byte is ``fresh`` of its
-    material (``Rules.fresh_aux``)."""
+    (:data:`~grainfall.core.REACTION_EDGES`); with ``heat`` a product's energy is its cell's
+    plus ``Heat.reacted``, clamped to a byte and taken through ``Heat.phase``; without, its
+    aux byte is 0 (at rest)."""
     r = mix32(h ^ np.uint32(REACTION_SALT))
     edge = _EDGES[(r >> 8) % len(_EDGES)]
     rows = np.arange(len(physical))
     p, q = physical[rows, edge[:, 0]], physical[rows, edge[:, 1]]
-    entry = reactions[p & MATERIAL_MASK, q & MATERIAL_MASK]
+    a, b = (p & MATERIAL_MASK).astype(np.int64), (q & MATERIAL_MASK).astype(np.int64)
+    entry = reactions[a, b]
     fires = ((entry & REACTS) != 0) & ((r & 0xFF) >= ((entry >> 8) & 0xFF))
-    # a product keeps its cell's tags, and its aux byte is fresh (TAG_MASK clears the old)
+    # a product keeps its cell's tags (TAG_MASK clears the aux byte)
     products = (entry & MATERIAL_MASK, (entry >> 3) & MATERIAL_MASK)
-    for cells, column, product in zip((p, q), edge.T, products, strict=True):
-        made = product[fires]
-        state = (cells[fires] & TAG_MASK) | made
-        if physical.dtype == np.uint16:
-            state = state | fresh[made].astype(np.uint16) << 8
-        physical[rows[fires], column[fires]] = state
+    for side, (cells, column, product) in enumerate(zip((p, q), edge.T, products, strict=True)):
+        made = product[fires].astype(np.uint16)
+        if heat is not None:
+            gained = heat.reacted[a[fires], b[fires], side]
+            energy = np.clip((cells[fires] >> 8).astype(np.int64) + gained, 0, 255)
+            after = heat.phase[made, energy]
+            made = (after & MATERIAL_MASK) | (after >> 8) << 8
+        physical[rows[fires], column[fires]] = (cells[fires] & TAG_MASK) | made
 
 
 def _conduct(physical: np.ndarray, h: np.ndarray, heat: Heat) -> None:

@@ -70,6 +70,7 @@ def constants() -> dict[str, int | tuple[int, ...]]:
         "HEAT_CONDUCTANCE": HEAT_CONDUCTANCE,
         "HEAT_TEMPERATURE": HEAT_TEMPERATURE,
         "HEAT_PHASE": HEAT_PHASE,
+        "HEAT_REACTED": HEAT_REACTED,
         "HEAT_SALT": core.HEAT_SALT,
         "HEAT_DEAD": core.HEAT_DEAD,
         "TAG_MASK": core.TAG_MASK,
@@ -99,38 +100,41 @@ CONSTS_MOMENTUM = 128
 CONSTS_REACTIONS = CONSTS_MOMENTUM + 9
 CONSTS_HEAT = CONSTS_REACTIONS + 64
 #: Within heat's part: the conductances, then the temperatures and the phases (two 16-bit
-#: entries a word, the even energy low).
-HEAT_CONDUCTANCE = 9
+#: entries a word, the even energy low), then what reactions give their products.
+HEAT_CONDUCTANCE = 1
 HEAT_TEMPERATURE = HEAT_CONDUCTANCE + 64
 HEAT_PHASE = HEAT_TEMPERATURE + 8 * 128
+HEAT_REACTED = HEAT_PHASE + 8 * 128
 
 
 def step_consts(rules: Rules) -> np.ndarray:
-    """``step.wgsl``'s ``consts`` binding for ``rules``: uint32, ``(2322,)``. ``[0, 64)``:
+    """``step.wgsl``'s ``consts`` binding for ``rules``: uint32, ``(2378,)``. ``[0, 64)``:
     ``SYMMETRIES[s][c]`` at ``8 s + c``; ``[64, 128)``: the base-radix weight of physical cell
     ``p`` under symmetry ``s`` at ``64 + 8 s + p``; at ``CONSTS_MOMENTUM``: bit ``m`` set for
     each of ``Momentum.movers``, then per material ``m`` the bits ``n`` of
     ``Momentum.sinks_into[m, n]`` (zeros without momentum); at ``CONSTS_REACTIONS``,
     ``Rules.reactions[a, b]`` at ``8 a + b`` (zeros without reactions); at ``CONSTS_HEAT``, bit
-    ``m`` set for each of ``Heat.conducts``, ``Rules.fresh_aux`` per material, then from
-    ``HEAT_CONDUCTANCE`` on ``Heat.conductance[a, b]`` at ``8 a + b``, ``Heat.temperature``
-    and ``Heat.phase`` (``[m, e]`` in the half-word ``e % 2`` of word ``128 m + e // 2``;
-    zeros without heat)."""
+    ``m`` set for each of ``Heat.conducts`` and bit ``8 + m`` for each of ``Heat.changes``,
+    then from ``HEAT_CONDUCTANCE`` on ``Heat.conductance[a, b]`` at ``8 a + b``,
+    ``Heat.temperature`` and ``Heat.phase`` (``[m, e]`` in the half-word ``e % 2`` of word
+    ``128 m + e // 2``), then ``Heat.reacted[a, b]`` at ``8 a + b`` (side 0 the low half-word,
+    side 1 the high, as 16-bit two's complement; zeros without heat)."""
     bits = np.uint32(1) << np.arange(8, dtype=np.uint32)
     movers, sinks = np.zeros(1, np.uint32), np.zeros(8, np.uint32)
     if rules.momentum is not None:
         movers[0] = (rules.momentum.movers * bits).sum()
         sinks[:] = (rules.momentum.sinks_into * bits).sum(axis=1)
     reactions = np.zeros(64, np.uint32) if rules.reactions is None else rules.reactions.ravel()
-    heat = np.zeros(HEAT_PHASE + 8 * 128, np.uint32)
+    heat = np.zeros(HEAT_REACTED + 64, np.uint32)
     if rules.heat is not None:
         h = rules.heat
-        heat[0] = (h.conducts * bits).sum()
-        heat[1:9] = h.fresh
+        heat[0] = (h.conducts * bits).sum() | (h.changes * bits).sum() << 8
         heat[HEAT_CONDUCTANCE:HEAT_TEMPERATURE] = h.conductance.ravel()
         for at, half_words in ((HEAT_TEMPERATURE, h.temperature), (HEAT_PHASE, h.phase)):
             pairs = half_words.astype(np.uint32).reshape(8, 128, 2)
             heat[at : at + 8 * 128] = (pairs[..., 0] | pairs[..., 1] << 16).ravel()
+        halves = (h.reacted.reshape(64, 2) & 0xFFFF).astype(np.uint32)
+        heat[HEAT_REACTED:] = halves[:, 0] | halves[:, 1] << 16
     parts = [core.SYMMETRIES.ravel(), rules.weights.ravel(), movers, sinks, reactions, heat]
     return np.concatenate([p.astype(np.uint32) for p in parts])
 

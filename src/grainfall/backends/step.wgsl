@@ -292,13 +292,27 @@ fn step_word(w: u32, jy: u32, gz: u32) {
             let e = (r >> 8u) % REACTION_PAIRS;
             let p = u32(REACTION_P[e]);
             let q = u32(REACTION_Q[e]);
-            let product = consts[CONSTS_REACTIONS + 8u * (moved[p] & 7u) + (moved[q] & 7u)];
+            let pair = 8u * (moved[p] & 7u) + (moved[q] & 7u);
+            let product = consts[CONSTS_REACTIONS + pair];
             reacts = product != 0u && (r & 0xFFu) >= ((product >> 8u) & 0xFFu);
             if (reacts) {
                 moved[p] = (moved[p] & TAG_MASK) | (product & 7u);
                 moved[q] = (moved[q] & TAG_MASK) | ((product >> 3u) & 7u);
-                moved_aux[p] = fresh_aux(moved[p] & 7u);  // a new material at rest
-                moved_aux[q] = fresh_aux(moved[q] & 7u);
+                if (WITH_HEAT) {
+                    // each product's energy: its cell's plus Heat.reacted, through Heat.phase
+                    let gained = consts[CONSTS_HEAT + HEAT_REACTED + pair];
+                    for (var side = 0u; side < 2u; side++) {
+                        let c = select(q, p, side == 0u);
+                        let plus = i32(gained << (16u - 16u * side)) >> 16u;
+                        let energy = u32(clamp(i32(moved_aux[c]) + plus, 0, 255));
+                        let after = heat_entry(HEAT_PHASE, moved[c] & 7u, energy);
+                        moved[c] = (moved[c] & TAG_MASK) | (after & 7u);
+                        moved_aux[c] = after >> 8u;
+                    }
+                } else {
+                    moved_aux[p] = 0u;  // momentum: a new material at rest
+                    moved_aux[q] = 0u;
+                }
             }
         }
         if (WITH_HEAT) {
@@ -401,9 +415,9 @@ fn conducts(m: u32) -> bool {
     return ((consts[CONSTS_HEAT] >> m) & 1u) != 0u;
 }
 
-// The aux byte of a cell of material m written anew (Rules.fresh_aux).
-fn fresh_aux(m: u32) -> u32 {
-    return consts[CONSTS_HEAT + 1u + m];
+// Whether Heat.phase may change a cell of material m (Heat.changes).
+fn changes_phase(m: u32) -> bool {
+    return ((consts[CONSTS_HEAT] >> (8u + m)) & 1u) != 0u;
 }
 
 // Entry [m, e] of a table of heat stored as half-words from consts word `at`.
@@ -449,6 +463,9 @@ fn conduct(v: ptr<function, array<u32, 8>>, va: ptr<function, array<u32, 8>>, h:
         for (var side = 0u; side < 2u; side++) {
             let c = select(q, p, side == 0u);
             let m = (*v)[c] & 7u;
+            if (!changes_phase(m)) {
+                continue;
+            }
             let after = heat_entry(HEAT_PHASE, m, (*va)[c]);
             (*va)[c] = after >> 8u;
             if ((after & 7u) != m) {

@@ -159,7 +159,9 @@ class Run:
     def aux(self, k: int) -> np.ndarray:
         """The aux bytes of frame ``k``: ``uint8``, ``(nz, ny, nx)`` (see :meth:`frame`)."""
         if not self.has_aux:
-            raise RunError(f"{self.path}: the run keeps no aux bytes (its table has no momentum)")
+            raise RunError(
+                f"{self.path}: the run keeps no aux bytes (its table has no momentum and no heat)"
+            )
         return self.layers(k, 0, self.shape[0], "aux")
 
     def layers(self, k: int, lo: int, hi: int, array: str = "frames") -> np.ndarray:

@@ -18,6 +18,7 @@ A scene file::
     reactants = ["lava", "water"]
     products = ["stone", "steam"]
     probability = 1.0              # per step a touching pair reacts with probability / 24
+    # heat = 20                    # with heat: energy units each product gains (-255..255)
 
     [[phase_changes]]              # optional: materials with heat (a conductivity) that melt,
     low = "ice"                    # freeze, boil, condense
