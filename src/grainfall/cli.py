@@ -566,11 +566,16 @@ def cmd_export(args: argparse.Namespace) -> int:
     run = open_run(args.run)
     cells = run.frame(args.frame)
     step = run.steps[args.frame]
+
+    def with_aux(k: int):  # ParaView's frames carry temperatures or speeds beside the cells
+        return run.steps[k], run.frame(k), run.aux(k) if run.has_aux else None
+
     series = [
-        (args.vtk, paraview.write_series, "open it in ParaView"),
-        (args.mesh_sequence, mesh.write_sequence, "a folder of PLY files per material"),
-    ]
-    series = [(folder, write, what) for folder, write, what in series if folder]
+        (args.vtk, paraview.write_series, "open it in ParaView", with_aux),
+        (args.mesh_sequence, mesh.write_sequence, "a folder of PLY files per material",
+         lambda k: (run.steps[k], run.frame(k))),
+    ]  # fmt: skip
+    series = [entry for entry in series if entry[0]]
     damaged = run.check() if series else []
     if damaged:
         k, reason = damaged[0]
@@ -586,9 +591,9 @@ def cmd_export(args: argparse.Namespace) -> int:
         np.save(buffer, cells)
         write_atomic(args.npy, buffer.getvalue())
         print(f"wrote {args.npy} (step {step})")
-    for folder, write, what in series:
+    for folder, write, what, frame in series:
         with tqdm(total=len(run), unit="frame", desc=folder.name, disable=None) as bar:
-            frames = ((run.steps[k], run.frame(k)) for k in range(len(run)))
+            frames = (frame(k) for k in range(len(run)))
             index = write(folder, frames, run.materials, run.path.stem,
                           progress=lambda k: bar.update(1))  # fmt: skip
         print(f"wrote {index} and {len(run)} frames beside it: {what}")

@@ -9,8 +9,10 @@ from vtkmodules.vtkIOXML import vtkXMLImageDataReader
 
 from grainfall import materials, scenes
 from grainfall.cli import main
+from grainfall.core import FALL_AGE_MAX, FALL_AGES
 from grainfall.io import paraview
 from grainfall.io.runs import open_run
+from grainfall.rules import compile
 
 
 def read_vti(path):
@@ -29,6 +31,11 @@ def read_vti(path):
         "step": int(vtk_to_numpy(field.GetArray("step"))[0]),
         "names": [names.GetValue(i) for i in range(names.GetNumberOfValues())],
         "bounds": image.GetBounds(),
+        **{
+            name: vtk_to_numpy(cells.GetArray(name)).reshape(nz, ny, nx)
+            for name in ("temperature", "speed")
+            if cells.HasArray(name)
+        },
     }
 
 
@@ -86,3 +93,26 @@ def test_the_example_draws_an_exported_run_off_screen(tmp_path):
     sand = np.array(materials.SAND.color[:3])
     shaded = pixels / np.maximum(pixels.sum(-1, keepdims=True), 1) - sand / sand.sum()
     assert pixels.shape == (240, 320, 3) and (np.abs(shaded).sum(-1) < 0.05).sum() > 500
+
+
+@pytest.mark.parametrize(
+    ("scene", "flag", "array"),
+    [("kettle", [], "temperature"), ("hourglass", ["--momentum"], "speed")],
+)
+def test_a_run_with_aux_bytes_exports_temperatures_or_speeds(tmp_path, scene, flag, array):
+    run_path = tmp_path / "run.zarr"
+    assert main(["run", scene, "--size", "24", "--steps", "60", "--every", "30", *flag,
+                 "--out", str(run_path)]) == 0  # fmt: skip
+    assert main(["export", str(run_path), "--vtk", str(tmp_path / "vtk")]) == 0
+    run = open_run(run_path)
+    frame = read_vti(tmp_path / "vtk" / "run_00002.vti")
+    cells, aux = run.frame(2), run.aux(2)
+    other = {"temperature": "speed", "speed": "temperature"}[array]
+    assert other not in frame and frame[array].dtype == np.float32
+    if array == "temperature":
+        expected = compile(run.materials).heat.degrees(cells, aux)
+        assert np.array_equal(frame[array], expected.astype(np.float32), equal_nan=True)
+        assert np.nanmax(frame[array]) >= 150.0, "the hot plate"
+    else:
+        age = aux % FALL_AGES * compile(run.materials).momentum.movers[cells & 7]
+        assert np.allclose(frame[array], age / FALL_AGE_MAX) and frame[array].max() > 0
