@@ -25,7 +25,8 @@ from .errors import InputError
 from .io.runs import Run
 from .simulation import Simulation
 from .viewer.brush import brush_region, paint
-from .viewer.bundle import materials_json
+from .viewer.bundle import colourings_json, materials_json
+from .viewer.viewer import Colouring
 from .viewer.wire import changed_runs
 
 try:
@@ -45,10 +46,12 @@ def _static(name: str) -> str:
 
 class View(anywidget.AnyWidget):
     """The view of one simulation or run. Its state: ``info`` (the grid's ``[nx, ny, nz]``,
-    the materials, the mode and, for a run, its steps), ``step`` and ``frame`` (the frame of a
-    run shown). Grids travel as messages: ``{"type": "frame", "step", "runs"}`` with the
-    layers ``runs`` (``[lo, hi)`` each, or all of them where ``runs`` is null) as one buffer,
-    ``uint8`` in C order ``(z, y, x)``."""
+    the materials, the mode, the colourings and, for a run, its steps), ``step``, ``frame``
+    (the frame of a run shown) and ``colour_by`` (one of ``info["colourings"]``: "material",
+    or with heat "temperature", with momentum "speed"). Grids travel as messages: ``{"type":
+    "frame", "step", "runs"}`` with the layers ``runs`` (``[lo, hi)`` each, or all of them
+    where ``runs`` is null) as one buffer, ``uint8`` in C order ``(z, y, x)``: material ids,
+    coloured by temperature or speed with a shade in their high 5 bits."""
 
     _esm = resources.files("grainfall.viewer").joinpath("static", "widget.js").read_text()
     _css = resources.files("grainfall.viewer").joinpath("static", "widget.css").read_text()
@@ -56,6 +59,7 @@ class View(anywidget.AnyWidget):
     info = traitlets.Dict().tag(sync=True)
     step = traitlets.Int(0).tag(sync=True)
     frame = traitlets.Int(0).tag(sync=True)
+    colour_by = traitlets.Unicode("material").tag(sync=True)
 
     def __init__(self, source: Simulation | Run) -> None:
         super().__init__(
@@ -63,28 +67,49 @@ class View(anywidget.AnyWidget):
             info=_info(source),
         )
         self.source = source
+        self._colouring = Colouring(source.materials)
         self._sent: np.ndarray | None = None
         self.on_msg(self._message)
         if isinstance(source, Simulation):
             self.step = source.t
-            self._unwatch = source.watch(lambda sim: self._push(sim.cells, sim.t))
+            self._unwatch = source.watch(lambda sim: self._push(*self._grid()))
         else:
             self.step = source.steps[0] if source.steps else 0
             self.observe(lambda change: self._show_frame(change["new"]), names="frame")
+        self.observe(self._recolour, names="colour_by")
 
-    def _grid(self) -> tuple[np.ndarray, int]:
+    @traitlets.validate("colour_by")
+    def _known_colouring(self, proposal) -> str:
+        choices = list(self.info["colourings"])
+        if proposal["value"] not in choices:
+            raise traitlets.TraitError(
+                f"colour_by must be one of {', '.join(choices)}, got {proposal['value']!r}"
+            )
+        return proposal["value"]
+
+    def _recolour(self, change) -> None:
+        self._colouring.by = change["new"]
+        self._push(*self._grid(), whole=True)
+
+    def _grid(self) -> tuple[np.ndarray, int, np.ndarray | None]:
+        """``(cells, step, aux)`` shown now (``aux`` None where the colouring needs none)."""
+        shaded = self.colour_by != "material"
         if isinstance(self.source, Simulation):
-            return self.source.cells, self.source.t
-        return self.source.frame(self.frame), self.source.steps[self.frame]
+            return self.source.cells, self.source.t, self.source.aux if shaded else None
+        k = self.frame
+        return self.source.frame(k), self.source.steps[k], self.source.aux(k) if shaded else None
 
     def _show_frame(self, k: int) -> None:
         if not 0 <= k < len(self.source):
             return
-        self._push(self.source.frame(k), self.source.steps[k])
+        self._push(*self._grid())
 
-    def _push(self, cells: np.ndarray, step: int, whole: bool = False) -> None:
+    def _push(
+        self, cells: np.ndarray, step: int, aux: np.ndarray | None = None, whole: bool = False
+    ) -> None:
         """Send what changed since the last grid sent (every layer at first, or ``whole``)."""
-        cells = cells & MATERIAL_MASK  # the view draws material ids, as the streaming page
+        # the view draws material ids, as the streaming page, maybe shaded by their aux bytes
+        cells = self._colouring.shade(cells & MATERIAL_MASK, aux)
         if self._sent is None or whole:
             runs, data = None, cells
         else:
@@ -101,8 +126,7 @@ class View(anywidget.AnyWidget):
     def _message(self, _, content: dict, buffers) -> None:
         kind = content.get("type") if isinstance(content, dict) else None
         if kind == "ready":  # a view (re)drew: it needs the whole grid
-            cells, step = self._grid()
-            self._push(cells, step, whole=True)
+            self._push(*self._grid(), whole=True)
         elif kind == "paint" and isinstance(self.source, Simulation):
             self._paint(content)
 
@@ -136,11 +160,15 @@ class View(anywidget.AnyWidget):
 
 def _info(source: Simulation | Run) -> dict:
     nz, ny, nx = source.shape
-    materials = materials_json(source.materials)
+    kept = isinstance(source, Simulation) or source.has_aux  # a run saves its aux bytes
+    shown = {
+        "grid": [nx, ny, nz],
+        "materials": materials_json(source.materials),
+        "colourings": colourings_json(source.materials, None if kept else ("material",)),
+    }
     if isinstance(source, Simulation):
-        return {"grid": [nx, ny, nz], "materials": materials, "mode": "live"}
-    return {"grid": [nx, ny, nz], "materials": materials, "mode": "playback",
-            "steps": list(source.steps)}  # fmt: skip
+        return {**shown, "mode": "live"}
+    return {**shown, "mode": "playback", "steps": list(source.steps)}
 
 
 def show(source: Simulation | Run) -> View:

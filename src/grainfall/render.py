@@ -26,6 +26,7 @@ import numpy as np
 from .core import FALL_AGE_MAX, MATERIAL_MASK, fall_state
 from .errors import InputError
 from .materials import MaterialTable, default
+from .rules import heat_of
 
 BRICK = 4
 _LIGHT = np.array([0.55, -0.35, 0.76])  # toward the light: from the front right, above
@@ -137,30 +138,12 @@ def image(
         )
     if speed is not None and temperature is not None:
         raise InputError("a picture is coloured by speed or by temperature, not both")
-    colours = np.zeros((8, 4), dtype=np.float64)
-    for i, m in enumerate(table):
-        colours[i] = np.array(m.color, float) / 255.0
-    colours[0, 3] = 0.0  # the void is never drawn
-    rgba = colours[np.arange(256) & MATERIAL_MASK]  # by a cell's byte: tags drawn as their cell
-    if speed is not None:  # the high 5 bits a shade of speed, blended toward FAST
-        shade = (np.arange(256) >> 3) / (_SHADES - 1)
-        rgba[:, :3] += shade[:, None] * (np.array(FAST) - rgba[:, :3])
-        age, _ = fall_state(speed.astype(np.int64))
-        shades = (age * (_SHADES - 1) + FALL_AGE_MAX // 2) // FALL_AGE_MAX
-        cells = ((cells & MATERIAL_MASK) | (shades << 3)).astype(np.uint8)
+    by = "speed" if speed is not None else "temperature" if temperature is not None else None
+    rgba = palette(table, by)
+    if speed is not None:
+        cells = ((cells & MATERIAL_MASK) | (speed_shades(speed) << 3)).astype(np.uint8)
     if temperature is not None:
-        heated = np.array([m.has_heat for m in table] + [False] * (8 - len(table)))
-        scale = _temperature_colours()
-        own = rgba[:, :3].copy()
-        rgba[:, :3] = np.where(heated[np.arange(256) & MATERIAL_MASK, None],
-                               0.25 * own + 0.75 * scale[np.arange(256) >> 3], own)  # fmt: skip
-        # a translucent material (water, steam) shows its temperature more opaque
-        opaque = heated[np.arange(256) & MATERIAL_MASK] & (np.arange(256) & MATERIAL_MASK != 0)
-        rgba[:, 3] = np.where(opaque, np.maximum(rgba[:, 3], 0.75), rgba[:, 3])
-        cold, _, hot = TEMPERATURE_SCALE
-        level = np.clip((np.nan_to_num(temperature, nan=cold) - cold) / (hot - cold), 0, 1)
-        shades = np.round(level * (_SHADES - 1)).astype(np.uint8)
-        cells = ((cells & MATERIAL_MASK) | (shades << 3)).astype(np.uint8)
+        cells = ((cells & MATERIAL_MASK) | (temperature_shades(temperature) << 3)).astype(np.uint8)
     eye, forward, right, up = camera.frame(cells.shape, width / height)
     bricks = occupied_bricks(cells)
     out = np.empty((height, width, 3), dtype=np.uint8)
@@ -170,7 +153,71 @@ def image(
     return out
 
 
-def _temperature_colours() -> np.ndarray:
+#: What a picture or the viewer may colour cells by: their material, their fall's speed (a
+#: table with momentum) or their temperature (a table with heat).
+COLOURINGS = ("material", "speed", "temperature")
+
+
+def colourings(materials: MaterialTable) -> tuple[str, ...]:
+    """The :data:`COLOURINGS` that ``materials`` can show."""
+    return tuple(
+        by for by in COLOURINGS
+        if by == "material" or (by == "speed" and materials.momentum)
+        or (by == "temperature" and materials.has_heat)
+    )  # fmt: skip
+
+
+def palette(materials: MaterialTable, by: str | None = None) -> np.ndarray:
+    """The colour of a cell by its whole byte: ``float64``, ``(256, 4)`` RGBA in 0..1, its
+    material in the low 3 bits; ``by`` "speed" or "temperature": a shade of it (0..31) in the
+    high 5 bits, blended over the material's colour (a translucent material that holds heat
+    drawn more opaque); None or "material": the material's colour whatever the high bits."""
+    colours = np.zeros((8, 4), dtype=np.float64)
+    for i, m in enumerate(materials):
+        colours[i] = np.array(m.color, float) / 255.0
+    colours[0, 3] = 0.0  # the void is never drawn
+    byte = np.arange(256)
+    rgba = colours[byte & MATERIAL_MASK]  # tags drawn as their cell
+    if by == "speed":
+        shade = (byte >> 3) / (_SHADES - 1)
+        rgba[:, :3] += shade[:, None] * (np.array(FAST) - rgba[:, :3])
+    elif by == "temperature":
+        heated = np.array([m.has_heat for m in materials] + [False] * (8 - len(materials)))
+        hot = heated[byte & MATERIAL_MASK]
+        own, scale = rgba[:, :3].copy(), temperature_colours()[byte >> 3]
+        rgba[:, :3] = np.where(hot[:, None], 0.25 * own + 0.75 * scale, own)
+        opaque = hot & (byte & MATERIAL_MASK != 0)
+        rgba[:, 3] = np.where(opaque, np.maximum(rgba[:, 3], 0.75), rgba[:, 3])
+    return rgba
+
+
+def speed_shades(aux: np.ndarray) -> np.ndarray:
+    """The shade (``uint8``, 0..31, ``aux``'s shape) of each fall in ``aux`` (aux bytes of a
+    table with momentum): its age, from at rest to :data:`~grainfall.core.FALL_AGE_MAX`."""
+    age, _ = fall_state(np.asarray(aux).astype(np.int64))
+    return ((age * (_SHADES - 1) + FALL_AGE_MAX // 2) // FALL_AGE_MAX).astype(np.uint8)
+
+
+def temperature_shades(degrees: np.ndarray) -> np.ndarray:
+    """The shade (``uint8``, 0..31, ``degrees``' shape) of each temperature in degrees Celsius
+    on :data:`TEMPERATURE_SCALE` (NaN, no temperature: the coldest)."""
+    cold, _, hot = TEMPERATURE_SCALE
+    level = np.clip((np.nan_to_num(degrees, nan=cold) - cold) / (hot - cold), 0, 1)
+    return np.round(level * (_SHADES - 1)).astype(np.uint8)
+
+
+def shade_table(materials: MaterialTable, by: str) -> np.ndarray:
+    """The shade of a cell of material ``m`` with aux byte ``e`` coloured ``by`` "speed" or
+    "temperature": ``uint8``, ``(8, 256)`` (what the viewer's page looks shades up in)."""
+    e = np.broadcast_to(np.arange(256, dtype=np.uint8), (8, 256))
+    if by == "speed":
+        return speed_shades(e)
+    heat = heat_of(materials)
+    m = np.broadcast_to(np.arange(8, dtype=np.uint8)[:, None], (8, 256))
+    return temperature_shades(heat.degrees(m, e))
+
+
+def temperature_colours() -> np.ndarray:
     """The colour of each of the 32 shades of temperature: ``float64``, ``(32, 3)``."""
     cold, mild, hot = TEMPERATURE_SCALE
     degrees = cold + (hot - cold) * np.arange(_SHADES) / (_SHADES - 1)

@@ -15,12 +15,13 @@ from pathlib import Path
 import nbformat
 import numpy as np
 import pytest
+import traitlets
 from nbformat.v4 import new_code_cell, new_notebook
 from pages import wait_for
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 import grainfall
-from grainfall import scenes
+from grainfall import render, scenes
 from grainfall.notebook import View
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "notebook.ipynb"
@@ -226,3 +227,22 @@ def test_the_example_notebook_runs_and_is_kept_without_outputs(tmp_path):
     shown = [o for c in notebook.cells for o in c.get("outputs", [])
              if "application/vnd.jupyter.widget-view+json" in o.get("data", {})]  # fmt: skip
     assert len(shown) >= 2, json.dumps([c.get("outputs") for c in notebook.cells])[:2000]
+
+
+def test_a_view_colours_by_temperature_and_refuses_what_the_table_cannot_show():
+    scene = scenes.builtin("kettle", 16)
+    sim = scene.simulation(backend="cpu")
+    sim.step(40)
+    view = View(sim)
+    assert list(view.info["colourings"]) == ["material", "temperature"]
+    sent = []
+    view.send = lambda content, buffers: sent.append((content, buffers[0]))
+    view.colour_by = "temperature"  # the whole grid again, shaded
+    shown = np.frombuffer(sent[-1][1], np.uint8).reshape(sim.shape)
+    table = render.shade_table(scene.materials, "temperature")
+    assert sent[-1][0]["runs"] is None and np.array_equal(shown & 7, sim.cells & 7)
+    assert np.array_equal(shown >> 3, table[sim.cells & 7, sim.aux]) and shown.max() > 7
+    with pytest.raises(traitlets.TraitError, match=r"colour_by must be one of material, "
+                       r"temperature, got 'speed'"):  # fmt: skip
+        view.colour_by = "speed"
+    view.close()

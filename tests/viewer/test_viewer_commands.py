@@ -4,7 +4,9 @@ import json
 
 import pytest
 
-from grainfall import scenes
+from grainfall import render, scenes
+from grainfall.io.runs import open_run
+from grainfall.recording import record
 from grainfall.viewer.viewer import BadMessage, Viewer
 
 
@@ -49,3 +51,29 @@ def test_reset_and_step_commands(viewer):
     assert viewer.source.sim is not before and viewer.source.sim.t == 0
     with pytest.raises(BadMessage, match="seek is for saved runs"):
         viewer.handle({"type": "seek", "frame": 0})
+
+
+def test_frames_of_a_live_kettle_and_of_its_saved_run_carry_shades_of_temperature(tmp_path):
+    scene = scenes.builtin("kettle", 16)
+    live = Viewer(scene, backend="reference")
+    assert list(live.info()["colourings"]) == ["material", "temperature"]
+    with pytest.raises(BadMessage, match=r"colour.by"):
+        live.validate('{"type": "colour", "by": "speed"}')  # the kettle has no momentum
+    live.source.sim.step(40)
+    _, _, _, plain = live.snapshot()
+    live.handle(live.validate('{"type": "colour", "by": "temperature"}'))
+    _, _, _, shaded = live.snapshot()
+    assert live.source.stats()["colour_by"] == "temperature", "every page follows the colouring"
+    sim = live.source.sim
+    table = render.shade_table(scene.materials, "temperature")
+    assert plain.max() <= 7 and (shaded & 7 == plain).all()
+    assert (shaded >> 3 == table[plain, sim.aux]).all() and shaded.max() > 7
+
+    path = tmp_path / "kettle.zarr"
+    record(scene, path, steps=40, every=20, backend="cpu", progress=False)
+    playback = Viewer(open_run(path))
+    playback.handle(playback.validate('{"type": "seek", "frame": 2}'))
+    playback.handle(playback.validate('{"type": "colour", "by": "temperature"}'))
+    _, _, _, frame = playback.snapshot()
+    run = open_run(path)
+    assert (frame >> 3 == table[run.frame(2) & 7, run.aux(2)]).all() and frame.max() > 7

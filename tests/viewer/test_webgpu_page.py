@@ -10,11 +10,12 @@ import subprocess
 import sys
 import time
 
+import imageio.v3 as iio
 import numpy as np
 import pytest
 from pages import click_canvas_centre, wait_for
 
-from grainfall import Simulation, scenes
+from grainfall import Simulation, render, scenes
 from grainfall.cli import main
 from grainfall.core import MATERIAL_MASK
 from grainfall.io.runs import open_run
@@ -392,3 +393,50 @@ def test_a_scene_with_an_angle_of_repose_steps_on_the_page_as_the_reference(serv
     _, url = serve(scene)
     open_page(page, url)
     assert np.array_equal(page_cells(page, 240), reference(scene, 240).cells.ravel())
+
+
+@pytest.mark.parametrize(
+    "name, by, mode",
+    [("kettle", "temperature", "webgpu"), ("kettle", "temperature", "stream"),
+     ("pile", "speed", "webgpu")],
+)  # fmt: skip
+def test_the_page_colours_cells_by_temperature_or_speed(serve, page, name, by, mode, output_dir):
+    if mode == "stream":
+        page.add_init_script(NO_WEBGPU)
+    scene = scenes.builtin(name, 24)
+    if by == "speed":
+        scene = dataclasses.replace(scene, materials=scene.materials.with_momentum())
+    viewer, url = serve(scene)
+    open_page(page, url, mode=mode)
+    options = page.eval_on_selector_all("#colour-by option", "all => all.map((o) => o.value)")
+    assert options == ["material", by] and page.locator("#colouring").is_visible()
+    page_cells(page, 200)  # paused at step 200
+    canvas = page.locator("#view")
+    by_material = iio.imread(canvas.screenshot(path=output_dir / f"{name}-{mode}.png"))
+    page.select_option("#colour-by", by)
+    wait_for(page, "grainfall.cells.some((c) => c > 7) && grainfall.framesDrawn > 0")
+    shown = np.array(page.evaluate("Array.from(grainfall.cells)"), np.uint8)
+    if mode == "webgpu":
+        aux = np.array(page.evaluate("grainfall.readAux().then((a) => Array.from(a))"), np.uint8)
+    else:
+        aux = viewer.source.sim.aux.ravel()
+    materials = shown & MATERIAL_MASK
+    assert np.array_equal(materials, reference(scene, 200).cells.ravel() & MATERIAL_MASK)
+    shades = render.shade_table(scene.materials, by)
+    assert np.array_equal(shown >> 3, shades[materials, aux])
+    time.sleep(0.5)  # the frame in its new colours drawn
+    coloured = iio.imread(canvas.screenshot(path=output_dir / f"{name}-{mode}-{by}.png"))
+    change = np.abs(coloured[..., :3].astype(float) - by_material[..., :3]).mean()
+    # every cell of the kettle has a temperature; only the pile's falling grains a speed
+    assert change > (8 if by == "temperature" else 0.05), f"the picture changed {change:.2f}"
+
+
+@pytest.mark.parametrize("mode", ["webgpu", "stream"])
+def test_the_address_may_ask_for_a_colouring_from_the_start(serve, page, mode):
+    if mode == "stream":
+        page.add_init_script(NO_WEBGPU)
+    _, url = serve(scenes.builtin("kettle", 24))
+    page.goto(url + "?colour=temperature")
+    wait_for(page, "grainfall.cells && grainfall.cells.some((c) => c > 7)", 60)
+    assert page.evaluate("grainfall.mode") == mode
+    assert page.locator("#colour-by").input_value() == "temperature"

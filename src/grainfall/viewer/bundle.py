@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import core, rules
+from .. import core, render, rules
 from ..backends import shaders
 from ..backends.webgpu_bricks import quiet_words
 from ..backends.webgpu_passes import page_plan
@@ -46,7 +46,7 @@ from ..materials import MaterialTable
 from ..scenes import Scene
 
 #: Bumped when a bundle's files change meaning; the page refuses other versions.
-BUNDLE_FORMAT = 2
+BUNDLE_FORMAT = 3
 #: The files of a scene bundle (:func:`scene_files`).
 SCENE_FILES = ("scene.json", "cells.bin.gz", "table.bin.gz", "quiet.bin.gz")
 #: gzip level of bundle files: level 6 makes a 256^3 grid in well under a second.
@@ -74,6 +74,21 @@ def materials_json(materials: MaterialTable) -> list[dict]:
     ]
 
 
+def colourings_json(materials: MaterialTable, which: tuple[str, ...] | None = None) -> dict:
+    """What the page may colour cells by (``which``, or every one of
+    :func:`grainfall.render.colourings`): for each, ``palette``, the RGBA (0-255) of a cell by
+    its whole byte (256 x 4, :func:`grainfall.render.palette`), and but for "material"
+    ``shades``, the shade (0..31) of a cell of material ``m`` with aux byte ``e`` at ``256 m +
+    e`` (:func:`grainfall.render.shade_table`), which the page puts in the byte's high 5 bits."""
+    out = {}
+    for by in render.colourings(materials) if which is None else which:
+        rgba = np.round(255 * render.palette(materials, by)).astype(np.uint8)
+        out[by] = {"palette": [int(c) for c in rgba.ravel()]}
+        if by != "material":
+            out[by]["shades"] = [int(c) for c in render.shade_table(materials, by).ravel()]
+    return out
+
+
 def scene_files(scene: Scene, seed: int = 0) -> dict[str, bytes]:
     """The files of ``scene``'s bundle (module docstring), by name."""
     compiled = rules.compile(scene.materials)
@@ -88,6 +103,7 @@ def scene_files(scene: Scene, seed: int = 0) -> dict[str, bytes]:
         "seed": int(seed),
         "t": 0,
         "materials": materials_json(scene.materials),
+        "colourings": colourings_json(scene.materials),
         "radix": compiled.radix,
         "consts": [int(c) for c in consts],
         "sources": [_source_json(s) for s in scene.sources()],
@@ -136,6 +152,7 @@ def run_files(
         "name": Path(run.path).name,
         "grid": [nx, ny, nz],
         "materials": materials_json(run.materials),
+        "colourings": colourings_json(run.materials, ("material",)),
         "steps": [int(s) for s in run.steps],
         "backend": run.attrs.get("backend"),
     }

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import render
 from ..backends import cores
 from ..core import MATERIAL_MASK, MAX_STEP
 from ..errors import GrainfallError, InputError
@@ -55,6 +56,31 @@ class SaveRefused(GrainfallError, ValueError):
     """A save that cannot be made; the page is told why, and the connection stays."""
 
 
+class Colouring:
+    """What a source's frames colour cells by: ``by``, one of ``choices``
+    (:func:`grainfall.render.colourings`); but for "material" each frame's cells carry a shade
+    of their speed or temperature in their high 5 bits (:func:`grainfall.render.shade_table`),
+    which the page draws with that colouring's palette."""
+
+    def __init__(self, materials) -> None:
+        self.materials = materials
+        self.choices = render.colourings(materials)
+        self.by = "material"
+        self._tables: dict[str, np.ndarray] = {}
+
+    def schema(self) -> dict:
+        return {"colour": {"by": (self.choices, None, None, _REQUIRED)}}
+
+    def shade(self, ids: np.ndarray, aux: np.ndarray | None) -> np.ndarray:
+        """``ids`` (``uint8`` material ids, any shape) with the shades of ``aux`` (their aux
+        bytes, or None) in their high bits, in place; returns ``ids``."""
+        if self.by != "material" and aux is not None:
+            if self.by not in self._tables:
+                self._tables[self.by] = render.shade_table(self.materials, self.by) << 3
+            ids |= self._tables[self.by][ids, aux]
+        return ids
+
+
 class LiveSource:
     """A scene that the server steps: a stepping thread advances the simulation at full speed
     (or at a chosen rate) in stretches of about 10 ms (at least a step), and runs the commands
@@ -74,6 +100,7 @@ class LiveSource:
         self._save_lock = threading.Lock()
         self.sim = scene.simulation(backend=backend, seed=seed)
         self.materials = scene.materials
+        self.colouring = Colouring(self.materials)
         self.shape = self.sim.shape
         self.lock = threading.Lock()
         self.version = 0  # bumped whenever the grid changes
@@ -107,6 +134,7 @@ class LiveSource:
                       "z": (int, 0, nz - 1, _REQUIRED), "radius": (int, 0, MAX_BRUSH, _REQUIRED),
                       "material": (int, 0, len(self.materials) - 1, _REQUIRED),
                       "tool": (TOOLS, None, None, _REQUIRED)},
+            **self.colouring.schema(),
         }  # fmt: skip
 
     def bundle(self) -> dict[str, bytes]:
@@ -169,7 +197,8 @@ class LiveSource:
         self._awake = self.sim.awake_fraction  # read here, under the lock, for stats
         ids = self.sim.cells  # a fresh copy: clear its tags in place
         ids &= MATERIAL_MASK
-        return self.version, self.sim.t, 0, ids
+        aux = self.sim.aux if self.colouring.by != "material" else None  # a copy: only if shaded
+        return self.version, self.sim.t, 0, self.colouring.shade(ids, aux)
 
     def stats(self) -> dict:
         return {
@@ -178,6 +207,7 @@ class LiveSource:
             "frame": None,
             "limit": self.steps_per_second_limit,
             "awake": self._awake,
+            "colour_by": self.colouring.by,
         }
 
     # --- stepping ---------------------------------------------------------------------------
@@ -266,6 +296,10 @@ class LiveSource:
             self._command(self._reset)
         elif kind == "speed":
             self.steps_per_second_limit = message["steps_per_second"]
+        elif kind == "colour":
+            with self.lock:
+                self.colouring.by = message["by"]
+                self.version += 1  # every page gets the grid in its new colours
         elif kind == "save":
             grid = self._command(
                 lambda: (self.sim.t, self.sim.cells, dict(self.sim.source_totals), self.sim.aux)
@@ -371,6 +405,7 @@ class PlaybackSource:
     def __init__(self, run: Run) -> None:
         self.run = run
         self.materials = run.materials
+        self.colouring = Colouring(self.materials)
         self.shape = run.shape
         self.lock = threading.Lock()
         self.version = 0
@@ -385,7 +420,8 @@ class PlaybackSource:
         self.frame_index = intact[0]
 
     def schema(self) -> dict:
-        return {"pause": {}, "play": {}, "seek": {"frame": (int, 0, len(self.run) - 1, _REQUIRED)}}
+        return {"pause": {}, "play": {}, "seek": {"frame": (int, 0, len(self.run) - 1, _REQUIRED)},
+                **self.colouring.schema()}  # fmt: skip
 
     def info(self) -> dict:
         return {"backend": self.run.attrs.get("backend"), "frames": len(self.run),
@@ -394,11 +430,14 @@ class PlaybackSource:
     def snapshot(self) -> tuple[int, int, int, np.ndarray]:
         with self.lock:
             k = self.frame_index
-            return self.version, self.run.steps[k], k, self.run.frame(k) & MATERIAL_MASK
+            shaded = self.colouring.by != "material" and self.run.has_aux
+            aux = self.run.aux(k) if shaded else None
+            ids = self.colouring.shade(self.run.frame(k) & MATERIAL_MASK, aux)
+            return self.version, self.run.steps[k], k, ids
 
     def stats(self) -> dict:
         return {"paused": True, "steps_per_second": 0.0, "frame": self.frame_index,
-                "limit": None, "awake": None}  # fmt: skip
+                "limit": None, "awake": None, "colour_by": self.colouring.by}  # fmt: skip
 
     def start(self) -> None:
         """Nothing to start: frames are read when asked for."""
@@ -407,6 +446,10 @@ class PlaybackSource:
         """Nothing to stop."""
 
     def handle(self, message: dict) -> dict | None:
+        if message["type"] == "colour":
+            with self.lock:
+                self.colouring.by = message["by"]
+                self.version += 1
         if message["type"] == "seek":
             try:
                 self.run.frame(message["frame"])
@@ -464,6 +507,7 @@ class Viewer:
             "mode": self.source.mode,
             "grid": [nx, ny, nz],
             "materials": bundle.materials_json(self.materials),
+            "colourings": bundle.colourings_json(self.materials),
             "max_brush": MAX_BRUSH,
             **self.source.info(),
         }

@@ -71,6 +71,7 @@ export function wireControls({ state, canvas, strokeAt, nextFrame, requestDraw, 
   $("shot").addEventListener("click", screenshot);
   $("save").addEventListener("click", () => source().save());
   $("speed").addEventListener("change", (e) => source().speed(e.target.value ? Number(e.target.value) : null));
+  $("colour-by").addEventListener("change", (e) => state.setColouring(e.target.value));
   $("frame").addEventListener("input", (e) => source().seek(Number(e.target.value)));
   $("brush").addEventListener("input", (e) => setBrush(Number(e.target.value)));
   for (const b of document.querySelectorAll("[data-tool]")) b.addEventListener("click", () => selectTool(b.dataset.tool));

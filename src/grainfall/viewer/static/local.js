@@ -9,7 +9,7 @@ import { gunzip } from "./zstd.js";
 const FRAME_MS = 1000 / 30; // how often the grid is read back to be drawn, at most
 const STATS_MS = 250;
 const CHUNK_MS = 12; // stepping between looks at the queue of commands
-const BUNDLE_FORMAT = 2;
+const BUNDLE_FORMAT = 3;
 
 async function fetchBytes(name) {
   const response = await fetch(name);
@@ -47,7 +47,11 @@ export class LocalSource {
     this.sim = new PageSimulation(gpu.device, bundle.shaders, bundle.scene, bundle.cells, bundle.table, bundle.quiet);
     const scene = bundle.scene;
     this.info = { type: "info", mode: "live", grid: scene.grid, backend: `${gpu.name} (on the page)`,
-      materials: scene.materials, frames: null, steps: null, name: scene.name };
+      materials: scene.materials, colourings: scene.colourings, frames: null, steps: null, name: scene.name };
+    // what the cells are coloured by, and the shade of each (material, aux byte) per colouring
+    this.colouring = "material";
+    this.shades = Object.fromEntries(Object.entries(scene.colourings)
+      .filter(([, c]) => c.shades).map(([by, c]) => [by, Uint8Array.from(c.shades)]));
     this.paused = false;
     this.limit = null; // steps per second, or null for full speed
     this.pending = 0; // steps asked for while paused
@@ -122,9 +126,19 @@ export class LocalSource {
     }
   }
 
-  // Read the grid back and hand it to the page to draw.
+  // Read the grid back and hand it to the page to draw; coloured by speed or temperature, each
+  // cell's high 5 bits are the shade of its aux byte (read back too).
   async show() {
-    this.cells = await this.sim.readCells();
+    const cells = await this.sim.readCells();
+    const shades = this.shades[this.colouring];
+    if (shades) {
+      const aux = await this.sim.readAux();
+      for (let i = 0; i < cells.length; i++) {
+        const m = cells[i] & 7;
+        cells[i] = m | (shades[(m << 8) | aux[i]] << 3);
+      }
+    }
+    this.cells = cells;
     this.shownStep = this.sim.t;
     this.handlers.onFrame({ cells: this.cells, dims: this.sim.dims, step: this.sim.t, frame: 0, runs: null });
   }
@@ -141,6 +155,7 @@ export class LocalSource {
   pause() { this.paused = true; }
   step(n = 1) { this.pending = Math.min(10000, this.pending + n); if (this.wake) this.wake(); }
   speed(stepsPerSecond) { this.limit = stepsPerSecond; }
+  colourBy(by) { this.colouring = by; this.stale = true; }
   seek() {}
 
   reset() {

@@ -1,12 +1,13 @@
 // The grainfall page: picks where the grid comes from (a source), draws it, and wires the
-// controls. Sources share one interface (start, play, pause, step, reset, speed, paint, seek,
-// save, stepTo, readCells; they report through onInfo, onFrame, onStats, onPainted, onSaved,
+// controls. Sources share one interface (start, play, pause, step, reset, speed, colourBy,
+// paint, seek, save, stepTo, readCells; they report through onInfo, onFrame, onStats, onPainted, onSaved,
 // onStatus, onError; webgpu's also readAux, a scene with momentum's aux bytes):
 //   webgpu    the page steps a scene bundle itself (local.js), where the browser has WebGPU;
 //   stream    a grainfall server steps and sends frames over a WebSocket (stream.js);
 //   playback  a saved run from files (playback.js), or streamed by a server.
 // `manifest.json` beside the page says whether a server or a static host serves it and which
-// bundle lies beside it; `?mode=stream` asks a server to stream even where WebGPU is present.
+// bundle lies beside it; `?mode=stream` asks a server to stream even where WebGPU is present,
+// and `?colour=temperature` (or `speed`) colours the cells so from the start.
 import { Camera } from "./camera.js";
 import { wireControls } from "./controls.js";
 import { requestDevice } from "./gpu.js";
@@ -30,6 +31,11 @@ const state = {
   stepTo: (t) => state.source.stepTo(t),
   readCells: () => state.source.readCells(),
   readAux: () => state.source.readAux(),
+  colourBy: "material", // or one of info.colourings: "speed", "temperature"
+  setColouring: (by) => {
+    showColouring(by);
+    state.source.colourBy(by);
+  },
 };
 window.grainfall = state;
 
@@ -40,8 +46,11 @@ const handlers = {
   onInfo(info) {
     state.info = info;
     state.dims = info.grid;
-    renderer.setMaterials(info.materials);
+    renderer.setPalette(info.colourings[state.colourBy].palette);
     showInfo(info);
+    // `?colour=temperature` (or speed) colours the cells so from the start, where it can
+    const asked = new URLSearchParams(location.search).get("colour");
+    if (asked && asked !== state.colourBy && asked in info.colourings) state.setColouring(asked);
   },
   onFrame({ cells, dims, step, frame, runs }) {
     state.cells = cells;
@@ -60,6 +69,8 @@ const handlers = {
     }
   },
   onStats(stats) {
+    // a server shades its frames for every page: follow what another page chose
+    if (stats.colour_by && stats.colour_by !== state.colourBy) showColouring(stats.colour_by);
     state.stats = { ...stats, t: state.step };
     state.counts = stats.counts;
     if (state.info && state.info.mode === "live") state.paused = stats.paused;
@@ -85,6 +96,14 @@ const handlers = {
   },
 };
 
+// Draw the cells coloured `by` (one of info.colourings) from now on.
+function showColouring(by) {
+  state.colourBy = by;
+  $("colour-by").value = by;
+  renderer.setPalette(state.info.colourings[by].palette);
+  dirty = true;
+}
+
 function showInfo(info) {
   const palette = $("palette");
   palette.textContent = "";
@@ -99,6 +118,15 @@ function showInfo(info) {
     swatch.addEventListener("click", () => controls.selectMaterial(m.id));
     palette.appendChild(swatch);
   }
+  const colourings = Object.keys(info.colourings);
+  $("colour-by").textContent = "";
+  for (const by of colourings) {
+    const option = document.createElement("option");
+    option.value = option.textContent = by;
+    $("colour-by").appendChild(option);
+  }
+  $("colour-by").value = state.colourBy;
+  $("colouring").hidden = colourings.length < 2;
   $("fig-grid").textContent = info.grid.join("×");
   $("fig-backend").textContent = info.backend || "";
   $("fig-mode").textContent = state.mode;

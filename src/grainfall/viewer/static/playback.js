@@ -3,7 +3,7 @@
 import { materialCounts } from "./counts.js";
 import { gunzip } from "./zstd.js";
 
-const BUNDLE_FORMAT = 2;
+const BUNDLE_FORMAT = 3;
 
 export class FilePlayback {
   constructor(handlers) {
@@ -21,7 +21,7 @@ export class FilePlayback {
     if (run.format !== BUNDLE_FORMAT) throw new Error(`run.json: bundle format ${run.format}, this page reads ${BUNDLE_FORMAT}`);
     this.run = run;
     this.info = { type: "info", mode: "playback", grid: run.grid, backend: run.backend, materials: run.materials,
-      frames: run.steps.length, steps: run.steps, name: run.name };
+      colourings: run.colourings, frames: run.steps.length, steps: run.steps, name: run.name };
     this.handlers.onInfo(this.info);
     this.handlers.onStatus("playing a saved run from files");
     this.connected = true;
@@ -50,6 +50,7 @@ export class FilePlayback {
   step() {}
   reset() {}
   speed() {}
+  colourBy() {} // a run bundle keeps no aux bytes: its frames show materials
   paint() {}
   save() {}
 

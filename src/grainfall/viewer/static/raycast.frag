@@ -1,12 +1,12 @@
 #version 300 es
-// One ray per pixel through the 3D texture of material ids (render.js); the camera and
-// shading of grainfall/render.py.
+// One ray per pixel through the 3D texture of cells (render.js), each byte's colour from the
+// palette of 256 (a material in the low 3 bits); the camera and shading of grainfall/render.py.
 precision highp float;
 precision highp int;
 precision highp usampler3D;
 uniform usampler3D u_cells;
 uniform ivec3 u_dims;
-uniform vec4 u_palette[8];
+uniform sampler2D u_palette;
 uniform vec3 u_eye, u_forward, u_right, u_up, u_light;
 uniform float u_tan_half;
 uniform vec2 u_resolution;
@@ -45,8 +45,9 @@ void main() {
     int limit = u_dims.x + u_dims.y + u_dims.z + 3;
     for (int i = 0; i < 8192; i++) {
       if (i >= limit) break;
-      uint m = texelFetch(u_cells, c, 0).r & 7u;
-      vec4 pc = u_palette[m];
+      uint cell = texelFetch(u_cells, c, 0).r;
+      uint m = cell & 7u;
+      vec4 pc = texelFetch(u_palette, ivec2(int(cell), 0), 0);
       if (pc.a >= 0.999) { hit = true; base = pc.rgb; t_hit = t; break; }
       if (pc.a > 0.0) {
         float w = pc.a * (m != previous ? 0.55 : 0.07);

@@ -1,5 +1,7 @@
 // Draws the grid with WebGL2: raycast.frag casts a ray per pixel through a 3D texture of the
-// cells' material ids. The resolution adapts to keep a frame under about 24 ms.
+// cells (a material id in each byte's low 3 bits, maybe a shade of speed or temperature in its
+// high 5) and looks each byte's colour up in a palette of 256 (grainfall.render.palette,
+// sent as the info's `colourings`). The resolution adapts to keep a frame under about 24 ms.
 
 export async function loadShaders() {
   const [vertex, fragment] = await Promise.all(["raycast.vert", "raycast.frag"].map(async (name) => {
@@ -21,7 +23,6 @@ export class Renderer {
     if (!gl) throw new Error("this browser has no WebGL2");
     this.gl = gl;
     this.scale = 1.0; // render resolution relative to the canvas' CSS size
-    this.palette = new Float32Array(32);
     this.dims = null;
     this.cells = null;
     this.pending = null; // "all", or the runs of layers changed since the last upload
@@ -43,15 +44,18 @@ export class Renderer {
     this.texture = gl.createTexture();
     gl.bindTexture(gl.TEXTURE_3D, this.texture);
     for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_3D, p, gl.NEAREST);
+    this.paletteTexture = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D, this.paletteTexture);
+    for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D, p, gl.NEAREST);
     gl.bindVertexArray(gl.createVertexArray());
   }
 
-  setMaterials(materials) {
-    this.palette.fill(0);
-    for (const m of materials) {
-      const [r, g, b, a] = m.color;
-      this.palette.set([r / 255, g / 255, b / 255, m.id === 0 ? 0 : a / 255], 4 * m.id);
-    }
+  // palette: the RGBA (0-255) of a cell by its whole byte, 256 x 4 numbers.
+  setPalette(palette) {
+    const gl = this.gl;
+    gl.bindTexture(gl.TEXTURE_2D, this.paletteTexture);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA8, 256, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(palette));
   }
 
   // cells: Uint8Array (nz, ny, nx) of material ids; only the runs of layers [lo, hi) changed
@@ -96,9 +100,13 @@ export class Renderer {
     if (this.pending) this.upload();
     gl.viewport(0, 0, w, h);
     gl.useProgram(this.program);
+    gl.activeTexture(gl.TEXTURE1);
+    gl.bindTexture(gl.TEXTURE_2D, this.paletteTexture);
+    gl.activeTexture(gl.TEXTURE0);
+    gl.bindTexture(gl.TEXTURE_3D, this.texture);
     gl.uniform1i(u.u_cells, 0);
+    gl.uniform1i(u.u_palette, 1);
     gl.uniform3i(u.u_dims, ...this.dims);
-    gl.uniform4fv(u.u_palette, this.palette);
     gl.uniform3fv(u.u_eye, frame.eye);
     gl.uniform3fv(u.u_forward, frame.forward);
     gl.uniform3fv(u.u_right, frame.right);

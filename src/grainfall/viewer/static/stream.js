@@ -86,6 +86,7 @@ export class StreamSource {
   step(n = 1) { this.send({ type: "step", n }); }
   reset() { this.send({ type: "reset" }); }
   speed(stepsPerSecond) { this.send({ type: "speed", steps_per_second: stepsPerSecond }); }
+  colourBy(by) { this.send({ type: "colour", by }); } // the server shades the frames it sends
   paint(stroke) { this.send({ type: "paint", ...stroke }); }
   seek(frame) { this.send({ type: "seek", frame }); }
   save() { this.send({ type: "save" }); } // the server saves its own grid
@@ -100,9 +101,10 @@ export class StreamSource {
     return done;
   }
 
-  // The material ids of the newest frame (the stream carries no tags).
+  // The material ids of the newest frame (the stream carries no tags; coloured by speed or
+  // temperature, its high bits are shades).
   async readCells() {
-    return this.cells.slice();
+    return this.cells.map((c) => c & 7);
   }
 }
 

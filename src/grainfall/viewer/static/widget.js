@@ -51,7 +51,16 @@ async function render({ model, el }) {
   }
 
   const renderer = new Renderer(canvas, { vertex: sources["raycast.vert"], fragment: sources["raycast.frag"] });
-  renderer.setMaterials(info.materials);
+  const showColouring = () => { renderer.setPalette(info.colourings[model.get("colour_by")].palette); requestDraw(); };
+  renderer.setPalette(info.colourings[model.get("colour_by")].palette);
+  model.on("change:colour_by", () => showColouring());
+  if (Object.keys(info.colourings).length > 1) {
+    const colouring = element("select", { className: "grainfall-colour", title: "what the colours show" }, bar);
+    for (const by of Object.keys(info.colourings)) element("option", { value: by, textContent: by }, colouring);
+    colouring.value = model.get("colour_by");
+    colouring.addEventListener("change", () => { model.set("colour_by", colouring.value); model.save_changes(); });
+    model.on("change:colour_by", () => { colouring.value = model.get("colour_by"); });
+  }
   const camera = new Camera();
   let cells = null, dirty = false, frames = 0, drawn = 0, animation = 0;
   root.dataset.frames = "0";
