@@ -7,7 +7,9 @@ on each backend present.
 * ``layers+heat`` and ``dam-break+heat``: the built-in scenes with every material but the
   boundary given a conductivity (and random energies: :func:`uneven_warmth`), against the
   same scenes as they are: no phase changes, so the cells move exactly alike and the ratio
-  is what conduction and its aux bytes cost on the same cells.
+  is what conduction and its aux bytes cost on the same cells;
+* ``layers+even`` and ``dam-break+even``: the same at one temperature (every cell at its
+  material's, 20 degrees): no heat flows, so the ratio is what the aux bytes cost alone.
 
 Each pair runs from step 0 for the same steps, alternately (without, with, without, with); a
 ratio of the medians below 1 is what heat costs. Heat adds one byte per cell (the aux byte
@@ -42,6 +44,12 @@ def conducting(scene: scenes.Scene) -> scenes.Scene:
     return dataclasses.replace(scene, materials=dataclasses.replace(table, materials=warm))
 
 
+def warmth(name: str, sim: Simulation) -> None:
+    """Random energies (:func:`uneven_warmth`) for the scenes named ``...+heat``."""
+    if name.endswith("+heat"):
+        uneven_warmth(sim)
+
+
 def uneven_warmth(sim: Simulation) -> None:
     """Give the cells that hold heat in ``sim`` random energies of 25 to 50 units (0 to 100
     degrees at a heat capacity of 1; in a table with phase changes, none: they start at
@@ -64,7 +72,7 @@ def pair(name: str, n: int) -> Callable[[bool], scenes.Scene]:
             if on:
                 return kettle
             return dataclasses.replace(kettle, materials=kettle.materials.without_heat())
-        plain = scenes.builtin(name.removesuffix("+heat"), n)
+        plain = scenes.builtin(name.split("+")[0], n)
         return conducting(plain) if on else plain
 
     return scene
@@ -72,9 +80,10 @@ def pair(name: str, n: int) -> Callable[[bool], scenes.Scene]:
 
 def main() -> None:
     compare(
-        __doc__.splitlines()[0], ("kettle", "layers+heat", "dam-break+heat"), pair, [64, 128],
-        400, note="heat adds 1 byte per cell (the aux bytes) to the 1 of the grid",
-        prepare=uneven_warmth,
+        __doc__.splitlines()[0],
+        ("kettle", "layers+heat", "dam-break+heat", "layers+even", "dam-break+even"), pair,
+        [64, 128], 400, note="heat adds 1 byte per cell (the aux bytes) to the 1 of the grid",
+        prepare=warmth,
     )  # fmt: skip
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import statistics
 import time
 from collections.abc import Callable, Iterable
@@ -76,11 +77,12 @@ def compare(
     sizes: list[int],
     steps: int,
     note: str | None = None,
-    prepare: Callable[[Simulation], None] | None = None,
+    prepare: Callable[[str, Simulation], None] | None = None,
 ) -> None:
     """The command line of a benchmark of each scene ``name`` of ``names`` without and with
-    what it measures (``pair(name, n)``, :func:`without_and_with`) on each backend present,
-    printed as a table (after ``note``); ``sizes`` and ``steps`` are its defaults."""
+    what it measures (``pair(name, n)``, :func:`without_and_with`; ``prepare(name, sim)``
+    changes each simulation first) on each backend present, printed as a table (after
+    ``note``); ``sizes`` and ``steps`` are its defaults."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--sizes", type=int, nargs="+", default=sizes)
     parser.add_argument("--steps", type=int, default=steps)
@@ -95,9 +97,8 @@ def compare(
     for backend in chosen:
         for n in args.sizes:
             for name in names:
-                plain, on = without_and_with(
-                    pair(name, n), args.steps, backend, args.repeat, prepare
-                )
+                ready = functools.partial(prepare, name) if prepare else None
+                plain, on = without_and_with(pair(name, n), args.steps, backend, args.repeat, ready)
                 print(f"{backend:7} {n:4} {name:16} {plain:17.1f} {on:15.1f} "
                       f"{on / plain:15.2f}")  # fmt: skip
 
