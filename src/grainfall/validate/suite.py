@@ -20,6 +20,8 @@ EXPERIMENTS: dict[str, str] = {
     "levelling": "levelling",
     "u-tube": "vessels",
     "torricelli": "draining",
+    "torricelli-jet": "jet",
+    "dam-break": "surge",
     "stratification": "stratification",
     "gas-rise": "gas_rise",
     "conservation": "conservation",
