@@ -21,7 +21,7 @@ from pages import wait_for
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 import grainfall
-from grainfall import render, scenes
+from grainfall import Simulation, render, scenes
 from grainfall.notebook import View
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "notebook.ipynb"
@@ -135,13 +135,24 @@ def colour_pixels(png: bytes, rgb) -> int:
     return int(hue.all(1).sum())
 
 
+def changed_pixels(before: bytes, after: bytes) -> int:
+    """How many pixels differ by more than 30 in a channel between two screenshots."""
+    import imageio.v3 as iio
+
+    a, b = (iio.imread(png)[..., :3].astype(int) for png in (before, after))
+    return int((np.abs(a - b) > 30).any(-1).sum())
+
+
 def test_the_view_draws_follows_a_step_and_paints_into_python(jupyter, tmp_path, page,
                                                               output_dir):  # fmt: skip
     write_notebook(tmp_path / "view.ipynb", [
-        "import grainfall\nfrom grainfall import scenes\n"
-        "sim = scenes.builtin('pile', 32).simulation(backend='cpu')\nsim",
+        "import grainfall\nfrom grainfall import Simulation, scenes\n"
+        "pile = scenes.builtin('pile', 32)\n"
+        "sim = Simulation(pile.cells(), pile.materials.with_momentum(), backend='cpu',\n"
+        "                 sources=pile.sources())\nsim",
         "sim.step(80)\nprint('at', sim.t)",
         "print('sand', sim.counts()['sand'])",
+        "print('colour', grainfall.show(sim).colour_by)",
     ])  # fmt: skip
     url, address = jupyter
     page.goto(address("view.ipynb"))
@@ -169,9 +180,21 @@ def test_the_view_draws_follows_a_step_and_paints_into_python(jupyter, tmp_path,
     printed = run_cell(page, 2, output_dir).locator(".jp-OutputArea-output", has_text="sand")
     printed.wait_for(timeout=30_000)  # the output may show a moment after the prompt's number
     out = printed.inner_text()
-    unpainted = scenes.builtin("pile", 32).simulation(backend="cpu")
+    pile = scenes.builtin("pile", 32)
+    unpainted = Simulation(pile.cells(), pile.materials.with_momentum(), backend="cpu",
+                           sources=pile.sources())  # fmt: skip
     unpainted.step(80)
     assert int(out.split()[1]) > unpainted.counts()["sand"]  # the stroke poured sand
+    frames, drawn = int(view.get_attribute("data-frames")), int(view.get_attribute("data-drawn"))
+    by_material = view.locator("canvas").screenshot()
+    view.locator(".grainfall-colour").select_option("speed")  # the menu reaches Python
+    printed = run_cell(page, 3, output_dir).locator(".jp-OutputArea-output", has_text="colour")
+    printed.wait_for(timeout=30_000)
+    assert printed.inner_text().split() == ["colour", "speed"]
+    wait_for(page, f"document.querySelector('.grainfall-view').dataset.frames > {frames}")
+    wait_for(page, f"document.querySelector('.grainfall-view').dataset.drawn > {drawn}")
+    recoloured = changed_pixels(by_material, view.locator("canvas").screenshot())
+    assert recoloured > 100, f"{recoloured} pixels changed colour"  # the falling sand's
 
 
 def test_a_view_sends_the_whole_grid_then_only_the_layers_that_changed():
