@@ -3,6 +3,7 @@ buttons, keys and mouse."""
 
 import asyncio
 import json
+import re
 import time
 import urllib.request
 
@@ -189,6 +190,24 @@ def test_only_the_package_files_are_served(serve):
         with pytest.raises(urllib.error.HTTPError) as info:
             urllib.request.urlopen(url + path)
         assert info.value.code == 404
+
+
+def test_the_pages_shared_constants_are_generated_and_typed_in_no_script(serve):
+    from importlib.resources import files
+
+    from grainfall.core import MATERIAL_MASK
+    from grainfall.viewer.bundle import BUNDLE_FORMAT
+
+    _, url = serve(small_scene())
+    served = urllib.request.urlopen(url + "contract.js").read().decode()
+    assert f"export const BUNDLE_FORMAT = {BUNDLE_FORMAT};" in served
+    assert f"export const MATERIAL_MASK = {MATERIAL_MASK};" in served
+    scripts = [f for f in files("grainfall.viewer").joinpath("static").iterdir()
+               if f.name.endswith(".js")]  # fmt: skip
+    assert "contract.js" not in {f.name for f in scripts}  # generated, never a file
+    typed = [f.name for f in scripts
+             if re.search(r"\b(BUNDLE_FORMAT|MATERIAL_MASK) =", f.read_text())]  # fmt: skip
+    assert not typed, f"a generated constant typed in {typed}"
 
 
 def test_the_streamed_grid_equals_the_servers_after_many_deltas(serve, page):

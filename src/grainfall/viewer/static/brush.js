@@ -1,5 +1,6 @@
 // The brush: the JavaScript twin of grainfall/viewer/brush.py's brush_region and paint, so a
 // stroke painted on the page changes the cells a stroke sent to the server would.
+import { MATERIAL_MASK } from "./contract.js";
 
 // The region [[z0, z1], [y0, y1], [x0, x1]] of a grid of dims [nx, ny, nz] around centre
 // [x, y, z], and a function telling whether a cell (z, y, x) of it is within radius.
@@ -22,7 +23,7 @@ export function paint(block, region, inside, tool, material, ids) {
     for (let y = y0; y < y1; y++) {
       for (let x = x0; x < x1; x++, i++) {
         if (!inside(z, y, x)) continue;
-        const isVoid = (block[i] & 7) === ids.void;
+        const isVoid = (block[i] & MATERIAL_MASK) === ids.void;
         if (tool === "erase" ? !isVoid : isVoid) {
           block[i] = tool === "erase" ? ids.void : tool === "pour" ? material : ids.solid;
           changed += 1;

@@ -4,6 +4,7 @@
 // wgpu backend's; everything the layout needs (sizes, the Grid uniform, the pass program)
 // comes from the bundle's "gpu" section (grainfall/backends/webgpu_passes.py, page_plan), so
 // no size or constant is worked out here a second time.
+import { MATERIAL_MASK } from "./contract.js";
 import { levelKey, slideKey, stepKey } from "./hash.js";
 
 const WORKGROUP = 64;
@@ -279,7 +280,7 @@ export class GpuGrid {
     const [nx, ny] = this.dims;
     const aux = await this.readLayers(z, z + after.length / (nx * ny), true);
     for (let i = 0; i < aux.length; i++) {
-      if (before[i] !== after[i]) aux[i] = energy ?? this.gpu.fresh[after[i] & 7];
+      if (before[i] !== after[i]) aux[i] = energy ?? this.gpu.fresh[after[i] & MATERIAL_MASK];
     }
     this.writeLayers(aux, z, true);
   }
@@ -303,7 +304,7 @@ export class GpuGrid {
     this.device.queue.writeBuffer(this.cells, (this.padded[0] - 1) * this.layerBytes, solid);
     if (this.auxAt) {  // every cell fresh: at rest, at its material's temperature
       this.device.queue.writeBuffer(this.cells, 4 * this.auxAt, new Uint8Array(4 * this.auxAt));
-      this.writeLayers(cells.map((c) => this.gpu.fresh[c & 7]), 0, true);
+      this.writeLayers(cells.map((c) => this.gpu.fresh[c & MATERIAL_MASK]), 0, true);
     }
     this.writeLayers(cells, 0);
   }

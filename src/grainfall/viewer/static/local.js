@@ -1,6 +1,7 @@
 // WebGPU mode: the page steps the scene itself (simulation.js) from a bundle beside it
 // (grainfall/viewer/bundle.py); painting, pause, step, reset and the speed limit act at once,
 // and the server, if any, only serves files.
+import { BUNDLE_FORMAT, MATERIAL_MASK } from "./contract.js";
 import { brushRegion, paint } from "./brush.js";
 import { materialCounts } from "./counts.js";
 import { PageSimulation } from "./simulation.js";
@@ -9,7 +10,6 @@ import { gunzip } from "./zstd.js";
 const FRAME_MS = 1000 / 30; // how often the grid is read back to be drawn, at most
 const STATS_MS = 250;
 const CHUNK_MS = 12; // stepping between looks at the queue of commands
-const BUNDLE_FORMAT = 3;
 
 async function fetchBytes(name) {
   const response = await fetch(name);
@@ -134,7 +134,7 @@ export class LocalSource {
     if (shades) {
       const aux = await this.sim.readAux();
       for (let i = 0; i < cells.length; i++) {
-        const m = cells[i] & 7;
+        const m = cells[i] & MATERIAL_MASK;
         cells[i] = m | (shades[(m << 8) | aux[i]] << 3);
       }
     }

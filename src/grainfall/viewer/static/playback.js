@@ -1,9 +1,8 @@
 // Playback of a saved run from a run bundle beside the page (grainfall web RUN): the frames
 // are files, fetched as the timeline reaches them; no server is needed.
+import { BUNDLE_FORMAT } from "./contract.js";
 import { materialCounts } from "./counts.js";
 import { gunzip } from "./zstd.js";
-
-const BUNDLE_FORMAT = 3;
 
 export class FilePlayback {
   constructor(handlers) {

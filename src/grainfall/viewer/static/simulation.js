@@ -3,6 +3,7 @@
 // and sliding passes (gpu.js: the wgpu backend's shaders), and the scene's emitters and drains
 // after the steps they act on; the order of grainfall.Simulation.step and Backend.run, so that
 // the grid equals the reference backend's, bit for bit.
+import { MATERIAL_MASK } from "./contract.js";
 import { GpuGrid } from "./gpu.js";
 
 // The step at which stepping from t towards end stops to act (core.stretch_end): end, or
@@ -46,7 +47,7 @@ export class PageSimulation {
   notePresent(values) {
     if (this.present.size === this.movers.size) return;
     for (let i = 0; i < values.length; i++) {
-      const m = values[i] & 7;
+      const m = values[i] & MATERIAL_MASK;
       if (this.movers.has(m)) this.present.add(m);
     }
   }
@@ -85,7 +86,7 @@ export class PageSimulation {
     const changed = await this.editRegion(source.region, source.energy, (block) => {
       let n = 0;
       for (let i = 0; i < block.length; i++) {
-        if (source.mask[i] && (block[i] & 7) === wanted) {
+        if (source.mask[i] && (block[i] & MATERIAL_MASK) === wanted) {
           block[i] = source.action === "emit" ? source.material : empty;
           n += 1;
         }

@@ -1,6 +1,7 @@
 // Streaming mode: the server steps (or plays a saved run) and sends frames over a WebSocket;
 // the page sends commands back (grainfall/viewer/viewer.py documents the messages, wire.py
 // the frames).
+import { MATERIAL_MASK } from "./contract.js";
 import { decodeZstd } from "./zstd.js";
 
 const HEADER = 32;
@@ -104,7 +105,7 @@ export class StreamSource {
   // The material ids of the newest frame (the stream carries no tags; coloured by speed or
   // temperature, its high bits are shades).
   async readCells() {
-    return this.cells.map((c) => c & 7);
+    return this.cells.map((c) => c & MATERIAL_MASK);
   }
 }
 
