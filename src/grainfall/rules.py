@@ -135,10 +135,13 @@ class Momentum:
         sinks_into: ``bool`` array of shape ``(8, 8)``: ``sinks_into[m, n]`` when a cell of
             mover ``m`` over a cell of ``n`` falls into it (``n`` void, or a liquid or gas
             lighter than ``m``).
+        rubs: ``bool`` array of shape ``(8,)``: the movers that friction holds back beside a
+            cell at rest (granular: grains rub, liquids do not).
     """
 
     movers: np.ndarray
     sinks_into: np.ndarray
+    rubs: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -432,11 +435,13 @@ def momentum_of(materials: MaterialTable) -> Momentum | None:
         return None
     movers = np.zeros(MAX_MATERIALS, dtype=np.bool_)
     sinks_into = np.zeros((MAX_MATERIALS, MAX_MATERIALS), dtype=np.bool_)
+    rubs = np.zeros(MAX_MATERIALS, dtype=np.bool_)
     for i, m in enumerate(materials):
         if m.kind in (Kind.GRANULAR, Kind.LIQUID):
             movers[i] = True
             sinks_into[i] = _sinks_into(materials, m)
-    return Momentum(movers, sinks_into)
+            rubs[i] = m.kind == Kind.GRANULAR
+    return Momentum(movers, sinks_into, rubs)
 
 
 def reactions_of(materials: MaterialTable) -> np.ndarray | None:

@@ -56,6 +56,24 @@ def test_a_landed_cell_comes_to_rest(backend):
     assert sim.cells[0, 1, 1] == SAND and not sim.aux.any()
 
 
+def test_a_column_falls_as_one_in_the_open_and_friction_holds_it_back_in_a_chute(backend):
+    """A column of sand released at rest: in the open each grain rides on the one under it;
+    in a chute one cell wide a grain carried down beside the walls (at rest) is held by
+    friction, so the column stretches and its top falls far behind."""
+
+    def top_after(chute: bool, steps: int = 60) -> int:
+        cells = np.zeros((50, 5, 5), np.uint8)
+        cells[30:40, 2, 2] = SAND
+        if chute:
+            cells[:, :, 1] = cells[:, :, 3] = SOLID
+        sim = Simulation(cells, MOMENTUM, backend=backend)
+        sim.step(steps)
+        return int(np.flatnonzero(((sim.cells & 7) == SAND).any(axis=(1, 2))).max())
+
+    open_top, chute_top = top_after(False), top_after(True)
+    assert open_top < 20 and chute_top > open_top + 8
+
+
 # a table has momentum or heat, not both: the scenes whose tables may have momentum
 MOMENTUM_SCENES = [n for n in sorted(scenes.BUILTIN) if not scenes.builtin(n).materials.has_heat]
 

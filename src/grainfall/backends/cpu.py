@@ -63,7 +63,8 @@ def _step_blocks(
     """
     row0, row1, row2, row3 = rows
     word0, word1, word2, word3 = words
-    aux_rows, aux_words, va, fa, fb, scratch, movers, sinks, gain, heat = fall
+    aux_rows, aux_words, va, fa, fb, scratch, momentum, heat = fall
+    movers = momentum[0]
     conducts = heat[1]
     aux0, aux1, aux2, aux3 = aux_rows
     jx = jx_lo
@@ -126,7 +127,7 @@ def _step_blocks(
             va[0], va[1], va[2], va[3] = aux0[x], aux0[x + 1], aux1[x], aux1[x + 1]
             va[4], va[5], va[6], va[7] = aux2[x], aux2[x + 1], aux3[x], aux3[x + 1]
         if falling is not None:
-            held = _age_falls(v, va, fa, fb, movers, sinks, gain)
+            held = _age_falls(v, va, fa, fb, momentum)
         entry = np.int64(IDENTITY)  # a block of one state moves nothing (and holds no fall)
         if not same:
             index = 0
@@ -185,14 +186,20 @@ def _step_blocks(
 
 
 @numba.njit(cache=True, inline="always")
-def _age_falls(v, va, fa, fb, movers, sinks, gain):
+def _age_falls(v, va, fa, fb, momentum):
     """The fall of momentum (:mod:`grainfall.backends.reference`) in one block (cells ``v``,
-    aux bytes ``va``, physical order): the falls after it in ``fa`` (age) and ``fb``
+    aux bytes ``va``, physical order; ``momentum``: ``Momentum.movers``, ``.sinks_into``,
+    ``FALL_GAIN`` and ``Momentum.rubs``): the falls after it in ``fa`` (age) and ``fb``
     (balance); returns the held cells as a bit mask by physical cell. (It and the fall's other
     helpers are inlined into the kernels with momentum alone: :func:`_step_blocks`.)"""
+    movers, sinks, gain, can_rub = momentum
     for p in range(8):
         code = min(va[p] // FALL_AGES, 2)
         fa[p], fb[p] = va[p] % FALL_AGES, -1 if code == 2 else code
+    still = 0  # the upper cells at rest, as the block came in: a mover of age 0, or no mover
+    for p in range(4, 8):
+        if not movers[v[p] & 7] or fa[p] == 0:
+            still |= 1 << p
     held = 0
     for p in range(4, 8):
         m = v[p] & 7
@@ -201,16 +208,22 @@ def _age_falls(v, va, fa, fb, movers, sinks, gain):
         age, under = fa[p], v[p - 4] & 7
         owed = fb[p] + gain[age]
         then = gain[min(age + 1, FALL_AGE_MAX)]
+        # friction: a cell beside it at rest that it cannot sink into, or a mover at rest
+        nx, ny = v[p ^ 1] & 7, v[p ^ 2] & 7
+        rubs = can_rub[m] and (
+            ((still >> (p ^ 1)) & 1 == 1 and (movers[nx] or not sinks[m, nx]))
+            or ((still >> (p ^ 2)) & 1 == 1 and (movers[ny] or not sinks[m, ny]))
+        )
         if sinks[m, under] and (owed >= 1 or (owed == 0 and then == 1)):
             fa[p], fb[p] = min(age + 1, FALL_AGE_MAX), owed  # free
         elif sinks[m, under]:
             fa[p], fb[p] = min(age + 2, FALL_AGE_MAX), owed + then
             held |= 1 << p
-        elif movers[under] and fa[p - 4] > 0:
+        elif movers[under] and fa[p - 4] > 0 and not rubs:
             fa[p - 4] = max(age, fa[p - 4])  # carried: the faster pushes the slower on
             fa[p], fb[p] = min(fa[p - 4] + 2, FALL_AGE_MAX), min(owed + then, 1)
         else:
-            fa[p], fb[p] = 0, 0  # landed
+            fa[p], fb[p] = 0, 0  # landed (or held by friction)
     return held
 
 
@@ -382,21 +395,23 @@ def _scratch(n):
 @numba.njit(cache=True, inline="always")
 def _fall_rows(falls, z, y, scratch):
     """What :func:`_step_blocks` needs of momentum for the block row of padded rows ``(z,
-    y)`` to ``(z + 1, y + 1)``: ``falls`` is ``(aux, aux_words, movers, sinks, gain, *heat)``,
-    the padded aux bytes (uint8, the grid's shape, or empty without aux bytes) and their int64
-    view, ``Momentum.movers``, ``Momentum.sinks_into``, ``FALL_GAIN`` and the 7 tables of heat
-    (:func:`_heat_tables`; one flat tuple: a parallel loop takes no nested one); ``scratch``:
-    :func:`_fall_scratch`."""
+    y)`` to ``(z + 1, y + 1)``: ``falls`` is ``(aux, aux_words, movers, sinks, gain, *heat,
+    rubs)``, the padded aux bytes (uint8, the grid's shape, or empty without aux bytes) and
+    their int64 view, ``Momentum.movers``, ``Momentum.sinks_into``, ``FALL_GAIN``, the 7 tables
+    of heat (:func:`_heat_tables`) and ``Momentum.rubs`` (one flat tuple: a parallel loop takes
+    no nested one); ``scratch``: :func:`_fall_scratch`."""
     aux, aux_words, movers, sinks, gain = falls[0], falls[1], falls[2], falls[3], falls[4]
     heat = (falls[5], falls[6], falls[7], falls[8], falls[9], falls[10], falls[11])
+    rubs = falls[12]
     va, fa, fb, moved = scratch
     if aux.size == 0:
         empty, no_words = aux.ravel(), aux_words.ravel()
         no_rows = (no_words, no_words, no_words, no_words)
-        return (empty, empty, empty, empty), no_rows, va, fa, fb, moved, movers, sinks, gain, heat
+        no_aux = (empty, empty, empty, empty)
+        return no_aux, no_rows, va, fa, fb, moved, (movers, sinks, gain, rubs), heat
     rows = (aux[z, y], aux[z, y + 1], aux[z + 1, y], aux[z + 1, y + 1])
     words = (aux_words[z, y], aux_words[z, y + 1], aux_words[z + 1, y], aux_words[z + 1, y + 1])
-    return rows, words, va, fa, fb, moved, movers, sinks, gain, heat
+    return rows, words, va, fa, fb, moved, (movers, sinks, gain, rubs), heat
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
@@ -684,7 +699,8 @@ class CpuBackend(Backend):
         self._weights = rules.weights
         # with aux bytes, they lie in a grid of their own, padded alike (0 outside)
         self._aux = np.zeros(self._grid.shape if rules.has_aux else (0, 0, 0), np.uint8)
-        momentum = rules.momentum or Momentum(np.zeros(8, np.bool_), np.zeros((8, 8), np.bool_))
+        none = np.zeros(8, np.bool_)
+        momentum = rules.momentum or Momentum(none, np.zeros((8, 8), np.bool_), none)
         self._falls = (
             self._aux,
             self._aux.view(np.int64),
@@ -692,6 +708,7 @@ class CpuBackend(Backend):
             momentum.sinks_into,
             FALL_GAIN,
             *_heat_tables(rules),
+            momentum.rubs,
         )
         self.sparse = sparse
         if sparse:

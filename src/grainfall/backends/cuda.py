@@ -71,14 +71,15 @@ def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, we
           reactions, heat):  # fmt: skip
     """One step's blocks, one per thread: ``grid`` is the padded grid (uint8, (nz+2, ny+2,
     nx+2); with aux bytes uint16, each cell's aux byte high); ``weights[s, p]`` the base-radix
-    weight of physical cell ``p`` under symmetry ``s``; ``falls``: ``Momentum.movers`` and
-    ``Momentum.sinks_into`` as uint8 (empty without momentum) and ``FALL_GAIN``;
+    weight of physical cell ``p`` under symmetry ``s``; ``falls``: ``Momentum.movers``,
+    ``Momentum.sinks_into`` as uint8 (empty without momentum), ``FALL_GAIN`` and
+    ``Momentum.rubs`` as uint8;
     ``reactions``: ``Rules.reactions`` (empty without reactions); ``heat``: the cpu backend's
     tables of heat (``cpu._heat_tables``; empty without heat)."""
     jx, jy, jz = cuda.grid(3)
     if jx >= nbx or jy >= nby or jz >= nbz:
         return
-    movers, sinks, gain = falls
+    movers = falls[0]
     momentum = movers.size > 0
     reacting = reactions.size > 0
     heating = heat[1].size > 0
@@ -101,7 +102,7 @@ def _step(grid, nbz, nby, nbx, jz_origin, oz, oy, ox, key, table, symmetries, we
     if momentum:
         for p in range(8):
             cells[p], va[p] = v[p] & 0xFF, v[p] >> 8
-        held = _age_falls(cells, va, fa, fb, movers, sinks, gain)
+        held = _age_falls(cells, va, fa, fb, falls)
     index = 0
     for p in range(8):
         index += (SOLID_ID if (held >> p) & 1 else v[p] & 7) * weights[s, p]
@@ -172,13 +173,16 @@ class CudaBackend(LayeredBackend):
         self._grid = cuda.device_array(self._padded, dtype=self._dtype)
         self._filled = False  # until set_cells
         momentum = rules.momentum
-        movers, sinks = (
-            (momentum.movers, momentum.sinks_into) if momentum else (np.zeros(0), np.zeros((0, 0)))
+        movers, sinks, rubs = (
+            (momentum.movers, momentum.sinks_into, momentum.rubs)
+            if momentum
+            else (np.zeros(0), np.zeros((0, 0)), np.zeros(0))
         )
         self._falls = (
             cuda.to_device(movers.astype(np.uint8)),
             cuda.to_device(sinks.astype(np.uint8)),
             cuda.to_device(FALL_GAIN),
+            cuda.to_device(rubs.astype(np.uint8)),
         )
         self._table = cuda.to_device(rules.table)
         reactions = rules.reactions if rules.reactions is not None else np.zeros((0, 0), np.uint32)

@@ -31,7 +31,10 @@ FALL_GAIN[a]`` and ``g1 = FALL_GAIN[min(a + 1, FALL_AGE_MAX)]``. In step 5 every
   ``o + g1``;
 * over a mover that is falling too (age ``a'`` above 0), it is *carried*: it stays, pushes
   the cell under it on (that one's age becomes ``max(a, a')``), and ages two steps from that
-  age, balance ``min(o + g1, 1)``: a column falls as one, as fast as its fastest cell;
+  age, balance ``min(o + g1, 1)``: a column falls as one, as fast as its fastest cell; but
+  not a grain (``Momentum.rubs``) that *rubs*: where a cell beside it in the block's upper
+  half (along x or y) is at rest, a mover of age 0 or a cell it cannot sink into that is no
+  mover (a wall), friction holds it: it has landed;
 * over anything else it has landed: age and balance 0.
 
 The block then looks up its entry with its held cells as solids; its cells move with their
@@ -122,6 +125,7 @@ _CELLS = np.arange(8)
 _UPPER = _CELLS >= 4
 _BELOW = np.where(_UPPER, _CELLS - 4, _CELLS)  # the cell under an upper cell
 _UPPER_OF = np.where(_UPPER, _CELLS, _CELLS + 4)  # the cell over a lower cell
+_BESIDE_X, _BESIDE_Y = _CELLS ^ 1, _CELLS ^ 2  # the cells beside each in its half of a block
 _EDGES = np.array(REACTION_EDGES, dtype=np.int64)
 _FACES = ndimage.generate_binary_structure(3, 1)  # 6-connectivity
 
@@ -179,6 +183,14 @@ def block_step(
     return np.ascontiguousarray(out[o[0] : o[0] + nz, o[1] : o[1] + ny, o[2] : o[2] + nx])
 
 
+def _at_rest(material, age, momentum, beside):
+    """Per cell of blocks (``(blocks, 8)``), whether its neighbour ``beside`` is at rest for
+    it: a mover of age 0, or a cell that is no mover and that it cannot sink into."""
+    other = material[:, beside]
+    still = np.where(momentum.movers[other], age[:, beside] == 0, True)
+    return still & (momentum.movers[other] | ~momentum.sinks_into[material, other])
+
+
 def _fall(logical, material, rules: Rules):
     """The fall of momentum (module docstring) in blocks of ``logical`` cells (``uint16``,
     ``(blocks, 8)``, aux bytes high) of ``material`` ids: ``(age, balance, held)``, each
@@ -193,6 +205,10 @@ def _fall(logical, material, rules: Rules):
     free = falling & ((owed >= 1) | ((owed == 0) & (then == 1)))
     held = falling & ~free
     carried = upper & ~falling & momentum.movers[below] & (age[:, _BELOW] > 0)
+    rubs = _at_rest(material, age, momentum, _BESIDE_X) | _at_rest(
+        material, age, momentum, _BESIDE_Y
+    )
+    carried &= ~(rubs & momentum.rubs[material])
     pushed = np.where(carried, np.maximum(age, age[:, _BELOW]), 0)[:, _UPPER_OF]
     age = np.where(~_UPPER & (pushed > 0), np.maximum(age, pushed), age)  # the carriers' lows
     once = np.minimum(age + 1, FALL_AGE_MAX)

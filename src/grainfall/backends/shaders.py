@@ -111,18 +111,19 @@ def step_consts(rules: Rules) -> np.ndarray:
     """``step.wgsl``'s ``consts`` binding for ``rules``: uint32, ``(2378,)``. ``[0, 64)``:
     ``SYMMETRIES[s][c]`` at ``8 s + c``; ``[64, 128)``: the base-radix weight of physical cell
     ``p`` under symmetry ``s`` at ``64 + 8 s + p``; at ``CONSTS_MOMENTUM``: bit ``m`` set for
-    each of ``Momentum.movers``, then per material ``m`` the bits ``n`` of
-    ``Momentum.sinks_into[m, n]`` (zeros without momentum); at ``CONSTS_REACTIONS``,
-    ``Rules.reactions[a, b]`` at ``8 a + b`` (zeros without reactions); at ``CONSTS_HEAT``, bit
-    ``m`` set for each of ``Heat.conducts`` and bit ``8 + m`` for each of ``Heat.changes``,
-    then from ``HEAT_CONDUCTANCE`` on ``Heat.conductance[a, b]`` at ``8 a + b``,
-    ``Heat.temperature`` and ``Heat.phase`` (``[m, e]`` in the half-word ``e % 2`` of word
-    ``128 m + e // 2``), then ``Heat.reacted[a, b]`` at ``8 a + b`` (side 0 the low half-word,
-    side 1 the high, as 16-bit two's complement; zeros without heat)."""
+    each of ``Momentum.movers`` and bit ``8 + m`` for each of ``Momentum.rubs``, then per
+    material ``m`` the bits ``n`` of ``Momentum.sinks_into[m, n]`` (zeros without momentum);
+    at ``CONSTS_REACTIONS``, ``Rules.reactions[a, b]`` at ``8 a + b`` (zeros without
+    reactions); at ``CONSTS_HEAT``, bit ``m`` set for each of ``Heat.conducts`` and bit ``8 +
+    m`` for each of ``Heat.changes``, then from ``HEAT_CONDUCTANCE`` on
+    ``Heat.conductance[a, b]`` at ``8 a + b``, ``Heat.temperature`` and ``Heat.phase`` (``[m,
+    e]`` in the half-word ``e % 2`` of word ``128 m + e // 2``), then ``Heat.reacted[a, b]`` at
+    ``8 a + b`` (side 0 the low half-word, side 1 the high, as 16-bit two's complement; zeros
+    without heat)."""
     bits = np.uint32(1) << np.arange(8, dtype=np.uint32)
     movers, sinks = np.zeros(1, np.uint32), np.zeros(8, np.uint32)
     if rules.momentum is not None:
-        movers[0] = (rules.momentum.movers * bits).sum()
+        movers[0] = (rules.momentum.movers * bits).sum() | (rules.momentum.rubs * bits).sum() << 8
         sinks[:] = (rules.momentum.sinks_into * bits).sum(axis=1)
     reactions = np.zeros(64, np.uint32) if rules.reactions is None else rules.reactions.ravel()
     heat = np.zeros(HEAT_REACTED + 64, np.uint32)

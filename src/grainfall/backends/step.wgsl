@@ -521,6 +521,10 @@ fn is_mover(m: u32) -> bool {
     return ((consts[CONSTS_MOMENTUM] >> m) & 1u) != 0u;
 }
 
+fn rubs(m: u32) -> bool {  // friction holds it beside a cell at rest (grains)
+    return ((consts[CONSTS_MOMENTUM] >> (8u + m)) & 1u) != 0u;
+}
+
 fn sinks_into(m: u32, under: u32) -> bool {
     return ((consts[CONSTS_MOMENTUM + 1u + m] >> under) & 1u) != 0u;
 }
@@ -541,6 +545,12 @@ fn age_falls(v: array<u32, 8>, va: array<u32, 8>, fa: ptr<function, array<i32, 8
         (*fa)[p] = i32(va[p] % FALL_AGES);
         (*fb)[p] = select(i32(code), -1, code == 2u);
     }
+    var still = 0u;  // the upper cells at rest, as the block came in: movers of age 0, no movers
+    for (var p = 4u; p < 8u; p++) {
+        if (!is_mover(v[p] & 7u) || (*fa)[p] == 0) {
+            still |= 1u << p;
+        }
+    }
     var held = 0u;
     let top = i32(FALL_AGE_MAX);
     for (var p = 4u; p < 8u; p++) {
@@ -552,6 +562,12 @@ fn age_falls(v: array<u32, 8>, va: array<u32, 8>, fa: ptr<function, array<i32, 8
         let under = v[p - 4u] & 7u;
         let owed = (*fb)[p] + FALL_GAIN[age];
         let then = FALL_GAIN[min(age + 1, top)];
+        // friction: a cell beside it at rest that it cannot sink into, or a mover at rest
+        let nx = v[p ^ 1u] & 7u;
+        let ny = v[p ^ 2u] & 7u;
+        let rubbed = rubs(m) && (
+            (((still >> (p ^ 1u)) & 1u) == 1u && (is_mover(nx) || !sinks_into(m, nx)))
+            || (((still >> (p ^ 2u)) & 1u) == 1u && (is_mover(ny) || !sinks_into(m, ny))));
         if (sinks_into(m, under) && (owed >= 1 || (owed == 0 && then == 1))) {
             (*fa)[p] = min(age + 1, top);  // free
             (*fb)[p] = owed;
@@ -559,12 +575,12 @@ fn age_falls(v: array<u32, 8>, va: array<u32, 8>, fa: ptr<function, array<i32, 8
             (*fa)[p] = min(age + 2, top);  // held
             (*fb)[p] = owed + then;
             held |= 1u << p;
-        } else if (is_mover(under) && (*fa)[p - 4u] > 0) {
+        } else if (is_mover(under) && (*fa)[p - 4u] > 0 && !rubbed) {
             (*fa)[p - 4u] = max(age, (*fa)[p - 4u]);  // carried: the faster pushes the slower on
             (*fa)[p] = min((*fa)[p - 4u] + 2, top);
             (*fb)[p] = min(owed + then, 1);
         } else {
-            (*fa)[p] = 0;  // landed
+            (*fa)[p] = 0;  // landed (or held by friction)
             (*fb)[p] = 0;
         }
     }
