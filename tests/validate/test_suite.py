@@ -8,13 +8,14 @@ from grainfall import cli, validate
 from grainfall.validate import Result
 
 #: The experiments whose references the model meets: CI runs them strictly, so that no change
-#: can make them worse unnoticed. The others miss: the silo's Beverloo exponent, the dam break's
-#: surge and Torricelli's jet at every size (a liquid keeps no sideways speed), the hourglass at
-#: the quick size (0.90; it meets at full size); the report says why.
+#: can make them worse unnoticed. The others miss: the dam break's surge and Torricelli's jet at
+#: every size (a liquid keeps no sideways speed), the hourglass at the quick size (0.90; it meets
+#: at full size); the report says why.
 MET = [
     "free-fall",
     "segregation",
     "cohesion",
+    "silo",
     "repose",
     "repose-angles",
     "levelling",
@@ -39,6 +40,7 @@ def test_quick_strict_run_of_the_experiments_the_model_meets(tmp_path, capsys):
         "repose": [f"repose-{name}-{m}" for name in ("sand", "gravel")
                    for m in ("collapse", "pour")],
         "heat": ["energy", "conduction", "stefan"],
+        "silo": ["silo-fill-height", "silo-beverloo"],
     }  # fmt: skip
     assert names == [n for e in MET for n in expands.get(e, [e])]
     for r in results:

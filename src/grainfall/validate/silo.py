@@ -1,7 +1,9 @@
 """Silo discharge: the flow out of a round orifice against fill height and orifice size.
 
 A flat-bottomed cylindrical silo of sand drains through a round orifice of diameter ``D`` in
-its floor; grains that leave are removed at the bottom of the grid. Real grains flow at a rate
+its floor; grains that leave are removed at the bottom of the grid. The sand has momentum
+(:meth:`~grainfall.materials.MaterialTable.with_momentum`): Beverloo's law needs grains that
+gather speed as they fall; the exponent without it is reported beside. Real grains flow at a rate
 independent of the fill height while it is above about one orifice diameter (the walls carry
 the weight: Janssen), and the rate follows Beverloo's law ``W ~ (D - k d)^(5/2)`` (Mankoc et
 al., Granular Matter 9, 2007: k about 1.5). A flat floor keeps a dead zone of grains at the
@@ -30,11 +32,12 @@ def silo(radius: int = 10, height: int = 40, orifice: float = 4.0, below: int = 
     return scene.cells(), scene.sources()[0], below
 
 
-def discharge(radius=10, height=40, orifice=4.0, window=20, backend="auto", seed=0):
+def discharge(radius=10, height=40, orifice=4.0, window=20, backend="auto", seed=0, materials=None):
     """Fill height (cells above the floor, mean over the silo) and discharge rate (grains per
-    step) over windows of ``window`` steps while sand remains in the silo."""
+    step) over windows of ``window`` steps while sand remains in the silo; ``materials``: the
+    default table if None."""
     cells, drain, floor = silo(radius, height, orifice)
-    sim = Simulation(cells, backend=backend, seed=seed, sources=[drain])
+    sim = Simulation(cells, materials, backend=backend, seed=seed, sources=[drain])
     area = float(np.count_nonzero((cells[floor + 1] & 7) == SAND))
     inside = int(((cells[floor + 1 :] & 7) == SAND).sum())
     fills, rates = [], []
@@ -65,8 +68,9 @@ def steady_rate(fills, rates, orifice):
     """Mean rate of the steady flow, and the rates of the first and last third of its span:
     from when the fill has dropped by one orifice diameter (the column over the just-opened
     orifice falls freely first) while it is above 1.5 diameters and grains flow (until the
-    rate first falls under a fifth of its largest)."""
-    flowing = rates >= 0.2 * rates.max()
+    rate, a running mean over 5 windows, first falls under a fifth of its largest)."""
+    smooth = np.convolve(rates, np.ones(5) / 5, mode="same")
+    flowing = smooth >= 0.2 * smooth.max()
     end = int(np.argmin(flowing[1:])) + 1 if not flowing[1:].all() else rates.size
     fills, rates = fills[:end], rates[:end]
     span = rates[(fills <= fills[0] - orifice) & (fills > 1.5 * orifice)]
@@ -77,9 +81,13 @@ def steady_rate(fills, rates, orifice):
 def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
     radius, height = (10, 40) if quick else (14, 56)
     diameters = [2.0, 4.0, 6.0] if quick else [2.0, 4.0, 6.0, 8.0]
-    series = {d: discharge(radius, height, d, backend=backend) for d in diameters}
+    momentum = default().with_momentum()
+    series = {d: discharge(radius, height, d, backend=backend, materials=momentum)
+              for d in diameters}  # fmt: skip
     means, firsts, lasts = zip(*(steady_rate(*series[d], d) for d in diameters), strict=True)
     beta, k = beverloo_fit(diameters, means)
+    plain = [steady_rate(*discharge(radius, height, d, backend=backend), d)[0] for d in diameters]
+    paper_beta, paper_k = beverloo_fit(diameters, plain)
     mid = diameters.index(4.0)
     drift = lasts[mid] / firsts[mid]
 
@@ -108,7 +116,11 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
             1.0,
             0.1,
             "Janssen effect: the rate does not depend on the fill above ~1 D (Beverloo 1961)",
-            note=f"D = 4: {firsts[mid]:.2f} then {lasts[mid]:.2f} grains/step",
+            note=(
+                f"with momentum, D = 4: {firsts[mid]:.2f} then {lasts[mid]:.2f} grains/step (a "
+                "grain carried down over a falling one but beside one at rest is held by "
+                "friction, so the column over the orifice does not fall as one)"
+            ),
             plot=plot_fill,
             data={"diameters": diameters, "first": list(firsts), "last": list(lasts)},
         ),
@@ -120,11 +132,12 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
             0.3,
             "Beverloo's law in 3D, beta = 5/2 (Mankoc et al., Granular Matter 9, 2007)",
             note=(
-                f"k = {k:.2f} cells; the rate grows about as the orifice's rim, not as its area "
-                "x sqrt(g D): the fall speed is capped at one cell per step and grains reach "
-                "the column over the orifice mostly by toppling in over its edge"
+                f"with momentum, k = {k:.2f} cells: grains at rest over the orifice start to fall "
+                "where the grains under them have left, and gather speed as they fall, so the "
+                "wider the orifice, the faster they leave it; without momentum (every grain "
+                f"at one cell per step) the exponent is {paper_beta:.2f} (k = {paper_k:.2f})"
             ),
             plot=plot_size,
-            data={"diameters": diameters, "rates": list(means), "k": k},
+            data={"diameters": diameters, "rates": list(means), "k": k, "without": plain},
         ),
     ]
