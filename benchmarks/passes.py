@@ -25,6 +25,7 @@ above (``PageSimulation.timing``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -90,10 +91,7 @@ def split(name: str, n: int, steps: int, backend: str) -> dict:
 def block_rules_alone(name: str, n: int, steps: int, backend: str) -> float:
     """Steps/s of ``name`` with the paper's rules (no angle of repose: no sliding pass)."""
     scene = scenes.builtin(name, n)
-    scene = grainfall.scenes.Scene(
-        scene.grid_shape, materials=scene.materials.without_repose(), shapes=scene.shapes,
-        emitters=scene.emitters, drains=scene.drains, name=scene.name,
-    )  # fmt: skip
+    scene = dataclasses.replace(scene, materials=scene.materials.without_repose())
     sim = scene.simulation(backend=backend)
     sim.step(8)
     start = time.perf_counter()
