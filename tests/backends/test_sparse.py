@@ -114,6 +114,62 @@ def test_an_emitter_beside_sleeping_bricks(backend):
         assert 0.0 < sim.awake_fraction < 1.0  # the stream and the heap awake, the far floor not
 
 
+def test_water_written_far_from_a_calm_pool_levels_while_grains_pour_elsewhere(backend):
+    # the pool finds nothing to move, and while nothing near it changes its pass is skipped
+    # (the grains keep the passes running); water written far from it must level all the same
+    n = 32
+    spout = shapes.Sphere("sand", center=(24, 24, n - 3), radius=1.5)
+    scene = Scene(
+        (n, n, n),
+        shapes=[
+            shapes.Box("water", lo=(0, 0, 0), hi=(n, n, 3)),
+            shapes.Box("solid", lo=(0, 0, 20), hi=(n, n, 21)),  # a shelf over the pool
+        ],
+        emitters=[Flow(spout, "sand", every=2)],
+        drains=[Flow(shapes.Box("void", lo=(16, 16, 21), hi=(n, n, 22)), "sand")],
+    )
+    dense = scene.simulation(backend="cpu", sparse=False)
+    sim = scene.simulation(backend=backend, sparse=True)
+    blob = (slice(21, 25), slice(2, 6), slice(2, 6))  # (z, y, x) on the shelf
+    for each in (dense, sim):
+        each.step(200)
+        each.set_region(blob, np.full((4, 4, 4), WATER, np.uint8))
+        each.step(300)
+    assert np.array_equal(sim.cells, dense.cells)
+    on_shelf = (sim.cells[21:] & 7) == WATER
+    assert on_shelf.sum() == 64 and not on_shelf[2:].any()  # it spread out over the shelf
+
+
+def test_water_that_melts_far_from_a_calm_pool_levels(backend):
+    # a fluid that a phase change (or a reaction) makes may appear anywhere: its pass is
+    # not skipped for having found nothing to move while nothing near it changed
+    table = materials.MaterialTable(
+        (materials.VOID, materials.SOLID, materials.THERMAL_WATER, materials.ICE,
+         materials.HOT_PLATE),
+        phase_changes=(materials.MELTING,),
+    )  # fmt: skip
+    n = 32
+    scene = Scene(
+        (n, n, n),
+        materials=table,
+        shapes=[
+            shapes.Box("water", lo=(0, 0, 0), hi=(n, n, 3)),
+            shapes.Box("solid", lo=(0, 0, 20), hi=(n, n, 21)),  # a shelf over the pool
+            shapes.Box("ice", lo=(2, 2, 21), hi=(6, 6, 25)),
+        ],
+    )
+    dense = scene.simulation(backend="cpu", sparse=False)
+    sim = scene.simulation(backend=backend, sparse=True)
+    under_the_ice = (slice(20, 21), slice(2, 6), slice(2, 6))  # (z, y, x)
+    for each in (dense, sim):
+        each.step(100)  # the pool and the ice at rest
+        each.set_region(under_the_ice, np.full((1, 4, 4), table.id("hot plate"), np.uint8))
+        each.step(400)
+    assert np.array_equal(sim.cells, dense.cells)
+    water = (sim.cells[21] & 7) == WATER
+    assert water.sum() > 16 and (water[7:].any() or water[:, 7:].any())  # it melted, spread
+
+
 @pytest.mark.parametrize("shape", [(9, 13, 17), (16, 15, 33), (2, 3, 41), (25, 8, 7)])
 def test_odd_grid_sizes(backend, shape, rich_table):
     cells = scenes.random_fill(shape, rich_table, seed=7)

@@ -717,6 +717,10 @@ class CpuBackend(Backend):
             self._awake = 0
             # the last levelling pass found nothing that can move, and no cell changed since
             self._pass_settled = False
+            # host_passes.run's record of the fluids that found no move, read against the
+            # awake bricks: those changed within CALM_STEPS steps, so within the steps since
+            self._calm: dict[int, np.ndarray] = {}
+            self._steps_since_passes = 0
         self.set_cells(cells)
 
     @property
@@ -744,6 +748,7 @@ class CpuBackend(Backend):
         if not self.sparse:
             _run(*args)
             return
+        self._steps_since_passes += n
         self._awake, changed = _run_sparse(*args, self._quiet, self._bricks, self._awake)
         if changed:
             self._pass_settled = False
@@ -758,8 +763,14 @@ class CpuBackend(Backend):
         numba.set_num_threads(cores.share().threads())
         awake = self._bricks[0] if self.sparse else None
         aux = self._interior(self._aux) if self._aux.size else None
+        calm = None
+        if self.sparse:
+            if self._steps_since_passes > CALM_STEPS:  # a change may have slept since
+                self._calm.clear()
+            self._steps_since_passes = 0
+            calm = self._calm
         result = host_passes.run(
-            self._interior(), self._rules, t, seed, awake, self.pass_materials, aux
+            self._interior(), self._rules, t, seed, awake, self.pass_materials, aux, calm
         )
         if self.sparse:
             woken = np.concatenate([result.moved, result.waiting])
@@ -828,6 +839,12 @@ class CpuBackend(Backend):
             self._interior(self._aux)[region] = aux
         self._interior()[region] = cells
         self._written(region, cells)
+
+    def _note_written(self, values: np.ndarray, whole: bool) -> None:
+        super()._note_written(values, whole)
+        if self.sparse:  # a fluid written anew may lie far from where it lay
+            for material in self._rules.pass_materials_in(values):
+                self._calm.pop(material, None)
 
     def _written(self, region, values: np.ndarray) -> None:
         """Note that ``values`` were written over ``region``: wake its bricks."""

@@ -27,6 +27,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .bricks import BRICK_SHIFT
 from .hashing import cell_hash as _cell_hash
 from .hashing import class_key, jet_pushed, permute
 
@@ -35,54 +36,64 @@ _NONE = np.int64(1) << 62
 _ROWS_AT_ONCE = 16
 
 
+_FLUID, _OPEN, _OTHER = 0, 1, 2
+
+
 @numba.njit(cache=True, parallel=True)
-def _count_rows(view, material, displaces, counts):
+def _count_rows(view, kinds, counts):
     """Per row ``r = z * ny + y``: the runs along x of the fluid (``counts[0, r]``) and of the
-    cells it displaces (``counts[1, r]``)."""
+    cells it displaces (``counts[1, r]``); ``kinds``: per material, :func:`_kinds`."""
     nz, ny, nx = view.shape
     for r in numba.prange(nz * ny):
         row = view[r // ny, r % ny]
-        runs, opens, last = 0, 0, -1  # last: 0 fluid, 1 displaced, -1 neither
+        runs, opens, last = 0, 0, _OTHER
         for x in range(nx):
-            m = row[x] & 7
-            kind = 0 if m == material else (1 if displaces[m] else -1)
+            kind = kinds[row[x] & 7]
             if kind != last:
-                if kind == 0:
-                    runs += 1
-                elif kind == 1:
-                    opens += 1
+                runs += kind == _FLUID
+                opens += kind == _OPEN
                 last = kind
         counts[0, r] = runs
         counts[1, r] = opens
 
 
 @numba.njit(cache=True, parallel=True)
-def _fill_runs(view, material, displaces, first, x0, x1):
+def _fill_runs(view, kinds, first, x0, x1):
     """The runs ``[x0, x1)`` of every row, from ``first[kind, r]``: kind 0 the fluid's, kind 1
     the displaced cells'."""
     nz, ny, nx = view.shape
     for r in numba.prange(nz * ny):
         row = view[r // ny, r % ny]
-        at_fluid, at_open = first[0, r], first[1, r]
-        last = -1
+        at_fluid, at_open = first[_FLUID, r], first[_OPEN, r]
+        last = _OTHER
         for x in range(nx + 1):
-            kind = -1
-            if x < nx:
-                m = row[x] & 7
-                kind = 0 if m == material else (1 if displaces[m] else -1)
+            kind = kinds[row[x] & 7] if x < nx else _OTHER
             if kind == last:
                 continue
-            if last == 0:
-                x1[0, at_fluid - 1] = x
-            elif last == 1:
-                x1[1, at_open - 1] = x
-            if kind == 0:
-                x0[0, at_fluid] = x
+            if last == _FLUID:
+                x1[_FLUID, at_fluid - 1] = x
+            elif last == _OPEN:
+                x1[_OPEN, at_open - 1] = x
+            if kind == _FLUID:
+                x0[_FLUID, at_fluid] = x
                 at_fluid += 1
-            elif kind == 1:
-                x0[1, at_open] = x
+            elif kind == _OPEN:
+                x0[_OPEN, at_open] = x
                 at_open += 1
             last = kind
+
+
+@numba.njit(cache=True)
+def _kinds(material, displaces):
+    """Per material id (``int8``, 8): ``_FLUID`` for ``material``, ``_OPEN`` for one it
+    ``displaces``, ``_OTHER`` for the rest."""
+    kinds = np.full(8, _OTHER, dtype=np.int8)
+    for m in range(8):
+        if m == material:
+            kinds[m] = _FLUID
+        elif displaces[m]:
+            kinds[m] = _OPEN
+    return kinds
 
 
 @numba.njit(cache=True)
@@ -93,8 +104,9 @@ def runs(view, material, displaces):
     the cells ``x0[kind, i] .. x1[kind, i] - 1``, in C order."""
     nz, ny, _ = view.shape
     rows = nz * ny
+    kinds = _kinds(material, displaces)
     counts = np.empty((2, rows), dtype=np.int64)
-    _count_rows(view, material, displaces, counts)
+    _count_rows(view, kinds, counts)
     first = np.zeros((2, rows + 1), dtype=np.int64)
     for kind in range(2):
         for r in range(rows):
@@ -102,7 +114,7 @@ def runs(view, material, displaces):
     n_runs = max(first[0, rows], first[1, rows])
     x0 = np.empty((2, n_runs), dtype=np.int64)
     x1 = np.empty((2, n_runs), dtype=np.int64)
-    _fill_runs(view, material, displaces, first, x0, x1)
+    _fill_runs(view, kinds, first, x0, x1)
     return first, x0, x1
 
 
@@ -419,35 +431,56 @@ def _grown(values, n, size):
 
 
 @numba.njit(cache=True)
-def level_fluid(view, material, displaces, key):
+def level_fluid(view, material, displaces, key, holds, flipped):
     """Level one fluid's bodies in ``view`` (uint8, (nz, ny, nx)) in place.
 
     Returns ``(live, moved)``: ``live`` when some body had a source above an exit (the pass
     can then move cells, for some key), and the flat indices of the cells it swapped (int64).
+    Where it is not live, the bricks that hold the fluid are set in ``holds`` (``uint8``, the
+    view's :func:`~grainfall.backends.bricks.brick_counts`; of the view flipped back where
+    ``flipped``, a gas's upside-down view; empty: not asked for).
     """
     nz, ny, nx = view.shape
     rows = nz * ny
-    none = np.empty(0, dtype=np.int64)
     first, x0, x1 = runs(view, material, displaces)
     if first[0, rows] == 0 or first[1, rows] == 0:
-        return False, none
+        return _settled(first, x0, x1, ny, holds, flipped)
     parent, top = _bodies(ny, first, x0, x1)
 
     # the exits below their body's highest source, the lowest exit of each body, and the
-    # sources above it; each in C order
-    exit_flat, exit_owner = exits(first, x0, x1, parent, top[parent], view.shape, 0, nz)
+    # sources above it; each in C order. No exit lies as high as the highest source of all,
+    # and no source as low as the lowest exit of all: the layers beyond are not read.
+    exit_flat, exit_owner = exits(first, x0, x1, parent, top[parent], view.shape, 0, top.max())
     if exit_flat.size == 0:
-        return False, none
+        return _settled(first, x0, x1, ny, holds, flipped)
     lowest = np.full(parent.size, nz, dtype=np.int64)
     for k in range(exit_flat.size):
         lowest[exit_owner[k]] = min(lowest[exit_owner[k]], exit_flat[k] // (ny * nx))
-    src_flat, src_owner = sources(first, x0, x1, parent, lowest[parent], view.shape, 0, nz)
+    z_lo = exit_flat[0] // (ny * nx) + 1  # C order: the first exit is the lowest
+    src_flat, src_owner = sources(first, x0, x1, parent, lowest[parent], view.shape, z_lo, nz)
     if src_flat.size == 0:
-        return False, none
+        return _settled(first, x0, x1, ny, holds, flipped)
     exit_open = _open_under(view, exit_flat, displaces)
     live, move_src, move_exit = moves(src_flat, src_owner, exit_flat, exit_owner, exit_open, ny,
                                       nx, key, parent.size)  # fmt: skip
+    if not live:
+        _settled(first, x0, x1, ny, holds, flipped)
     return live, _swap(view, move_src, move_exit)
+
+
+@numba.njit(cache=True)
+def _settled(first, x0, x1, ny, holds, flipped):
+    """:func:`level_fluid`'s answer where it is not live: ``(False, no moves)``, the fluid's
+    bricks set in ``holds`` (unless it is empty)."""
+    if holds.size:
+        nz = (first.shape[1] - 1) // ny
+        for r in range(nz * ny):
+            z = nz - 1 - r // ny if flipped else r // ny
+            bz, by = z >> BRICK_SHIFT, (r % ny) >> BRICK_SHIFT
+            for i in range(first[0, r], first[0, r + 1]):
+                for bx in range(x0[0, i] >> BRICK_SHIFT, ((x1[0, i] - 1) >> BRICK_SHIFT) + 1):
+                    holds[bz, by, bx] = 1
+    return False, np.empty(0, dtype=np.int64)
 
 
 @numba.njit(cache=True)
