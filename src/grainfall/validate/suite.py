@@ -16,6 +16,7 @@ EXPERIMENTS: dict[str, str] = {
     "segregation": "segregation",
     "cohesion": "cohesion",
     "silo": "silo",
+    "silo-wide": "silo_wide",
     "hourglass": "hourglass",
     "levelling": "levelling",
     "u-tube": "vessels",
