@@ -21,6 +21,17 @@ def test_builtin_scenes_take_a_size_and_round_trip_through_a_file(tmp_path, name
 
 
 @pytest.mark.parametrize("name", BUILTIN)
+def test_builtin_scenes_build_at_every_small_size_or_say_which_they_need(name):
+    for size in range(8, 40):
+        try:
+            cells = scenes.builtin(name, size).cells()
+        except SceneError as exc:
+            assert str(exc).startswith(f"{name}: size must be at least")  # not a shape's error
+            continue
+        assert size - 1 <= max(cells.shape) <= size  # a silo is two radii across
+
+
+@pytest.mark.parametrize("name", BUILTIN)
 def test_example_files_are_the_builtin_scenes(name, examples):
     """The committed examples are what ``grainfall scenes --write`` writes now."""
     scene = scenes.builtin(name)

@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 from .. import materials as mats
 from .scene import Flow, Scene
-from .shapes import Bowl, Box, Cone, Cylinder, Mix, Sphere
+from .shapes import Bowl, Box, Cone, Cylinder, Mix, SceneError, Sphere
 
 # The paper's bowl as fractions of n: outer radius, thickness and rim height, chosen so the
 # bowl has exactly the paper's 863 solid cells at n = 35.
@@ -136,6 +136,8 @@ def sandcastle(n: int = 64) -> Scene:
     Its towers and walls stand in faces of wet sand (cohesion); the sea wets the sand it
     touches, and the castle dries from its surface in the air and slowly crumbles to dry
     sand's angle (reactions ``WETTING`` and ``DRYING``)."""
+    if n < 10:  # the beach and its sea take 4 layers of the n / 2
+        raise SceneError(f"sandcastle: size must be at least 10 (a castle over its beach), got {n}")
     table = mats.MaterialTable(
         (mats.VOID, mats.SOLID, mats.WATER, mats.SAND, mats.WET_SAND),
         reactions=(mats.WETTING, mats.DRYING),
