@@ -21,6 +21,18 @@ from ..simulation import Simulation
 from .result import Result
 
 SAND = default().id("sand")
+#: The references of the silo's experiments (:class:`~grainfall.validate.Result` fields).
+BEVERLOO = {
+    "unit": "exponent beta of W ~ (D - k)^beta",
+    "reference": 2.5,
+    "tolerance": 0.3,
+    "source": "Beverloo's law in 3D, beta = 5/2 (Mankoc et al., Granular Matter 9, 2007)",
+}
+JANSSEN = {
+    "reference": 1.0,
+    "tolerance": 0.1,
+    "source": "Janssen effect: the rate does not depend on the fill above ~1 D (Beverloo 1961)",
+}
 
 
 def silo(radius: int = 10, height: int = 40, orifice: float = 4.0, below: int = 6):
@@ -78,6 +90,28 @@ def steady_rate(fills, rates, orifice):
     return float(span.mean()), float(span[:third].mean()), float(span[-third:].mean())
 
 
+def plot_discharge(ax, series: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    """Draw each labelled ``(fills, rates)`` of :func:`discharge` against the emptying fill."""
+    for label, (fills, rates) in series.items():
+        ax.plot(fills, rates, label=label)
+    ax.set_xlabel("fill height (cells)")
+    ax.set_ylabel("discharge (grains per step)")
+    ax.invert_xaxis()
+    ax.legend()
+
+
+def plot_beverloo(ax, diameters, rates, beta: float, k: float) -> None:
+    """Draw the steady ``rates`` against the orifice ``diameters`` (log-log) and the fit
+    ``(D - k)^beta`` through the widest."""
+    ax.loglog(diameters, rates, "o", label="measured")
+    d = np.linspace(min(diameters), max(diameters), 50)
+    scale = rates[-1] / (diameters[-1] - k) ** beta
+    ax.loglog(d, scale * (d - k) ** beta, "--", label=f"(D - {k:.2f})^{beta:.2f}")
+    ax.set_xlabel("orifice diameter D (cells)")
+    ax.set_ylabel("discharge (grains per step)")
+    ax.legend()
+
+
 def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
     radius, height = (10, 40) if quick else (14, 56)
     diameters = [2.0, 4.0, 6.0] if quick else [2.0, 4.0, 6.0, 8.0]
@@ -92,30 +126,17 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
     drift = lasts[mid] / firsts[mid]
 
     def plot_fill(ax):
-        for d in diameters:
-            ax.plot(*series[d], label=f"D = {d:g}")
-        ax.set_xlabel("fill height (cells)")
-        ax.set_ylabel("discharge (grains per step)")
-        ax.invert_xaxis()
-        ax.legend()
+        plot_discharge(ax, {f"D = {d:g}": series[d] for d in diameters})
 
     def plot_size(ax):
-        ax.loglog(diameters, means, "o", label="measured")
-        d = np.linspace(min(diameters), max(diameters), 50)
-        scale = means[-1] / (diameters[-1] - k) ** beta
-        ax.loglog(d, scale * (d - k) ** beta, "--", label=f"(D - {k:.2f})^{beta:.2f}")
-        ax.set_xlabel("orifice diameter D (cells)")
-        ax.set_ylabel("discharge (grains per step)")
-        ax.legend()
+        plot_beverloo(ax, diameters, means, beta, k)
 
     return [
         Result(
             "silo-fill-height",
             drift,
             "last third / first third of the rate",
-            1.0,
-            0.1,
-            "Janssen effect: the rate does not depend on the fill above ~1 D (Beverloo 1961)",
+            **JANSSEN,
             note=(
                 f"with momentum, D = 4: {firsts[mid]:.2f} then {lasts[mid]:.2f} grains/step (a "
                 "grain carried down over a falling one but beside one at rest is held by "
@@ -127,10 +148,7 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
         Result(
             "silo-beverloo",
             beta,
-            "exponent beta of W ~ (D - k)^beta",
-            2.5,
-            0.3,
-            "Beverloo's law in 3D, beta = 5/2 (Mankoc et al., Granular Matter 9, 2007)",
+            **BEVERLOO,
             note=(
                 f"with momentum, k = {k:.2f} cells: grains at rest over the orifice start to fall "
                 "where the grains under them have left, and gather speed as they fall, so the "

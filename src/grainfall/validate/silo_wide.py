@@ -16,7 +16,15 @@ import numpy as np
 
 from ..materials import default
 from .result import Result
-from .silo import beverloo_fit, discharge, steady_rate
+from .silo import (
+    BEVERLOO,
+    JANSSEN,
+    beverloo_fit,
+    discharge,
+    plot_beverloo,
+    plot_discharge,
+    steady_rate,
+)
 
 
 def geometry(orifice: float, quick: bool) -> tuple[int, int]:
@@ -43,31 +51,18 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
     worst = int(np.argmax(np.abs(np.log(drifts))))
 
     def plot_size(ax):
-        ax.loglog(diameters, rates, "o", label="measured")
-        d = np.linspace(min(diameters), max(diameters), 50)
-        scale = rates[-1] / (diameters[-1] - k) ** beta
-        ax.loglog(d, scale * (d - k) ** beta, "--", label=f"(D - {k:.2f})^{beta:.2f}")
-        ax.set_xlabel("orifice diameter D (cells)")
-        ax.set_ylabel("discharge (grains per step)")
-        ax.legend()
+        plot_beverloo(ax, diameters, rates, beta, k)
 
     def plot_fill(ax):
-        for d in diameters:
-            ax.plot(*series[d], label=f"D = {d:g} (radius {geometry(d, quick)[0]})")
-        ax.set_xlabel("fill height (cells)")
-        ax.set_ylabel("discharge (grains per step)")
-        ax.invert_xaxis()
-        ax.legend()
+        labels = {d: f"D = {d:g} (radius {geometry(d, quick)[0]})" for d in diameters}
+        plot_discharge(ax, {labels[d]: series[d] for d in diameters})
 
     sizes = ", ".join(f"{d:g}" for d in diameters)
     return [
         Result(
             "silo-wide-beverloo",
             beta,
-            "exponent beta of W ~ (D - k)^beta",
-            2.5,
-            0.3,
-            "Beverloo's law in 3D, beta = 5/2 (Mankoc et al., Granular Matter 9, 2007)",
+            **BEVERLOO,
             note=(
                 f"with momentum, D = {sizes} cells: k = {k:.2f} cells (with k = 0 the exponent "
                 f"is {beta_k0:.2f}); the log-log slope is {narrow:.2f} from D = "
@@ -88,9 +83,7 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
             "silo-wide-fill-height",
             drifts[worst],
             "last third / first third of the rate, the orifice furthest from 1",
-            1.0,
-            0.1,
-            "Janssen effect: the rate does not depend on the fill above ~1 D (Beverloo 1961)",
+            **JANSSEN,
             note=(
                 f"D = {diameters[worst]:g}: {drifts[worst]:.2f}; by orifice "
                 + ", ".join(f"{d:g}: {r:.2f}" for d, r in zip(diameters, drifts, strict=True))
