@@ -552,6 +552,11 @@ def _mark_bricks(marks, row_marked, row_marks, bricks_rows):
     row_marks[:] = 0
 
 
+#: A brick's calm count (``bricks[1]``) past a check that found it unquiet though unchanged:
+#: below it, the count is the steps since a cell of the brick changed.
+_CHECKED = 128
+
+
 @numba.njit(cache=True)
 def _settle_brick_row(grid, shape, bz, by, bricks, quiet, quiet_weight, falls):
     """After a step, the bricks of brick row ``(bz, by)``: a marked brick wakes, an awake one
@@ -568,14 +573,14 @@ def _settle_brick_row(grid, shape, bz, by, bricks, quiet, quiet_weight, falls):
             woken += 1
         elif awake[bz, by, bx]:
             calm[bz, by, bx] += 1
-            if calm[bz, by, bx] >= CALM_STEPS:
+            if (calm[bz, by, bx] & ~_CHECKED) >= CALM_STEPS:
                 if _brick_is_quiet(grid, shape, bz, by, bx, quiet, quiet_weight) and not (
                     _brick_falls(grid, shape, bz, by, bx, falls)
                     or _brick_warms(grid, shape, bz, by, bx, falls)
                 ):
                     awake[bz, by, bx] = 0
-                else:
-                    calm[bz, by, bx] = 0
+                else:  # unchanged: checked again in CALM_STEPS steps
+                    calm[bz, by, bx] = _CHECKED
         row_any += awake[bz, by, bx]
     return woken, row_any
 
@@ -765,9 +770,11 @@ class CpuBackend(Backend):
         aux = self._interior(self._aux) if self._aux.size else None
         calm = None
         if self.sparse:
-            if self._steps_since_passes > CALM_STEPS:  # a change may have slept since
+            since, self._steps_since_passes = self._steps_since_passes, 0
+            if since > CALM_STEPS:  # a change may have slept since
                 self._calm.clear()
-            self._steps_since_passes = 0
+            else:  # the bricks changed since the last passes (and those they woke)
+                awake = awake & (self._bricks[1] <= since)
             calm = self._calm
         result = host_passes.run(
             self._interior(), self._rules, t, seed, awake, self.pass_materials, aux, calm

@@ -76,7 +76,7 @@ def fast_slide(
     target (``(k, 3)`` int64, (z, y, x)).
 
     ``awake`` (``uint8``, one per brick of ``BRICK**3`` cells, (z, y, x)): the bricks whose
-    cells changed within the last ``CALM_STEPS`` steps (a sparse backend's map, with the
+    cells changed lately, at least since the last passes (a sparse backend's map, with the
     bricks of the levelling pass's moves set) and those of the grains that waited at the last
     pass, or None to look at every grain. A grain whose neighbourhood (:func:`reach`) holds
     no such brick was stable at the last pass (it would not slide) and nothing it reads
