@@ -723,7 +723,7 @@ class CpuBackend(Backend):
             # the last levelling pass found nothing that can move, and no cell changed since
             self._pass_settled = False
             # host_passes.run's record of the fluids that found no move, read against the
-            # awake bricks: those changed within CALM_STEPS steps, so within the steps since
+            # bricks changed since the last passes (a brick's calm count: the steps since)
             self._calm: dict[int, np.ndarray] = {}
             self._steps_since_passes = 0
         self.set_cells(cells)
