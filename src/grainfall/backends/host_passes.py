@@ -14,6 +14,7 @@ from collections.abc import Collection
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from ..core import level_key
 from ..rules import Rules
@@ -110,13 +111,4 @@ def run(
 
 def _within_a_brick(holds: np.ndarray) -> np.ndarray:
     """The bricks within one brick (of 26 around) of those set in ``holds``, ``bool``."""
-    near = holds.astype(bool)
-    for axis in range(3):
-        grown = near.copy()
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
-        grown[tuple(lo)] |= near[tuple(hi)]
-        grown[tuple(hi)] |= near[tuple(lo)]
-        near = grown
-    return near
+    return ndimage.binary_dilation(holds, np.ones((3, 3, 3), dtype=bool))
