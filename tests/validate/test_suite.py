@@ -9,9 +9,9 @@ from grainfall.validate import Result
 
 #: The experiments whose references the model meets: CI runs them strictly, so that no change
 #: can make them worse unnoticed. The others miss: the dam break's surge and Torricelli's jet at
-#: every size (a liquid keeps no sideways speed), the silo's wide orifices (a wide core falls
-#: more as one), the hourglass at the quick size (0.90; it meets at full size); the report says
-#: why.
+#: every size (a liquid keeps no sideways speed), the silo's wide orifices (the rate grows as
+#: D^1.95 and falls as a wide silo empties), the hourglass at the quick size (0.90; it meets at
+#: full size); the report says why.
 MET = [
     "free-fall",
     "segregation",

@@ -66,9 +66,7 @@ def experiment(quick: bool = False, backend: str = "auto") -> list[Result]:
             note=(
                 f"with momentum, D = {sizes} cells: k = {k:.2f} cells (with k = 0 the exponent "
                 f"is {beta_k0:.2f}); the log-log slope is {narrow:.2f} from D = "
-                f"{diameters[0]:g} to 8 and {wide:.2f} from 8 to {diameters[-1]:g} (as we read "
-                "it: over a wide orifice few grains of the core lie beside one at rest, to be "
-                "held by friction, so the core falls more as one)"
+                f"{diameters[0]:g} to 8 and {wide:.2f} from 8 to {diameters[-1]:g}"
             ),
             plot=plot_size,
             data={
